@@ -1,0 +1,51 @@
+# imulab: `make run` and `make test` work from a fresh clone (see README.md).
+PY      ?= python3
+VENV    := .venv
+BIN     := $(VENV)/bin
+STAMP   := $(VENV)/.installed
+HOST    ?= 127.0.0.1
+PORT    ?= 8000
+# PostgreSQL used by `make test` for the second pass; empty skips it.
+PG_URL  ?= postgresql+psycopg://postgres@127.0.0.1:5432/test
+
+.PHONY: setup run test test-sqlite test-postgres bench chromium postgres clean
+
+setup: $(STAMP)
+
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PY) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q -e '.[test]'
+	touch $(STAMP)
+
+run: setup
+	$(BIN)/imulab db upgrade
+	$(BIN)/imulab serve --host $(HOST) --port $(PORT) --simulate
+
+# Debian's Chromium for the browser tests; never a downloaded browser build.
+chromium:
+	@test -x /usr/bin/chromium || { \
+	  echo "installing Debian chromium for the browser tests"; \
+	  (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium) >/dev/null \
+	  || echo "WARNING: could not install chromium; browser tests will be skipped"; }
+
+postgres:
+	@pg_isready -q -h 127.0.0.1 -p 5432 2>/dev/null || { \
+	  echo "starting PostgreSQL"; \
+	  pg_ctlcluster --skip-systemctl-redirect $$(ls /etc/postgresql) main start || true; \
+	  for i in 1 2 3 4 5 6 7 8 9 10; do pg_isready -q -h 127.0.0.1 -p 5432 && break; sleep 1; done; }
+
+test: setup chromium postgres test-sqlite test-postgres
+
+test-sqlite: setup
+	IMULAB_TEST_DATABASE=sqlite $(BIN)/python -m pytest -q
+
+# Second pass: everything that touches the database, against PostgreSQL.
+test-postgres: setup postgres
+	IMULAB_TEST_DATABASE=$(PG_URL) $(BIN)/python -m pytest -q -m "not slow" tests/app tests/e2e
+
+bench: setup
+	for f in bench/*.py; do echo "== $$f"; $(BIN)/python $$f || exit 1; done
+
+clean:
+	rm -rf $(VENV) var/*.db* .pytest_cache

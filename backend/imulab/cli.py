@@ -1,0 +1,131 @@
+"""The ``imulab`` command (CONTRACT.md, "Commands").
+
+Each subcommand imports its layer lazily, so ``imulab capture`` does not load
+the web stack and ``imulab serve`` does not load the device simulators unless
+asked to.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+DEFAULT_DATABASE_URL = "sqlite:///var/imulab.db"
+
+
+def database_url(arg: str | None) -> str:
+    """``--database``, else ``IMULAB_DATABASE_URL``, else the embedded SQLite file."""
+    return arg or os.environ.get("IMULAB_DATABASE_URL") or DEFAULT_DATABASE_URL
+
+
+def _cmd_serve(args) -> int:
+    from .app.server import serve
+
+    return serve(host=args.host, port=args.port, database=database_url(args.database), simulate=args.simulate)
+
+
+def _cmd_db_upgrade(args) -> int:
+    from .app.db import upgrade
+
+    url = database_url(args.database)
+    upgrade(url, args.revision)
+    print(f"database at {url} upgraded to {args.revision}")
+    return 0
+
+
+def _cmd_db_downgrade(args) -> int:
+    from .app.db import downgrade
+
+    url = database_url(args.database)
+    downgrade(url, args.revision)
+    print(f"database at {url} downgraded to {args.revision}")
+    return 0
+
+
+def _cmd_token_create(args) -> int:
+    from .app.auth import create_token_cli
+
+    token = create_token_cli(database_url(args.database), role=args.role, name=args.name)
+    print(f"created {args.role} token {args.name!r}; it is shown once:")
+    print(token)
+    return 0
+
+
+def _cmd_simulate_imu(args) -> int:
+    from .devices.simulators import run_imu_simulator
+
+    return run_imu_simulator(link=args.link, seed=args.seed)
+
+
+def _cmd_capture(args) -> int:
+    from .devices.capture import run_capture
+
+    return run_capture(port=args.port, seconds=args.seconds, baud=args.baud, output=args.output)
+
+
+def _cmd_verify(args) -> int:
+    from .app.exports.verify import run_verify
+
+    return run_verify(args.file, database=args.database, key=args.key)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="imulab", description="Calibration workbench for MEMS IMUs.")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    s = sub.add_parser("serve", help="serve the workbench (REST API and browser UI)")
+    s.add_argument("--host", default="127.0.0.1")
+    s.add_argument("--port", type=int, default=8000)
+    s.add_argument("--database", help="SQLAlchemy URL (default: $IMULAB_DATABASE_URL or sqlite:///var/imulab.db)")
+    s.add_argument("--simulate", action="store_true", help="connect a simulated 3DM-GX3-25, rate table and GPS")
+    s.set_defaults(func=_cmd_serve)
+
+    db = sub.add_parser("db", help="database migrations").add_subparsers(dest="db_command", required=True)
+    u = db.add_parser("upgrade", help="apply the Alembic migrations")
+    u.add_argument("--database")
+    u.add_argument("--revision", default="head")
+    u.set_defaults(func=_cmd_db_upgrade)
+    d = db.add_parser("downgrade", help="revert migrations")
+    d.add_argument("--database")
+    d.add_argument("--revision", default="base")
+    d.set_defaults(func=_cmd_db_downgrade)
+
+    tok = sub.add_parser("token", help="API tokens").add_subparsers(dest="token_command", required=True)
+    c = tok.add_parser("create", help="create an API token (printed once, as the last line)")
+    c.add_argument("--role", required=True, choices=["fixture", "technician", "supervisor", "admin"])
+    c.add_argument("--name", default="cli")
+    c.add_argument("--database")
+    c.set_defaults(func=_cmd_token_create)
+
+    sim = sub.add_parser("simulate", help="device simulators").add_subparsers(dest="sim_command", required=True)
+    si = sim.add_parser("imu", help="a simulated 3DM-GX3-25 on a pseudo-terminal")
+    si.add_argument("--link", required=True, help="path of the symlink to the pty")
+    si.add_argument("--seed", type=int, default=None)
+    si.set_defaults(func=_cmd_simulate_imu)
+
+    cap = sub.add_parser("capture", help="record 0xC2 accel/rate records to CSV")
+    cap.add_argument("--port", required=True)
+    cap.add_argument("--seconds", type=float, required=True)
+    cap.add_argument("--baud", type=int, default=115200)
+    cap.add_argument("--output", required=True)
+    cap.set_defaults(func=_cmd_capture)
+
+    v = sub.add_parser("verify", help="check the signature of an exported calibration file")
+    v.add_argument("file")
+    v.add_argument("--database")
+    v.add_argument("--key", help="public key file (PEM or raw hex)")
+    v.set_defaults(func=_cmd_verify)
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

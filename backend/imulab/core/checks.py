@@ -1,0 +1,41 @@
+"""Named pass/fail checks that travel with every result."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+
+@dataclass(frozen=True)
+class Check:
+    """One automatic check.
+
+    Attributes
+    ----------
+    name : str
+        Stable identifier, e.g. ``"stillness"`` or ``"face_label"``.
+    passed : bool
+    detail : str
+        Plain-language explanation with the measured value and the limit.
+    subject : str or None
+        What was checked (a face label, a case, an axis), None for the whole result.
+    value, limit : float or None
+        The measured figure and the threshold it was held to, when numeric.
+    severity : str
+        ``"error"`` (a failed check rejects the input) or ``"warning"``.
+    """
+
+    name: str
+    passed: bool
+    detail: str
+    subject: str | None = None
+    value: float | None = None
+    limit: float | None = None
+    severity: str = "error"
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        for k in ("value", "limit"):
+            if d[k] is not None:
+                d[k] = float(d[k])
+        d["passed"] = bool(d["passed"])
+        return d
