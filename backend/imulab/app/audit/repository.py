@@ -1,0 +1,22 @@
+from __future__ import annotations
+
+import sqlalchemy as sa
+from sqlalchemy.orm import Session
+
+from .models import AuditEvent
+
+
+def record(session: Session, principal, action: str, entity: str, entity_id, *, unit_serial: str | None = None,
+           inputs_sha256: str | None = None, detail: dict | None = None) -> AuditEvent:
+    """Add an audit event to the current transaction (it commits with the change it describes)."""
+    ev = AuditEvent(actor=principal.name, role=principal.role, token_id=principal.token_id, action=action, entity=entity,
+                    entity_id=str(entity_id), unit_serial=unit_serial, inputs_sha256=inputs_sha256, detail=detail or {})
+    session.add(ev)
+    return ev
+
+
+def list_events(session: Session, *, unit_serial: str | None = None, limit: int = 500) -> list[AuditEvent]:
+    q = sa.select(AuditEvent).order_by(AuditEvent.at.desc(), AuditEvent.id.desc()).limit(limit)
+    if unit_serial is not None:
+        q = q.where(AuditEvent.unit_serial == unit_serial)
+    return list(session.scalars(q))

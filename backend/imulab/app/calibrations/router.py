@@ -1,0 +1,61 @@
+from __future__ import annotations
+
+from fastapi import APIRouter, Depends, Query, Response
+
+from ..auth.deps import AnyRole, SessionDep, Writer
+from ..exports import formats as export_formats
+from ..strict_json import reject_duplicate_keys
+from . import service
+from .schemas import AccelCalibrationCreate, CalibrationPublic, GyroCalibrationCreate
+
+router = APIRouter(tags=["calibrations"])
+
+
+@router.post("/api/units/{serial}/accel-calibrations", status_code=201, response_model=CalibrationPublic,
+             dependencies=[Depends(reject_duplicate_keys)],
+             summary="Six-face accelerometer calibration",
+             description="The published six-face method: columns of `matrix` from half the up/down differences "
+                         "over g, `bias` the mean of the three up/down half-sums; least-squares uncertainties "
+                         "(1 sigma) from the residual noise. Stores the raw captures with the result.")
+def create_accel_calibration(serial: str, body: AccelCalibrationCreate, session: SessionDep,
+                             principal: Writer) -> CalibrationPublic:
+    return service.create_accel(session, serial, body, principal)
+
+
+@router.post("/api/units/{serial}/gyro-calibrations", status_code=201, response_model=CalibrationPublic,
+             dependencies=[Depends(reject_duplicate_keys)],
+             summary="Rate-table gyroscope calibration",
+             description="The study's rate-table method (per cw/ccw pair: bias = half sum, gain = half difference "
+                         "over the reference on the axis with the larger reference) and the full model by least "
+                         "squares over all cases, with 1-sigma uncertainties. `cases` and `pairs` in the response "
+                         "follow the order given.")
+def create_gyro_calibration(serial: str, body: GyroCalibrationCreate, session: SessionDep,
+                            principal: Writer) -> CalibrationPublic:
+    return service.create_gyro(session, serial, body, principal)
+
+
+@router.get("/api/units/{serial}/calibrations", response_model=list[CalibrationPublic], summary="A unit's calibrations, newest first")
+def list_calibrations(serial: str, session: SessionDep, principal: AnyRole) -> list[CalibrationPublic]:
+    return service.for_unit(session, serial)
+
+
+@router.get("/api/calibrations/{calibration_id}", response_model=CalibrationPublic, summary="One calibration")
+def get_calibration(calibration_id: int, session: SessionDep, principal: AnyRole) -> CalibrationPublic:
+    cal, unit = service.get(session, calibration_id)
+    return service.to_public(session, cal, unit)
+
+
+@router.get("/api/export-formats", summary="Export formats the server can write")
+def list_formats(principal: AnyRole) -> list[dict]:
+    return export_formats.describe()
+
+
+@router.get("/api/calibrations/{calibration_id}/export", summary="Export a calibration file",
+            response_class=Response)
+def export_calibration(calibration_id: int, session: SessionDep, principal: AnyRole,
+                       format: str = Query("json", description="one of GET /api/export-formats")) -> Response:
+    cal, unit = service.get(session, calibration_id)
+    public = service.to_public(session, cal, unit)
+    content, media_type, filename = export_formats.render(format, public)
+    return Response(content=content, media_type=media_type,
+                    headers={"Content-Disposition": f'attachment; filename="{filename}"'})

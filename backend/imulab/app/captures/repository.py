@@ -1,0 +1,28 @@
+from __future__ import annotations
+
+import sqlalchemy as sa
+from sqlalchemy.orm import Session
+
+from .blob import pack, unpack
+from .models import Capture
+
+
+def add(session: Session, *, unit_id: int, label: str, rate_hz: float, units: str, samples, calibration_id=None,
+        seq: int = 0, status: str = "complete") -> Capture:
+    data, sha, (n, k) = pack(samples)
+    cap = Capture(unit_id=unit_id, calibration_id=calibration_id, seq=seq, label=label, rate_hz=rate_hz, units=units,
+                  n_samples=n, n_channels=k, data=data, sha256=sha, status=status)
+    session.add(cap)
+    return cap
+
+
+def for_calibration(session: Session, calibration_id: int) -> list[Capture]:
+    return list(session.scalars(sa.select(Capture).where(Capture.calibration_id == calibration_id).order_by(Capture.seq)))
+
+
+def get(session: Session, capture_id: int) -> Capture | None:
+    return session.get(Capture, capture_id)
+
+
+def samples(cap: Capture):
+    return unpack(cap.data, cap.n_samples, cap.n_channels, cap.sha256)

@@ -1,0 +1,21 @@
+"""Service settings, from arguments or the environment."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+
+DEFAULT_DATABASE_URL = "sqlite:///var/imulab.db"
+#: Largest request body accepted (bytes). 6 faces x 10 s x 200 Hz is ~0.8 MB of
+#: JSON and 24 rate-table cases ~3 MB; an hour of 6-channel 200 Hz data ~90 MB
+#: (that goes through a capture upload, not one JSON body).
+DEFAULT_MAX_BODY = 32 * 1024 * 1024
+
+
+@dataclass(frozen=True)
+class Settings:
+    database_url: str = field(default_factory=lambda: os.environ.get("IMULAB_DATABASE_URL") or DEFAULT_DATABASE_URL)
+    simulate: bool = False
+    max_body_bytes: int = field(default_factory=lambda: int(os.environ.get("IMULAB_MAX_BODY_BYTES", DEFAULT_MAX_BODY)))
+    #: Print a bootstrap admin token when the database has none (first start).
+    bootstrap_token: bool = False

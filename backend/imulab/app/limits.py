@@ -1,0 +1,54 @@
+"""Request body size limit (pure ASGI, so nothing larger is ever buffered)."""
+
+from __future__ import annotations
+
+import json
+
+
+def _mib(n: int) -> str:
+    return f"{n / 1048576:.0f} MiB" if n >= 1048576 else f"{n} bytes"
+
+
+class BodySizeLimit:
+    def __init__(self, app, max_bytes: int):
+        self.app = app
+        self.max_bytes = max_bytes
+
+    def _reject(self, size_text: str):
+        body = json.dumps({"detail": f"request body {size_text} exceeds the limit of {_mib(self.max_bytes)} "
+                                     "(IMULAB_MAX_BODY_BYTES); send shorter captures or split the request"}).encode()
+        return body
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] != "http":
+            return await self.app(scope, receive, send)
+        declared = dict(scope.get("headers") or []).get(b"content-length")
+        if declared is not None and declared.isdigit() and int(declared) > self.max_bytes:
+            return await self._send_413(send, f"of {int(declared)} bytes")
+        seen = 0
+        too_big = False
+
+        async def limited_receive():
+            nonlocal seen, too_big
+            msg = await receive()
+            if msg["type"] == "http.request":
+                seen += len(msg.get("body", b""))
+                if seen > self.max_bytes:
+                    too_big = True
+                    raise _TooLarge()
+            return msg
+
+        try:
+            await self.app(scope, limited_receive, send)
+        except _TooLarge:
+            await self._send_413(send, "of more bytes")
+
+    async def _send_413(self, send, size_text):
+        body = self._reject(size_text)
+        await send({"type": "http.response.start", "status": 413,
+                    "headers": [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode())]})
+        await send({"type": "http.response.body", "body": body})
+
+
+class _TooLarge(Exception):
+    pass

@@ -1,0 +1,10 @@
+"""All tables, imported in one place so the metadata is complete."""
+
+from .audit.models import AuditEvent
+from .auth.models import ApiToken
+from .calibrations.models import Calibration
+from .captures.models import Capture
+from .db import Base
+from .units.models import Unit
+
+__all__ = ["AuditEvent", "ApiToken", "Base", "Calibration", "Capture", "Unit"]

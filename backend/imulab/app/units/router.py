@@ -1,0 +1,27 @@
+from __future__ import annotations
+
+from fastapi import APIRouter
+
+from ..auth.deps import AnyRole, SessionDep, Writer
+from ..calibrations import repository as cal_repo
+from . import service
+from .schemas import UnitCreate, UnitPublic
+
+router = APIRouter(prefix="/api/units", tags=["units"])
+
+
+@router.post("", status_code=201, response_model=UnitPublic, summary="Register a unit")
+def create_unit(body: UnitCreate, session: SessionDep, principal: Writer) -> UnitPublic:
+    return service.create(session, body, principal)
+
+
+@router.get("", response_model=list[UnitPublic], summary="All units, newest first")
+def list_units(session: SessionDep, principal: AnyRole) -> list[UnitPublic]:
+    return service.list_units(session)
+
+
+@router.get("/{serial}", response_model=UnitPublic, summary="One unit")
+def get_unit(serial: str, session: SessionDep, principal: AnyRole) -> UnitPublic:
+    unit = service.get(session, serial)
+    n = cal_repo.count_for_unit(session, unit.id)
+    return service.to_public(unit, n)

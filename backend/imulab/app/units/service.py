@@ -1,0 +1,38 @@
+from __future__ import annotations
+
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Session
+
+from ..audit.repository import record
+from ..errors import Conflict, NotFound
+from . import repository
+from .models import Unit
+from .schemas import UnitCreate, UnitPublic
+
+
+def to_public(unit: Unit, n_calibrations: int = 0) -> UnitPublic:
+    return UnitPublic(serial=unit.serial, model=unit.model, created_at=unit.created_at, calibrations=n_calibrations)
+
+
+def create(session: Session, body: UnitCreate, principal) -> UnitPublic:
+    if repository.get_by_serial(session, body.serial) is not None:
+        raise Conflict(f"unit {body.serial!r} exists already; GET /api/units/{body.serial} shows it")
+    unit = repository.add(session, serial=body.serial, model=body.model)
+    record(session, principal, "unit.create", "unit", unit.serial, unit_serial=unit.serial, detail={"model": unit.model})
+    try:
+        session.commit()
+    except IntegrityError:  # a concurrent request registered the same serial
+        session.rollback()
+        raise Conflict(f"unit {body.serial!r} exists already")
+    return to_public(unit)
+
+
+def get(session: Session, serial: str) -> Unit:
+    unit = repository.get_by_serial(session, serial)
+    if unit is None:
+        raise NotFound(f"unit {serial!r}")
+    return unit
+
+
+def list_units(session: Session) -> list[UnitPublic]:
+    return [to_public(u, n) for u, n in repository.list_with_counts(session)]
