@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib
 from contextlib import asynccontextmanager
 from pathlib import Path
 
@@ -18,7 +19,23 @@ from .db import ROOT, make_engine, make_sessionmaker
 from .limits import BodySizeLimit
 
 FRONTEND = ROOT / "frontend"
+#: Domain routers, in the order their routes are matched ("<folder>.router").
+ROUTERS = [
+    "auth.router",
+    "units.router",
+    "calibrations.router",
+    "audit.router",
+]
 PLOTLY_JS = Path(plotly.__file__).parent / "package_data" / "plotly.min.js"
+
+
+class NoCacheStatic(StaticFiles):
+    """Static files that browsers revalidate (ETag), so an upgrade never runs stale JS."""
+
+    def file_response(self, *args, **kwargs):
+        response = super().file_response(*args, **kwargs)
+        response.headers["Cache-Control"] = "no-cache"
+        return response
 
 
 def create_app(settings: Settings | None = None, *, session_factory: sessionmaker | None = None) -> FastAPI:
@@ -44,17 +61,12 @@ def create_app(settings: Settings | None = None, *, session_factory: sessionmake
     app.state.sessionmaker = session_factory
     errors.install(app)
 
-    from .audit.router import router as audit_router
-    from .calibrations.router import router as calibrations_router
-    from .units.router import router as units_router
-
     @app.get("/api/health", tags=["health"])
     def health() -> dict:
         return {"status": "ok", "version": __version__}
 
-    app.include_router(units_router)
-    app.include_router(calibrations_router)
-    app.include_router(audit_router)
+    for module in ROUTERS:
+        app.include_router(importlib.import_module(f"{__package__}.{module}").router)
 
     @app.get("/vendor/plotly.min.js", include_in_schema=False)
     def plotly_bundle():
@@ -66,7 +78,7 @@ def create_app(settings: Settings | None = None, *, session_factory: sessionmake
     def index():
         return FileResponse(FRONTEND / "index.html", headers={"Cache-Control": "no-cache"})
 
-    app.mount("/static", StaticFiles(directory=FRONTEND), name="static")
+    app.mount("/static", NoCacheStatic(directory=FRONTEND), name="static")
 
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
     return app

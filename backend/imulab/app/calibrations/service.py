@@ -13,6 +13,7 @@ import numpy as np
 from sqlalchemy.orm import Session
 
 from ...core import calibration as core_cal
+from ...core import ratetable
 from ...core import earth, units as core_units
 from ...core.errors import InputError
 from ..audit.repository import record
@@ -73,7 +74,7 @@ def store(session: Session, unit: Unit, *, kind: str, result: dict, conditions: 
         params["g_sensitivity"] = result["g_sensitivity"]
     details = {k: v for k, v in result.items() if k not in (*PARAMETER_KEYS, "uncertainty", "checks", "method", "g_sensitivity")}
     cal = repository.add(session, unit_id=unit.id, kind=kind, revision=repository.next_revision(session, unit.id, kind),
-                         status="draft", method=result["method"], parameters=params, uncertainty=result["uncertainty"],
+                         status="draft", method=result.get("method", "rate-table" if kind == "gyro" else "six-face"), parameters=params, uncertainty=result["uncertainty"],
                          checks=result["checks"], details=details, conditions=conditions, inputs_sha256=digest,
                          created_by=principal.name)
     for seq, c in enumerate(raw):
@@ -97,17 +98,15 @@ def create_accel(session: Session, serial: str, body: AccelCalibrationCreate, pr
     if missing:
         raise InputError("faces", f"missing face(s) {', '.join(missing)}; all six (+x -x +y -y +z -z) are needed")
     raw_faces = {f: as_samples(body.faces[f], f"faces.{f}") for f in earth.FACES}
-    gravity, gsource = earth.resolve_gravity(body.gravity, body.latitude_deg, body.altitude_m)
-    si = {f: core_units.accel_to_si(a, body.units) for f, a in raw_faces.items()}
-    units_check = core_units.check_accel_units(raw_faces, body.units, gravity)
-    extra = None
     raw = [RawCapture(f, raw_faces[f], body.units, body.rate_hz) for f in earth.FACES]
+    extra = None
     if body.extra:
-        extra_raw = [as_samples(p, f"extra[{i}]") for i, p in enumerate(body.extra)]
-        extra = [core_units.accel_to_si(a, body.units) for a in extra_raw]
-        raw += [RawCapture(f"extra{i}", a, body.units, body.rate_hz) for i, a in enumerate(extra_raw)]
-    result = core_cal.six_face(si, body.rate_hz, gravity=gravity, extra=extra).to_dict()
-    result["checks"] = [units_check.to_dict(), *result["checks"]]
+        extra = [as_samples(p, f"extra[{i}]") for i, p in enumerate(body.extra)]
+        raw += [RawCapture(f"extra{i}", a, body.units, body.rate_hz) for i, a in enumerate(extra)]
+    gravity, gsource = earth.resolve_gravity(body.gravity, body.latitude_deg, body.altitude_m)
+    # The core checks the declared units against the data, then converts once.
+    result = core_cal.six_face(raw_faces, body.rate_hz, gravity=gravity, gravity_source=gsource, extra=extra,
+                               units=body.units).to_dict()
     conditions = {"rate_hz": body.rate_hz, "units": body.units, "gravity": gravity, "gravity_source": gsource,
                   "latitude_deg": body.latitude_deg, "altitude_m": body.altitude_m,
                   "result_units": "counts per m/s^2" if body.units == "counts" else "SI"}
@@ -117,7 +116,6 @@ def create_accel(session: Session, serial: str, body: AccelCalibrationCreate, pr
 
 
 def create_gyro(session: Session, serial: str, body: GyroCalibrationCreate, principal) -> CalibrationPublic:
-    from ...core import ratetable
 
     unit = units_repo.get_by_serial(session, serial, for_update=True)
     if unit is None:
@@ -129,14 +127,9 @@ def create_gyro(session: Session, serial: str, body: GyroCalibrationCreate, prin
         si = core_units.gyro_to_si(a, body.units)
         cases.append(ratetable.Case(roll_deg=c.roll_deg, pitch_deg=c.pitch_deg, rpm=c.rpm, direction=c.direction,
                                     samples=si))
-    # Declared units against what the table implies (rad/s sent as deg/s is off by 57x).
-    turning = [(i, c) for i, c in enumerate(cases) if c.rpm > 0 and c.samples.size]
-    if turning:
-        measured = np.median([np.linalg.norm(c.samples.mean(axis=0)) for _, c in turning])
-        reference = np.median([2 * np.pi * c.rpm / 60 for _, c in turning])
-        core_units.check_gyro_units(measured, reference, body.units)
     gravity, gsource = earth.resolve_gravity(body.gravity, body.latitude_deg, None)
-    result = ratetable.rate_table(cases, body.rate_hz, latitude_deg=body.latitude_deg, gravity=gravity).to_dict()
+    result = ratetable.rate_table(cases, body.rate_hz, latitude_deg=body.latitude_deg, gravity=gravity,
+                                  units=body.units).to_dict()
     conditions = {"rate_hz": body.rate_hz, "units": body.units, "latitude_deg": body.latitude_deg,
                   "gravity": gravity, "gravity_source": gsource, "result_units": "SI"}
     cal = store(session, unit, kind="gyro", result=result, conditions=conditions, raw=raw, principal=principal)

@@ -20,7 +20,7 @@ class Capture(Base):
     __table_args__ = (sa.CheckConstraint(sa.column("status").in_(("recording", "complete", "interrupted")), name="status"),)
 
     id: Mapped[int] = mapped_column(primary_key=True)
-    unit_id: Mapped[int] = mapped_column(sa.ForeignKey("units.id", ondelete="RESTRICT"), index=True)
+    unit_id: Mapped[int | None] = mapped_column(sa.ForeignKey("units.id", ondelete="RESTRICT"), index=True, nullable=True)
     calibration_id: Mapped[int | None] = mapped_column(sa.ForeignKey("calibrations.id", ondelete="RESTRICT"), index=True, nullable=True)
     seq: Mapped[int] = mapped_column(sa.Integer, default=0)
     label: Mapped[str] = mapped_column(sa.String(64))

@@ -5,6 +5,7 @@ from fastapi import APIRouter
 from ..auth.deps import AnyRole, SessionDep, Writer
 from ..calibrations import repository as cal_repo
 from . import service
+from .repository import latest_calibrations
 from .schemas import UnitCreate, UnitPublic
 
 router = APIRouter(prefix="/api/units", tags=["units"])
@@ -24,4 +25,4 @@ def list_units(session: SessionDep, principal: AnyRole) -> list[UnitPublic]:
 def get_unit(serial: str, session: SessionDep, principal: AnyRole) -> UnitPublic:
     unit = service.get(session, serial)
     n = cal_repo.count_for_unit(session, unit.id)
-    return service.to_public(unit, n)
+    return service.to_public(unit, n, latest_calibrations(session, [unit.id]).get(unit.id))

@@ -10,8 +10,17 @@ from .models import Unit
 from .schemas import UnitCreate, UnitPublic
 
 
-def to_public(unit: Unit, n_calibrations: int = 0) -> UnitPublic:
-    return UnitPublic(serial=unit.serial, model=unit.model, created_at=unit.created_at, calibrations=n_calibrations)
+def _latest(cal) -> dict | None:
+    if cal is None:
+        return None
+    return {"id": cal.id, "kind": cal.kind, "revision": cal.revision, "status": cal.status,
+            "created_at": cal.created_at.isoformat(),
+            "passed": all(c.get("passed", True) or c.get("severity") == "warning" for c in cal.checks)}
+
+
+def to_public(unit: Unit, n_calibrations: int = 0, latest=None) -> UnitPublic:
+    return UnitPublic(serial=unit.serial, model=unit.model, created_at=unit.created_at, calibrations=n_calibrations,
+                      latest=_latest(latest))
 
 
 def create(session: Session, body: UnitCreate, principal) -> UnitPublic:
@@ -35,4 +44,6 @@ def get(session: Session, serial: str) -> Unit:
 
 
 def list_units(session: Session) -> list[UnitPublic]:
-    return [to_public(u, n) for u, n in repository.list_with_counts(session)]
+    rows = repository.list_with_counts(session)
+    latest = repository.latest_calibrations(session, [u.id for u, _ in rows])
+    return [to_public(u, n, latest.get(u.id)) for u, n in rows]

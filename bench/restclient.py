@@ -1,0 +1,78 @@
+"""A real workbench server on a temporary SQLite database, for REST round-trip benches.
+
+Used by bench/sixface.py and bench/ratetable.py: starts ``imulab serve`` in a
+subprocess (uvicorn, the same code path as ``make run``), creates a token,
+and times POSTs end to end (JSON encode, HTTP, validation, solve, storage
+with compressed captures, commit, response).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+
+import httpx
+import numpy as np
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@contextlib.contextmanager
+def live_server():
+    """Yield (base_url, headers) of a fresh server; stop it afterwards."""
+    from imulab.app.auth.service import create_token
+    from imulab.app.db import make_engine, make_sessionmaker, upgrade
+
+    with tempfile.TemporaryDirectory() as tmp:
+        url = f"sqlite:///{tmp}/bench.db"
+        upgrade(url)
+        eng = make_engine(url)
+        with make_sessionmaker(eng)() as s:
+            _, token = create_token(s, role="fixture", name="bench")
+            s.commit()
+        eng.dispose()
+        port = _free_port()
+        proc = subprocess.Popen([sys.executable, "-m", "imulab.cli", "serve", "--port", str(port), "--database", url],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env={**os.environ})
+        base = f"http://127.0.0.1:{port}"
+        try:
+            for _ in range(200):
+                try:
+                    if httpx.get(f"{base}/api/health", timeout=0.5).status_code == 200:
+                        break
+                except httpx.HTTPError:
+                    time.sleep(0.1)
+            else:
+                raise RuntimeError("server did not start")
+            yield base, {"Authorization": f"Bearer {token}", "Content-Type": "application/json"}
+        finally:
+            proc.terminate()
+            proc.wait(10)
+
+
+def time_posts(base, headers, path, body: dict, n: int = 50, warmup: int = 3):
+    """p50/p95 (ms) of ``n`` POSTs of ``body`` (pre-encoded once, as a fixture would)."""
+    payload = json.dumps(body).encode()
+    times = []
+    with httpx.Client(base_url=base, headers=headers, timeout=60) as c:
+        for i in range(n + warmup):
+            t0 = time.perf_counter()
+            r = c.post(path, content=payload)
+            dt = time.perf_counter() - t0
+            if r.status_code != 201:
+                raise RuntimeError(f"{path}: {r.status_code} {r.text[:300]}")
+            if i >= warmup:
+                times.append(dt * 1e3)
+    t = np.array(times)
+    return {"p50_ms": float(np.percentile(t, 50)), "p95_ms": float(np.percentile(t, 95)),
+            "body_mb": len(payload) / 1e6, "n": n}
