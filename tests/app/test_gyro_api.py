@@ -99,3 +99,14 @@ def test_not_turning(client, auth, unit):
     r = post(client, auth, unit, body)
     assert r.status_code == 422
     assert "turn" in r.json()["detail"][0]["msg"].lower()
+
+
+def test_incomplete_pair_refused_unless_asked(client, auth, unit):
+    body, _ = cases_body(seed=7)
+    body["cases"] = [c for c in body["cases"] if not (c["rpm"] == 6 and c["direction"] == "cw" and c["roll_deg"] == 85)]
+    r = post(client, auth, unit, body)
+    assert r.status_code == 422 and "cases" in r.json()["detail"][0]["field"]
+    body["require_pairs"] = False
+    r = post(client, auth, unit, body)
+    assert r.status_code == 201, r.text
+    assert len(r.json()["pairs"]) == 11

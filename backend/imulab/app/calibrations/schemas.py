@@ -50,6 +50,9 @@ class GyroCalibrationCreate(BaseModel):
     latitude_deg: float | None = Field(None, ge=-90, le=90, description="Removes Earth's vertical rate from the reference")
     gravity: float | None = Field(None, gt=9.7, lt=9.9)
     cases: list[RateCase] = Field(min_length=1)
+    require_pairs: bool = Field(True, description="The study's report needs every case's cw/ccw partner (a case "
+                                                  "without one is refused); false accepts any set that determines "
+                                                  "the model and reports only the complete pairs")
 
 
 class CapturePublic(BaseModel):

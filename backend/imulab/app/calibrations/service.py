@@ -129,7 +129,7 @@ def create_gyro(session: Session, serial: str, body: GyroCalibrationCreate, prin
                                     samples=si))
     gravity, gsource = earth.resolve_gravity(body.gravity, body.latitude_deg, None)
     result = ratetable.rate_table(cases, body.rate_hz, latitude_deg=body.latitude_deg, gravity=gravity,
-                                  units=body.units).to_dict()
+                                  units=body.units, require_pairs=body.require_pairs).to_dict()
     conditions = {"rate_hz": body.rate_hz, "units": body.units, "latitude_deg": body.latitude_deg,
                   "gravity": gravity, "gravity_source": gsource, "result_units": "SI"}
     cal = store(session, unit, kind="gyro", result=result, conditions=conditions, raw=raw, principal=principal)
