@@ -1,0 +1,628 @@
+"""Device manager: what the app uses to connect, list, stream and reconnect devices.
+
+Free of FastAPI and SQLAlchemy: the app adapts it. Each IMU gets a reader
+thread (:class:`ImuStream`) running the real :class:`~imulab.devices.gx3.GX3Driver`
+(also for simulated units, which sit on a pty), delivering
+:class:`~imulab.devices.gx3.SampleBlock` s to subscribers, and reconnecting by
+itself when the port disappears and comes back. Status changes go to status
+listeners. Each GPS gets an :class:`GpsStream` delivering lists of
+:class:`~imulab.devices.nmea.GpsFix`.
+
+Subscriber callbacks run in the reader thread: keep them short (append to a
+queue, ``loop.call_soon_threadsafe``). :meth:`DeviceManager.subscribe_queue`
+does that for you.
+
+Device dicts (``GET /api/devices``): ``id``, ``kind`` ("imu", "rate-table",
+"gps"), ``model``, ``simulated``, ``status``, ``port``, ``message`` and per
+kind ``serial``/``firmware``/``rate_hz``/``stats`` (IMU), ``state`` (table),
+``last_fix``/``counts`` (GPS); a simulated IMU adds ``truth`` {``accel``
+{``bias``, ``matrix``, ...}, ``gyro`` {...}}.
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+import os
+import queue
+import shutil
+import tempfile
+import threading
+import time
+from concurrent.futures import Future
+from typing import Callable
+
+from . import gx3
+from .errors import DeviceDisconnected, DeviceError, DeviceTimeout, PortNotFound
+from .nmea import GpsFix, NmeaReader, SimulatedGps
+from .ratetable import RateTable, SimulatedRateTable
+
+__all__ = ["DeviceManager", "ImuStream", "GpsStream", "Subscription", "STATUSES"]
+
+log = logging.getLogger(__name__)
+
+#: Device statuses. "disconnected": the port is gone, retrying; "error": the port
+#: answers wrongly (timeout, baud, model), retrying more slowly; "stopped": closed.
+STATUSES = ("connecting", "streaming", "disconnected", "error", "stopped", "ready")
+
+
+class Subscription:
+    """Handle returned by ``subscribe*``; ``close()`` unsubscribes. ``queue`` for queue subscriptions."""
+
+    def __init__(self, unsubscribe: Callable[[], None], q: queue.Queue | None = None):
+        self._unsubscribe = unsubscribe
+        self.queue = q
+        self.dropped = 0
+
+    def close(self):
+        if self._unsubscribe is not None:
+            self._unsubscribe()
+            self._unsubscribe = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+class _Hub:
+    """Thread-safe list of callbacks; a failing callback is logged, never fatal."""
+
+    def __init__(self):
+        self._lock = threading.Lock()
+        self._subs: list[Callable] = []
+
+    def add(self, cb) -> Callable[[], None]:
+        with self._lock:
+            self._subs.append(cb)
+
+        def remove():
+            with self._lock:
+                if cb in self._subs:
+                    self._subs.remove(cb)
+
+        return remove
+
+    def emit(self, *args):
+        with self._lock:
+            subs = list(self._subs)
+        for cb in subs:
+            try:
+                cb(*args)
+            except Exception:  # a subscriber bug must not stop the reader
+                log.exception("device subscriber failed")
+
+
+class _Worker:
+    """Common thread, status and call machinery of the streams."""
+
+    kind = "device"
+
+    def __init__(self, port: str, *, reconnect_s: float = 0.5, on_status=None):
+        self.port = port
+        self.reconnect_s = float(reconnect_s)
+        self.status = "connecting"
+        self.message = ""
+        self.reconnects = 0
+        self.connected_once = False
+        self.blocks = _Hub()
+        self.status_hub = _Hub()
+        if on_status is not None:
+            self.status_hub.add(on_status)
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._calls: queue.Queue = queue.Queue()
+        self._status_lock = threading.Lock()
+        self._status_changed = threading.Condition(self._status_lock)
+
+    def _set_status(self, status: str, message: str = ""):
+        with self._status_lock:
+            changed = (status, message) != (self.status, self.message)
+            self.status, self.message = status, message
+            self._status_changed.notify_all()
+        if changed:
+            self.status_hub.emit(self, status, message)
+
+    def wait_status(self, statuses, timeout: float) -> str:
+        """Block until the status is one of ``statuses`` (or timeout); returns it."""
+        end = time.monotonic() + timeout
+        with self._status_lock:
+            while self.status not in statuses:
+                left = end - time.monotonic()
+                if left <= 0:
+                    break
+                self._status_changed.wait(left)
+            return self.status
+
+    def start(self):
+        if self._thread is None:
+            self._stop.clear()
+            self._thread = threading.Thread(target=self._run, name=f"{self.kind}-{self.port}", daemon=True)
+            self._thread.start()
+        return self
+
+    def stop(self, timeout: float = 3.0):
+        self._stop.set()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout)
+        self._thread = None
+        self._close()
+        self._set_status("stopped", "closed")
+
+    def _sleep(self, s: float):
+        self._stop.wait(s)
+
+    def _run(self):  # pragma: no cover - overridden
+        raise NotImplementedError
+
+    def _close(self):  # pragma: no cover - overridden
+        pass
+
+
+class ImuStream(_Worker):
+    """One 3DM-GX3-25: connect, configure, stream 0xC2, reconnect; SampleBlocks to subscribers.
+
+    Parameters
+    ----------
+    port : str
+    baud : int
+    rate_hz : float or None
+        Output rate to set on every (re)connect; None keeps the unit's setting.
+    window : int or None
+        Onboard filter window to set (None keeps it).
+    block_s : float
+        Reading granularity (latency of a block ~ block_s).
+    reconnect_s : float
+        Delay between reconnect attempts while the port is gone.
+    """
+
+    kind = "imu"
+
+    def __init__(self, port: str, *, baud: int = 115200, rate_hz: float | None = 200.0, window: int | None = None,
+                 timeout: float = 0.5, block_s: float = 0.025, reconnect_s: float = 0.5,
+                 expected_model: str | None = gx3.GX3Driver.MODEL, on_status=None):
+        super().__init__(port, reconnect_s=reconnect_s, on_status=on_status)
+        self.baud = baud
+        self.rate_hz = rate_hz
+        self.window = window
+        self.timeout = timeout
+        self.block_s = block_s
+        self.expected_model = expected_model
+        self.driver: gx3.GX3Driver | None = None
+        self.info: gx3.DeviceInfo | None = None
+        self.settings: gx3.SamplingSettings | None = None
+        self.decoder = gx3.SampleDecoder()
+        self.discarded_bytes = 0
+        self.stalls = 0
+        self.last_block_time = 0.0
+
+    # ---------------------------------------------------------------- connect
+    def connect_once(self):
+        """Connect, identify, configure and start streaming in the calling thread (raises DeviceError)."""
+        if self.status not in ("disconnected", "error"):  # retries keep the reason visible
+            self._set_status("connecting", f"opening {self.port}")
+        drv = gx3.connect(self.port, self.baud, timeout=self.timeout, expected_model=self.expected_model)
+        swapped = ""
+        if self.info is not None and drv.info.serial != self.info.serial:
+            # Another unit on the same port: its data must not continue the old clock.
+            swapped = f"; a different unit (serial {drv.info.serial}, was {self.info.serial})"
+            self.decoder = gx3.SampleDecoder()
+        try:
+            if self.rate_hz is not None or self.window is not None:
+                self.settings = drv.set_sampling(rate_hz=self.rate_hz, window=self.window)
+            else:
+                self.settings = drv.read_settings()
+            drv.start_streaming(0xC2, decoder=self.decoder)
+        except BaseException:
+            drv.close()
+            raise
+        self.driver, self.info = drv, drv.info
+        if self.connected_once:
+            self.reconnects += 1
+        self.connected_once = True
+        self._set_status("streaming", f"{self.settings.rate_hz:g} Hz on {self.port}{swapped}")
+
+    def _close(self):
+        if self.driver is not None:
+            self.driver.close()
+            self.driver = None
+
+    def subscribe(self, callback: Callable[[gx3.SampleBlock], None]) -> Subscription:
+        return Subscription(self.blocks.add(lambda b: callback(b)))
+
+    def call(self, fn: Callable[[gx3.GX3Driver], object], timeout: float = 10.0):
+        """Run ``fn(driver)`` in the reader thread with streaming paused; returns its result."""
+        fut: Future = Future()
+        if self._thread is None:
+            raise DeviceError(self.port, f"{self.port} is not running")
+        self._calls.put((fn, fut))
+        return fut.result(timeout)
+
+    # ---------------------------------------------------------------- thread
+    def _run(self):
+        while not self._stop.is_set():
+            if self.driver is None:
+                try:
+                    self.connect_once()
+                except (PortNotFound, DeviceDisconnected) as e:
+                    self._set_status("disconnected", e.message)
+                    self._sleep(self.reconnect_s)
+                    continue
+                except DeviceError as e:
+                    self._set_status("error", e.message)
+                    self._sleep(4 * self.reconnect_s)
+                    continue
+                except Exception as e:  # unexpected: report, keep trying
+                    log.exception("IMU connect failed")
+                    self._set_status("error", f"{self.port}: {e}")
+                    self._sleep(4 * self.reconnect_s)
+                    continue
+            try:
+                self._serve_calls()
+                block = self.driver.read_samples(self.block_s)
+            except DeviceDisconnected as e:
+                self._close()
+                self._set_status("disconnected", e.message)
+                continue
+            except DeviceTimeout as e:
+                # Silence on an open port: nudge the unit back into continuous mode
+                # without closing (closing would flush the bytes in flight).
+                log.warning("%s; re-sending the continuous-mode command", e.message)
+                self.stalls += 1
+                try:
+                    self.driver.start_streaming(0xC2, decoder=self.decoder)
+                except DeviceDisconnected as e2:
+                    self._close()
+                    self._set_status("disconnected", e2.message)
+                except DeviceError as e2:
+                    self._close()
+                    self._set_status("error", f"{e.message}; {e2.message}")
+                    self._sleep(self.reconnect_s)
+                continue
+            except DeviceError as e:  # garbled (baud) or rejected: reopen from scratch
+                self._close()
+                self._set_status("error", e.message)
+                self._sleep(self.reconnect_s)
+                continue
+            if block is not None and len(block):
+                self.discarded_bytes += block.discarded_bytes
+                self.last_block_time = time.monotonic()
+                self.blocks.emit(block)
+        self._close()
+
+    def _serve_calls(self):
+        while not self._calls.empty():
+            fn, fut = self._calls.get_nowait()
+            drv = self.driver
+            try:
+                drv.stop_streaming()
+                fut.set_result(fn(drv))
+            except BaseException as e:
+                fut.set_exception(e)
+            finally:
+                if drv.settings is not None:
+                    self.settings = drv.settings
+                drv.start_streaming(0xC2, decoder=self.decoder)
+
+    def to_dict(self) -> dict:
+        d = self.decoder
+        s = self.settings
+        return {"port": self.port, "status": self.status, "message": self.message,
+                "model": self.info.model if self.info else gx3.GX3Driver.MODEL,
+                "serial": self.info.serial if self.info else None,
+                "firmware": self.info.firmware_version if self.info else None,
+                "rate_hz": s.rate_hz if s else self.rate_hz,
+                "settings": s.to_dict() if s else None, "baud": self.baud,
+                "stats": {"records": d.count, "gaps": d.gaps, "missing": d.missing, "restarts": d.restarts,
+                          "discarded_bytes": self.discarded_bytes, "reconnects": self.reconnects,
+                          "stalls": self.stalls}}
+
+
+class GpsStream(_Worker):
+    """One NMEA GPS on a serial port: fixes (lists of GpsFix) to subscribers, reconnects."""
+
+    kind = "gps"
+
+    def __init__(self, port: str, *, baud: int = 9600, block_s: float = 0.1, reconnect_s: float = 0.5,
+                 on_status=None):
+        super().__init__(port, reconnect_s=reconnect_s, on_status=on_status)
+        self.baud = baud
+        self.block_s = block_s
+        self.reader: NmeaReader | None = None
+        self.last_fix: GpsFix | None = None
+        self._counts = None
+
+    def connect_once(self):
+        if self.status not in ("disconnected", "error"):
+            self._set_status("connecting", f"opening {self.port}")
+        r = NmeaReader(self.port, self.baud)
+        if self._counts is not None:
+            r.decoder.counts = self._counts
+        r.open()
+        self._counts = r.decoder.counts
+        self.reader = r
+        if self.connected_once:
+            self.reconnects += 1
+        self.connected_once = True
+        self._set_status("streaming", f"NMEA at {self.baud} baud on {self.port}")
+
+    def _close(self):
+        if self.reader is not None:
+            self.reader.close()
+            self.reader = None
+
+    def _run(self):
+        while not self._stop.is_set():
+            if self.reader is None:
+                try:
+                    self.connect_once()
+                except (PortNotFound, DeviceDisconnected) as e:
+                    self._set_status("disconnected", e.message)
+                    self._sleep(self.reconnect_s)
+                    continue
+                except DeviceError as e:
+                    self._set_status("error", e.message)
+                    self._sleep(4 * self.reconnect_s)
+                    continue
+            try:
+                fixes = self.reader.read_fixes(self.block_s)
+            except DeviceDisconnected as e:
+                self._close()
+                self._set_status("disconnected", e.message)
+                continue
+            if fixes:
+                self.last_fix = fixes[-1]
+                self.blocks.emit(fixes)
+        self._close()
+
+    def to_dict(self) -> dict:
+        return {"port": self.port, "status": self.status, "message": self.message, "baud": self.baud,
+                "last_fix": self.last_fix.to_dict() if self.last_fix else None,
+                "counts": self._counts.to_dict() if self._counts else None,
+                "stats": {"reconnects": self.reconnects}}
+
+
+class _Entry:
+    def __init__(self, id, kind, model, simulated, stream=None, sim=None, table=None):
+        self.id, self.kind, self.model, self.simulated = id, kind, model, simulated
+        self.stream, self.sim, self.table = stream, sim, table
+
+
+class DeviceManager:
+    """Connected devices, their reader threads and subscribers.
+
+    Parameters
+    ----------
+    reconnect_s : float
+        Retry period while a port is gone.
+    block_s : float
+        IMU reading granularity (blocks delivered about every block_s).
+
+    Examples
+    --------
+    >>> with DeviceManager() as dm:                      # doctest: +SKIP
+    ...     ids = {d["kind"]: d["id"] for d in dm.connect_simulated(seed=1)}
+    ...     sub = dm.subscribe_queue(ids["imu"])
+    ...     block = sub.queue.get(timeout=1)              # a SampleBlock
+    ...     dm.rate_table(ids["rate-table"]).set_rate(60, "ccw")
+    """
+
+    def __init__(self, *, reconnect_s: float = 0.5, block_s: float = 0.025):
+        self.reconnect_s = reconnect_s
+        self.block_s = block_s
+        self._lock = threading.RLock()
+        self._devices: dict[str, _Entry] = {}
+        self._ids = itertools.count(1)
+        self._status = _Hub()
+        self._tmpdirs: list[str] = []
+
+    # ---------------------------------------------------------------- connect
+    def _new_id(self, kind: str) -> str:
+        return f"{kind}-{next(self._ids)}"
+
+    def _on_status(self, device_id):
+        return lambda stream, status, message: self._status.emit(device_id, status, message)
+
+    def connect(self, port: str, *, kind: str = "imu", baud: int | None = None, rate_hz: float | None = 200.0,
+                window: int | None = None, device_id: str | None = None, simulated: bool = False,
+                _sim=None) -> dict:
+        """Connect a device on ``port`` and start its reader thread; returns its dict.
+
+        The first connection happens now and raises
+        :class:`~imulab.devices.errors.DeviceError` with a technician's message
+        (no such port, no answer, wrong model, wrong baud); later losses are
+        retried in the background.
+        """
+        if kind not in ("imu", "gps"):
+            from ..core.errors import InputError
+
+            raise InputError("kind", f"{kind!r} cannot be connected on a port; use 'imu' or 'gps'")
+        with self._lock:
+            for e in self._devices.values():
+                if e.stream is not None and os.path.realpath(e.stream.port) == os.path.realpath(port) \
+                        and e.stream.status != "stopped":
+                    raise DeviceError(port, f"{port} is already connected as {e.id}; disconnect it first")
+        did = device_id or self._new_id(kind)
+        if kind == "imu":
+            stream = ImuStream(port, baud=baud or 115200, rate_hz=rate_hz, window=window,
+                               block_s=self.block_s, reconnect_s=self.reconnect_s, on_status=self._on_status(did))
+            stream.connect_once()
+            model = stream.info.model if stream.info else gx3.GX3Driver.MODEL
+        else:
+            stream = GpsStream(port, baud=baud or 9600, reconnect_s=self.reconnect_s, on_status=self._on_status(did))
+            stream.connect_once()
+            model = _sim.model if _sim is not None else "NMEA GPS"
+        entry = _Entry(did, kind, model, simulated, stream=stream, sim=_sim)
+        with self._lock:
+            self._devices[did] = entry
+        stream.start()
+        return self.get(did)
+
+    def connect_simulated(self, *, seed: int | None = None, rate_hz: float = 200.0, gps: bool = True,
+                          table: bool = True, link_dir: str | None = None, gps_trajectory=None,
+                          gps_rate_hz: float = 1.0, **sim_kwargs) -> list[dict]:
+        """A simulated 3DM-GX3-25 (on a pty, read by the real driver), rate table and GPS.
+
+        The IMU sits on the simulated fixture until the table is commanded.
+        ``sim_kwargs`` go to :class:`~imulab.devices.simulators.SimulatedGX3`.
+        Returns the new device dicts (IMU first).
+        """
+        from .simulators import SimulatedGX3
+
+        d = link_dir
+        if d is None:
+            d = tempfile.mkdtemp(prefix="imulab-sim-")
+            self._tmpdirs.append(d)
+        n = next(self._ids)
+        imu_id, table_id, gps_id = f"imu-{n}", f"rate-table-{n}", f"gps-{n}"
+        sim = SimulatedGX3(seed, link=os.path.join(d, f"gx3-{n}"), **sim_kwargs).start()
+        out = []
+        try:
+            out.append(self.connect(sim.port, kind="imu", rate_hz=rate_hz, device_id=imu_id, simulated=True, _sim=sim))
+        except BaseException:
+            sim.close()
+            raise
+        if table:
+            t = SimulatedRateTable(sim)
+            with self._lock:
+                self._devices[table_id] = _Entry(table_id, "rate-table", t.model, True, table=t)
+            out.append(self.get(table_id))
+        if gps:
+            g = SimulatedGps(gps_trajectory, link=os.path.join(d, f"gps-{n}"), seed=sim.seed,
+                             rate_hz=gps_rate_hz).start()
+            try:
+                out.append(self.connect(g.port, kind="gps", device_id=gps_id, simulated=True, _sim=g))
+            except BaseException:
+                g.stop()
+                raise
+        return out
+
+    def add_rate_table(self, table: RateTable, device_id: str | None = None) -> dict:
+        """Register a rate-table driver (real or simulated)."""
+        did = device_id or self._new_id("rate-table")
+        with self._lock:
+            self._devices[did] = _Entry(did, "rate-table", table.model, table.simulated, table=table)
+        return self.get(did)
+
+    # ---------------------------------------------------------------- query
+    def _entry(self, device_id: str) -> _Entry:
+        with self._lock:
+            e = self._devices.get(device_id)
+        if e is None:
+            raise KeyError(f"no device {device_id!r}; connected: {', '.join(self._devices) or 'none'}")
+        return e
+
+    def get(self, device_id: str) -> dict:
+        """One device as a dict (CONTRACT.md's /api/devices item); KeyError if unknown."""
+        e = self._entry(device_id)
+        d = {"id": e.id, "kind": e.kind, "model": e.model, "simulated": e.simulated}
+        if e.stream is not None:
+            d.update(e.stream.to_dict())
+            if e.kind == "imu" and e.stream.info is not None:
+                d["model"] = e.stream.info.model
+        if e.table is not None:
+            d.update(status="ready", port=None, message="", state=e.table.state())
+        if e.kind == "imu" and e.sim is not None:
+            d["truth"] = e.sim.truth()
+            d["pose"] = e.sim.pose.state()
+        return d
+
+    def devices(self) -> list[dict]:
+        with self._lock:
+            ids = list(self._devices)
+        return [self.get(i) for i in ids]
+
+    def stream(self, device_id: str) -> ImuStream | GpsStream:
+        e = self._entry(device_id)
+        if e.stream is None:
+            raise KeyError(f"device {device_id!r} ({e.kind}) has no data stream")
+        return e.stream
+
+    def simulator(self, device_id: str):
+        """The simulator behind a simulated IMU or GPS (None for hardware)."""
+        return self._entry(device_id).sim
+
+    def fixture(self, imu_id: str):
+        """The simulated fixture of a simulated IMU (None for hardware: ask the operator)."""
+        sim = self._entry(imu_id).sim
+        return getattr(sim, "fixture", None)
+
+    def rate_table(self, table_id: str) -> RateTable:
+        e = self._entry(table_id)
+        if e.table is None:
+            raise KeyError(f"device {table_id!r} is a {e.kind}, not a rate table")
+        return e.table
+
+    # ---------------------------------------------------------------- data
+    def subscribe(self, device_id: str, callback: Callable) -> Subscription:
+        """``callback(SampleBlock)`` (IMU) or ``callback(list[GpsFix])`` (GPS), in the reader thread."""
+        return Subscription(self.stream(device_id).blocks.add(callback))
+
+    def subscribe_queue(self, device_id: str, maxsize: int = 0) -> Subscription:
+        """Blocks into a ``queue.Queue`` (``sub.queue``); when full the oldest block is dropped
+        (counted in ``sub.dropped``). Use maxsize=0 (unbounded) for recording."""
+        q: queue.Queue = queue.Queue(maxsize)
+        sub = Subscription(None, q)
+
+        def put(block):
+            while True:
+                try:
+                    q.put_nowait(block)
+                    return
+                except queue.Full:
+                    try:
+                        q.get_nowait()
+                        sub.dropped += 1
+                    except queue.Empty:
+                        pass
+
+        sub._unsubscribe = self.stream(device_id).blocks.add(put)
+        return sub
+
+    def add_status_listener(self, callback: Callable[[str, str, str], None]) -> Subscription:
+        """``callback(device_id, status, message)`` on every status change."""
+        return Subscription(self._status.add(callback))
+
+    def call(self, device_id: str, fn: Callable, timeout: float = 10.0):
+        """Run ``fn(driver)`` on an IMU's driver in its reader thread (streaming paused)."""
+        s = self.stream(device_id)
+        if not isinstance(s, ImuStream):
+            raise KeyError(f"device {device_id!r} is not an IMU")
+        return s.call(fn, timeout)
+
+    def wait_status(self, device_id: str, statuses=("streaming",), timeout: float = 5.0) -> str:
+        return self.stream(device_id).wait_status(tuple(statuses), timeout)
+
+    # ---------------------------------------------------------------- shutdown
+    def disconnect(self, device_id: str):
+        e = self._entry(device_id)
+        with self._lock:
+            self._devices.pop(device_id, None)
+        if e.stream is not None:
+            e.stream.stop()
+        if e.sim is not None:
+            e.sim.close()
+        if e.table is not None:
+            e.table.close()
+
+    def shutdown(self):
+        """Stop every reader and simulator; remove temporary links."""
+        with self._lock:
+            ids = list(self._devices)
+        for i in ids:
+            try:
+                self.disconnect(i)
+            except Exception:
+                log.exception("error while disconnecting %s", i)
+        for d in self._tmpdirs:
+            shutil.rmtree(d, ignore_errors=True)
+        self._tmpdirs.clear()
+
+    close = shutdown
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.shutdown()

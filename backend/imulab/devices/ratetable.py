@@ -1,0 +1,128 @@
+"""Rate tables: the small driver interface procedures use, and a simulated table.
+
+A rate-table case (CONTRACT.md) puts the IMU at roll ``roll_deg`` and pitch
+``pitch_deg`` on the table, which turns about the local vertical at ``rpm``,
+``direction`` "ccw" (positive about up) or "cw". A real table's driver
+implements :class:`RateTable`; :class:`SimulatedRateTable` acts on the pose of
+a :class:`~imulab.devices.simulators.SimulatedGX3`, so the unit's data show
+``+-Omega u`` (plus Earth rate when the simulator has a latitude).
+"""
+
+from __future__ import annotations
+
+import abc
+import threading
+
+import numpy as np
+
+from ..core.errors import InputError
+
+__all__ = ["RateTable", "SimulatedRateTable"]
+
+
+class RateTable(abc.ABC):
+    """What a procedure needs from a rate table."""
+
+    kind = "rate-table"
+    model = "rate table"
+    simulated = False
+
+    @abc.abstractmethod
+    def set_rate(self, rpm: float, direction: str = "ccw") -> dict:
+        """Turn at ``rpm`` in ``direction`` ("cw" or "ccw"); returns :meth:`state`."""
+
+    @abc.abstractmethod
+    def set_tilt(self, roll_deg: float, pitch_deg: float) -> dict:
+        """Tilt the unit on the table; returns :meth:`state`."""
+
+    def stop(self) -> dict:
+        return self.set_rate(0.0, "ccw")
+
+    @abc.abstractmethod
+    def state(self) -> dict:
+        """``{"rpm", "direction", "roll_deg", "pitch_deg", "moving", ...}``."""
+
+    def close(self):
+        pass
+
+    @staticmethod
+    def validate(rpm=None, direction=None, roll_deg=None, pitch_deg=None, max_rpm=1000.0):
+        if direction is not None and direction not in ("cw", "ccw"):
+            raise InputError("direction", f"{direction!r} is not a direction; use 'cw' or 'ccw'")
+        if rpm is not None and not (0.0 <= float(rpm) <= max_rpm):
+            raise InputError("rpm", f"{rpm} rpm is outside 0..{max_rpm:g} rpm for this table")
+        if roll_deg is not None and not (-180.0 <= float(roll_deg) <= 180.0):
+            raise InputError("roll_deg", f"roll {roll_deg} deg is outside -180..180 deg")
+        if pitch_deg is not None and not (-90.0 <= float(pitch_deg) <= 90.0):
+            raise InputError("pitch_deg", f"pitch {pitch_deg} deg is outside -90..90 deg")
+
+
+class SimulatedRateTable(RateTable):
+    """A rate table carrying a simulated GX3-25 (changes act at once, no spin-up).
+
+    Parameters
+    ----------
+    imu : SimulatedGX3 or None
+        The unit on the table (:meth:`mount` it later if None).
+    max_rpm : float
+        Speed limit of the table.
+    placement_error_deg : float
+        Sigma of a random mounting error drawn at every :meth:`set_tilt`
+        (0: the tilt stage is exact).
+    """
+
+    model = "simulated rate table"
+    simulated = True
+
+    def __init__(self, imu=None, *, max_rpm: float = 1000.0, placement_error_deg: float = 0.0):
+        self.imu = imu
+        self.max_rpm = float(max_rpm)
+        self.placement_error_deg = float(placement_error_deg)
+        self._lock = threading.Lock()
+        self._rpm = 0.0
+        self._direction = "ccw"
+        self._roll = 0.0
+        self._pitch = 0.0
+        self._placement = None
+
+    def mount(self, imu):
+        """Put ``imu`` on the table (it follows the table from the next command)."""
+        self.imu = imu
+
+    def _apply(self):
+        if self.imu is None:
+            raise InputError("table", "no unit is mounted on the simulated rate table; mount() one first")
+        self.imu.pose.set_table(self._roll, self._pitch, self._rpm, self._direction, placement=self._placement)
+
+    def set_rate(self, rpm: float, direction: str = "ccw") -> dict:
+        self.validate(rpm=rpm, direction=direction, max_rpm=self.max_rpm)
+        with self._lock:
+            self._rpm, self._direction = float(rpm), direction
+            self._apply()
+        return self.state()
+
+    def set_tilt(self, roll_deg: float, pitch_deg: float) -> dict:
+        self.validate(roll_deg=roll_deg, pitch_deg=pitch_deg)
+        with self._lock:
+            self._roll, self._pitch = float(roll_deg), float(pitch_deg)
+            if self.placement_error_deg > 0 and self.imu is not None:
+                from ..core import sim as coresim  # lazy: scipy is slow to import
+
+                self._placement = coresim._small_rotation(self.imu._rng_place, np.deg2rad(self.placement_error_deg))
+            self._apply()
+        return self.state()
+
+    def set_case(self, roll_deg: float, pitch_deg: float, rpm: float, direction: str) -> dict:
+        """One rate-table case at once (tilt, then rate)."""
+        self.validate(rpm=rpm, direction=direction, roll_deg=roll_deg, pitch_deg=pitch_deg, max_rpm=self.max_rpm)
+        with self._lock:
+            self._roll, self._pitch, self._rpm, self._direction = float(roll_deg), float(pitch_deg), float(rpm), direction
+            self._apply()
+        return self.state()
+
+    def state(self) -> dict:
+        with self._lock:
+            mounted = self.imu is not None and self.imu.pose.state().get("mount") == "table"
+            return {"rpm": self._rpm, "direction": self._direction, "roll_deg": self._roll,
+                    "pitch_deg": self._pitch, "moving": self._rpm > 0, "settled": True,
+                    "rate_rad_s": 2.0 * np.pi * self._rpm / 60.0, "unit_on_table": bool(mounted)}

@@ -1,0 +1,181 @@
+"""The 3DM-GX3-25 protocol without a port: layouts, commands, parser, timer, gaps."""
+
+from __future__ import annotations
+
+import struct
+
+import numpy as np
+import pytest
+
+from imulab.devices import gx3
+
+# Reply lengths from reference/gx3-25-protocol.md.
+REFERENCE_LENGTHS = {
+    0xC1: 31, 0xC2: 31, 0xC3: 31, 0xC5: 43, 0xC7: 19, 0xC8: 67, 0xCB: 43, 0xCC: 79, 0xCE: 19,
+    0xCF: 31, 0xD1: 15, 0xD3: 43, 0xDF: 23,
+    0xC4: 8, 0xE9: 7, 0xEA: 20, 0xDB: 19, 0xD9: 10, 0xD7: 7, 0xC9: 19, 0xCA: 19, 0xCD: 19, 0xD0: 9,
+    0xD4: 4, 0x21: 3,
+}
+
+
+def c2_stream(n, *, step_ms=5, timer0=0, seed=0):
+    rng = np.random.default_rng(seed)
+    m = np.arange(n) * step_ms
+    values = {"accel": rng.normal(0, 1, (n, 3)), "rate": rng.normal(0, 0.1, (n, 3)),
+              "timer": (timer0 + (m * 125) // 2) % gx3.TIMER_MODULUS}
+    return gx3.encode_records(0xC2, values, n), values
+
+
+def test_reply_lengths_match_the_manual():
+    assert {k: s.length for k, s in gx3.SPECS.items()} == REFERENCE_LENGTHS
+    assert set(gx3.DATA_RECORDS) == {0xC1, 0xC2, 0xC3, 0xC5, 0xC7, 0xC8, 0xCB, 0xCC, 0xCE, 0xCF, 0xD1, 0xD3, 0xDF}
+
+
+def test_command_bytes():
+    assert gx3.cmd_continuous(0xC2) == bytes([0xC4, 0xC1, 0x29, 0xC2])
+    assert gx3.cmd_stop() == bytes([0xFA, 0x75, 0xB4])
+    assert gx3.cmd_reset() == bytes([0xFE, 0x9E, 0x3A])
+    assert gx3.cmd_firmware() == b"\xE9"
+    assert gx3.cmd_id_string(2) == b"\xEA\x02"
+    db = gx3.cmd_sampling(1, decimation=5, flags=0x0013, window=15, mag_window=17)
+    assert db[:4] == bytes([0xDB, 0xA8, 0xB9, 1])
+    assert struct.unpack(">HHBB", db[4:10]) == (5, 0x0013, 15, 17)
+    assert gx3.cmd_comm(1, 460800)[:5] == bytes([0xD9, 0xC3, 0x55, 1, 1])
+    assert struct.unpack(">I", gx3.cmd_comm(1, 460800)[5:9]) == (460800,)
+    assert gx3.cmd_timer(1, 7) == bytes([0xD7, 0xC1, 0x29, 1, 0, 0, 0, 7])
+    assert gx3.cmd_accel_bias([0.5, 0, 0])[:3] == bytes([0xC9, 0xB7, 0x44])
+    assert gx3.cmd_gyro_bias([0, 0, 0])[:3] == bytes([0xCA, 0x12, 0xA5])
+    assert gx3.cmd_capture_gyro_bias(10000) == bytes([0xCD, 0xC1, 0x29, 0x27, 0x10])
+    assert gx3.cmd_store_bias(2) == bytes([0xD0, 0xC1, 0x29, 0, 2])
+    assert gx3.cmd_mode(3) == bytes([0xD4, 0xA3, 0x47, 3])
+    # Every command has the length the device-side table expects.
+    cmds = [gx3.cmd_continuous(0xC2), gx3.cmd_stop(), gx3.cmd_reset(), gx3.cmd_firmware(), gx3.cmd_id_string(0),
+            db, gx3.cmd_comm(0), gx3.cmd_timer(0), gx3.cmd_accel_bias([0, 0, 0]), gx3.cmd_gyro_bias([0, 0, 0]),
+            gx3.cmd_capture_gyro_bias(100), gx3.cmd_store_bias(1), gx3.cmd_mode(0), gx3.cmd_poll(0xCC)]
+    for c in cmds:
+        assert len(c) == gx3.COMMANDS[c[0]][0], hex(c[0])
+
+
+def test_checksum_and_error_reply():
+    body = bytes([0xE9, 0, 0, 0x04, 0x67])  # firmware 1127
+    assert gx3.checksum(body) == 0xE9 + 0x04 + 0x67
+    assert gx3.with_checksum(body)[-2:] == struct.pack(">H", 0xE9 + 0x04 + 0x67)
+    p = gx3.StreamParser((0xE9, 0x21)).feed(b"\x21\x00\x21" + gx3.with_checksum(body))
+    assert len(p.records[0x21]) == 1
+    assert int(p.records[0xE9]["firmware"][0]) == 1127
+
+
+@pytest.mark.parametrize("little_endian", [False, True])
+def test_every_data_record_round_trips(little_endian):
+    rng = np.random.default_rng(3)
+    for cmd, spec in gx3.DATA_RECORDS.items():
+        dt = spec.dtype(little_endian)
+        values = {}
+        for name, code, shape in spec.fields:
+            shp = (4,) + (shape or ())
+            values[name] = rng.integers(0, 4000, shp) if code == "u2" else rng.normal(0, 1, shp).astype(np.float32)
+        values["timer"] = np.array([1, 2, 3, 2**32 - 1])
+        data = gx3.encode_records(cmd, values, 4, little_endian=little_endian)
+        assert len(data) == 4 * spec.length
+        p = gx3.StreamParser((cmd,), little_endian=little_endian).feed(data)
+        rec = p.records[cmd]
+        assert rec.dtype == dt and len(rec) == 4
+        for name in values:
+            np.testing.assert_array_equal(rec[name], values[name])
+        si = gx3.to_si(rec)
+        if "accel" in si:
+            np.testing.assert_allclose(si["accel"], values["accel"].astype(float) * 9.80665, rtol=1e-12)
+    # Floats flip with the flag; the timer and checksum stay big-endian.
+    be = gx3.encode_records(0xC2, {"accel": [1.0, 0, 0], "timer": 1}, 1)
+    le = gx3.encode_records(0xC2, {"accel": [1.0, 0, 0], "timer": 1}, 1, little_endian=True)
+    assert be[1:5] == struct.pack(">f", 1.0) and le[1:5] == struct.pack("<f", 1.0)
+    assert be[25:29] == le[25:29] == b"\x00\x00\x00\x01"
+
+
+def test_garbage_between_records_is_skipped_and_counted():
+    data, values = c2_stream(50)
+    garbage = bytes([0xC2, 0x00, 0xFF, 0xC2, 0xC2]) + bytes(range(40))
+    stream = data[:31 * 20] + garbage + data[31 * 20:]
+    p = gx3.StreamParser((0xC2,))
+    out = p.feed(stream)
+    rec = out.records[0xC2]
+    np.testing.assert_array_equal(rec["timer"], values["timer"])
+    assert out.discarded == len(garbage) == p.discarded
+
+
+def test_a_corrupted_record_never_comes_out():
+    data, values = c2_stream(30)
+    bad = bytearray(data)
+    bad[31 * 10 + 7] ^= 0x10  # one bit in record 10's accel
+    p = gx3.StreamParser((0xC2,))
+    rec = p.feed(bytes(bad)).records[0xC2]
+    assert len(rec) == 29
+    assert values["timer"][10] not in set(rec["timer"].tolist())
+    assert p.discarded == 31
+    np.testing.assert_array_equal(np.delete(values["timer"], 10), rec["timer"])
+
+
+def test_records_split_across_reads_at_every_offset():
+    data, values = c2_stream(12)
+    junk = b"\x00\xC2\x13"
+    stream = junk + data[:93] + junk + data[93:]  # junk at a record boundary
+    for size in (1, 2, 7, 30, 31, 32, 64):
+        p = gx3.StreamParser((0xC2,))
+        recs = [p.feed(stream[i:i + size]).records.get(0xC2) for i in range(0, len(stream), size)]
+        got = np.concatenate([r for r in recs if r is not None])
+        np.testing.assert_array_equal(got["timer"], values["timer"])
+        assert p.discarded == 2 * len(junk)
+
+
+def test_a_false_header_with_a_valid_checksum_loses_to_the_record_train():
+    # Garbage G (10 bytes) starting with 0xC2, then records. Craft record 0's bytes
+    # 19..20 so that a fake 31-byte "record" at G[0] (G + record 0's first 21 bytes)
+    # has a valid checksum: a leftmost-first rule would keep the fake and lose
+    # record 0. The record train (0 ends where 1 starts) must win.
+    data, values = c2_stream(5)
+    recs = bytearray(data)
+    g = bytearray(10)
+    g[0], g[1] = 0xC2, 100
+    s0 = sum(g) + sum(recs[0:19])
+    recs[19], recs[20] = (s0 >> 8) & 0xFF, s0 & 0xFF
+    recs[29:31] = struct.pack(">H", sum(recs[0:29]) & 0xFFFF)  # record 0 stays valid
+    stream = bytes(g) + bytes(recs)
+    fake = np.frombuffer(stream[:31], np.uint8)
+    assert (int(fake[:29].sum()) & 0xFFFF) == (int(fake[29]) << 8 | int(fake[30]))  # the trap is set
+    p = gx3.StreamParser((0xC2,))
+    out = p.feed(stream).records[0xC2]
+    np.testing.assert_array_equal(out["timer"], values["timer"])
+    assert p.discarded == len(g)
+
+
+def test_timer_unwraps_across_rollover_and_flags_restarts():
+    timer0 = gx3.TIMER_MODULUS - 62_500 // 2  # 0.5 s before the wrap
+    data, values = c2_stream(400, timer0=timer0)  # 2 s at 200 Hz
+    rec = gx3.StreamParser((0xC2,)).feed(data).records[0xC2]
+    dec = gx3.SampleDecoder(period_ticks=gx3.TICK_HZ / 200)
+    blocks = [dec.decode(rec[i:i + 37]) for i in range(0, len(rec), 37)]
+    t = np.concatenate([b.t for b in blocks])
+    assert np.all(rec["timer"][1:] >= 0) and rec["timer"].min() < 1000  # it did wrap
+    np.testing.assert_allclose(np.diff(t), 0.005, atol=1.5 / gx3.TICK_HZ)  # 312/313 ticks
+    assert t[-1] == pytest.approx(399 * 0.005, abs=1e-4)
+    assert dec.gaps == 0 and dec.restarts == 0
+    # A timer that jumps back (reset) is a restart, not a 19 h forward step.
+    u = gx3.TimerUnwrapper()
+    ticks, steps, restarts = u.unwrap([1000, 1312, 50, 362], restart_step=312)
+    assert restarts.tolist() == [2] and np.all(np.diff(ticks) > 0)
+
+
+def test_gaps_from_timer_steps():
+    n = 100
+    m = np.arange(n) * 5
+    timer = (m * 125) // 2
+    keep = np.ones(n, bool)
+    keep[[10, 50, 51, 52]] = False  # one lost, then three lost
+    rec = np.zeros(keep.sum(), gx3.SPECS[0xC2].dtype())
+    rec["timer"] = timer[keep]
+    b = gx3.SampleDecoder(period_ticks=gx3.TICK_HZ / 200).decode(rec)
+    assert [(g.index, g.missing) for g in b.gaps] == [(10, 1), (49, 3)]
+    assert b.gaps[0].t_before == pytest.approx(0.045, abs=2e-5)
+    assert b.gaps[0].t_after == pytest.approx(0.055, abs=2e-5)
+    idx, miss = gx3.find_gaps(np.full(20, 312.5), 312.5)
+    assert idx.size == 0
