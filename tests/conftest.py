@@ -79,7 +79,8 @@ def app(db_url, session_factory):
     from imulab.app.config import Settings
     from imulab.app.main import create_app
 
-    return create_app(Settings(database_url=db_url, max_body_bytes=2 * 1024 * 1024), session_factory=session_factory)
+    return create_app(Settings(database_url=db_url, max_body_bytes=2 * 1024 * 1024, jobs_mode="inline"),
+                      session_factory=session_factory)
 
 
 @pytest.fixture()

@@ -17,5 +17,5 @@ class Settings:
     database_url: str = field(default_factory=lambda: os.environ.get("IMULAB_DATABASE_URL") or DEFAULT_DATABASE_URL)
     simulate: bool = False
     max_body_bytes: int = field(default_factory=lambda: int(os.environ.get("IMULAB_MAX_BODY_BYTES", DEFAULT_MAX_BODY)))
-    #: Print a bootstrap admin token when the database has none (first start).
-    bootstrap_token: bool = False
+    #: "thread": background jobs on a thread pool; "inline": in the request (tests).
+    jobs_mode: str = "thread"

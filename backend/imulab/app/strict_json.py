@@ -1,39 +1,110 @@
-"""Reject JSON bodies with repeated object keys.
+"""Fast, strict JSON request bodies.
 
-``json.loads`` keeps the last of two ``"+x"`` faces silently; a fixture that
-sends a face twice has a bug we must report, not hide.
+Calibration bodies are large arrays of numbers (6 faces x 10 s x 200 Hz is
+0.8 MB). The standard library parses them at ~15 MB/s; orjson at ~150 MB/s,
+which is most of a request's budget. orjson (like json) silently keeps the
+last of two equal keys, and a fixture that sends face "+x" twice has a bug we
+must report, so a pass over the structural bytes (found with numpy) finds
+repeated keys in any object before the parse.
+
+Python's ``NaN``/``Infinity`` literals are not JSON; orjson refuses them, and
+we fall back to ``json.loads`` so that the validation layer can name the
+non-finite field instead of answering "invalid JSON".
 """
 
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 
+import numpy as np
+import orjson
 from fastapi import Request
+from fastapi.routing import APIRoute
 
 from ..core.errors import InputError
 
-
-def _hook(path):
-    def hook(pairs):
-        seen = set()
-        for k, _ in pairs:
-            if k in seen:
-                raise InputError(k if not path else f"{path}.{k}", f"key {k!r} appears twice in one object; send it once")
-            seen.add(k)
-        return dict(pairs)
-    return hook
+_QUOTE, _LBRACE, _RBRACE, _BACKSLASH = 34, 123, 125, 92
 
 
-async def reject_duplicate_keys(request: Request) -> None:
-    body = await request.body()
-    if not body or b'"' not in body:
-        return
+def find_duplicate_key(body: bytes) -> str | None:
+    """Dotted path of the first repeated key in any object of ``body``, or None.
+
+    numpy finds the few structural bytes (quotes, braces, backslashes) in one
+    pass; only those are walked in Python, so the arrays of numbers that make
+    up a calibration body cost nothing. An object nested in an array is named
+    by the array's key (``cases.rpm``).
+    """
+    b = np.frombuffer(body, dtype=np.uint8)
+    idx = np.flatnonzero((b == _QUOTE) | (b == _LBRACE) | (b == _RBRACE) | (b == _BACKSLASH)).tolist()
+    stack: list[tuple[str, set]] = []
+    last_key = ""
+    start = None  # index of the opening quote of the current string
+    skip = -1
+    for i in idx:
+        if i == skip:
+            continue
+        c = body[i]
+        if start is not None:  # inside a string: only an unescaped quote ends it
+            if c == _BACKSLASH:
+                skip = i + 1
+            elif c == _QUOTE:
+                j = i + 1
+                while j < len(body) and body[j] in b" \t\r\n":
+                    j += 1
+                if j < len(body) and body[j] == 58 and stack:  # ':' -> it was a key
+                    key = json.loads(body[start:i + 1])
+                    path, seen = stack[-1]
+                    if key in seen:
+                        return f"{path}.{key}" if path else key
+                    seen.add(key)
+                    last_key = key
+                start = None
+        elif c == _QUOTE:
+            start = i
+        elif c == _LBRACE:
+            parent = stack[-1][0] if stack else None
+            stack.append(("" if parent is None else f"{parent}.{last_key}".strip("."), set()))
+        elif c == _RBRACE and stack:
+            stack.pop()
+    return None
+
+
+def duplicate_key_error(body: bytes) -> InputError | None:
+    dup = find_duplicate_key(body)
+    if dup is None:
+        return None
+    return InputError(dup, f"key {dup.rsplit('.', 1)[-1]!r} appears twice in one object; send it once")
+
+
+def loads(body: bytes):
     try:
-        json.loads(body, object_pairs_hook=_hook(""))
-    except InputError as exc:
-        # Duplicates below the top level are faces/cases: name the container too.
-        if exc.field in ("+x", "-x", "+y", "-y", "+z", "-z"):
-            raise InputError(f"faces.{exc.field}", exc.message) from None
-        raise
-    except ValueError:
-        return  # malformed JSON: FastAPI reports it with its position
+        return orjson.loads(body)
+    except orjson.JSONDecodeError:
+        return json.loads(body)  # NaN/Infinity literals, or a real syntax error with its position
+
+
+class StrictJSONRequest(Request):
+    async def json(self):
+        if not hasattr(self, "_json"):
+            self._json = loads(await self.body())
+        return self._json
+
+
+class StrictJSONRoute(APIRoute):
+    """Routes whose JSON bodies go through :func:`loads`."""
+
+    def get_route_handler(self) -> Callable:
+        handler = super().get_route_handler()
+
+        async def route(request: Request):
+            request = StrictJSONRequest(request.scope, request.receive)
+            if request.method in ("POST", "PUT", "PATCH"):
+                err = duplicate_key_error(await request.body())
+                if err is not None:
+                    from .errors import input_error_response
+
+                    return input_error_response(err)
+            return await handler(request)
+
+        return route

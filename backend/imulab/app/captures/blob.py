@@ -14,7 +14,7 @@ def pack(samples) -> tuple[bytes, str, tuple[int, int]]:
     if a.ndim == 1:
         a = a[:, None]
     raw = a.tobytes()
-    return zlib.compress(raw, 6), hashlib.sha256(raw).hexdigest(), a.shape
+    return zlib.compress(raw, 1), hashlib.sha256(raw).hexdigest(), a.shape
 
 
 def unpack(data: bytes, n_samples: int, n_channels: int, sha256: str | None = None) -> np.ndarray:

@@ -1,0 +1,65 @@
+"""POST /api/denoise: Butterworth, FIR or wavelet denoising of a signal (no storage)."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import numpy as np
+from fastapi import APIRouter
+from pydantic import BaseModel, ConfigDict, Field
+
+from ...core import denoise as core
+from ...core.errors import InputError
+from ..auth.deps import AnyRole
+from ..strict_json import StrictJSONRoute
+
+router = APIRouter(tags=["noise"], route_class=StrictJSONRoute)
+
+
+class DenoiseRequest(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    rate_hz: float = Field(gt=0, le=100_000)
+    signal: list[float] | list[list[float]] = Field(description="Samples (n,) or rows (n, k), filtered along time")
+    method: Literal["butterworth", "fir", "wavelet"]
+    # Butterworth / FIR
+    order: int | None = Field(None, description="Butterworth order (the study: 2)")
+    cutoff_hz: float | None = Field(None, description="3 dB cut-off, Hz (the study: 10 Hz at 200 Hz)")
+    zero_phase: bool | None = Field(None, description="false: causal, as scipy.signal.lfilter with a zero initial "
+                                                      "state; true: forward-backward (filtfilt)")
+    numtaps: int | None = None
+    window: str | None = None
+    # Wavelet
+    wavelet: str | None = Field(None, description="PyWavelets name, e.g. sym8, db4")
+    level: int | None = None
+    threshold: Literal["soft", "hard"] | None = None
+    rule: Literal["universal", "sure", "bayes"] | None = None
+    bandwidth_hz: float | None = Field(None, description="Vehicle motion bandwidth used to choose the level")
+    # Evaluation
+    clean: list[float] | list[list[float]] | None = Field(None, description="Known clean signal (simulations): "
+                                                                           "SNR in and out")
+    spectra: bool = Field(True, description="Return the power spectra before and after")
+
+
+@router.post("/api/denoise", summary="Denoise a signal (Butterworth, FIR, wavelet)",
+             description="Filters `signal` sampled at `rate_hz`. The result says the delay the filter adds and, "
+                         "without a clean reference, the measured noise reduction (and spectra). Remember that "
+                         "filtering changes the apparent bias and scale: calibrate on data passed through the same "
+                         "filter that navigation uses.")
+def denoise(body: DenoiseRequest, principal: AnyRole) -> dict:
+    x = np.asarray(body.signal, dtype=float)
+    if not np.all(np.isfinite(x)):
+        raise InputError("signal", "contains NaN or infinite values; drop or interpolate them first")
+    params = {k: getattr(body, k) for k in ("order", "cutoff_hz", "zero_phase", "numtaps", "window", "wavelet", "level",
+                                            "threshold", "rule", "bandwidth_hz") if getattr(body, k) is not None}
+    result = core.denoise(x, body.rate_hz, body.method, **params)
+    out = result.to_dict()
+    if body.spectra or body.clean is None:
+        out["noise_reduction"] = core.noise_reduction(x, result.filtered, body.rate_hz).to_dict()
+    if body.clean is not None:
+        clean = np.asarray(body.clean, dtype=float)
+        if clean.shape != x.shape:
+            raise InputError("clean", f"must have the shape of signal {x.shape}, got {clean.shape}")
+        out["snr_in_db"] = float(core.snr_db(clean, x))
+        out["snr_out_db"] = float(core.snr_db(clean, result.filtered))
+    return out

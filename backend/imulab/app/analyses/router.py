@@ -1,0 +1,39 @@
+from __future__ import annotations
+
+from fastapi import APIRouter, Query, Request
+from fastapi.responses import JSONResponse, Response
+
+from ..strict_json import StrictJSONRoute
+from ..auth.deps import AnyRole, SessionDep, Writer
+from . import service
+from .schemas import NoiseAnalysisCreate, NoiseAnalysisPublic
+
+router = APIRouter(tags=["noise"], route_class=StrictJSONRoute)
+
+
+@router.post("/api/units/{serial}/noise-analyses", status_code=201, response_model=NoiseAnalysisPublic,
+             responses={202: {"model": NoiseAnalysisPublic, "description": "Queued: poll GET /api/noise-analyses/{id}"}},
+             summary="Allan-deviation noise analysis of a static record",
+             description="Overlapping Allan deviation per axis, white noise (ARW/VRW), bias instability, random walk, "
+                         "grade and predicted free-inertial drift. Records up to "
+                         f"{service.INLINE_MAX_SAMPLES} samples are analysed at once (201); longer ones run as a "
+                         "background job (202 with `id`; poll until `status` is \"done\").")
+def create_noise_analysis(serial: str, body: NoiseAnalysisCreate, request: Request, session: SessionDep,
+                          principal: Writer):
+    public, status = service.create(session, serial, body, principal, request.app.state.jobs)
+    return JSONResponse(status_code=status, content=public.model_dump(mode="json"))
+
+
+@router.get("/api/noise-analyses/{analysis_id}", response_model=NoiseAnalysisPublic, summary="One noise analysis")
+def get_noise_analysis(analysis_id: int, session: SessionDep, principal: AnyRole) -> NoiseAnalysisPublic:
+    return service.get(session, analysis_id)
+
+
+@router.get("/api/noise-analyses/{analysis_id}/export", summary="Kalibr imu.yaml from a noise analysis",
+            response_class=Response)
+def export_noise_analysis(analysis_id: int, session: SessionDep, principal: AnyRole,
+                          format: str = Query("kalibr", description='"kalibr" (imu.yaml)'),
+                          rostopic: str = Query("/imu0", description="rostopic written into the file")) -> Response:
+    text, filename = service.kalibr_yaml(session, analysis_id, format=format, rostopic=rostopic)
+    return Response(text, media_type="application/x-yaml",
+                    headers={"Content-Disposition": f'attachment; filename="{filename}"'})
