@@ -16,6 +16,7 @@ from .. import __version__
 from . import errors
 from .config import Settings
 from .db import ROOT, make_engine, make_sessionmaker
+from .jobs import JobRunner
 from .limits import BodySizeLimit
 
 FRONTEND = ROOT / "frontend"
@@ -25,6 +26,12 @@ ROUTERS = [
     "units.router",
     "calibrations.router",
     "audit.router",
+    "analyses.router",
+    "analyses.denoise",
+    "replays.router",
+    "records.router",
+    "users.router",
+    "exports.router",
 ]
 PLOTLY_JS = Path(plotly.__file__).parent / "package_data" / "plotly.min.js"
 
@@ -44,7 +51,9 @@ def create_app(settings: Settings | None = None, *, session_factory: sessionmake
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
+        app.state.jobs.resume()  # jobs a killed server left queued or running
         yield
+        app.state.jobs.shutdown(wait=False)
         if app.state.engine is not None:
             app.state.engine.dispose()
 
@@ -59,6 +68,7 @@ def create_app(settings: Settings | None = None, *, session_factory: sessionmake
     app.state.settings = settings
     app.state.engine = engine
     app.state.sessionmaker = session_factory
+    app.state.jobs = JobRunner(session_factory, mode=settings.jobs_mode)
     errors.install(app)
 
     @app.get("/api/health", tags=["health"])

@@ -1,0 +1,62 @@
+from __future__ import annotations
+
+from typing import Any
+
+from fastapi import APIRouter, Body, File, Form, Query, Request, UploadFile
+from fastapi.responses import JSONResponse
+
+from ..auth.deps import AnyRole, SessionDep, Writer
+from ..strict_json import StrictJSONRoute
+from . import service, uploads
+
+router = APIRouter(tags=["replays"], route_class=StrictJSONRoute)
+
+EXAMPLE = {"imu": {"rate_hz": 200.0, "samples": [[0.0, 0.0, 0.0, -9.81, 0.0, 0.0, 0.0]]},
+           "nmea": [[1.0, "$GPRMC,..."]], "initial": {"lat_deg": 45.07, "lon_deg": 7.69, "alt_m": 240.0},
+           "static_s": 30.0}
+
+
+@router.post("/api/replays", status_code=201,
+             responses={202: {"description": "Queued: poll GET /api/replays/{id} until status is done"}},
+             summary="Replay a recorded drive through the INS and the INS/GPS filter",
+             description="Body (CONTRACT.md): `imu` {rate_hz, samples [[t, ax, ay, az, gx, gy, gz], ...]} (SI, "
+                         "calibrated, t on the IMU clock), `nmea` [[t, sentence], ...] (receive times on the IMU "
+                         "clock; RMC feeds the filter, GGA altitude when present), `initial` {lat_deg, lon_deg, "
+                         "alt_m, yaw_deg?}, `static_s` (rest period at the start, for the alignment). Optional: "
+                         "`denoise` {method, order, cutoff_hz, zero_phase}, `mounting` {roll_deg, pitch_deg, "
+                         "yaw_deg} or {run_start_s, run_end_s} to estimate it, `lever_arm` [x, y, z] m, `heading` "
+                         "(auto | given | magnetometer | gyrocompass | gps_course), `compare` (true: also the "
+                         "study's raw / denoised / denoised + mounting INS variants), `name`, `unit`, `truth` (a "
+                         "trajectory, for error plots of simulated drives). Returns `solutions` {ins, ins_gps}, "
+                         "each {t, lat_deg, lon_deg, alt_m, velocity_ned, rph_deg}.")
+def create_replay(request: Request, session: SessionDep, principal: Writer,
+                  body: dict[str, Any] = Body(..., examples=[EXAMPLE])):
+    public, status = service.create(session, body, principal, request.app.state.jobs)
+    return JSONResponse(status_code=status, content=public)
+
+
+@router.post("/api/replays/upload", status_code=201, summary="Replay from files: a capture CSV and an NMEA log",
+             description="`imu`: CSV as `imulab capture` writes it (header t,ax,ay,az,gx,gy,gz; s, m/s^2, rad/s). "
+                         "`nmea`: lines `t,sentence` (or `t sentence`) with t the receive time on the IMU clock. "
+                         "Form fields: lat_deg, lon_deg, alt_m, yaw_deg (optional), static_s, compare, name.")
+async def upload_replay(request: Request, session: SessionDep, principal: Writer,
+                        imu: UploadFile = File(...), nmea: UploadFile | None = File(None),
+                        lat_deg: float = Form(...), lon_deg: float = Form(...), alt_m: float = Form(0.0),
+                        yaw_deg: float | None = Form(None), static_s: float = Form(...),
+                        compare: bool = Form(False), name: str | None = Form(None)):
+    body = uploads.body_from_files(await imu.read(), await nmea.read() if nmea is not None else b"",
+                                   lat_deg=lat_deg, lon_deg=lon_deg, alt_m=alt_m, yaw_deg=yaw_deg, static_s=static_s,
+                                   compare=compare, name=name or imu.filename)
+    public, status = service.create(session, body, principal, request.app.state.jobs)
+    return JSONResponse(status_code=status, content=public)
+
+
+@router.get("/api/replays", summary="Replays, newest first (summaries)")
+def list_replays(session: SessionDep, principal: AnyRole) -> list[dict]:
+    return service.list_replays(session)
+
+
+@router.get("/api/replays/{replay_id}", summary="One replay (trajectories decimated to max_points for display)")
+def get_replay(replay_id: int, session: SessionDep, principal: AnyRole,
+               max_points: int | None = Query(None, ge=100, le=200_000)) -> dict:
+    return service.get(session, replay_id, max_points=max_points)

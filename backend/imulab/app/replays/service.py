@@ -1,0 +1,220 @@
+"""Navigation replays: a recorded drive through the INS and the INS/GPS filter.
+
+The IMU record is stored as a 7-channel capture (t, accel, gyro) and the NMEA
+lines as posted, so a replay can be recomputed (and resumed after a restart:
+long replays run as background jobs). Results are stored decimated to at most
+``STORE_POINTS`` samples per trajectory; the shape of a drive at that density
+is exact to well under the INS error.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import sqlalchemy as sa
+from sqlalchemy.orm import Session
+
+from ...core import fusion
+from ...core.errors import InputError
+from ...core import earth
+from ..audit.repository import record
+from ..calibrations.service import as_samples
+from ..captures import repository as captures
+from ..db import utcnow
+from ..errors import NotFound
+from ..jobs import handler
+from ..units import repository as units_repo
+from .models import Replay
+
+#: Up to ~8 minutes at 200 Hz is replayed within the request (about a second).
+INLINE_MAX_SAMPLES = 100_000
+#: Trajectory samples kept per solution in the stored result.
+STORE_POINTS = 20_000
+OPTION_KEYS = ("denoise", "mounting", "lever_arm", "heading", "declination_deg", "speed_threshold")
+
+
+def haversine_m(lat1, lon1, lat2, lon2):
+    """Great-circle distance on the WGS-84 mean sphere, m (for error figures of metres to kilometres)."""
+    p1, p2 = np.deg2rad(lat1), np.deg2rad(lat2)
+    dp, dl = p2 - p1, np.deg2rad(np.asarray(lon2) - np.asarray(lon1))
+    a = np.sin(dp / 2) ** 2 + np.cos(p1) * np.cos(p2) * np.sin(dl / 2) ** 2
+    return 2 * earth.A * np.arcsin(np.sqrt(np.minimum(a, 1.0)))
+
+
+def _precheck(samples: np.ndarray, nmea: list, params: dict) -> None:
+    """The cheap checks of a long replay before it is queued (the job repeats them all)."""
+    t = samples[:, 0]
+    dt = np.diff(t)
+    if np.any(dt <= 0):
+        i = int(np.argmax(dt <= 0)) + 1
+        raise InputError("imu.samples", f"times must increase strictly; row {i} (t = {t[i]:.6f} s) does not "
+                                        "(duplicated or out-of-order samples)")
+    rate = params.get("rate_hz")
+    if rate and abs(1.0 / np.median(dt) - rate) > 0.01 * rate:
+        raise InputError("imu.rate_hz", f"declared {rate:g} Hz but the times step at {1.0 / np.median(dt):.4g} Hz")
+    init = params["initial"]
+    if not isinstance(init, dict) or not -90 <= float(init.get("lat_deg", 999)) <= 90 \
+            or not -180 <= float(init.get("lon_deg", 999)) <= 360:
+        raise InputError("initial.lat_deg", "the initial position is off the globe (lat -90..90, lon -180..180)")
+    for i, (tn, _) in enumerate(nmea):
+        if not t[0] <= float(tn) <= t[-1]:
+            raise InputError(f"nmea[{i}]", f"receive time {float(tn):.3f} s is outside the IMU record "
+                                           f"({t[0]:.3f} .. {t[-1]:.3f} s); NMEA times are on the IMU clock")
+    if not 0 < float(params["static_s"]) < t[-1] - t[0]:
+        raise InputError("static_s", "the rest period must be longer than 0 and shorter than the record")
+
+
+def _step(n: int, points: int) -> int:
+    return max(1, int(np.ceil(n / points)))
+
+
+def _drift(sol: dict, truth: dict | None, gps: list) -> dict:
+    """Horizontal error figures of one solution: against truth when known, else against the GPS fixes."""
+    t = np.asarray(sol["t"])
+    lat, lon = np.asarray(sol["lat_deg"]), np.asarray(sol["lon_deg"])
+    out: dict = {}
+    if truth is not None:
+        tt = np.asarray(truth["t"])
+        tl, tn = np.interp(t, tt, truth["lat_deg"]), np.interp(t, tt, truth["lon_deg"])
+        err = haversine_m(lat, lon, tl, tn)
+        out.update(horizontal_rms_m=float(np.sqrt(np.mean(err**2))), horizontal_final_m=float(err[-1]),
+                   horizontal_max_m=float(err.max()))
+        yaw = np.asarray(sol["rph_deg"])[:, 2]
+        tyaw = np.interp(t, tt, np.unwrap(np.deg2rad(np.asarray(truth["rph_deg"])[:, 2])))
+        dy = np.rad2deg(np.angle(np.exp(1j * (np.deg2rad(yaw) - tyaw))))
+        out["heading_rms_deg"] = float(np.sqrt(np.mean(dy**2)))
+    if gps:
+        g = np.asarray([[f[0], f[1], f[2]] for f in gps], dtype=float)
+        inside = (g[:, 0] >= t[0]) & (g[:, 0] <= t[-1])
+        if inside.any():
+            g = g[inside]
+            d = haversine_m(np.interp(g[:, 0], t, lat), np.interp(g[:, 0], t, lon), g[:, 1], g[:, 2])
+            out.update(vs_gps_rms_m=float(np.sqrt(np.mean(d**2))), vs_gps_max_m=float(d.max()))
+    out["duration_s"] = float(t[-1] - t[0]) if len(t) else 0.0
+    return out
+
+
+def run(samples: np.ndarray, nmea: list, params: dict, progress=None) -> dict:
+    """The stored result of a replay: solutions, study variants, drift table."""
+    opts = {k: params[k] for k in OPTION_KEYS if params.get(k) is not None}
+    main = fusion.replay(samples[:, 0], samples[:, 4:7], samples[:, 1:4], nmea, initial=params["initial"],
+                         static_s=params["static_s"], rate_hz=params.get("rate_hz"), **opts)
+    if progress:
+        progress(0.4)
+    step = _step(len(samples), STORE_POINTS)
+    result = main.to_dict(step=step)
+    result["step"] = step
+    truth = params.get("truth")
+    variants: dict = {}
+    if params.get("compare"):
+        # The study's sequence: raw INS, denoised (order-2 Butterworth at 10 Hz
+        # unless another filter is asked for), then with the mounting removed.
+        study_filter = opts.get("denoise") or {"method": "butterworth", "order": 2, "cutoff_hz": 10.0,
+                                               "zero_phase": False}
+        plan = [("raw", {k: v for k, v in opts.items() if k not in ("denoise", "mounting")}),
+                ("denoised", {**{k: v for k, v in opts.items() if k != "mounting"}, "denoise": study_filter})]
+        if opts.get("mounting") is not None:
+            plan.append(("denoised_mounting", {**opts, "denoise": study_filter}))
+        for i, (name, o) in enumerate(plan):
+            r = fusion.replay(samples[:, 0], samples[:, 4:7], samples[:, 1:4], nmea, initial=params["initial"],
+                              static_s=params["static_s"], rate_hz=params.get("rate_hz"), **o)
+            variants[name] = r.ins.take(slice(None, None, step)).to_dict()
+            if progress:
+                progress(0.4 + 0.5 * (i + 1) / len(plan))
+    result["variants"] = variants
+    if truth is not None:
+        result["truth"] = truth
+    drift = {"ins": _drift(result["solutions"]["ins"], truth, result["gps"]),
+             "ins_gps": _drift(result["solutions"]["ins_gps"], truth, result["gps"])}
+    drift.update({name: _drift(v, truth, result["gps"]) for name, v in variants.items()})
+    result["drift"] = drift
+    return result
+
+
+@handler("replay", Replay)
+def _work(session: Session, row: Replay, progress) -> dict:
+    cap = captures.get(session, row.imu_capture_id)
+    return run(captures.samples(cap), row.nmea, row.params, progress)
+
+
+def _decimate(traj: dict, max_points: int) -> dict:
+    n = len(traj["t"])
+    k = _step(n, max_points)
+    if k == 1:
+        return traj
+    return {key: (v[::k] if isinstance(v, list) and len(v) == n else v) for key, v in traj.items()}
+
+
+def create(session: Session, body: dict, principal, runner) -> tuple[dict, int]:
+    """Validate, store the inputs, and replay now (201) or in the background (202)."""
+    imu = body.get("imu") or {}
+    samples = as_samples(imu.get("samples"), "imu.samples", width=7)
+    nmea = body.get("nmea") or []
+    if not isinstance(nmea, list) or any(not (isinstance(x, (list, tuple)) and len(x) == 2) for x in nmea):
+        raise InputError("nmea", "give [[t, sentence], ...] with t the receive time on the IMU clock, s")
+    unit_id = None
+    if body.get("unit"):
+        unit = units_repo.get_by_serial(session, body["unit"])
+        if unit is None:
+            raise NotFound(f"unit {body['unit']!r}")
+        unit_id = unit.id
+    params = {k: body.get(k) for k in (*OPTION_KEYS, "initial", "static_s", "compare", "truth")}
+    params["rate_hz"] = imu.get("rate_hz")
+    if params["initial"] is None:
+        raise InputError("initial", "give the start position {lat_deg, lon_deg, alt_m} (and yaw_deg if known)")
+    if params["static_s"] is None:
+        raise InputError("static_s", "give the length of the rest period at the start, in seconds")
+    inline = len(samples) <= INLINE_MAX_SAMPLES
+    if inline:
+        result = run(samples, nmea, params)  # raises InputError before anything is stored
+    else:
+        _precheck(samples, nmea, params)
+        result = None
+    cap = captures.add(session, unit_id=unit_id, label="replay-imu", rate_hz=float(imu.get("rate_hz") or 0.0),
+                       units="s|m/s^2|rad/s", samples=samples)
+    session.flush()
+    row = Replay(name=str(body.get("name") or f"replay of {len(samples)} samples"), unit_id=unit_id,
+                 imu_capture_id=cap.id, status="done" if inline else "queued", progress=1.0 if inline else 0.0,
+                 params=params, nmea=[[float(t), str(s)] for t, s in nmea], result=result,
+                 created_by=principal.name, finished_at=utcnow() if inline else None)
+    session.add(row)
+    session.flush()
+    record(session, principal, "replay.create", "replay", row.id, unit_serial=body.get("unit"), inputs_sha256=cap.sha256,
+           detail={"n_samples": len(samples), "n_nmea": len(nmea), "inline": inline})
+    session.commit()
+    if not inline:
+        runner.submit("replay", row.id)
+        session.refresh(row)
+    return to_public(row), (201 if inline else 202)
+
+
+def get(session: Session, replay_id: int, *, max_points: int | None = None) -> dict:
+    row = session.get(Replay, replay_id)
+    if row is None:
+        raise NotFound(f"replay {replay_id}")
+    return to_public(row, max_points=max_points)
+
+
+def list_replays(session: Session) -> list[dict]:
+    rows = session.scalars(sa.select(Replay).order_by(Replay.id.desc()).limit(200))
+    return [summary(r) for r in rows]
+
+
+def summary(row: Replay) -> dict:
+    return {"id": row.id, "name": row.name, "status": row.status, "progress": row.progress,
+            "created_by": row.created_by, "created_at": row.created_at.isoformat(),
+            "finished_at": row.finished_at.isoformat() if row.finished_at else None,
+            "drift": (row.result or {}).get("drift"), "error": row.error}
+
+
+def to_public(row: Replay, *, max_points: int | None = None) -> dict:
+    out = summary(row)
+    out["params"] = {k: v for k, v in row.params.items() if k != "truth"}
+    if row.result:
+        res = dict(row.result)
+        if max_points:
+            res["solutions"] = {k: _decimate(v, max_points) for k, v in res["solutions"].items()}
+            res["variants"] = {k: _decimate(v, max_points) for k, v in res.get("variants", {}).items()}
+            if "truth" in res:
+                res["truth"] = _decimate(res["truth"], max_points)
+        out.update(res)
+    return out
