@@ -51,3 +51,20 @@ def test_bad_input(client, auth, extra, field):
     r = client.post("/api/denoise", json={"rate_hz": 200.0, "signal": x.tolist(), **extra}, headers=auth())
     assert r.status_code == 422, r.text
     assert r.json()["detail"][0]["field"] == field
+
+
+def test_compare_wavelets_with_and_without_reference(client, auth):
+    clean, x = noisy(2048)
+    r = client.post("/api/denoise/compare-wavelets", json={"rate_hz": 200.0, "signal": x.tolist(),
+                                                           "clean": clean.tolist(), "families": ["db4", "sym8"]},
+                    headers=auth())
+    assert r.status_code == 200, r.text
+    rows = r.json()["rows"]
+    assert [row["wavelet"] for row in rows] == ["db4", "sym8"]
+    assert all(row["snr_db"] > r.json()["input_snr_db"] for row in rows)
+    r = client.post("/api/denoise/compare-wavelets", json={"rate_hz": 200.0, "signal": x.tolist(),
+                                                           "families": ["db4", "nope"]}, headers=auth())
+    assert r.status_code == 422 and r.json()["detail"][0]["field"] == "wavelet"
+    r = client.post("/api/denoise/compare-wavelets", json={"rate_hz": 200.0, "signal": x.tolist(),
+                                                           "families": ["sym8"]}, headers=auth())
+    assert r.status_code == 200 and r.json()["rows"][0]["noise_reduction_db"] > 0.5

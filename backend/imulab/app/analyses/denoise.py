@@ -63,3 +63,39 @@ def denoise(body: DenoiseRequest, principal: AnyRole) -> dict:
         out["snr_in_db"] = float(core.snr_db(clean, x))
         out["snr_out_db"] = float(core.snr_db(clean, result.filtered))
     return out
+
+
+class CompareRequest(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    rate_hz: float = Field(gt=0, le=100_000)
+    signal: list[float]
+    clean: list[float] | None = Field(None, description="Known clean signal (simulations): output SNR per wavelet, "
+                                                        "like the study's table 2; without it, the measured noise "
+                                                        "reduction per wavelet")
+    families: list[str] = Field(default_factory=lambda: list(core.STUDY_WAVELETS))
+    level: int | None = None
+    threshold: Literal["soft", "hard"] = "soft"
+    rule: Literal["universal", "sure", "bayes"] = "universal"
+    bandwidth_hz: float | None = None
+
+
+@router.post("/api/denoise/compare-wavelets", summary="Compare wavelet families on one signal (study table 2)")
+def compare_wavelets(body: CompareRequest, principal: AnyRole) -> dict:
+    x = np.asarray(body.signal, dtype=float)
+    if not np.all(np.isfinite(x)):
+        raise InputError("signal", "contains NaN or infinite values; drop or interpolate them first")
+    if body.clean is not None:
+        return {"reference": "clean", **core.compare_wavelets(
+            np.asarray(body.clean, dtype=float), x, body.rate_hz, tuple(body.families), level=body.level,
+            threshold=body.threshold, rule=body.rule, bandwidth_hz=body.bandwidth_hz).to_dict()}
+    rows = []
+    for fam in body.families:
+        r = core.wavelet(x, body.rate_hz, fam, level=body.level, threshold=body.threshold, rule=body.rule,
+                         bandwidth_hz=body.bandwidth_hz)
+        nr = core.noise_reduction(x, r.filtered, body.rate_hz)
+        rows.append({"wavelet": fam, "level": int(r.params["level"]), "noise_reduction_db": nr.noise_reduction_db,
+                     "hf_attenuation_db": nr.hf_attenuation_db, "removed_rms": nr.removed_rms,
+                     "study_snr_db": core.STUDY_SNR_DB.get(fam)})
+    best = max(rows, key=lambda r: r["noise_reduction_db"])["wavelet"] if rows else None
+    return {"reference": "none", "threshold": body.threshold, "rule": body.rule, "best": best, "rows": rows}
