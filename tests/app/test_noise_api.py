@@ -32,7 +32,7 @@ def test_inline_analysis_recovers_white_noise(client, auth, unit):
     assert np.allclose(arw, model.gyro.white, rtol=0.15)
     vrw = np.array(res["accel"]["vrw"], dtype=float)
     assert np.allclose(vrw, model.accel.white, rtol=0.15)
-    assert res["grade"] in ("navigation", "tactical", "industrial", "commercial", None)
+    assert res["grade"] in ("navigation", "tactical", "industrial", "commercial", "below commercial", None)
     assert len(res["predicted_drift_m"]) == 5
     got = client.get(f"/api/noise-analyses/{res['id']}", headers=auth()).json()
     assert got["gyro"] == res["gyro"]

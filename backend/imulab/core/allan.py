@@ -1,0 +1,635 @@
+"""Overlapping Allan deviation of rate samples, with EDF confidence intervals.
+
+The estimator is NIST SP 1065 eq. (11) (the overlapping Allan variance) applied
+to the phase (integrated rate) of the samples, exactly as
+``allantools.oadev(x, rate=fs, data_type="freq", taus=...)`` defines it:
+
+.. math::
+
+    \\sigma^2(m\\tau_0) = \\frac{1}{2 m^2 (N - 2m)}
+        \\sum_{i=0}^{N-2m-1} (S_{i+2m} - 2 S_{i+m} + S_i)^2,
+
+with :math:`S_0 = 0`, :math:`S_{i+1} = S_i + (x_i - \\bar x)` the phase in
+units of x times samples and N = n + 1 phase points for n rate samples (each
+term is the difference of two adjacent m-sample cluster sums). The result is in
+the units of x (rad/s for a gyro, m/s^2 for an accelerometer).
+
+Speed and memory
+----------------
+Two numba kernels (compiled once, cached on disk) and one float64 phase
+buffer of n + 1 points as the only large temporary: the extra memory is one
+copy of one column of the input. The phase is built with the mean removed
+first (as allantools does) from block sums whose running prefix is carried in
+double-double arithmetic, so its error stays at about one ulp of |S| and does
+not grow with n. The second differences of all taus are then fused block by
+block (1024 samples): each block is read from memory once for every tau and
+the coinciding streams of an octave list hit the cache; blocks are shared out
+over the threads (``prange``) when the problem is large (n x taus >= 4e7),
+else computed on the calling thread. Sums of squares are accumulated per
+block.
+``bench/allan.py`` prints the speed and peak memory against allantools.
+
+Confidence
+----------
+Equivalent degrees of freedom (EDF) follow Greenhall & Riley (2003),
+"Uncertainty of stability variances based on finite differences" (the
+algorithm of ``allantools.ci.edf_greenhall``, re-implemented here so the core
+depends on numpy, scipy and numba only; ``tests/core/test_allan.py`` checks it
+against allantools). The power-law noise type alpha (S_y(f) ~ f^alpha) that the
+EDF needs is read from the local log-log slope mu of the curve itself
+(sigma ~ tau^mu, alpha = -2 mu - 1: white rate noise alpha = 0, flicker
+alpha = -1, random walk alpha = -2; slopes near -1 are taken as white phase
+noise alpha = +2, i.e. quantization, but only in the leading run of short
+taus where such noise lives), unless given; with the type read from the
+curve the EDF is also kept non-increasing in tau. The interval is the
+chi-squared one of NIST SP 1065 eq. (45):
+``edf s^2 / chi2(1 - p/2, edf) <= sigma^2 <= edf s^2 / chi2(p/2, edf)``.
+
+References
+----------
+* NIST SP 1065, Handbook of Frequency Stability Analysis (2008), eqs. (11), (45).
+* C. A. Greenhall, W. J. Riley, "Uncertainty of stability variances based on
+  finite differences", 35th PTTI (2003).
+* IEEE Std 952-1997 (Allan variance for inertial sensors), Annex C.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numba
+import numpy as np
+from scipy import stats
+
+from .errors import InputError
+
+__all__ = ["AllanResult", "allan_deviation", "edf_greenhall", "noise_type_from_slope", "ONE_SIGMA"]
+
+#: Probability inside +-1 sigma of a normal distribution (the default confidence).
+ONE_SIGMA = 0.6826894921370859
+
+_TAU_KEYWORDS = ("octave", "decade", "all")
+
+
+# --------------------------------------------------------------------------- kernels
+_BLOCK = 1024  # samples per block: every tau's three streams of a block stay in L1/L2
+
+
+@numba.njit(cache=True, fastmath=True, nogil=True)
+def _block_sum(x, start, stop, shift):
+    """sum(x[start:stop] - shift); fastmath lets LLVM vectorise (reorder) it."""
+    acc = 0.0
+    for i in range(start, stop):
+        acc += x[i] - shift
+    return acc
+
+
+@numba.njit(cache=True, nogil=True)
+def _phase_into(x, out, block):
+    """out[0] = 0, out[i+1] = sum_{j<=i} (x_j - mean(x)).
+
+    Two passes. The mean from vectorised block sums combined by a Neumaier
+    sum; then block by block a short running sum of (x - mean) is added to the
+    offset of all previous blocks, which is carried in double-double (hi, lo)
+    arithmetic with Knuth's error-free two-sum. Each stored point is within
+    about one ulp of |S| of the exact value whatever n is (a plain running
+    sum drifts by ~sqrt(n) ulps and more). No fastmath in this function: the
+    two-sum needs strict IEEE order. Serial on purpose: it is memory-bound, and
+    thread barriers cost more than they save on a shared machine.
+    """
+    n = x.shape[0]
+    s = 0.0
+    c = 0.0
+    for start in range(0, n, block):
+        v = _block_sum(x, start, min(start + block, n), 0.0)
+        t = s + v
+        if abs(s) >= abs(v):
+            c += (s - t) + v
+        else:
+            c += (v - t) + s
+        s = t
+    mean = (s + c) / n
+    out[0] = 0.0
+    hi = 0.0
+    lo = 0.0
+    for start in range(0, n, block):
+        local = 0.0
+        for i in range(start, min(start + block, n)):
+            local += x[i] - mean
+            out[i + 1] = hi + (lo + local)
+        t = hi + local  # two-sum: hi + local = t + err exactly
+        bb = t - hi
+        lo += (hi - (t - bb)) + (local - bb)
+        hi = t
+
+
+@numba.njit(cache=True, fastmath=True, nogil=True)
+def _sum_d2(a, b, c):
+    """sum((a - 2 b + c)^2) over equal-length views (vectorised reduction)."""
+    acc = 0.0
+    for i in range(a.shape[0]):
+        d = a[i] - 2.0 * b[i] + c[i]
+        acc += d * d
+    return acc
+
+
+@numba.njit(cache=True, parallel=True, nogil=True)
+def _second_difference_sums(phase, ms, block, partial):
+    """partial[c, j] += sum_i (phase[i+2m] - 2 phase[i+m] + phase[i])^2, m = ms[j].
+
+    Fused over taus: for each block of i, every tau is evaluated before moving
+    on, so the block's data is read from memory once and the tau streams that
+    coincide (offset 2m of tau m is offset m of tau 2m in an octave list) are
+    cache hits. Blocks are dealt to the chunks c round-robin, which balances
+    the work whatever the tau list; the chunks (four per thread) go to the
+    threads dynamically, so a thread slowed by other load does not hold the
+    others up.
+    """
+    big = phase.shape[0]
+    nchunk = partial.shape[0]
+    nb = (big - 2 * ms[0] + block - 1) // block  # ms ascending: ms[0] has the most terms
+    for c in numba.prange(nchunk):
+        for b in range(c, nb, nchunk):
+            s = b * block
+            for j in range(ms.shape[0]):
+                m = ms[j]
+                e = min(s + block, big - 2 * m)
+                if e <= s:
+                    break  # ms ascending: every later tau ends earlier too
+                partial[c, j] += _sum_d2(phase[s + 2 * m:e + 2 * m], phase[s + m:e + m], phase[s:e])
+
+
+@numba.njit(cache=True, nogil=True)
+def _second_difference_sums_serial(phase, ms, block, partial):
+    """The same sums on the calling thread (small problems: no thread start-up)."""
+    big = phase.shape[0]
+    nb = (big - 2 * ms[0] + block - 1) // block
+    for b in range(nb):
+        s = b * block
+        for j in range(ms.shape[0]):
+            m = ms[j]
+            e = min(s + block, big - 2 * m)
+            if e <= s:
+                break
+            partial[0, j] += _sum_d2(phase[s + 2 * m:e + 2 * m], phase[s + m:e + m], phase[s:e])
+
+
+#: Below this many second-difference terms (n x taus) the serial kernel is used.
+_PARALLEL_MIN_TERMS = 40_000_000
+
+
+# --------------------------------------------------------------------------- EDF
+# Greenhall & Riley (2003), eqs. (7)-(10), tables 2 and 3 (d = 2 columns are
+# what the Allan variance uses; alpha rows +2 .. -2).
+_TABLE2_D2 = {2: (35.0 / 18.0, 1.0), 1: (790.0, 410.0), 0: (2.0 / 3.0, 1.0 / 3.0), -1: (0.852, 0.375), -2: (1.079, 0.368)}
+_TABLE3_D2 = (15.23, 12.0)
+_J_MAX = 100
+
+
+def _sw(t, alpha):
+    """Greenhall eq. (7), vectorised over t."""
+    t = np.asarray(t, dtype=float)
+    at = np.abs(t)
+    if alpha == 2:
+        return -at
+    if alpha in (0, -2, -4):
+        return at ** (3 - alpha)
+    if alpha in (1, -1, -3):
+        out = np.zeros_like(at)
+        nz = at > 0
+        out[nz] = t[nz] ** (3 - alpha) * np.log(at[nz])
+        return out
+    raise ValueError(f"alpha {alpha} outside -4..2")
+
+
+def _sx(t, F, alpha):
+    """Greenhall eq. (8)."""
+    if np.isinf(F):
+        return _sw(t, alpha + 2)
+    return F * F * (2.0 * _sw(t, alpha) - _sw(t - 1.0 / F, alpha) - _sw(t + 1.0 / F, alpha))
+
+
+def _sz(t, F, alpha):
+    """Greenhall eq. (9) for d = 2."""
+    return (6.0 * _sx(t, F, alpha) - 4.0 * _sx(t - 1.0, F, alpha) - 4.0 * _sx(t + 1.0, F, alpha)
+            + _sx(t - 2.0, F, alpha) + _sx(t + 2.0, F, alpha))
+
+
+def _basic_sum(J, M, S, F, alpha):
+    """Greenhall eq. (10)."""
+    J = int(J)
+    first = _sz(0.0, F, alpha) ** 2
+    second = (1.0 - J / M) * _sz(J / S, F, alpha) ** 2
+    j = np.arange(1, J, dtype=float)
+    third = float(np.sum(2.0 * (1.0 - j / M) * _sz(j / S, F, alpha) ** 2)) if J > 1 else 0.0
+    return float(first + second + third)
+
+
+def _edf_simple_white_pm(N, m):
+    """NIST SP 1065 table 5, alpha = +2 (used where Greenhall gives no formula)."""
+    return (N + 1.0) * (N - 2.0 * m) / (2.0 * (N - m))
+
+
+def edf_greenhall(alpha, m, N):
+    """Equivalent degrees of freedom of the overlapping Allan variance.
+
+    Greenhall & Riley (2003), the d = 2, F = m, S = m (unmodified,
+    fully overlapped) branch of their algorithm.
+
+    Parameters
+    ----------
+    alpha : int
+        Power-law noise type, S_y(f) ~ f^alpha, one of 2, 1, 0, -1, -2.
+    m : int
+        Averaging factor (tau = m / fs).
+    N : int
+        Number of phase points (rate samples + 1).
+
+    Returns
+    -------
+    float
+        EDF. For alpha = +2 with N <= 4 m, where the paper gives no closed
+        form, NIST SP 1065 table 5's simple formula is used.
+    """
+    alpha = int(alpha)
+    if alpha not in (2, 1, 0, -1, -2):
+        raise ValueError(f"alpha must be one of 2, 1, 0, -1, -2, not {alpha}")
+    m = float(m)
+    N = float(N)
+    d = 2
+    S = m
+    L = 1.0 + m * d
+    M = 1.0 + np.floor(S * (N - L) / m)
+    J = min(M, (d + 1) * S)
+    r = M / S
+    if M < 1:
+        raise ValueError("record too short for this m")
+    if alpha <= 0:
+        if J <= _J_MAX:
+            Fp = m if m * (d + 1) <= _J_MAX else np.inf
+            inv = _basic_sum(J, M, S, Fp, alpha) / (_sz(0.0, Fp, alpha) ** 2 * M)
+        elif r > d + 1:
+            a0, a1 = _TABLE2_D2[alpha]
+            inv = (a0 - a1 / r) / r
+        else:
+            mp = _J_MAX / r
+            inv = _basic_sum(_J_MAX, _J_MAX, mp, np.inf, alpha) / (_sz(0.0, np.inf, alpha) ** 2 * _J_MAX)
+        return float(1.0 / inv)
+    if alpha == 1:
+        if J <= _J_MAX:
+            inv = _basic_sum(J, M, S, m, 1) / (_sz(0.0, m, 1) ** 2 * M)
+        elif r > d + 1:
+            a0, a1 = _TABLE2_D2[1]
+            b0, b1 = _TABLE3_D2
+            inv = (a0 - a1 / r) / ((b0 + b1 * np.log(m)) ** 2 * r)
+        else:
+            mp = _J_MAX / r
+            b0, b1 = _TABLE3_D2
+            inv = _basic_sum(_J_MAX, _J_MAX, mp, mp, 1) / ((b0 + b1 * np.log(m)) ** 2 * _J_MAX)
+        return float(1.0 / inv)
+    # alpha == 2
+    if np.ceil(r) <= d:
+        return float(_edf_simple_white_pm(N, m))
+    a0 = 70.0 / 36.0  # binom(4d, 2d) / binom(2d, d)^2 for d = 2
+    a1 = d / 2.0
+    return float(1.0 / ((a0 - a1 / r) / M))
+
+
+def _edf_array(alpha, m, N):
+    """edf_greenhall over arrays of alpha and m (same shape), N phase points.
+
+    The table branches (most taus of a long "all" list) are evaluated as array
+    expressions; only the few taus that need the basic sum loop go one by one.
+    """
+    alpha = np.asarray(alpha, dtype=int)
+    m = np.asarray(m, dtype=float)
+    M = 1.0 + np.floor(N - 1.0 - 2.0 * m)
+    J = np.minimum(M, 3.0 * m)
+    r = M / m
+    out = np.full(alpha.shape, np.nan)
+    table = (J > _J_MAX) & (r > 3.0) & (alpha <= 0)
+    for a in (0, -1, -2):
+        sel = table & (alpha == a)
+        a0, a1 = _TABLE2_D2[a]
+        out[sel] = r[sel] / (a0 - a1 / r[sel])
+    sel2 = (alpha == 2) & (np.ceil(r) > 2)
+    out[sel2] = M[sel2] / (70.0 / 36.0 - 1.0 / r[sel2])
+    rest = np.isnan(out)
+    for idx in zip(*np.nonzero(rest)):
+        out[idx] = edf_greenhall(int(alpha[idx]), m[idx], N)
+    return out
+
+
+def noise_type_from_slope(slope):
+    """Power-law noise type alpha from the log-log slope mu of an Allan deviation.
+
+    sigma(tau) ~ tau^mu with mu = -(alpha + 1) / 2 for -3 < alpha < 1; slopes
+    steeper than -3/4 are white phase noise (alpha = +2: quantization), which
+    the Allan deviation cannot tell from flicker phase noise (both mu = -1).
+    """
+    s = np.asarray(slope, dtype=float)
+    a = np.where(s < -0.75, 2, np.where(s < -0.25, 0, np.where(s < 0.25, -1, -2)))
+    a = np.where(np.isfinite(s), a, 0)
+    return a.astype(int)
+
+
+def _local_slopes(taus, adev, half_width_dex=0.4):
+    """Least-squares log-log slope of adev over taus within +-half_width_dex.
+
+    O(len(taus)) with prefix sums (taus ascending); a window holding fewer
+    than two usable points widens to the neighbours on each side.
+    """
+    lt = np.log10(np.asarray(taus, dtype=float))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        la = np.log10(adev)
+    ok = np.isfinite(la)
+    w = ok.astype(float)
+    y = np.where(ok, la, 0.0)
+    cs = [np.concatenate([[0.0], np.cumsum(v)]) for v in (w, w * lt, w * y, w * lt * lt, w * lt * y)]
+    t = len(lt)
+    lo = np.searchsorted(lt, lt - half_width_dex - 1e-12, side="left")
+    hi = np.searchsorted(lt, lt + half_width_dex + 1e-12, side="right")
+    cnt = cs[0][hi] - cs[0][lo]
+    thin = cnt < 2
+    lo = np.where(thin, np.maximum(np.arange(t) - 1, 0), lo)
+    hi = np.where(thin, np.minimum(np.arange(t) + 2, t), hi)
+    sw, sx, sy, sxx, sxy = (c[hi] - c[lo] for c in cs)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        den = sw * sxx - sx * sx
+        slope = (sw * sxy - sx * sy) / den
+    return np.where((sw >= 2) & (np.abs(den) > 0), slope, np.nan)
+
+
+# --------------------------------------------------------------------------- taus
+def _cluster_sizes(taus, n, fs):
+    """Cluster sizes m (samples) for a tau request; notes on rounding."""
+    m_max = (n - 1) // 2  # at least two overlapping differences (allantools keeps n > 1)
+    notes = []
+    if isinstance(taus, str):
+        if taus not in _TAU_KEYWORDS:
+            raise InputError("taus", f"unknown tau list {taus!r}; use one of {', '.join(_TAU_KEYWORDS)} "
+                                     "or an array of cluster times in seconds")
+        n_phase = n + 1  # allantools generates its lists from the phase length
+        if taus == "octave":
+            ms = 2 ** np.arange(int(np.floor(np.log2(n_phase))) + 1)
+        elif taus == "decade":
+            k = int(np.floor(np.log10(n_phase)))
+            ms = (np.array([1, 2, 4])[None, :] * 10 ** np.arange(k + 1)[:, None]).ravel()
+        else:
+            ms = np.arange(1, m_max + 1)
+        ms = np.unique(ms[ms <= m_max]).astype(np.int64)
+        return ms, notes
+    req = np.atleast_1d(np.asarray(taus, dtype=float)).ravel()
+    if req.size == 0:
+        raise InputError("taus", "empty tau list; give cluster times in seconds or 'octave'")
+    if not np.all(np.isfinite(req)) or np.any(req <= 0):
+        raise InputError("taus", "cluster times must be finite and positive seconds")
+    m = np.round(req * fs)
+    t0 = 1.0 / fs
+    short = req[m < 1]
+    if short.size:
+        raise InputError("taus", f"tau {short[0]:.6g} s is shorter than one sample (1/fs = {t0:.6g} s); "
+                                 f"the shortest tau is {t0:.6g} s")
+    long_ = req[m > m_max]
+    if long_.size:
+        raise InputError("taus", f"tau {long_[0]:.6g} s needs at least {2 * int(round(long_[0] * fs)) + 1} samples "
+                                 f"(two clusters of {int(round(long_[0] * fs))}) but the record has {n} "
+                                 f"({n * t0:.6g} s); the longest tau it supports is {m_max * t0:.6g} s: "
+                                 "drop the longer taus or record longer")
+    off = np.abs(m * t0 - req) > 1e-9 * req
+    if np.any(off):
+        shown = ", ".join(f"{a:.6g} s -> {b:.6g} s" for a, b in zip(req[off][:5], (m * t0)[off][:5]))
+        more = f" (and {off.sum() - 5} more)" if off.sum() > 5 else ""
+        notes.append(f"taus rounded to whole samples of 1/fs = {t0:.6g} s: {shown}{more}")
+    ms = np.unique(m.astype(np.int64))
+    if ms.size < req.size:
+        notes.append(f"{req.size - ms.size} duplicate tau(s) after rounding were merged; taus are sorted")
+    elif np.any(np.diff(req) < 0):
+        notes.append("taus are returned sorted")
+    return ms, notes
+
+
+# --------------------------------------------------------------------------- result
+@dataclass(frozen=True)
+class AllanResult:
+    """Overlapping Allan deviation of one record.
+
+    Attributes
+    ----------
+    taus : (t,) ndarray
+        Cluster times in seconds (``m / fs``).
+    adev : (t,) or (t, k) ndarray
+        Overlapping Allan deviation, units of x.
+    m : (t,) ndarray of int
+        Cluster size in samples.
+    n_clusters : (t,) ndarray of int
+        Number of overlapping cluster-pair differences averaged, n - 2m + 1.
+    edf : like adev
+        Equivalent degrees of freedom (Greenhall & Riley 2003).
+    adev_lo, adev_hi : like adev
+        Bounds of the chi-squared confidence interval at ``confidence``.
+    alpha : like adev, int
+        Power-law noise type used for the EDF.
+    confidence : float
+        Probability inside [adev_lo, adev_hi] (0.683 = 1 sigma).
+    fs : float
+        Sample rate, Hz.
+    n_samples : int
+        Number of rate samples.
+    notes : tuple of str
+        What was done to the request (tau rounding, merging).
+    """
+
+    taus: np.ndarray
+    adev: np.ndarray
+    m: np.ndarray
+    n_clusters: np.ndarray
+    edf: np.ndarray
+    adev_lo: np.ndarray
+    adev_hi: np.ndarray
+    alpha: np.ndarray
+    confidence: float
+    fs: float
+    n_samples: int
+    notes: tuple = field(default_factory=tuple)
+
+    @property
+    def avar(self) -> np.ndarray:
+        """Overlapping Allan variance (adev squared)."""
+        return self.adev**2
+
+    @property
+    def relative_sigma(self) -> np.ndarray:
+        """Approximate 1-sigma relative uncertainty of adev, 1 / sqrt(2 edf)."""
+        return 1.0 / np.sqrt(2.0 * self.edf)
+
+    def to_dict(self) -> dict:
+        return {
+            "taus": self.taus.tolist(),
+            "adev": self.adev.tolist(),
+            "m": [int(v) for v in self.m],
+            "n_clusters": [int(v) for v in self.n_clusters],
+            "edf": self.edf.tolist(),
+            "adev_lo": self.adev_lo.tolist(),
+            "adev_hi": self.adev_hi.tolist(),
+            "alpha": self.alpha.tolist(),
+            "confidence": float(self.confidence),
+            "fs": float(self.fs),
+            "n_samples": int(self.n_samples),
+            "notes": list(self.notes),
+        }
+
+
+def _interval(adev, edf, confidence):
+    lo_p = (1.0 - confidence) / 2.0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        c_hi = stats.chi2.ppf(1.0 - lo_p, edf)
+        c_lo = stats.chi2.ppf(lo_p, edf)
+        lo = adev * np.sqrt(edf / c_hi)
+        hi = adev * np.sqrt(edf / c_lo)
+    return lo, hi
+
+
+def allan_deviation(x, fs, taus="octave", *, alpha="auto", confidence=ONE_SIGMA) -> AllanResult:
+    """Overlapping Allan deviation of rate samples x taken at fs Hz.
+
+    Equal to ``allantools.oadev(x, rate=fs, data_type="freq", taus=taus)``
+    (NIST SP 1065 eq. (11) on the mean-removed phase), computed by a parallel
+    numba kernel with one phase buffer as the only temporary.
+
+    Parameters
+    ----------
+    x : array_like, shape (n,) or (n, k)
+        Rate samples (e.g. rad/s or m/s^2); columns are independent axes.
+    fs : float
+        Sample rate, Hz.
+    taus : {"octave", "decade", "all"} or array_like of float
+        "octave": m = 1, 2, 4, ...; "decade": m = 1, 2, 4, 10, 20, 40, ...;
+        "all": every m from 1 to (n - 1) // 2; or cluster times in seconds,
+        rounded to whole samples (``notes`` says so), sorted and de-duplicated.
+        A tau shorter than one sample or longer than (n - 1) // 2 samples is an
+        InputError naming ``taus``.
+    alpha : "auto", int or array_like of int, optional
+        Noise type for the EDF; "auto" reads it from the local slope of the curve.
+    confidence : float, optional
+        Probability inside the reported interval (default one sigma, 0.683).
+
+    Returns
+    -------
+    AllanResult
+
+    Raises
+    ------
+    InputError
+        Non-numeric, non-finite or too short x (field ``x``); fs not a positive
+        number (``fs``); an unknown or out-of-range tau request (``taus``).
+
+    Examples
+    --------
+    >>> rng = np.random.default_rng(0)
+    >>> r = allan_deviation(rng.standard_normal(100_000) * 0.01, 100.0)
+    >>> float(r.adev[0] * np.sqrt(r.taus[0]))  # white noise: N = sigma / sqrt(fs)
+    0.001...
+    """
+    try:
+        fs = float(fs)
+    except (TypeError, ValueError):
+        raise InputError("fs", f"sample rate must be a number of Hz, got {fs!r}") from None
+    if not np.isfinite(fs) or fs <= 0:
+        raise InputError("fs", f"sample rate must be a positive number of Hz, got {fs}")
+    try:
+        arr = np.asarray(x, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InputError("x", "samples must be numbers (a list of rates or a list of rows)") from None
+    if arr.ndim not in (1, 2):
+        raise InputError("x", f"samples must have shape (n,) or (n, k), got {arr.shape}")
+    n = arr.shape[0]
+    if n < 3:
+        raise InputError("x", f"{n} samples is too few for any tau: at least 3 are needed "
+                              f"(two clusters of one sample); record at least {3 / fs:.3g} s")
+    if arr.ndim == 2 and arr.shape[1] == 0:
+        raise InputError("x", "samples have no columns")
+    # One reduction decides; the element-wise scan (two temporaries) only runs on failure.
+    if not np.isfinite(np.add.reduce(arr, axis=None)) and not np.all(np.isfinite(arr)):
+        bad = ~np.isfinite(arr)
+        first = int(np.argwhere(bad)[0][0])
+        raise InputError("x", f"{int(bad.sum())} non-finite value(s) (NaN or inf), the first at sample {first}; "
+                              "remove or interpolate them before the analysis")
+    if not 0.0 < confidence < 1.0:
+        raise InputError("confidence", f"confidence must be in (0, 1), got {confidence}")
+
+    ms, notes = _cluster_sizes(taus, n, fs)
+    cols = arr[:, None] if arr.ndim == 1 else arr
+    k = cols.shape[1]
+    phase = np.empty(n + 1, dtype=np.float64)
+    # per-chunk partial sums: four chunks per thread, but never more rows than
+    # the record is long relative to the tau count (keeps "all" lists small)
+    nchunk = max(1, min(4 * numba.get_num_threads(), n // max(len(ms), 1)))
+    partial = np.empty((nchunk, len(ms)), dtype=np.float64)
+    nterms = (n + 1 - 2 * ms).astype(np.float64)
+    adev = np.empty((len(ms), k))
+    for j in range(k):
+        _phase_into(cols[:, j], phase, _BLOCK)
+        partial[:] = 0.0
+        if n * len(ms) < _PARALLEL_MIN_TERMS or nchunk == 1:
+            _second_difference_sums_serial(phase, ms, _BLOCK, partial)
+        else:
+            # Hand the chunks out one by one (dynamic schedule): robust on a
+            # busy machine. Set from Python: inside the kernel it would defeat
+            # caching.
+            previous = numba.set_parallel_chunksize(1)
+            try:
+                _second_difference_sums(phase, ms, _BLOCK, partial)
+            finally:
+                numba.set_parallel_chunksize(previous)
+        adev[:, j] = np.sqrt(partial.sum(axis=0) / (2.0 * nterms)) / ms
+    del phase
+
+    taus_s = ms / fs
+    if isinstance(alpha, str):
+        if alpha != "auto":
+            raise InputError("alpha", f"unknown noise type {alpha!r}; use 'auto' or an integer -2..2")
+        alph = np.empty((len(ms), k), dtype=int)
+        for j in range(k):
+            a = noise_type_from_slope(_local_slopes(taus_s, adev[:, j]))
+            # White phase noise (quantization) belongs to the shortest taus: a
+            # -1 slope after the curve has left it is scatter of the last,
+            # few-cluster points, and taking it as alpha = +2 would claim a
+            # huge EDF there. Such points are read as white rate noise.
+            lead = int(np.argmax(a != 2)) if np.any(a != 2) else len(a)
+            a[lead:][a[lead:] == 2] = 0
+            alph[:, j] = a
+    else:
+        a_in = np.asarray(alpha, dtype=int)
+        try:
+            alph = np.broadcast_to(a_in.reshape(-1, 1) if a_in.ndim == 1 else a_in, (len(ms), k)).copy()
+        except ValueError:
+            raise InputError("alpha", f"noise types of shape {a_in.shape} do not match {len(ms)} taus "
+                                      f"x {k} columns; give one integer or one per tau") from None
+        if np.any((alph < -2) | (alph > 2)):
+            raise InputError("alpha", "noise type alpha must be between -2 and 2")
+    edf = _edf_array(alph, np.broadcast_to(ms[:, None], alph.shape), n + 1)
+    if isinstance(alpha, str):
+        # With the noise type read from the curve, never let the EDF rise with
+        # tau (it falls with m for any fixed type): a conservative guard
+        # against a misread slope.
+        edf = np.minimum.accumulate(edf, axis=0)
+    lo, hi = _interval(adev, edf, confidence)
+
+    def shape(a):
+        return a[:, 0].copy() if arr.ndim == 1 else a
+
+    return AllanResult(
+        taus=taus_s,
+        adev=shape(adev),
+        m=ms.copy(),
+        n_clusters=(n + 1 - 2 * ms).astype(np.int64),
+        edf=shape(edf),
+        adev_lo=shape(lo),
+        adev_hi=shape(hi),
+        alpha=shape(alph),
+        confidence=float(confidence),
+        fs=fs,
+        n_samples=int(n),
+        notes=tuple(notes),
+    )
