@@ -102,3 +102,40 @@ def test_static_too_short(client, auth, drive):
     body = drive.to_request()
     body["static_s"] = 0.05
     _bad(client, auth, body, "static_s")
+
+
+@pytest.mark.slow
+def test_demo_drives_are_seeded_once(fresh_database):
+    """A new database gets the study's two drives as replays (background jobs), only once."""
+    import time
+
+    from fastapi.testclient import TestClient
+
+    from imulab.app.auth.service import create_token
+    from imulab.app.config import Settings
+    from imulab.app.db import make_engine, make_sessionmaker, upgrade
+    from imulab.app.main import create_app
+
+    upgrade(fresh_database)
+    eng = make_engine(fresh_database)
+    with make_sessionmaker(eng)() as s:
+        _, tok = create_token(s, role="technician", name="t")
+        s.commit()
+    eng.dispose()
+    h = {"Authorization": f"Bearer {tok}"}
+    settings = Settings(database_url=fresh_database, seed_demos=True)
+    with TestClient(create_app(settings)) as c:
+        for _ in range(600):
+            rows = c.get("/api/replays", headers=h).json()
+            if len(rows) == 2 and all(r["status"] in ("done", "failed") for r in rows):
+                break
+            time.sleep(0.1)
+        assert sorted(r["status"] for r in rows) == ["done", "done"], rows
+        for r in rows:
+            d = r["drift"]
+            # GPS-aided stays at the GPS noise level; free inertial on a MEMS unit drifts far more.
+            assert d["ins_gps"]["horizontal_rms_m"] < 3.0
+            assert d["ins"]["horizontal_final_m"] > 10 * d["ins_gps"]["horizontal_final_m"]
+            assert {"raw", "denoised", "denoised_mounting"} <= set(d)
+    with TestClient(create_app(settings)) as c:
+        assert len(c.get("/api/replays", headers=h).json()) == 2

@@ -7,7 +7,7 @@ from fastapi.responses import JSONResponse
 
 from ..auth.deps import AnyRole, SessionDep, Writer
 from ..strict_json import StrictJSONRoute
-from . import service, uploads
+from . import demo, service, uploads  # noqa: F401  (demo registers its job)
 
 router = APIRouter(tags=["replays"], route_class=StrictJSONRoute)
 
