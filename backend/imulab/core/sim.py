@@ -32,7 +32,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from scipy.signal import lfilter
 
-from . import earth
+from . import earth, transform
 
 __all__ = [
     "SensorModel",
@@ -216,21 +216,11 @@ class ImuModel:
 def mat_ns_from_rph(roll, pitch, yaw):
     """Rotation sensor -> NED from roll, pitch, yaw in radians (Z-Y-X).
 
-    Broadcasts over arrays; returns shape (..., 3, 3).
+    Broadcasts over arrays; returns shape (..., 3, 3). The radian spelling of
+    :func:`imulab.core.transform.mat_from_rph`.
     """
-    roll, pitch, yaw = np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in (roll, pitch, yaw)))
-    cr, sr, cp, sp, cy, sy = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch), np.cos(yaw), np.sin(yaw)
-    m = np.empty(roll.shape + (3, 3))
-    m[..., 0, 0] = cy * cp
-    m[..., 0, 1] = cy * sp * sr - sy * cr
-    m[..., 0, 2] = cy * sp * cr + sy * sr
-    m[..., 1, 0] = sy * cp
-    m[..., 1, 1] = sy * sp * sr + cy * cr
-    m[..., 1, 2] = sy * sp * cr - cy * sr
-    m[..., 2, 0] = -sp
-    m[..., 2, 1] = cp * sr
-    m[..., 2, 2] = cp * cr
-    return m
+    rph = np.stack(np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in (roll, pitch, yaw))), axis=-1)
+    return transform.mat_from_rph(np.rad2deg(rph))
 
 
 #: Roll and pitch (deg) that put each six-face label's axis up.
