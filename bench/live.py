@@ -17,11 +17,19 @@ Figures: records delivered / sent, records lost (sent, not delivered, not in
 flight at the end), gaps flagged, latency from pty write to subscriber
 (p50 / p95 / max), CPU of this process (% of one core) and of the simulators.
 
-TODO (lead, app wiring): ``--server URL`` mode, connecting the same units to a
-running ``imulab serve`` and timing WebSocket messages in a client, then
-subtracting the send times the same way (``_latencies``).
+``--server``: the whole path. A real ``imulab serve`` (uvicorn, temporary
+SQLite database) in a subprocess; the units are connected to it over REST
+(``POST /api/devices`` with the simulators' pty links, as a technician would),
+each is recorded into the database (``POST /api/units/{serial}/recordings``)
+and watched by a WebSocket client (``/api/devices/{id}/live``, the browser's
+path) in this process. Figures: records lost on the WebSocket (sent by the unit
+between the first and last record a client saw, not covered by any message),
+messages per second, latency from the pty write of a record to the client's
+receipt of the message carrying it (newest and oldest record of each message:
+the oldest waited for the block and the message to fill), the recordings'
+samples and missing records, and the server's CPU (from /proc, % of one core).
 
-Run: .venv/bin/python bench/live.py [--units 8] [--seconds 60] [--rate 200]
+Run: .venv/bin/python bench/live.py [--units 8] [--seconds 60] [--rate 200] [--server]
 """
 
 from __future__ import annotations
@@ -63,12 +71,174 @@ def _latencies(sent_timers, sent_times, got_timers, got_times):
     return got_times[ok] - stime[idx[ok]], int((~ok).sum())
 
 
+def _cpu_s(pid: int) -> float:
+    """User + system CPU seconds of process ``pid`` (Linux /proc)."""
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _start_server(tmp: str):
+    import socket
+    import subprocess
+    import sys
+
+    import httpx
+
+    from imulab.app.auth.service import create_token
+    from imulab.app.db import make_engine, make_sessionmaker, upgrade
+
+    url = f"sqlite:///{tmp}/bench.db"
+    upgrade(url)
+    eng = make_engine(url)
+    with make_sessionmaker(eng)() as s:
+        _, token = create_token(s, role="technician", name="bench-live")
+        s.commit()
+    eng.dispose()
+    with socket.socket() as sk:
+        sk.bind(("127.0.0.1", 0))
+        port = sk.getsockname()[1]
+    log = open(os.path.join(tmp, "server.log"), "wb")
+    proc = subprocess.Popen([sys.executable, "-m", "imulab.cli", "serve", "--port", str(port), "--database", url],
+                            stdout=log, stderr=subprocess.STDOUT, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    base = f"http://127.0.0.1:{port}"
+    for _ in range(600):
+        try:
+            if httpx.get(f"{base}/api/health", timeout=0.5).status_code == 200:
+                return proc, base, token
+        except httpx.HTTPError:
+            pass
+        time.sleep(0.1)
+    proc.kill()
+    raise RuntimeError(f"the server did not start; see {tmp}/server.log")
+
+
+async def _ws_clients(base: str, token: str, ids: list[str], seconds: float, out: list[list]):
+    """One WebSocket per device for ``seconds``; ``out[i]`` gets (recv monotonic, message) of device i."""
+    import asyncio
+    import json
+
+    from websockets.asyncio.client import connect
+
+    ws_base = base.replace("http://", "ws://")
+
+    async def client(i, did):
+        async with connect(f"{ws_base}/api/devices/{did}/live?token={token}&hz=50", max_size=None) as ws:
+            async for raw in ws:
+                out[i].append((time.monotonic(), json.loads(raw)))
+
+    tasks = [asyncio.create_task(client(i, d)) for i, d in enumerate(ids)]
+    await asyncio.sleep(seconds)
+    for t in tasks:
+        t.cancel()
+    await asyncio.gather(*tasks, return_exceptions=True)
+
+
+def server_main(args):
+    import asyncio
+
+    import httpx
+
+    tmp = tempfile.mkdtemp(prefix="imulab-live-")
+    links = [os.path.join(tmp, f"gx3-{i}") for i in range(args.units)]
+    ctx = mp.get_context("spawn")
+    parent, child = ctx.Pipe()
+    sim_proc = ctx.Process(target=_sim_host, args=(links, child), daemon=True)
+    sim_proc.start()
+    assert parent.recv() == "ready"
+    proc, base, token = _start_server(tmp)
+    h = {"Authorization": f"Bearer {token}"}
+    try:
+        with httpx.Client(base_url=base, headers=h, timeout=30) as c:
+            ids, recs = [], []
+            for i, link in enumerate(links):
+                r = c.post("/api/devices", json={"port": link, "rate_hz": args.rate})
+                r.raise_for_status()
+                ids.append(r.json()["id"])
+                serial = f"BENCH-{i}"
+                c.post("/api/units", json={"serial": serial, "model": "3DM-GX3-25"}).raise_for_status()
+                r = c.post(f"/api/units/{serial}/recordings",
+                           json={"device": ids[-1], "seconds": args.seconds + 30, "label": "bench"})
+                r.raise_for_status()
+                recs.append(r.json()["id"])
+            print(f"{args.units} simulated 3DM-GX3-25 at {args.rate:g} Hz -> imulab serve (SQLite), connected over "
+                  f"REST, each recorded into the database and watched over a WebSocket, {args.seconds:g} s "
+                  f"(load average at start {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)")
+            got = [[] for _ in ids]
+            cpu0, w0 = _cpu_s(proc.pid), time.monotonic()
+            asyncio.run(_ws_clients(base, token, ids, args.seconds, got))
+            cpu1, w1 = _cpu_s(proc.pid), time.monotonic()
+            stopped = [c.post(f"/api/recordings/{r}/stop").json() for r in recs]
+            stats = [c.get(f"/api/devices/{d}").json()["stats"] for d in ids]
+    finally:
+        parent.send("stop")
+        logs, sim_cpu = parent.recv()
+        proc.terminate()
+        proc.wait(15)
+        sim_proc.join(5)
+        shutil.rmtree(tmp, ignore_errors=True)
+
+    lost = covered = sent_n = msgs = breaks = dropped = 0
+    newest, oldest = [], []
+    for i, (st, stime, _) in enumerate(logs):
+        data = [(t, m) for t, m in got[i] if m["type"] == "data"]
+        dropped += max([m.get("dropped", 0) for _, m in got[i] if m["type"] == "stats"], default=0)
+        if not data:
+            lost += len(st)
+            continue
+        msgs += len(data)
+        for (_, a), (_, b) in zip(data, data[1:]):
+            breaks += b["seq"] != a["seq"] + a["n"]
+        order = np.argsort(st)
+        sts, stt = st[order], stime[order]
+
+        def sent_at(timers):
+            idx = np.clip(np.searchsorted(sts, timers), 0, len(sts) - 1)
+            ok = sts[idx] == timers
+            return np.where(ok, stt[idx], np.nan)
+
+        recv = np.array([t for t, _ in data])
+        newest.append(recv - sent_at(np.array([m["timer_last"] for _, m in data])))
+        oldest.append(recv - sent_at(np.array([m["timer_first"] for _, m in data])))
+        # Records the unit sent between the first and the last record the client saw, vs. covered.
+        first = np.flatnonzero(st == data[0][1]["timer_first"])
+        last = np.flatnonzero(st == data[-1][1]["timer_last"])
+        if first.size and last.size:
+            span = int(last[0] - first[0] + 1)
+            cov = sum(m["n"] for _, m in data)
+            sent_n += span
+            covered += cov
+            lost += max(0, span - cov)
+    newest = np.concatenate(newest) * 1e3 if newest else np.zeros(1)
+    oldest = np.concatenate(oldest) * 1e3 if oldest else np.zeros(1)
+    newest, oldest = newest[np.isfinite(newest)], oldest[np.isfinite(oldest)]
+    dur = w1 - w0
+    print(f"  WebSocket: {msgs} data messages ({msgs / dur / len(ids):.1f} per second per unit), records covered "
+          f"{covered} of {sent_n} sent in their span, lost {lost} (target 0), seq breaks {breaks}, "
+          f"display-skipped {dropped}")
+    print(f"  latency pty write -> browser message: newest record p50 {np.percentile(newest, 50):.1f} ms, "
+          f"p95 {np.percentile(newest, 95):.1f} ms; oldest record p50 {np.percentile(oldest, 50):.1f} ms, "
+          f"p95 {np.percentile(oldest, 95):.1f} ms, max {oldest.max():.1f} ms (target p95 <= 100 ms)")
+    print(f"  recordings: samples {[r['samples'] for r in stopped]}, chunks {[r['chunks'] for r in stopped]}, "
+          f"missing {sum(r['missing'] for r in stopped)}, gaps {sum(r['gaps'] for r in stopped)}, statuses "
+          f"{sorted({r['status'] for r in stopped})}")
+    print(f"  devices: missing flagged by the timer {sum(s['missing'] for s in stats)}, discarded bytes "
+          f"{sum(s['discarded_bytes'] for s in stats)}, reconnects {sum(s['reconnects'] for s in stats)}, stalls "
+          f"{sum(s['stalls'] for s in stats)}")
+    cpu = (cpu1 - cpu0) / dur * 100
+    print(f"  CPU: server {cpu:.1f} % of one core ({cpu / len(ids):.2f} % per unit: reader, recorder, WebSocket); "
+          f"simulators {sim_cpu / dur * 100:.1f} % (whole life); this client process not counted")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--units", type=int, default=8)
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--rate", type=float, default=200.0)
+    ap.add_argument("--server", action="store_true", help="through imulab serve: REST, recording and WebSockets")
     args = ap.parse_args()
+    if args.server:
+        return server_main(args)
 
     from imulab.devices.manager import DeviceManager
 

@@ -87,7 +87,11 @@ def make_engine(url: str, **kw) -> sa.Engine:
 
         @event.listens_for(engine, "begin")
         def _on_begin(conn):
-            conn.exec_driver_sql("BEGIN")
+            # IMMEDIATE: take the write lock up front. With a deferred BEGIN, a
+            # transaction that read before another connection committed cannot
+            # become a writer in WAL mode and fails at once ("database is
+            # locked") instead of waiting; the recorder commits every second.
+            conn.exec_driver_sql("BEGIN IMMEDIATE")
 
         return engine
     return sa.create_engine(url, pool_pre_ping=True, **kw)

@@ -1,0 +1,288 @@
+"""``/api/devices/{id}/live``: a device's data and status to a browser over a WebSocket.
+
+Browsers cannot set headers on a WebSocket, so the caller is authenticated by
+a ``token`` query parameter (an API token) or by the session cookie (then the
+``Origin`` must be this server, against cross-site WebSocket hijacking). The
+answer to a refused caller is a JSON ``{"type": "error", "status": 401, ...}``
+message and close code 4401 (4404: unknown device; 4410: the device was
+disconnected from the workbench), so the page can say why.
+
+Messages (JSON text):
+
+* ``hello`` once: ``device`` (as GET /api/devices/{id}), ``decimation`` k and
+  ``display_hz`` (rate / k);
+* ``data`` (IMU) as blocks arrive, at most ``MAX_MESSAGES_HZ`` a second (the
+  reader delivers a block about every 25 ms, so about 40 a second): the means
+  of each k consecutive samples, ``t`` (s, device clock), ``accel`` [[x...],
+  [y...], [z...]] m/s^2, ``gyro`` rad/s, ``norm`` |accel| (mean of the
+  per-sample norms), with ``seq``/``n`` (raw samples covered), ``missing``,
+  ``discarded_bytes``, ``timer_first``/``timer_last`` (raw device timer of the
+  first / last sample covered, for latency measurement) and ``sent_at``
+  (server time.time());
+* ``fixes`` (GPS): the new fixes;
+* ``status`` on every status change, with the device;
+* ``stats`` every 0.5 s: the device's counters, the measured rate, and
+  ``dropped`` (samples this connection skipped because the browser read too
+  slowly; the recording path never drops).
+
+A pulled cable shows as ``status`` "disconnected", then "streaming" again when
+the manager has reconnected; the WebSocket stays open throughout.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import logging
+import math
+import time
+from urllib.parse import urlsplit
+
+import numpy as np
+import orjson
+from fastapi import WebSocket
+from starlette.concurrency import run_in_threadpool
+
+from ..auth.service import authenticate
+from .service import with_links
+
+log = logging.getLogger("imulab.devices.live")
+
+MAX_MESSAGES_HZ = 50.0
+STATS_S = 0.5
+#: Seconds of samples held for a slow browser before the oldest are skipped.
+BUFFER_S = 2.0
+
+
+def _authenticate(app, websocket: WebSocket, token: str | None):
+    """(principal, None) or (None, reason). Opens and closes its own session (a WebSocket lives long)."""
+    with app.state.sessionmaker() as s:
+        if token:
+            p = authenticate(s, token.strip())
+            return (p, None) if p is not None else (None, "invalid or revoked token")
+        from ..users import service as users
+
+        cookie = websocket.cookies.get(users.COOKIE)
+        if not cookie:
+            return None, ("missing credentials: add ?token=<API token> to the WebSocket URL, or sign in so the "
+                          "session cookie is sent")
+        origin = websocket.headers.get("origin")
+        if origin and urlsplit(origin).netloc != websocket.headers.get("host"):
+            return None, f"origin {origin} may not use this server's session cookie"
+        found = users.authenticate_session(s, cookie)
+        if found is None:
+            return None, "session expired or ended; log in again (POST /api/session)"
+        return found[0], None
+
+
+def _dumps(msg: dict) -> str:
+    return orjson.dumps(msg, option=orjson.OPT_SERIALIZE_NUMPY).decode()
+
+
+class LiveFeed:
+    """Blocks and statuses of one device, handed from the reader thread to this connection's event loop."""
+
+    def __init__(self, loop: asyncio.AbstractEventLoop, devices, device: dict, hz: float):
+        self.loop = loop
+        self.devices = devices
+        self.id = device["id"]
+        self.kind = device["kind"]
+        self.hz = float(hz)
+        self.stream = devices.stream(self.id) if self.kind in ("imu", "gps") else None
+        self.blocks: collections.deque = collections.deque()
+        self.buffered = 0
+        self.statuses: collections.deque = collections.deque()
+        self.event = asyncio.Event()
+        self.dropped = 0
+        self._carry = None  # < k samples not yet averaged
+        self._subs = []
+        self._last_count = None
+
+    # ---------------------------------------------------------------- threads -> loop
+    def _post(self, fn, *args):
+        try:
+            self.loop.call_soon_threadsafe(fn, *args)
+        except RuntimeError:  # the loop is closed (server stopping)
+            pass
+
+    def _on_block(self, block):
+        self.blocks.append(block)
+        self.buffered += len(block)
+        limit = max(1, int(BUFFER_S * self.rate_hz())) if self.kind == "imu" else 100
+        while self.buffered > limit and len(self.blocks) > 1:
+            old = self.blocks.popleft()
+            self.buffered -= len(old)
+            self.dropped += len(old)
+            self._carry = None  # the averaging restarts after a hole
+        self.event.set()
+
+    def _on_status(self, device_id, status, message):
+        if device_id == self.id:
+            self.statuses.append((status, message))
+            self.event.set()
+
+    def start(self):
+        if self.stream is not None:
+            self._subs.append(self.devices.subscribe(self.id, lambda b: self._post(self._on_block, b)))
+        self._subs.append(self.devices.add_status_listener(
+            lambda did, status, message: did == self.id and self._post(self._on_status, did, status, message)))
+        return self
+
+    def close(self):
+        for s in self._subs:
+            s.close()
+        self._subs.clear()
+
+    # ---------------------------------------------------------------- messages
+    def rate_hz(self) -> float:
+        s = getattr(self.stream, "settings", None)
+        return float(s.rate_hz) if s is not None else float(getattr(self.stream, "rate_hz", None) or 100.0)
+
+    def decimation(self) -> int:
+        return max(1, math.ceil(self.rate_hz() / self.hz - 1e-9))
+
+    def device(self) -> dict | None:
+        try:
+            return with_links(self.devices.get(self.id))
+        except KeyError:
+            return None
+
+    def hello(self, principal) -> dict:
+        k = self.decimation() if self.kind == "imu" else 1
+        return {"type": "hello", "device": self.device(), "decimation": k,
+                "display_hz": self.rate_hz() / k if self.kind == "imu" else None,
+                "caller": {"name": principal.name, "role": principal.role}}
+
+    def take_data(self) -> dict | None:
+        blocks = list(self.blocks)
+        self.blocks.clear()
+        self.buffered = 0
+        if not blocks:
+            return None
+        if self.kind == "gps":
+            return {"type": "fixes", "fixes": [f.to_dict() for batch in blocks for f in batch],
+                    "sent_at": time.time()}
+        k = self.decimation()
+        t = np.concatenate([b.t for b in blocks])
+        a = np.concatenate([b.accel for b in blocks])
+        g = np.concatenate([b.gyro for b in blocks])
+        timer = np.concatenate([b.timer for b in blocks])
+        seq = blocks[0].seq
+        if self._carry is not None and self._carry[4] + len(self._carry[0]) == seq:
+            ct, ca, cg, ctimer, cseq = self._carry
+            t, a, g, timer = (np.concatenate(p) for p in ((ct, t), (ca, a), (cg, g), (ctimer, timer)))
+            seq = cseq
+        n = (len(t) // k) * k
+        end_seq = blocks[-1].seq + len(blocks[-1])
+        self._carry = (t[n:], a[n:], g[n:], timer[n:], end_seq - (len(t) - n)) if n < len(t) else None
+        if n == 0:
+            return None
+        norm = np.linalg.norm(a[:n], axis=1)
+        tm = t[:n].reshape(-1, k).mean(1)
+        am = a[:n].reshape(-1, k, 3).mean(1)
+        gm = g[:n].reshape(-1, k, 3).mean(1)
+        nm = norm.reshape(-1, k).mean(1)
+        return {"type": "data", "seq": int(seq), "n": int(n), "decimation": k,
+                "t": np.round(tm, 4), "accel": np.ascontiguousarray(np.round(am.T, 6)),
+                "gyro": np.ascontiguousarray(np.round(gm.T, 7)),
+                "norm": np.round(nm, 6),
+                "missing": int(sum(b.missing for b in blocks)), "restarts": int(sum(len(b.restarts) for b in blocks)),
+                "discarded_bytes": int(sum(b.discarded_bytes for b in blocks)),
+                "timer_first": int(timer[0]), "timer_last": int(timer[n - 1]),
+                "host_time": float(max(b.host_time for b in blocks)), "sent_at": time.time()}
+
+    def stats(self, dt: float) -> dict:
+        d = self.device()
+        msg = {"type": "stats", "status": d["status"] if d else "stopped", "dropped": self.dropped, "t": time.time()}
+        if d is None:
+            return msg
+        if self.kind == "imu":
+            count = d["stats"]["records"]
+            measured = None
+            if self._last_count is not None and dt > 0:
+                measured = max(0.0, (count - self._last_count) / dt)
+            self._last_count = count
+            msg.update(stats=d["stats"], rate_hz=d.get("rate_hz"), measured_hz=measured)
+        elif self.kind == "gps":
+            msg.update(stats=d.get("stats"), counts=d.get("counts"), last_fix=d.get("last_fix"))
+        else:
+            msg.update(state=d.get("state"))
+        return msg
+
+
+async def live_endpoint(websocket: WebSocket, device_id: str, token: str | None = None, hz: float = 100.0):
+    """Live data of one device (see the module docstring)."""
+    await websocket.accept()
+
+    async def refuse(status: int, code: int, detail: str):
+        await websocket.send_text(_dumps({"type": "error", "status": status, "detail": detail}))
+        await websocket.close(code=code, reason=detail[:120])
+
+    principal, why = await run_in_threadpool(_authenticate, websocket.app, websocket, token)
+    if principal is None:
+        return await refuse(401, 4401, why)
+    if not (1.0 <= hz <= 1000.0):
+        return await refuse(422, 4422, f"hz must be between 1 and 1000 display points per second, not {hz:g}")
+    devices = websocket.app.state.devices
+    try:
+        device = devices.get(device_id)
+    except KeyError:
+        known = ", ".join(d["id"] for d in devices.devices()) or "none"
+        return await refuse(404, 4404, f"no device {device_id!r} is connected (connected: {known})")
+    feed = LiveFeed(asyncio.get_running_loop(), devices, device, hz).start()
+    try:
+        await websocket.send_text(_dumps(feed.hello(principal)))
+        sender = asyncio.create_task(_send_loop(websocket, feed))
+        receiver = asyncio.create_task(_receive_until_closed(websocket))
+        done, pending = await asyncio.wait({sender, receiver}, return_when=asyncio.FIRST_COMPLETED)
+        for task in pending:
+            task.cancel()
+        for task in done:
+            if not task.cancelled() and task.exception() is not None and task is sender:
+                exc = task.exception()
+                if type(exc).__name__ not in ("WebSocketDisconnect", "ClientDisconnected", "ConnectionClosed"):
+                    log.warning("live feed of %s ended: %r", device_id, exc)
+    finally:
+        feed.close()
+
+
+async def _receive_until_closed(websocket: WebSocket):
+    while True:
+        msg = await websocket.receive()
+        if msg["type"] == "websocket.disconnect":
+            return
+
+
+async def _send_loop(websocket: WebSocket, feed: LiveFeed):
+    loop = asyncio.get_running_loop()
+    min_gap = 1.0 / MAX_MESSAGES_HZ
+    last_send = 0.0
+    last_stats = loop.time()
+    await websocket.send_text(_dumps(feed.stats(0.0)))
+    while True:
+        wait = max(0.0, last_stats + STATS_S - loop.time())
+        try:
+            await asyncio.wait_for(feed.event.wait(), timeout=wait)
+        except asyncio.TimeoutError:
+            pass
+        feed.event.clear()
+        while feed.statuses:
+            status, message = feed.statuses.popleft()
+            device = feed.device()
+            await websocket.send_text(_dumps({"type": "status", "status": status, "message": message,
+                                              "device": device, "t": time.time()}))
+            if device is None:  # removed from the workbench (DELETE /api/devices/{id})
+                await websocket.close(code=4410, reason="the device was disconnected from the workbench")
+                return
+        if feed.blocks:
+            gap = last_send + min_gap - loop.time()
+            if gap > 0:
+                await asyncio.sleep(gap)  # more blocks may join this message meanwhile
+            msg = feed.take_data()
+            if msg is not None:
+                await websocket.send_text(_dumps(msg))
+                last_send = loop.time()
+        now = loop.time()
+        if now - last_stats >= STATS_S:
+            await websocket.send_text(_dumps(feed.stats(now - last_stats)))
+            last_stats = now

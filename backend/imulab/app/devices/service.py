@@ -1,0 +1,116 @@
+"""Devices: the DeviceManager's answers as API answers, and its errors as 4xx a technician can act on."""
+
+from __future__ import annotations
+
+import logging
+import os
+import stat
+
+from fastapi import HTTPException
+
+from ...core.errors import InputError
+from ...devices.errors import BaudMismatch, DeviceError, DeviceMismatch, DeviceTimeout, PortNotFound
+from ..errors import NotFound, field_to_loc
+
+log = logging.getLogger("imulab.devices")
+
+#: Device errors -> (HTTP status, field the technician fixes, error type).
+_ERRORS = [
+    (PortNotFound, 422, "port", "port_not_found"),
+    (DeviceTimeout, 422, "port", "device_timeout"),
+    (DeviceMismatch, 422, "port", "device_mismatch"),
+    (BaudMismatch, 422, "baud", "baud_mismatch"),
+]
+
+
+def device_error(exc: DeviceError) -> HTTPException:
+    """A 4xx whose detail is the driver's message (it names the port, the problem and the fix)."""
+    if "already connected" in exc.message:
+        return HTTPException(409, detail=exc.message)
+    for cls, status, field, kind in _ERRORS:
+        if isinstance(exc, cls):
+            break
+    else:
+        status, field, kind = 422, "port", "device_error"
+    return HTTPException(status, detail=[{"loc": field_to_loc(field), "field": field, "msg": exc.message,
+                                          "type": kind}])
+
+
+def with_links(d: dict) -> dict:
+    if d["kind"] in ("imu", "gps"):
+        d["live"] = f"/api/devices/{d['id']}/live"
+    return d
+
+
+def list_devices(devices) -> list[dict]:
+    return [with_links(d) for d in devices.devices()]
+
+
+def get(devices, device_id: str) -> dict:
+    try:
+        return with_links(devices.get(device_id))
+    except KeyError:
+        raise NotFound(f"device {device_id!r}") from None
+
+
+def check_port(port: str) -> None:
+    """Only device paths: no pyserial URLs (socket://, rfc2217://: the server would dial out), no files."""
+    if "://" in port or port.startswith("spy:") or port.startswith("loop:"):
+        raise InputError("port", f"{port!r} is a URL; give the device path of the serial port, e.g. /dev/ttyUSB0")
+    if not os.path.isabs(port):
+        raise InputError("port", f"{port!r} is not an absolute path; give the full device path, e.g. /dev/ttyUSB0")
+    if os.path.lexists(port):
+        try:
+            mode = os.stat(port).st_mode
+        except OSError:
+            return  # a dangling link: the driver says "does not exist"
+        if not stat.S_ISCHR(mode):
+            raise InputError("port", f"{port} is not a serial device (not a character device); give the device "
+                                     "path of the serial port, e.g. /dev/ttyUSB0 (ls /dev/serial/by-id/ lists them)")
+
+
+def connect(devices, *, port: str, kind: str, baud: int | None, rate_hz: float | None) -> dict:
+    check_port(port)
+    try:
+        if kind == "imu":
+            d = devices.connect(port, kind="imu", baud=baud, rate_hz=rate_hz if rate_hz is not None else 200.0)
+        else:
+            if rate_hz is not None:
+                raise InputError("rate_hz", "a GPS sends at its own rate; leave rate_hz out for kind 'gps'")
+            d = devices.connect(port, kind="gps", baud=baud)
+    except DeviceError as e:
+        log.info("connecting %s failed: %s", port, e.message)
+        raise device_error(e) from None
+    return with_links(d)
+
+
+def disconnect(devices, device_id: str) -> None:
+    try:
+        devices.disconnect(device_id)
+    except KeyError:
+        raise NotFound(f"device {device_id!r}") from None
+
+
+# ---------------------------------------------------------------- app lifecycle
+def create_state(app, settings, session_factory) -> None:
+    """``app.state.devices`` (a DeviceManager) and ``app.state.recorder``; nothing connects yet."""
+    from ...devices.manager import DeviceManager
+    from ..recordings.recorder import Recorder
+
+    app.state.devices = DeviceManager()
+    app.state.recorder = Recorder(session_factory, app.state.devices)
+
+
+def startup(app) -> None:
+    """Mark recordings a stopped server left behind; with ``--simulate`` connect the simulated bench."""
+    app.state.recorder.recover()
+    settings = app.state.settings
+    if settings.simulate:
+        devs = app.state.devices.connect_simulated(seed=settings.simulate_seed, rate_hz=200.0)
+        log.info("simulated devices: %s", ", ".join(f"{d['id']} ({d['model']})" for d in devs))
+
+
+def shutdown(app) -> None:
+    """Write and close every recording (interrupted), then stop every device."""
+    app.state.recorder.shutdown()
+    app.state.devices.shutdown()
