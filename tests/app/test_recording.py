@@ -180,6 +180,10 @@ def test_record_complete_data_and_capture_for_noise(bench, hdr, serial, rec_engi
     r = c.post(f"/api/units/{serial}/noise-analyses", json={"capture_id": cap["capture_id"]}, headers=hdr())
     assert r.status_code == 201, r.text
     assert r.json()["n_samples"] == 500 and r.json()["rate_hz"] == FS
+    # Or straight from the recording (issue 5: a static log into a noise analysis).
+    r = c.post(f"/api/units/{serial}/noise-analyses", json={"recording_id": rec["id"]}, headers=hdr())
+    assert r.status_code == 201, r.text
+    assert r.json()["capture_id"] == cap["capture_id"] and "gyro" in r.json()
     listed = c.get(f"/api/units/{serial}/recordings", headers=hdr()).json()
     assert [x["id"] for x in listed] == [rec["id"]]
 

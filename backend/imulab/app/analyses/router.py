@@ -20,7 +20,8 @@ router = APIRouter(tags=["noise"], route_class=StrictJSONRoute)
                          "background job (202 with `id`; poll until `status` is \"done\").")
 def create_noise_analysis(serial: str, body: NoiseAnalysisCreate, request: Request, session: SessionDep,
                           principal: Writer):
-    public, status = service.create(session, serial, body, principal, request.app.state.jobs)
+    public, status = service.create(session, serial, body, principal, request.app.state.jobs,
+                                    getattr(request.app.state, "recorder", None))
     return JSONResponse(status_code=status, content=public.model_dump(mode="json"))
 
 

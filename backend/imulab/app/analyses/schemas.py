@@ -16,6 +16,8 @@ class NoiseAnalysisCreate(BaseModel):
     gyro_units: Literal["rad/s", "deg/s"] = "rad/s"
     samples: list[list[float]] | None = Field(None, description="[[ax, ay, az, gx, gy, gz], ...], unit at rest")
     capture_id: int | None = Field(None, description="A stored 6-channel capture of this unit instead of samples")
+    recording_id: int | None = Field(None, description="A finished recording of this unit (POST "
+                                                       "/api/units/{serial}/recordings): straight into an analysis")
     per_decade: int = Field(10, ge=3, le=50, description="Cluster times per decade")
 
 

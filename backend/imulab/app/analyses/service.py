@@ -59,13 +59,23 @@ def _work(session: Session, row: NoiseAnalysis, progress) -> dict:
     return analyse(captures.samples(cap), row.rate_hz, a_units, g_units, row.params.get("per_decade", 10), progress)
 
 
-def create(session: Session, serial: str, body: NoiseAnalysisCreate, principal, runner) -> tuple[NoiseAnalysisPublic, int]:
+def create(session: Session, serial: str, body: NoiseAnalysisCreate, principal, runner,
+           recorder=None) -> tuple[NoiseAnalysisPublic, int]:
     unit = units_repo.get_by_serial(session, serial)
     if unit is None:
         raise NotFound(f"unit {serial!r}")
-    if (body.samples is None) == (body.capture_id is None):
-        raise InputError("samples", "send either samples ([[ax, ay, az, gx, gy, gz], ...]) or capture_id, not both "
-                                    "and not neither")
+    sources = [k for k in ("samples", "capture_id", "recording_id") if getattr(body, k) is not None]
+    if len(sources) != 1:
+        raise InputError("samples", "send exactly one of samples ([[ax, ay, az, gx, gy, gz], ...]), capture_id or "
+                                    f"recording_id (got {', '.join(sources) or 'none'})")
+    if body.recording_id is not None:
+        from ..recordings.service import make_capture
+
+        made, _ = make_capture(session, body.recording_id, principal, recorder)
+        if made.unit != unit.serial:
+            raise InputError("recording_id", f"recording {body.recording_id} belongs to unit {made.unit!r}, "
+                                             f"not {serial!r}")
+        body = body.model_copy(update={"capture_id": made.capture_id, "recording_id": None})
     if body.capture_id is not None:
         cap = captures.get(session, body.capture_id)
         if cap is None or cap.unit_id != unit.id:

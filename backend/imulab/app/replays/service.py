@@ -116,7 +116,7 @@ def run(samples: np.ndarray, nmea: list, params: dict, progress=None) -> dict:
             plan.append(("denoised_mounting", {**opts, "denoise": study_filter}))
         for i, (name, o) in enumerate(plan):
             r = fusion.replay(samples[:, 0], samples[:, 4:7], samples[:, 1:4], nmea, initial=params["initial"],
-                              static_s=params["static_s"], rate_hz=params.get("rate_hz"), **o)
+                              static_s=params["static_s"], rate_hz=params.get("rate_hz"), fuse=False, **o)
             variants[name] = r.ins.take(slice(None, None, step)).to_dict()
             if progress:
                 progress(0.4 + 0.5 * (i + 1) / len(plan))

@@ -1,0 +1,96 @@
+"""Strapdown integration: imulab.core.nav.integrate versus python-ins, same truth.
+
+The truth trajectory and its exact rate samples come from pyins.sim.generate_imu
+(a level drive with circling velocity, the body rolling +-4 deg and pitching
++-3 deg, 200 Hz, 30 min). Both integrators start from the true
+initial state and integrate the same samples; we print the maximum error
+against truth per component and the throughput (best of 3 runs, after a
+warm-up that absorbs numba compilation).
+
+The motion stays on the ellipsoid (h = 0): our gravity
+uses the second-order free-air correction (Groves eq. 2.139) and pyins the
+linear one, so at height the two "truths" differ and the unstable vertical
+channel would amplify the model difference, not an integration error.
+"""
+
+import time
+
+import numpy as np
+from pyins import sim, strapdown
+from pyins import transform as ptf
+
+from imulab.core import nav
+
+FS = 200.0
+T = 1800.0
+
+
+def truth():
+    """Level drive at h = 0 with a circling velocity and rolling/pitching body."""
+    t = np.arange(0.0, T, 1.0 / FS)
+    vel = np.zeros((len(t), 3))
+    vel[:, 0] = 5.0 + 3.0 * np.sin(2 * np.pi * t / 60.0)
+    vel[:, 1] = -3.0 + 3.0 * np.cos(2 * np.pi * t / 60.0)
+    rph = np.zeros((len(t), 3))
+    rph[:, 0] = 4.0 * np.sin(2 * np.pi * t / 7.0)
+    rph[:, 1] = 3.0 * np.sin(2 * np.pi * t / 11.0 + 0.3)
+    rph[:, 2] = np.rad2deg(np.arctan2(vel[:, 1], vel[:, 0]))
+    return sim.generate_imu(t, [55.0, 37.0, 0.0], rph, vel, "rate")
+
+
+def errors(ref, lat, lon, alt, v, rph):
+    d = ptf.compute_lla_difference(np.c_[lat, lon, alt], ref[["lat", "lon", "alt"]].values)
+    dv = v - ref[["VN", "VE", "VD"]].values
+    da = (rph - ref[["roll", "pitch", "heading"]].values + 180.0) % 360.0 - 180.0
+    return np.abs(d).max(0), np.abs(dv).max(0), np.abs(da).max(0)
+
+
+def best_of(fn, n=3):
+    best, out = np.inf, None
+    for _ in range(n):
+        t0 = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - t0)
+    return best, out
+
+
+def main():
+    ref, imu = truth()
+    gyro = np.ascontiguousarray(imu[["gyro_x", "gyro_y", "gyro_z"]].values)
+    accel = np.ascontiguousarray(imu[["accel_x", "accel_y", "accel_z"]].values)
+    r0 = ref.iloc[0]
+    n = len(gyro)
+
+    def ours():
+        return nav.integrate(gyro, accel, FS, lat_deg=r0.lat, lon_deg=r0.lon, alt_m=r0.alt,
+                             velocity_ned=r0[["VN", "VE", "VD"]].values,
+                             rph_deg=r0[["roll", "pitch", "heading"]].values)
+
+    def theirs():
+        inc = strapdown.compute_increments_from_imu(imu, "rate")
+        return strapdown.Integrator(r0).integrate(inc)
+
+    ours(), theirs()  # warm-up (numba compile / cache load)
+    t_ours, tr = best_of(ours)
+    t_pyins, res = best_of(theirs)
+    e_ours = errors(ref, tr.lat_deg, tr.lon_deg, tr.alt_m, tr.velocity_ned, tr.rph_deg)
+    e_pyins = errors(ref, res.lat.values, res.lon.values, res.alt.values,
+                     res[["VN", "VE", "VD"]].values, res[["roll", "pitch", "heading"]].values)
+
+    print(f"truth: pyins.sim.generate_imu level drive, rolling/pitching body, {n} samples at {FS:.0f} Hz ({T:.0f} s)")
+    print(f"{'max |error|':<22}{'imulab':>14}{'python-ins':>14}{'ratio':>8}")
+    labels = [("north m", 0, 0), ("east m", 0, 1), ("down m", 0, 2), ("vN m/s", 1, 0), ("vE m/s", 1, 1),
+              ("vD m/s", 1, 2), ("roll deg", 2, 0), ("pitch deg", 2, 1), ("yaw deg", 2, 2)]
+    worst = 0.0
+    for name, i, j in labels:
+        a, b = e_ours[i][j], e_pyins[i][j]
+        ratio = a / b if b > 0 else np.inf
+        worst = max(worst, ratio)
+        print(f"{name:<22}{a:>14.3e}{b:>14.3e}{ratio:>8.2f}")
+    print(f"{'samples/s':<22}{n / t_ours:>14.3e}{n / t_pyins:>14.3e}{(n / t_ours) / (n / t_pyins):>8.2f}")
+    print(f"accuracy: worst error ratio imulab/python-ins = {worst:.2f} (target <= 1.5)")
+    print(f"speed: imulab is {t_pyins / t_ours:.1f}x python-ins (target >= 2)")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,231 @@
+"""Strapdown integration (imulab.core.nav) against truth trajectories.
+
+Truth comes from closed forms (a unit at rest, a level turntable) and from
+python-ins' simulator (pyins.sim, a moving vehicle). Tolerances are derived
+from the integration's truncation error, or taken relative to python-ins'
+own integrator on the same samples (the peer the issue asks us to match).
+"""
+
+import json
+
+import numpy as np
+import pytest
+
+from imulab.core import earth, nav, transform
+from imulab.core.errors import InputError
+
+
+def _static_samples(lat_deg, alt_m, rph_deg, n):
+    mat_bn = transform.mat_from_rph(rph_deg).T
+    f = mat_bn @ np.array([0.0, 0.0, -earth.gravity(lat_deg, alt_m)])
+    w = mat_bn @ earth.earth_rate_n(lat_deg)
+    return np.tile(w, (n, 1)), np.tile(f, (n, 1))
+
+
+# ---------------------------------------------------------------------------
+# Earth model additions
+# ---------------------------------------------------------------------------
+
+def test_gravity_somigliana_and_free_air():
+    # Somigliana reproduces its defining constants at the equator and the poles.
+    assert earth.gravity(0.0) == pytest.approx(earth.GE, abs=1e-12)
+    assert earth.gravity(90.0) == pytest.approx(earth.GP, abs=1e-10)
+    # Free-air gradient near the surface: 2 g / a (1 + f + m - 2 f sin^2 L) ~ 3.08e-6 s^-2
+    # (the vendor model's 3.086e-6 is the usual rounded value).
+    grad = (earth.gravity(45.0, 0.0) - earth.gravity(45.0, 100.0)) / 100.0
+    assert grad == pytest.approx(3.086e-6, rel=2e-3)
+
+
+def test_radii_and_rates():
+    r_n, r_e = earth.principal_radii(0.0)
+    assert r_e == pytest.approx(earth.A)
+    assert r_n == pytest.approx(earth.A * (1 - earth.E2))
+    r_n, r_e = earth.principal_radii(90.0)
+    assert r_n == pytest.approx(r_e)  # both equal a^2 / b at the pole
+    w = earth.earth_rate_n(30.0)
+    assert np.allclose(w, earth.RATE * np.array([np.cos(np.pi / 6), 0, -0.5]))
+    rho = earth.transport_rate_n(0.0, 0.0, [0.0, 10.0, 0.0])
+    assert np.allclose(rho, [10.0 / earth.A, 0.0, 0.0])
+
+
+# ---------------------------------------------------------------------------
+# Closed-form truth
+# ---------------------------------------------------------------------------
+
+@pytest.mark.parametrize("rph_deg", [(0.0, 0.0, 0.0), (-5.0, 10.0, 110.0), (30.0, -40.0, -150.0)])
+def test_stationary(rph_deg):
+    lat, lon, alt = 55.0, 37.0, 150.0
+    fs = 100.0
+    n = 120_000  # 20 min
+    w, f = _static_samples(lat, alt, rph_deg, n)
+    tr = nav.integrate(w, f, fs, lat_deg=lat, lon_deg=lon, alt_m=alt, velocity_ned=[0, 0, 0], rph_deg=rph_deg)
+    assert len(tr) == n and tr.t[-1] == pytest.approx((n - 1) / fs)
+    # At rest the mechanization cancels exactly; only round-off is left. Measured, it
+    # acts like a bias of ~1e-12 m/s^2 (1e-13 g); the vertical channel turns a bias b
+    # into b (cosh(w_s T) - 1) / w_s^2 = 1e6 s^2 x b after 20 min (w_s^2 = 2 g / a),
+    # i.e. ~1e-6 m. Bounds are 1000x that.
+    d = transform.lla_difference_ned(tr.lat_deg, tr.lon_deg, tr.alt_m, lat, lon, alt)
+    assert np.abs(d).max() < 1e-3
+    assert np.abs(tr.velocity_ned).max() < 1e-6
+    assert np.abs(transform.wrap_deg(tr.rph_deg - np.array(rph_deg))).max() < 1e-8
+
+
+def test_level_turntable_yaw():
+    # Level unit turning about the vertical at 10 deg/s, at rest on the Earth: yaw is
+    # psi0 + r t exactly. The linear rate model misses -dt^3/12 w'' per step; here
+    # w'' = -r^2 w_h (the horizontal Earth rate turning in the body), an error vector
+    # fixed in NED, so it adds up: T dt^2 omega_ie cos(L) r^2 / 12 = 8.1e-9 rad
+    # (4.6e-7 deg) of tilt after 600 s. Bound: 1.5x that.
+    lat, fs, n = 45.0, 100.0, 60_000
+    r = np.deg2rad(10.0)
+    t = np.arange(n) / fs
+    yaw = np.deg2rad(20.0) + r * t
+    c, s = np.cos(yaw), np.sin(yaw)
+    w_n = earth.earth_rate_n(lat)
+    # body rate = Rz(yaw)^T w_ie^n + (0, 0, r)
+    w = np.stack([c * w_n[0] + s * w_n[1], -s * w_n[0] + c * w_n[1], np.full(n, w_n[2] + r)], axis=1)
+    f = np.tile([0.0, 0.0, -earth.gravity(lat, 0.0)], (n, 1))
+    tr = nav.integrate(w, f, fs, lat_deg=lat, lon_deg=0.0, alt_m=0.0, velocity_ned=[0, 0, 0], rph_deg=[0, 0, 20])
+    err = transform.wrap_deg(tr.rph_deg[:, 2] - np.rad2deg(yaw))
+    tilt = np.rad2deg(t[-1] * (1 / fs) ** 2 * earth.RATE * np.cos(np.deg2rad(lat)) * r**2 / 12)
+    assert np.abs(tr.rph_deg[:, :2]).max() < 1.5 * tilt
+    assert np.abs(err).max() < 1e-7
+    # That tilt, growing linearly, gives a velocity error g tilt(T) T / 2 (2.4e-5 m/s;
+    # T is well inside the 84-min Schuler period).
+    assert np.abs(tr.velocity_ned).max() < 1.5 * 9.81 * np.deg2rad(tilt) * t[-1] / 2
+
+
+def test_constant_velocity_east_along_parallel():
+    # Level, heading east at 20 m/s along the parallel: the unit must sense the
+    # Coriolis and centripetal terms; we build them from the mechanization's own
+    # equations and check that latitude stays and longitude advances v t / (R_E cos L).
+    lat, alt, v, fs, n = 40.0, 0.0, 20.0, 50.0, 30_000  # 10 min
+    r_n, r_e = earth.principal_radii(lat)
+    w_in = earth.earth_rate_n(lat) + earth.transport_rate_n(lat, alt, [0.0, v, 0.0])
+    vel = np.array([0.0, v, 0.0])
+    # dv/dt = 0 = f_n + g_n - (2 w_ie + w_en) x v
+    cor = np.cross(2 * earth.earth_rate_n(lat) + earth.transport_rate_n(lat, alt, vel), vel)
+    f_n = cor - np.array([0.0, 0.0, earth.gravity(lat, alt)])
+    # Body frame = NED rotated to heading east (yaw 90): the NED frame turns at w_in,
+    # so the body (fixed to it) turns at w_in too.
+    mat_bn = transform.mat_from_rph([0.0, 0.0, 90.0]).T
+    w = np.tile(mat_bn @ w_in, (n, 1))
+    f = np.tile(mat_bn @ f_n, (n, 1))
+    tr = nav.integrate(w, f, fs, lat_deg=lat, lon_deg=10.0, alt_m=alt, velocity_ned=vel, rph_deg=[0, 0, 90])
+    t = tr.t
+    lon_true = 10.0 + np.rad2deg(v * t / ((r_e + alt) * np.cos(np.deg2rad(lat))))
+    d = transform.lla_difference_ned(tr.lat_deg, tr.lon_deg, tr.alt_m, lat, lon_true, alt)
+    # Constant body inputs make the steady state exact up to the O(dt^2) mid-point
+    # radii update (12 km travelled, curvature term ~ (v dt)^2 / R: micrometres per step).
+    assert np.abs(d[:, :2]).max() < 0.01
+    assert np.abs(tr.velocity_ned - vel).max() < 1e-4
+    assert np.abs(transform.wrap_deg(tr.rph_deg[:, 2] - 90.0)).max() < 1e-6
+
+
+# ---------------------------------------------------------------------------
+# Moving truth from python-ins' simulator, compared with python-ins' integrator
+# ---------------------------------------------------------------------------
+
+def test_moving_vehicle_against_pyins_truth():
+    pytest.importorskip("pyins")
+    from pyins import sim, strapdown
+
+    fs, total = 100.0, 300.0
+    t = np.arange(0.0, total, 1.0 / fs)
+    vel = np.zeros((len(t), 3))
+    vel[:, 0] = 5.0 + 3.0 * np.sin(2 * np.pi * t / 60.0)
+    vel[:, 1] = -3.0 + 3.0 * np.cos(2 * np.pi * t / 60.0)
+    rph = np.zeros((len(t), 3))
+    rph[:, 0] = 4.0 * np.sin(2 * np.pi * t / 7.0)
+    rph[:, 1] = 3.0 * np.sin(2 * np.pi * t / 11.0)
+    rph[:, 2] = np.rad2deg(np.arctan2(vel[:, 1], vel[:, 0]))
+    # h stays 0, where our gravity model and pyins' (which defines its truth) coincide.
+    ref, imu = sim.generate_imu(t, [55.0, 37.0, 0.0], rph, vel, "rate")
+    gyro = imu[["gyro_x", "gyro_y", "gyro_z"]].values
+    accel = imu[["accel_x", "accel_y", "accel_z"]].values
+    r0 = ref.iloc[0]
+    tr = nav.integrate(gyro, accel, fs, lat_deg=r0.lat, lon_deg=r0.lon, alt_m=r0.alt,
+                       velocity_ned=r0[["VN", "VE", "VD"]].values, rph_deg=r0[["roll", "pitch", "heading"]].values)
+    peer = strapdown.Integrator(r0).integrate(strapdown.compute_increments_from_imu(imu, "rate"))
+
+    def errors(lat, lon, alt, v, a):
+        d = transform.lla_difference_ned(lat, lon, alt, ref.lat.values, ref.lon.values, ref.alt.values)
+        return np.concatenate([np.abs(d).max(0), np.abs(v - ref[["VN", "VE", "VD"]].values).max(0),
+                               np.abs(transform.wrap_deg(a - ref[["roll", "pitch", "heading"]].values)).max(0)])
+
+    ours = errors(tr.lat_deg, tr.lon_deg, tr.alt_m, tr.velocity_ned, tr.rph_deg)
+    theirs = errors(peer.lat.values, peer.lon.values, peer.alt.values, peer[["VN", "VE", "VD"]].values,
+                    peer[["roll", "pitch", "heading"]].values)
+    # Absolute: the linear rate model's truncation error on this motion is a few cm
+    # in 5 min (python-ins' own test allows 10 m / hour for rate samples).
+    assert np.all(ours[:3] < 0.1) and np.all(ours[3:6] < 1e-3) and np.all(ours[6:] < 1e-4)
+    # Relative: within 1.5x of python-ins on every component (the issue's target),
+    # with a floor at the level where both are round-off.
+    assert np.all(ours <= 1.5 * theirs + np.array([1e-4] * 3 + [1e-7] * 3 + [1e-8] * 3))
+
+
+def test_integrate_at_matches_uniform_and_handles_jitter():
+    lat, alt = 10.0, 0.0
+    w, f = _static_samples(lat, alt, (1.0, 2.0, 3.0), 1000)
+    a = nav.integrate(w, f, 200.0, lat_deg=lat, lon_deg=0.0, alt_m=alt, velocity_ned=[0, 0, 0], rph_deg=[1, 2, 3])
+    b = nav.integrate_at(np.arange(1000) / 200.0, w, f, lat_deg=lat, lon_deg=0.0, alt_m=alt,
+                         velocity_ned=[0, 0, 0], rph_deg=[1, 2, 3])
+    assert np.allclose(a.rph_deg, b.rph_deg, atol=1e-12) and np.allclose(a.lat_deg, b.lat_deg, atol=1e-14)
+    rng = np.random.default_rng(1)
+    tj = np.arange(1000) / 200.0 + rng.uniform(-1e-3, 1e-3, 1000)
+    c = nav.integrate_at(tj, w, f, lat_deg=lat, lon_deg=0.0, alt_m=alt, velocity_ned=[0, 0, 0], rph_deg=[1, 2, 3])
+    # At rest any time grid is exact.
+    assert np.abs(c.velocity_ned).max() < 1e-9
+    assert np.allclose(c.t, tj)
+
+
+def test_trajectory_result_is_frozen_and_json_ready():
+    w, f = _static_samples(0.0, 0.0, (0, 0, 0), 5)
+    tr = nav.integrate(w, f, 10.0, lat_deg=0.0, lon_deg=0.0, alt_m=0.0, velocity_ned=[0, 0, 0], rph_deg=[0, 0, 0])
+    d = tr.to_dict()
+    assert set(d) == {"t", "lat_deg", "lon_deg", "alt_m", "velocity_ned", "rph_deg"}
+    json.dumps(d)
+    assert len(d["velocity_ned"]) == 5 and len(d["velocity_ned"][0]) == 3
+    with pytest.raises(Exception):
+        tr.t = np.zeros(5)
+    with pytest.raises(ValueError):
+        tr.lat_deg[0] = 1.0
+    assert len(tr.take(slice(None, None, 2))) == 3
+
+
+@pytest.mark.parametrize("kwargs, field", [
+    (dict(lat_deg=91.0), "lat_deg"),
+    (dict(lat_deg=-120.0), "lat_deg"),
+    (dict(lat_deg=89.9), "lat_deg"),
+    (dict(lon_deg=400.0), "lon_deg"),
+    (dict(alt_m=-7e6), "alt_m"),
+    (dict(alt_m=float("nan")), "alt_m"),
+    (dict(velocity_ned=[0, 0]), "velocity_ned"),
+    (dict(rph_deg=[0, 90, 0]), "rph_deg"),
+    (dict(fs=0.0), "fs"),
+    (dict(fs="fast"), "fs"),
+])
+def test_bad_inputs(kwargs, field):
+    w, f = _static_samples(0.0, 0.0, (0, 0, 0), 5)
+    args = dict(lat_deg=0.0, lon_deg=0.0, alt_m=0.0, velocity_ned=[0, 0, 0], rph_deg=[0, 0, 0], fs=10.0)
+    args.update(kwargs)
+    fs = args.pop("fs")
+    with pytest.raises(InputError) as e:
+        nav.integrate(w, f, fs, **args)
+    assert e.value.field == field
+
+
+def test_bad_samples():
+    w, f = _static_samples(0.0, 0.0, (0, 0, 0), 5)
+    kw = dict(lat_deg=0.0, lon_deg=0.0, alt_m=0.0, velocity_ned=[0, 0, 0], rph_deg=[0, 0, 0])
+    with pytest.raises(InputError, match="shape"):
+        nav.integrate(w[:, :2], f, 10.0, **kw)
+    with pytest.raises(InputError) as e:
+        nav.integrate(w, f[:4], 10.0, **kw)
+    assert e.value.field == "accel"
+    bad = w.copy()
+    bad[3, 1] = np.nan
+    with pytest.raises(InputError, match="sample 3"):
+        nav.integrate(bad, f, 10.0, **kw)
+    with pytest.raises(InputError, match="increase"):
+        nav.integrate_at([0.0, 0.1, 0.1, 0.2, 0.3], w, f, **kw)
