@@ -15,7 +15,13 @@ DEFAULT_MAX_BODY = 32 * 1024 * 1024
 @dataclass(frozen=True)
 class Settings:
     database_url: str = field(default_factory=lambda: os.environ.get("IMULAB_DATABASE_URL") or DEFAULT_DATABASE_URL)
+    #: Connect a simulated 3DM-GX3-25, rate table and GPS at start (``imulab serve --simulate``).
     simulate: bool = False
+    #: Seed of the simulated IMU's errors (``IMULAB_SIMULATE_SEED``; unset: a new unit every start).
+    simulate_seed: int | None = field(default_factory=lambda: int(os.environ["IMULAB_SIMULATE_SEED"])
+                                      if os.environ.get("IMULAB_SIMULATE_SEED") else None)
     max_body_bytes: int = field(default_factory=lambda: int(os.environ.get("IMULAB_MAX_BODY_BYTES", DEFAULT_MAX_BODY)))
     #: "thread": background jobs on a thread pool; "inline": in the request (tests).
     jobs_mode: str = "thread"
+    #: Queue the study's two demo drives as replays when the database has none (``imulab serve``).
+    seed_demos: bool = False

@@ -1,5 +1,9 @@
 """Background jobs for long analyses (noise analyses, replays).
 
+Work functions must end their read transaction (``session.rollback()``)
+before the long computation: on SQLite every transaction holds the write lock
+(``BEGIN IMMEDIATE``, see db.py), and progress is written from another session.
+
 A job is a row (status queued -> running -> done | failed, progress 0..1)
 whose inputs are already stored, so the work can be redone from the database
 alone: a server killed mid-job picks its queued and running jobs up again on

@@ -56,7 +56,9 @@ def analyse(raw: np.ndarray, fs: float, accel_units: str, gyro_units: str, per_d
 def _work(session: Session, row: NoiseAnalysis, progress) -> dict:
     cap = captures.get(session, row.capture_id)
     a_units, g_units = _split_units(cap.units)
-    return analyse(captures.samples(cap), row.rate_hz, a_units, g_units, row.params.get("per_decade", 10), progress)
+    raw, fs, per_decade = captures.samples(cap), row.rate_hz, row.params.get("per_decade", 10)
+    session.rollback()  # end the read: on SQLite a transaction holds the write lock (BEGIN IMMEDIATE)
+    return analyse(raw, fs, a_units, g_units, per_decade, progress)
 
 
 def create(session: Session, serial: str, body: NoiseAnalysisCreate, principal, runner,

@@ -6,10 +6,14 @@ import sqlalchemy as sa
 from sqlalchemy.orm import Mapped, mapped_column
 
 from ..db import Base, JSONType, UTCDateTime, utcnow
+from ..users import models as _users_models  # noqa: F401  (users, which user_id refers to)
 
 
 class AuditEvent(Base):
-    """Who did what, when, with which token, to which record."""
+    """Who did what, when, with which token or user, to which record.
+
+    Append-only: migration 0003 adds triggers that refuse UPDATE and DELETE.
+    """
 
     __tablename__ = "audit_events"
 
@@ -18,6 +22,8 @@ class AuditEvent(Base):
     actor: Mapped[str] = mapped_column(sa.String(120))
     role: Mapped[str] = mapped_column(sa.String(16))
     token_id: Mapped[int | None] = mapped_column(sa.ForeignKey("api_tokens.id", ondelete="SET NULL"), nullable=True)
+    #: The logged-in user, for actions taken in a browser session (migration 0003).
+    user_id: Mapped[int | None] = mapped_column(sa.ForeignKey("users.id"), nullable=True)
     action: Mapped[str] = mapped_column(sa.String(64))
     entity: Mapped[str] = mapped_column(sa.String(32))
     entity_id: Mapped[str] = mapped_column(sa.String(64))

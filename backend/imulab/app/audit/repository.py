@@ -9,14 +9,22 @@ from .models import AuditEvent
 def record(session: Session, principal, action: str, entity: str, entity_id, *, unit_serial: str | None = None,
            inputs_sha256: str | None = None, detail: dict | None = None) -> AuditEvent:
     """Add an audit event to the current transaction (it commits with the change it describes)."""
-    ev = AuditEvent(actor=principal.name, role=principal.role, token_id=principal.token_id, action=action, entity=entity,
+    ev = AuditEvent(actor=principal.name, role=principal.role, token_id=principal.token_id,
+                    user_id=getattr(principal, "user_id", None), action=action, entity=entity,
                     entity_id=str(entity_id), unit_serial=unit_serial, inputs_sha256=inputs_sha256, detail=detail or {})
     session.add(ev)
     return ev
 
 
-def list_events(session: Session, *, unit_serial: str | None = None, limit: int = 500) -> list[AuditEvent]:
+def list_events(session: Session, *, unit_serial: str | None = None, limit: int = 500, entity: str | None = None,
+                entity_id: str | None = None, actor: str | None = None) -> list[AuditEvent]:
     q = sa.select(AuditEvent).order_by(AuditEvent.at.desc(), AuditEvent.id.desc()).limit(limit)
     if unit_serial is not None:
         q = q.where(AuditEvent.unit_serial == unit_serial)
+    if entity is not None:
+        q = q.where(AuditEvent.entity == entity)
+    if entity_id is not None:
+        q = q.where(AuditEvent.entity_id == entity_id)
+    if actor is not None:
+        q = q.where(AuditEvent.actor == actor)
     return list(session.scalars(q))

@@ -24,7 +24,31 @@ SessionDep = Annotated[Session, Depends(get_session)]
 
 
 def get_principal(request: Request, session: SessionDep) -> Principal:
+    """The caller: a bearer token (fixtures, scripts) or a browser session cookie.
+
+    An ``Authorization`` header always decides alone (bearer behaviour is
+    unchanged; a cookie sent beside it is ignored). Without one, the
+    ``imulab_session`` cookie of a logged-in user authenticates, and unsafe
+    methods must then carry the session's ``X-CSRF-Token`` (403 otherwise).
+    """
     header = request.headers.get("authorization", "")
+    if not header:
+        from ..users import service as users
+
+        cookie = request.cookies.get(users.COOKIE)
+        if cookie:
+            found = users.authenticate_session(session, cookie)
+            if found is None:
+                raise HTTPException(401, detail="session expired or ended; log in again (POST /api/session)",
+                                    headers={"WWW-Authenticate": "Bearer"})
+            principal, row = found
+            if request.method in users.UNSAFE_METHODS and not users.csrf_ok(cookie, request.headers.get(users.CSRF_HEADER)):
+                raise HTTPException(403, detail=f"missing or wrong {users.CSRF_HEADER} header: a request authenticated "
+                                                "by the session cookie must send the csrf_token that POST/GET "
+                                                "/api/session returned")
+            session.info.update(principal=principal, csrf_token=users.csrf_for(cookie),
+                                session_expires_at=row.expires_at)
+            return principal
     scheme, _, token = header.partition(" ")
     if scheme.lower() != "bearer" or not token.strip():
         raise HTTPException(401, detail="missing bearer token: send 'Authorization: Bearer <token>' "
@@ -33,6 +57,7 @@ def get_principal(request: Request, session: SessionDep) -> Principal:
     principal = authenticate(session, token.strip())
     if principal is None:
         raise HTTPException(401, detail="invalid or revoked token", headers={"WWW-Authenticate": "Bearer"})
+    session.info["principal"] = principal
     return principal
 
 
@@ -47,6 +72,7 @@ def require(*roles: str):
             raise HTTPException(403, detail=f"role {principal.role!r} may not do this; it needs one of: {', '.join(roles)}")
         return principal
 
+    check.roles = roles  # read by the role x route test and the docs
     return check
 
 

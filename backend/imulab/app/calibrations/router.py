@@ -1,18 +1,18 @@
 from __future__ import annotations
 
-from fastapi import APIRouter, Depends, Query, Response
+from fastapi import APIRouter, Query, Response
 
+from ..strict_json import StrictJSONRoute
 from ..auth.deps import AnyRole, SessionDep, Writer
 from ..exports import formats as export_formats
-from ..strict_json import reject_duplicate_keys
+from ..exports import service as export_service
 from . import service
 from .schemas import AccelCalibrationCreate, CalibrationPublic, GyroCalibrationCreate
 
-router = APIRouter(tags=["calibrations"])
+router = APIRouter(tags=["calibrations"], route_class=StrictJSONRoute)
 
 
 @router.post("/api/units/{serial}/accel-calibrations", status_code=201, response_model=CalibrationPublic,
-             dependencies=[Depends(reject_duplicate_keys)],
              summary="Six-face accelerometer calibration",
              description="The published six-face method: columns of `matrix` from half the up/down differences "
                          "over g, `bias` the mean of the three up/down half-sums; least-squares uncertainties "
@@ -23,7 +23,6 @@ def create_accel_calibration(serial: str, body: AccelCalibrationCreate, session:
 
 
 @router.post("/api/units/{serial}/gyro-calibrations", status_code=201, response_model=CalibrationPublic,
-             dependencies=[Depends(reject_duplicate_keys)],
              summary="Rate-table gyroscope calibration",
              description="The study's rate-table method (per cw/ccw pair: bias = half sum, gain = half difference "
                          "over the reference on the axis with the larger reference) and the full model by least "
@@ -56,6 +55,6 @@ def export_calibration(calibration_id: int, session: SessionDep, principal: AnyR
                        format: str = Query("json", description="one of GET /api/export-formats")) -> Response:
     cal, unit = service.get(session, calibration_id)
     public = service.to_public(session, cal, unit)
-    content, media_type, filename = export_formats.render(format, public)
+    content, media_type, filename = export_service.export(session, public, format, principal)
     return Response(content=content, media_type=media_type,
                     headers={"Content-Disposition": f'attachment; filename="{filename}"'})

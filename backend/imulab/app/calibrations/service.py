@@ -159,13 +159,10 @@ def to_public(session: Session, cal: Calibration, unit: Unit) -> CalibrationPubl
             extra[key] = cal.details[key]
     if "g_sensitivity" in cal.parameters:
         extra["g_sensitivity"] = cal.parameters["g_sensitivity"]
-    # Issue 8: verdict (checks + the model's limits), approval, unit model; and the
-    # session for an export that follows in this request (exports/context.py).
-    from ..exports.context import remember_session
-    from ..records.service import decorate
+    # Verdict (checks + the model's limits), approval, unit model (records/).
+    from ..records.service import decorate  # records imports this module
 
     extra.update(decorate(session, cal, unit))
-    remember_session(session)
     return CalibrationPublic(id=cal.id, unit=unit.serial, kind=cal.kind, revision=cal.revision, status=cal.status,
                              method=cal.method, **{k: cal.parameters[k] for k in PARAMETER_KEYS},
                              uncertainty=cal.uncertainty, checks=cal.checks, conditions=cal.conditions,

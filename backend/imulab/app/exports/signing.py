@@ -265,9 +265,11 @@ class Verification:
     key_id: str | None = None
     kind: str | None = None  # "document" (JSON/YAML) or "text"
     document: dict | None = None
+    #: "valid", "tampered" (signature does not match), "untrusted" (unknown key) or "unsigned".
+    code: str = "unsigned"
 
     def to_dict(self) -> dict:
-        d = {"valid": self.valid, "message": self.message, "key_id": self.key_id, "kind": self.kind}
+        d = {"valid": self.valid, "code": self.code, "message": self.message, "key_id": self.key_id, "kind": self.kind}
         if self.document is not None:
             d["calibration"] = {k: self.document.get(k) for k in ("id", "kind", "revision", "status")}
             d["unit"] = (self.document.get("unit") or {}).get("serial")
@@ -312,18 +314,18 @@ def verify_document(doc, keys: dict[str, bytes]) -> Verification:
                                    "with key_id and value", key_id=key_id if isinstance(key_id, str) else None)
     pub, problem = _trusted(keys, key_id)
     if pub is None:
-        return Verification(False, problem, key_id=key_id, kind="document")
+        return Verification(False, problem, key_id=key_id, kind="document", code="untrusted")
     try:
         value = _unb64(sig["value"])
         data = canonical_json({k: v for k, v in doc.items() if k != "signature"})
     except (ValueError, TypeError) as exc:
         return Verification(False, f"the document cannot be canonicalised ({exc}); it was altered", key_id=key_id,
-                            kind="document")
+                            kind="document", code="tampered")
     if not _check(pub, value, data):
         return Verification(False, f"signature does NOT match: the file was altered after it was signed by {key_id} "
-                                   "(or signed by another key)", key_id=key_id, kind="document")
+                                   "(or signed by another key)", key_id=key_id, kind="document", code="tampered")
     return Verification(True, f"signature valid: intact since it was signed by {key_id}", key_id=key_id,
-                        kind="document", document=doc)
+                        kind="document", document=doc, code="valid")
 
 
 def sign_text(body: bytes, signer: Signer, comment: str = "#") -> bytes:
@@ -353,15 +355,17 @@ def verify_text(data: bytes, keys: dict[str, bytes]) -> Verification:
     body, key_id, value = found
     pub, problem = _trusted(keys, key_id)
     if pub is None:
-        return Verification(False, problem, key_id=key_id, kind="text")
+        return Verification(False, problem, key_id=key_id, kind="text", code="untrusted")
     try:
         sig = _unb64(value)
     except ValueError:
-        return Verification(False, "the signature line is damaged (not base64)", key_id=key_id, kind="text")
+        return Verification(False, "the signature line is damaged (not base64)", key_id=key_id, kind="text",
+                            code="tampered")
     if not _check(pub, sig, body):
         return Verification(False, f"signature does NOT match: the file was altered after it was signed by {key_id}",
-                            key_id=key_id, kind="text")
-    return Verification(True, f"signature valid: intact since it was signed by {key_id}", key_id=key_id, kind="text")
+                            key_id=key_id, kind="text", code="tampered")
+    return Verification(True, f"signature valid: intact since it was signed by {key_id}", key_id=key_id, kind="text",
+                        code="valid")
 
 
 def verify_bytes(data: bytes, keys: dict[str, bytes]) -> Verification:

@@ -133,7 +133,9 @@ def run(samples: np.ndarray, nmea: list, params: dict, progress=None) -> dict:
 @handler("replay", Replay)
 def _work(session: Session, row: Replay, progress) -> dict:
     cap = captures.get(session, row.imu_capture_id)
-    return run(captures.samples(cap), row.nmea, row.params, progress)
+    samples, nmea, params = captures.samples(cap), row.nmea, row.params
+    session.rollback()  # end the read before the long computation (SQLite: BEGIN IMMEDIATE locks)
+    return run(samples, nmea, params, progress)
 
 
 def _decimate(traj: dict, max_points: int) -> dict:

@@ -2,13 +2,14 @@ from __future__ import annotations
 
 from fastapi import APIRouter
 
+from ..strict_json import StrictJSONRoute
 from ..auth.deps import AnyRole, SessionDep, Writer
 from ..calibrations import repository as cal_repo
 from . import service
 from .repository import latest_calibrations
 from .schemas import UnitCreate, UnitPublic
 
-router = APIRouter(prefix="/api/units", tags=["units"])
+router = APIRouter(prefix="/api/units", tags=["units"], route_class=StrictJSONRoute)
 
 
 @router.post("", status_code=201, response_model=UnitPublic, summary="Register a unit")

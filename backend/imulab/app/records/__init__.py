@@ -1,0 +1,1 @@
+"""Records: approval, immutability, limits per model, verdicts, certificates, fleet statistics."""

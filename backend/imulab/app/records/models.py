@@ -1,0 +1,59 @@
+from __future__ import annotations
+
+from datetime import datetime
+
+import sqlalchemy as sa
+from sqlalchemy.orm import Mapped, mapped_column
+
+from ..db import Base, JSONType, UTCDateTime, utcnow
+from ..users import models as _users_models  # noqa: F401  (users, which user_id refers to)
+
+
+class ModelLimits(Base):
+    """Pass/fail limits for every unit of one model (e.g. "3DM-GX3-25"), set by an admin.
+
+    ``limits`` is ``{"accel": {...}, "gyro": {...}}`` with, per kind, any of
+    ``bias_max`` (m/s^2 or rad/s, per axis |bias|), ``scale_error_max``
+    (|scale - 1|), ``misalignment_max`` (|off-diagonal|, rad) and ``noise_max``
+    (white-noise density, m/s^2/sqrt(Hz) or rad/s/sqrt(Hz)); absent = no limit.
+    """
+
+    __tablename__ = "model_limits"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    model: Mapped[str] = mapped_column(sa.String(64), unique=True)
+    limits: Mapped[dict] = mapped_column(JSONType)
+    updated_by: Mapped[str] = mapped_column(sa.String(120))
+    updated_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
+
+
+class CalibrationApproval(Base):
+    """The approval of one calibration: who, when, and the verdict and limits as they stood.
+
+    Insert-only (triggers refuse UPDATE and DELETE): the record of an approval
+    never changes, even when the model's limits do later.
+    """
+
+    __tablename__ = "calibration_approvals"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    calibration_id: Mapped[int] = mapped_column(sa.ForeignKey("calibrations.id", ondelete="RESTRICT"), unique=True)
+    approved_by: Mapped[str] = mapped_column(sa.String(120))
+    display_name: Mapped[str | None] = mapped_column(sa.String(120), nullable=True)
+    role: Mapped[str] = mapped_column(sa.String(16))
+    token_id: Mapped[int | None] = mapped_column(sa.ForeignKey("api_tokens.id"), nullable=True)
+    user_id: Mapped[int | None] = mapped_column(sa.ForeignKey("users.id"), nullable=True)
+    approved_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
+    verdict: Mapped[dict] = mapped_column(JSONType)
+    limits: Mapped[dict | None] = mapped_column(JSONType, nullable=True)
+    comment: Mapped[str | None] = mapped_column(sa.Text, nullable=True)
+    override_reason: Mapped[str | None] = mapped_column(sa.Text, nullable=True)
+    #: The approved calibration this one superseded, if any.
+    supersedes_id: Mapped[int | None] = mapped_column(sa.ForeignKey("calibrations.id"), nullable=True)
+
+
+from ..calibrations.models import Calibration  # noqa: E402
+
+#: At most one approved (in force) revision per unit and kind, enforced by the database.
+ONE_APPROVED = sa.Index("ix_calibrations_approved_unit_kind", Calibration.unit_id, Calibration.kind, unique=True,
+                        postgresql_where=sa.text("status = 'approved'"), sqlite_where=sa.text("status = 'approved'"))
