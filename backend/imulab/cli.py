@@ -52,6 +52,21 @@ def _cmd_token_create(args) -> int:
     return 0
 
 
+def _cmd_user_create(args) -> int:
+    import getpass
+
+    from .app.users.cli import create_user_cli
+
+    if args.password_stdin:
+        password = sys.stdin.readline().rstrip("\n")
+    else:
+        password = getpass.getpass(f"password for {args.username}: ")
+    create_user_cli(database_url(args.database), username=args.username, role=args.role, password=password,
+                    display_name=args.display_name)
+    print(f"created {args.role} user {args.username!r}")
+    return 0
+
+
 def _cmd_simulate_imu(args) -> int:
     from .devices.simulators import run_imu_simulator
 
@@ -97,6 +112,15 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--name", default="cli")
     c.add_argument("--database")
     c.set_defaults(func=_cmd_token_create)
+
+    usr = sub.add_parser("user", help="browser users").add_subparsers(dest="user_command", required=True)
+    uc = usr.add_parser("create", help="create a user who signs in with a password (e.g. the first admin)")
+    uc.add_argument("--username", required=True)
+    uc.add_argument("--role", required=True, choices=["technician", "supervisor", "admin"])
+    uc.add_argument("--display-name", default="")
+    uc.add_argument("--password-stdin", action="store_true", help="read the password from standard input")
+    uc.add_argument("--database")
+    uc.set_defaults(func=_cmd_user_create)
 
     sim = sub.add_parser("simulate", help="device simulators").add_subparsers(dest="sim_command", required=True)
     si = sim.add_parser("imu", help="a simulated 3DM-GX3-25 on a pseudo-terminal")

@@ -347,3 +347,28 @@ def test_a_session_user_manages_tokens_with_csrf(browser, users):
     assert browser.post("/api/tokens", json={"name": "rig", "role": "fixture"}).status_code == 403
     r = browser.post("/api/tokens", json={"name": "rig", "role": "fixture"}, headers={"X-CSRF-Token": csrf})
     assert r.status_code == 201 and r.json()["created_by"] == "root"
+
+
+def test_user_create_cli_then_login(fresh_database):
+    import subprocess
+    import sys
+
+    from fastapi.testclient import TestClient
+
+    from imulab.app.config import Settings
+    from imulab.app.db import upgrade
+    from imulab.app.main import create_app
+
+    upgrade(fresh_database)
+    r = subprocess.run([sys.executable, "-m", "imulab.cli", "user", "create", "--username", "boss", "--role", "admin",
+                        "--password-stdin", "--database", fresh_database], input="a long enough passphrase\n",
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    weak = subprocess.run([sys.executable, "-m", "imulab.cli", "user", "create", "--username", "weak", "--role",
+                           "technician", "--password-stdin", "--database", fresh_database], input="short\n",
+                          capture_output=True, text=True)
+    assert weak.returncode != 0 and "password" in weak.stderr
+    with TestClient(create_app(Settings(database_url=fresh_database))) as c:
+        r = c.post("/api/session", json={"username": "boss", "password": "a long enough passphrase"})
+        assert r.status_code in (200, 201), r.text
+        assert c.get("/api/session").json()["role"] == "admin"
