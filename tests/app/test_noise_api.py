@@ -154,3 +154,12 @@ def test_kalibr_export(client, auth, unit):
     assert doc["update_rate"] == 100 and doc["rostopic"] == "/imu0"
     assert client.get(f"/api/noise-analyses/{res['id']}/export", params={"format": "px4"},
                       headers=auth()).status_code == 422
+
+
+def test_list_for_unit(client, auth, unit):
+    x, _ = static_record(seconds=10.0)
+    a = client.post(f"/api/units/{unit}/noise-analyses", json={"rate_hz": 100.0, "samples": x.tolist()},
+                    headers=auth()).json()
+    rows = client.get(f"/api/units/{unit}/noise-analyses", headers=auth()).json()
+    assert [r["id"] for r in rows] == [a["id"]] and rows[0]["status"] == "done"
+    assert client.get("/api/units/nobody/noise-analyses", headers=auth()).status_code == 404

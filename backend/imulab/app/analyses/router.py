@@ -25,6 +25,11 @@ def create_noise_analysis(serial: str, body: NoiseAnalysisCreate, request: Reque
     return JSONResponse(status_code=status, content=public.model_dump(mode="json"))
 
 
+@router.get("/api/units/{serial}/noise-analyses", summary="A unit's noise analyses, newest first (summaries)")
+def list_noise_analyses(serial: str, session: SessionDep, principal: AnyRole) -> list[dict]:
+    return service.for_unit(session, serial)
+
+
 @router.get("/api/noise-analyses/{analysis_id}", response_model=NoiseAnalysisPublic, summary="One noise analysis")
 def get_noise_analysis(analysis_id: int, session: SessionDep, principal: AnyRole) -> NoiseAnalysisPublic:
     return service.get(session, analysis_id)

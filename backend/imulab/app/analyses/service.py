@@ -116,6 +116,20 @@ def create(session: Session, serial: str, body: NoiseAnalysisCreate, principal, 
     return to_public(row, unit), (201 if inline else 202)
 
 
+def for_unit(session: Session, serial: str) -> list[dict]:
+    unit = units_repo.get_by_serial(session, serial)
+    if unit is None:
+        raise NotFound(f"unit {serial!r}")
+    out = []
+    for row in repository.for_unit(session, unit.id):
+        res = row.result or {}
+        out.append({"id": row.id, "unit": unit.serial, "status": row.status, "progress": row.progress,
+                    "rate_hz": row.rate_hz, "n_samples": row.n_samples, "duration_s": row.n_samples / row.rate_hz,
+                    "grade": res.get("grade"), "created_by": row.created_by, "created_at": row.created_at.isoformat(),
+                    "finished_at": row.finished_at.isoformat() if row.finished_at else None})
+    return out
+
+
 def get(session: Session, analysis_id: int) -> NoiseAnalysisPublic:
     row = repository.get(session, analysis_id)
     if row is None:
