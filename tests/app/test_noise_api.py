@@ -163,3 +163,18 @@ def test_list_for_unit(client, auth, unit):
     rows = client.get(f"/api/units/{unit}/noise-analyses", headers=auth()).json()
     assert [r["id"] for r in rows] == [a["id"]] and rows[0]["status"] == "done"
     assert client.get("/api/units/nobody/noise-analyses", headers=auth()).status_code == 404
+
+
+def test_upload_csv(client, auth, unit):
+    import io
+
+    x, model = static_record(seconds=60.0)
+    t = np.arange(len(x)) / 100.0
+    csv = "t,ax,ay,az,gx,gy,gz\n" + "\n".join(",".join(f"{v:.9g}" for v in (ti, *row)) for ti, row in zip(t, x))
+    r = client.post(f"/api/units/{unit}/noise-analyses/upload", headers=auth(),
+                    files={"file": ("static.csv", io.BytesIO(csv.encode()), "text/csv")})
+    assert r.status_code == 201, r.text
+    assert r.json()["rate_hz"] == pytest.approx(100.0) and r.json()["n_samples"] == len(x)
+    bad = client.post(f"/api/units/{unit}/noise-analyses/upload", headers=auth(),
+                      files={"file": ("x.csv", io.BytesIO(b"a,b\n1,2\n"), "text/csv")})
+    assert bad.status_code == 422 and bad.json()["detail"][0]["field"] == "file"

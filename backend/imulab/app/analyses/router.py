@@ -1,6 +1,6 @@
 from __future__ import annotations
 
-from fastapi import APIRouter, Query, Request
+from fastapi import APIRouter, File, Form, Query, Request, UploadFile
 from fastapi.responses import JSONResponse, Response
 
 from ..strict_json import StrictJSONRoute
@@ -22,6 +22,24 @@ def create_noise_analysis(serial: str, body: NoiseAnalysisCreate, request: Reque
                           principal: Writer):
     public, status = service.create(session, serial, body, principal, request.app.state.jobs,
                                     getattr(request.app.state, "recorder", None))
+    return JSONResponse(status_code=status, content=public.model_dump(mode="json"))
+
+
+@router.post("/api/units/{serial}/noise-analyses/upload", status_code=201, response_model=NoiseAnalysisPublic,
+             responses={202: {"model": NoiseAnalysisPublic, "description": "Queued: poll GET /api/noise-analyses/{id}"}},
+             summary="Noise analysis of a CSV file (long records)",
+             description="`file`: CSV with the header t,ax,ay,az,gx,gy,gz (as `imulab capture` writes; the rate comes "
+                         "from t unless `rate_hz` is given) or ax,ay,az,gx,gy,gz (then `rate_hz` is required). "
+                         "Form fields: rate_hz, accel_units, gyro_units, per_decade.")
+async def upload_noise_analysis(serial: str, request: Request, session: SessionDep, principal: Writer,
+                                file: UploadFile = File(...), rate_hz: float | None = Form(None),
+                                accel_units: str = Form("m/s^2"), gyro_units: str = Form("rad/s"),
+                                per_decade: int = Form(10)):
+    samples, rate = service.parse_csv(await file.read(), rate_hz)
+    body = NoiseAnalysisCreate.model_validate({"rate_hz": rate, "accel_units": accel_units, "gyro_units": gyro_units,
+                                               "per_decade": per_decade})
+    public, status = service.create(session, serial, body, principal, request.app.state.jobs,
+                                    getattr(request.app.state, "recorder", None), samples=samples)
     return JSONResponse(status_code=status, content=public.model_dump(mode="json"))
 
 

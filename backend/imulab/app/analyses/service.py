@@ -61,11 +61,40 @@ def _work(session: Session, row: NoiseAnalysis, progress) -> dict:
     return analyse(raw, fs, a_units, g_units, per_decade, progress)
 
 
+def parse_csv(data: bytes, rate_hz: float | None) -> tuple[np.ndarray, float]:
+    """A static record from CSV: ``t,ax,ay,az,gx,gy,gz`` or ``ax,ay,az,gx,gy,gz`` (header required)."""
+    import io
+
+    text = data.decode("utf-8", errors="replace")
+    header = [h.strip().lower() for h in text.split("\n", 1)[0].split(",")]
+    with_t = header == ["t", "ax", "ay", "az", "gx", "gy", "gz"]
+    if not with_t and header != ["ax", "ay", "az", "gx", "gy", "gz"]:
+        raise InputError("file", "the first line must be the header t,ax,ay,az,gx,gy,gz (as `imulab capture` "
+                                 f"writes) or ax,ay,az,gx,gy,gz; got {','.join(header)[:60]!r}")
+    try:
+        rows = np.loadtxt(io.StringIO(text), delimiter=",", skiprows=1, ndmin=2)
+    except ValueError as exc:
+        raise InputError("file", f"could not read the CSV: {exc}") from None
+    if rows.shape[1] != len(header):
+        raise InputError("file", f"expected {len(header)} columns, got {rows.shape[1]}")
+    if with_t:
+        dt = np.diff(rows[:, 0])
+        if len(dt) == 0 or np.any(dt <= 0):
+            raise InputError("file", "column t must increase strictly (duplicated or out-of-order rows)")
+        rate_hz = rate_hz or float(1.0 / np.median(dt))
+        rows = rows[:, 1:]
+    if not rate_hz:
+        raise InputError("rate_hz", "give rate_hz (Hz) for a file without a t column")
+    return rows, rate_hz
+
+
 def create(session: Session, serial: str, body: NoiseAnalysisCreate, principal, runner,
-           recorder=None) -> tuple[NoiseAnalysisPublic, int]:
+           recorder=None, samples: np.ndarray | None = None) -> tuple[NoiseAnalysisPublic, int]:
     unit = units_repo.get_by_serial(session, serial)
     if unit is None:
         raise NotFound(f"unit {serial!r}")
+    if samples is not None:  # an uploaded file, already parsed
+        body = body.model_copy(update={"samples": samples})
     sources = [k for k in ("samples", "capture_id", "recording_id") if getattr(body, k) is not None]
     if len(sources) != 1:
         raise InputError("samples", "send exactly one of samples ([[ax, ay, az, gx, gy, gz], ...]), capture_id or "
