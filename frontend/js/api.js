@@ -1,5 +1,7 @@
-// The REST client: one place that adds the bearer token, turns error bodies into
-// plain language, and reports a 401 so the shell can show the sign-in box.
+// The REST client: one place that adds the credentials (a bearer token from local
+// storage, or the HttpOnly session cookie plus its X-CSRF-Token on unsafe methods),
+// turns error bodies into plain language, and reports a 401 so the shell can show
+// the sign-in box.
 // Routes and shapes: ../shared/CONTRACT.md ("REST API") and /openapi.json.
 
 const TOKEN_KEY = "imulab.token";
@@ -9,6 +11,19 @@ export function getToken() {
 }
 export function setToken(token) { localStorage.setItem(TOKEN_KEY, token.trim()); }
 export function clearToken() { try { localStorage.removeItem(TOKEN_KEY); } catch { /* private mode */ } }
+
+/**
+ * Who is signed in: `{authenticated_by: "session"|"token", name, role, user?, csrf_token?}`
+ * as GET/POST /api/session answered, or null. The CSRF token lives in memory only
+ * (a reloaded page gets it back from GET /api/session).
+ */
+let current = null;
+export function getSession() { return current; }
+export function setSession(s) { current = s || null; }
+/** True when the signed-in caller has one of `roles`. */
+export function hasRole(...roles) { return !!current && roles.includes(current.role); }
+
+const UNSAFE = new Set(["POST", "PUT", "PATCH", "DELETE"]);
 
 /** An HTTP failure with the API's `detail` kept whole (string, or a list for 422). */
 export class ApiError extends Error {
@@ -37,9 +52,10 @@ const STATUS_TEXT = {
   401: "Sign-in needed",
   403: "Your role may not do this",
   404: "Not found",
-  409: "Already exists",
+  409: "Not possible as things stand",
   413: "Too much data in one request",
   422: "Some input needs fixing",
+  429: "Too many attempts",
   500: "The server failed",
 };
 
@@ -61,17 +77,24 @@ export function statusTitle(status) {
 }
 
 /**
- * fetch() an /api path with the token. Returns parsed JSON, or the Response when
- * `raw` is set. Throws ApiError; on 401 also dispatches UNAUTHORIZED.
+ * fetch() an /api path with the token (or the session cookie and CSRF header).
+ * Returns parsed JSON, or the Response when `raw` is set. `bytes` sends a Blob /
+ * ArrayBuffer as the body as it is. Throws ApiError; on 401 also dispatches
+ * UNAUTHORIZED unless `quiet` is set.
  */
-export async function request(path, { method = "GET", body, raw = false, signal, auth = true } = {}) {
+export async function request(path, { method = "GET", body, bytes, raw = false, signal, auth = true, quiet = false } = {}) {
   const headers = { Accept: "application/json" };
   const token = getToken();
   if (auth && token) headers.Authorization = `Bearer ${token}`;
+  else if (auth && UNSAFE.has(method) && current && current.csrf_token) headers["X-CSRF-Token"] = current.csrf_token;
   if (body !== undefined) headers["Content-Type"] = "application/json";
+  else if (bytes !== undefined) headers["Content-Type"] = "application/octet-stream";
   let response;
   try {
-    response = await fetch(path, { method, headers, signal, body: body === undefined ? undefined : JSON.stringify(body) });
+    response = await fetch(path, {
+      method, headers, signal, credentials: "same-origin",
+      body: body !== undefined ? JSON.stringify(body) : bytes,
+    });
   } catch (err) {
     if (err && err.name === "AbortError") throw err;
     throw new ApiError(0, null, `${STATUS_TEXT[0]}. Check that it is running (imulab serve) and reload the page.`);
@@ -91,7 +114,8 @@ export async function request(path, { method = "GET", body, raw = false, signal,
   if (signal && signal.aborted) throw new DOMException("request cancelled", "AbortError");
   const err = new ApiError(response.status, detail,
     [statusTitle(response.status), describeDetail(detail)].filter(Boolean).join(": "));
-  if (response.status === 401) {
+  err.retryAfter = Number(response.headers.get("Retry-After")) || null;
+  if (response.status === 401 && !quiet) {
     window.dispatchEvent(new CustomEvent(UNAUTHORIZED, { detail: { message: describeDetail(detail) || "the token was not accepted" } }));
   }
   throw err;
@@ -108,7 +132,41 @@ function filenameFrom(response, fallback) {
   return plain ? plain[1] : fallback;
 }
 
+const q = (params) => {
+  const s = new URLSearchParams(Object.entries(params).filter(([, v]) => v !== undefined && v !== null && v !== ""));
+  return s.toString() ? `?${s}` : "";
+};
+
 export const api = {
+  // session (cookie sign-in); login and the silent who-am-I never raise the sign-in box themselves
+  login: (username, password, opts) => request("/api/session", { method: "POST", body: { username, password }, auth: false, quiet: true, ...opts }),
+  whoami: (opts) => request("/api/session", { quiet: true, ...opts }),
+  logout: (opts) => request("/api/session", { method: "DELETE", quiet: true, ...opts }),
+  changePassword: (current_password, new_password, opts) => request("/api/session/password", { method: "PUT", body: { current_password, new_password }, ...opts }),
+  // records
+  approve: (id, body, opts) => request(`/api/calibrations/${enc(id)}/approve`, { method: "POST", body, ...opts }),
+  annotate: (id, body, opts) => request(`/api/calibrations/${enc(id)}`, { method: "PATCH", body, ...opts }),
+  unitHistory: (serial, opts) => request(`/api/units/${enc(serial)}/history`, opts),
+  audit: (params, opts) => request(`/api/audit${q(params)}`, opts),
+  models: (opts) => request("/api/models", opts),
+  limits: (model, opts) => request(`/api/models/${enc(model)}/limits`, opts),
+  setLimits: (model, body, opts) => request(`/api/models/${enc(model)}/limits`, { method: "PUT", body, ...opts }),
+  fleet: (model, kind, basis, opts) => request(`/api/models/${enc(model)}/fleet${q({ kind, basis })}`, opts),
+  signingKey: (opts) => request("/api/signing-key", opts),
+  verifyExport: (blob, opts) => request("/api/exports/verify", { method: "POST", bytes: blob, ...opts }),
+  /** The certificate (html or pdf) as `{blob, filename}`: with a bearer token a plain link cannot carry the header. */
+  async certificate(id, format, opts) {
+    const response = await request(`/api/calibrations/${enc(id)}/certificate?format=${enc(format)}`, { raw: true, ...opts });
+    const blob = await response.blob();
+    return { blob, filename: filenameFrom(response, `certificate-${id}.${format}`) };
+  },
+  // users and tokens (admin)
+  users: (opts) => request("/api/users", opts),
+  createUser: (body, opts) => request("/api/users", { method: "POST", body, ...opts }),
+  updateUser: (username, body, opts) => request(`/api/users/${enc(username)}`, { method: "PATCH", body, ...opts }),
+  tokens: (opts) => request("/api/tokens", opts),
+  createToken: (body, opts) => request("/api/tokens", { method: "POST", body, ...opts }),
+  revokeToken: (id, opts) => request(`/api/tokens/${enc(id)}`, { method: "DELETE", ...opts }),
   health: (opts) => request("/api/health", { auth: false, ...opts }),
   units: (opts) => request("/api/units", opts),
   unit: (serial, opts) => request(`/api/units/${enc(serial)}`, opts),

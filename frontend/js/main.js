@@ -4,27 +4,40 @@
 // entry). A new page (gyro rate table, noise / Allan, live devices, replays,
 // guided procedures) is one more module and one more line in VIEWS.
 
-import { api, ApiError, UNAUTHORIZED, clearToken, getToken, setToken } from "./api.js";
+import { api, ApiError, UNAUTHORIZED, clearToken, getToken, setToken, getSession, setSession, hasRole } from "./api.js";
+import { mountSignIn, sessionText } from "./views/login.js";
+import admin from "./views/admin.js";
+import fleet, { fleetModel } from "./views/fleet.js";
+import verify from "./views/verify.js";
 import { h, replace } from "./dom.js";
 import * as router from "./router.js";
 import units from "./views/units.js";
 import unit from "./views/unit.js";
 import calibration from "./views/calibration.js";
 import notFound from "./views/notfound.js";
+import noise, { noiseAnalysis } from "./views/noise.js";
+import denoise from "./views/denoise.js";
+import replays from "./views/replays.js";
+import replay from "./views/replay.js";
+import live from "./views/live.js";
+import procedure, { procedureRun } from "./views/procedure.js";
 
-const VIEWS = [units, unit, calibration];
+const VIEWS = [units, unit, calibration, live, replays, replay, noise, noiseAnalysis, denoise, procedure, procedureRun];
+
+VIEWS.push(fleet, fleetModel, verify, admin); // records pages (issue 8)
 
 const $ = (id) => document.getElementById(id);
 const els = {
   view: $("view"), nav: $("nav"), session: $("session"), signout: $("signout"),
   signin: $("signin"), form: $("signin-form"), token: $("signin-token"), message: $("signin-message"),
-  submit: $("signin-submit"),
+  submit: $("signin-submit"), state: $("session-state"),
 };
 
 let started = false;
 
 function drawNav(activeSection) {
-  replace(els.nav, router.navEntries().map((v) => h("a", {
+  // An entry with nav.roles (Admin) shows only to those roles.
+  replace(els.nav, router.navEntries().filter((v) => !v.nav.roles || hasRole(...v.nav.roles)).map((v) => h("a", {
     href: v.nav.href || `#${v.path}`,
     "aria-current": v.section === activeSection ? "page" : undefined,
   }, v.nav.label)));
@@ -45,7 +58,7 @@ function onRendered() {
 }
 
 /** Show the sign-in box (with why), hide the pages. */
-function showSignIn(message, kind = "error") {
+function showSignIn(message, kind = "error", { token = false } = {}) {
   router.stop();
   els.view.hidden = true;
   els.nav.hidden = true;
@@ -60,10 +73,11 @@ function showSignIn(message, kind = "error") {
   }
   els.token.value = "";
   els.token.removeAttribute("aria-invalid");
-  els.token.focus();
+  signInBox.reset({ token });
 }
 
 function showApp() {
+  els.state.textContent = sessionText(getSession());
   els.signin.hidden = true;
   els.view.hidden = false;
   els.nav.hidden = false;
@@ -77,9 +91,12 @@ function showApp() {
 }
 
 window.addEventListener(UNAUTHORIZED, (event) => {
+  const viaToken = !!getToken();
   clearToken();
+  setSession(null);
   const why = event.detail && event.detail.message;
-  showSignIn(`Please sign in again: the server did not accept the token (${why}).`);
+  showSignIn(viaToken ? `Please sign in again: the server did not accept the token (${why}).`
+    : `Please sign in again: ${why}.`, "error", { token: viaToken });
 });
 
 els.form.addEventListener("submit", async (event) => {
@@ -96,25 +113,44 @@ els.form.addEventListener("submit", async (event) => {
   setToken(token);
   els.submit.disabled = true;
   try {
-    // A cheap authenticated call checks the token before any page loads.
-    await api.exportFormats();
+    // Who-am-I checks the token (a 401 raises the box again) and gives the role.
+    setSession(await api.whoami({ quiet: false }));
     showApp();
   } catch (err) {
     if (err instanceof ApiError && err.status === 401) return; // the UNAUTHORIZED handler shows why
     clearToken();
-    showSignIn(err.message);
+    showSignIn(err.message, "error", { token: true });
   } finally {
     els.submit.disabled = false;
   }
 });
 
-els.signout.addEventListener("click", () => {
-  clearToken();
-  showSignIn("Signed out. The token was removed from this browser.", "info");
+els.signout.addEventListener("click", async () => {
+  if (getToken()) {
+    clearToken();
+    setSession(null);
+    showSignIn("Signed out. The token was removed from this browser.", "info", { token: true });
+    return;
+  }
+  try { await api.logout(); } catch { /* the session is gone either way */ }
+  setSession(null);
+  showSignIn("Signed out. Your session has ended.", "info");
 });
 
 for (const v of VIEWS) router.register(v);
 router.setFallback(notFound);
 
-if (getToken()) showApp();
-else showSignIn("");
+const signInBox = mountSignIn(els, { onSignedIn: () => showApp() });
+
+/** On load: a stored token, else a live session cookie, else the sign-in box. */
+async function boot() {
+  const viaToken = !!getToken();
+  try {
+    setSession(await api.whoami({ quiet: !viaToken }));
+    showApp();
+  } catch (err) {
+    if (viaToken && err instanceof ApiError && err.status === 401) return; // the UNAUTHORIZED handler shows why
+    showSignIn(err instanceof ApiError && err.status === 401 ? "" : err.message, "error", { token: viaToken });
+  }
+}
+boot();

@@ -15,6 +15,8 @@ from sqlalchemy.orm import sessionmaker
 from .. import __version__
 from . import errors
 from .config import Settings
+from . import procedures
+from .devices import service as devices
 from .db import ROOT, make_engine, make_sessionmaker
 from .jobs import JobRunner
 from .limits import BodySizeLimit
@@ -32,6 +34,9 @@ ROUTERS = [
     "records.router",
     "users.router",
     "exports.router",
+    "devices.router",
+    "recordings.router",
+    "procedures.router",
 ]
 PLOTLY_JS = Path(plotly.__file__).parent / "package_data" / "plotly.min.js"
 
@@ -52,7 +57,15 @@ def create_app(settings: Settings | None = None, *, session_factory: sessionmake
     @asynccontextmanager
     async def lifespan(app: FastAPI):
         app.state.jobs.resume()  # jobs a killed server left queued or running
+        if settings.seed_demos:
+            from .replays import demo
+
+            demo.seed(app.state.sessionmaker, app.state.jobs)  # the study's two drives, once
+        devices.startup(app)  # recordings a killed server left; --simulate's devices
+        procedures.startup(app)  # procedures a stopped server left active (after the devices)
         yield
+        procedures.shutdown(app)  # runners first, then the devices they read
+        devices.shutdown(app)
         app.state.jobs.shutdown(wait=False)
         if app.state.engine is not None:
             app.state.engine.dispose()
@@ -69,6 +82,8 @@ def create_app(settings: Settings | None = None, *, session_factory: sessionmake
     app.state.engine = engine
     app.state.sessionmaker = session_factory
     app.state.jobs = JobRunner(session_factory, mode=settings.jobs_mode)
+    devices.create_state(app, settings, session_factory)  # app.state.devices, app.state.recorder
+    procedures.create_state(app, session_factory)  # app.state.procedures
     errors.install(app)
 
     @app.get("/api/health", tags=["health"])

@@ -6,7 +6,14 @@ from .auth.models import ApiToken
 from .calibrations.models import Calibration
 from .captures.models import Capture
 from .db import Base
+from .exports.models import SigningKey
+from .records.models import CalibrationApproval, ModelLimits
+from .procedures.models import Procedure, ProcedureCapture, ProcedureEvent
+from .recordings.models import Recording, RecordingChunk
 from .replays.models import Replay
 from .units.models import Unit
+from .users.models import User, UserSession
 
-__all__ = ["AuditEvent", "ApiToken", "Base", "Calibration", "Capture", "NoiseAnalysis", "Replay", "Unit"]
+__all__ = ["AuditEvent", "ApiToken", "Base", "Calibration", "CalibrationApproval", "Capture", "ModelLimits",
+           "NoiseAnalysis", "Procedure", "ProcedureCapture", "ProcedureEvent", "Recording", "RecordingChunk",
+           "Replay", "SigningKey", "Unit", "User", "UserSession"]

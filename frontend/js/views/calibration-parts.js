@@ -2,13 +2,15 @@
 // six-face accelerometer result, views/gyro.js for the rate-table gyroscope one):
 // page head with the export control, matrices with 1-sigma, grouped checks,
 // conditions, raw captures, and a figure box that draws through plots/plotly.js.
+// The record block under the head (verdict against the model's limits, approval
+// with its Approve form, annotations of a draft, certificate) is recordBlock().
 
-import { api, ApiError, saveBlob } from "../api.js";
+import { api, ApiError, getSession, hasRole, saveBlob } from "../api.js";
 import { h, replace, table, loading } from "../dom.js";
 import { AXES, dateTime, humanize, num, qty, shortHash } from "../format.js";
 import { href } from "../router.js";
 import { plot, purge } from "../plots/plotly.js";
-import { card, errorNotice, KIND_LABEL, pageHead, resultBadge, statusBadge } from "../ui.js";
+import { badge, card, errorNotice, KIND_LABEL, pageHead, resultBadge, statusBadge } from "../ui.js";
 
 /** rad/s -> deg/h. */
 export const RAD_TO_DEG_H = (180 / Math.PI) * 3600;
@@ -22,16 +24,16 @@ export function calibrationTitle(cal) {
   return `${KIND_LABEL[cal.kind] || cal.kind} calibration #${cal.id}`;
 }
 
-/** Title with status and result badges, who/when, and the export control. */
+/** Title with status, result and verdict badges, who/when, the export control, then the record block. */
 export function calibrationHead(cal, ctx) {
-  return pageHead({
+  return [pageHead({
     title: calibrationTitle(cal),
-    badges: [statusBadge(cal.status), resultBadge(cal.passed)],
+    badges: [statusBadge(cal.status), resultBadge(cal.passed), cal.verdict ? verdictBadge(cal.verdict) : null],
     meta: ["Unit ", h("a", { href: href("/units", cal.unit), class: "mono" }, cal.unit),
       ` \u00b7 revision ${cal.revision} \u00b7 ${cal.method} \u00b7 by ${cal.created_by} \u00b7 `, dateTime(cal.created_at),
       cal.approved_by ? [` \u00b7 approved by ${cal.approved_by} `, dateTime(cal.approved_at)] : null],
-    actions: exportControls(cal, ctx),
-  });
+    actions: [exportControls(cal, ctx), certificateLinks(cal, ctx)],
+  }), recordBlock(cal, ctx)];
 }
 
 /** One cell of the summary strip. */
@@ -219,4 +221,214 @@ export function figure(ctx, { id, testid, label, build, filename, className = "f
       .catch((err) => { if (ctx.isCurrent()) replace(status, errorNotice(err, { context: "The figure" })); });
   });
   return [status, el];
+}
+
+// ---- record: verdict, approval, annotations, certificate --------------------
+
+/** Verdict against the model's limits: Pass / Fail, with the reason count as tooltip. */
+export function verdictBadge(verdict) {
+  const n = (verdict.reasons || []).length;
+  const w = (verdict.warnings || []).length;
+  const title = verdict.passed ? `meets the checks and limits${w ? ` (${w} warning${w === 1 ? "" : "s"})` : ""}` : `${n} reason${n === 1 ? "" : "s"} to fail`;
+  return verdict.passed
+    ? badge(`Verdict: pass${w ? " with warnings" : ""}`, w ? "warn" : "pass", { "data-testid": "verdict", title })
+    : badge("Verdict: fail", "fail", { "data-testid": "verdict", title });
+}
+
+const BASIS_TEXT = {
+  live: "against the limits in force now (a draft's verdict follows limit changes)",
+  "at approval": "frozen at approval, with the limits then in force",
+};
+
+const LIMIT_TEXT = {
+  bias_max: "|bias|", scale_error_max: "|scale \u2212 1|", misalignment_max: "|misalignment|", noise_max: "noise density",
+};
+
+function verdictCard(cal) {
+  const v = cal.verdict;
+  if (!v) return null;
+  const reasons = v.reasons || [];
+  const warnings = v.warnings || [];
+  const lim = v.limits;
+  const limitsText = lim
+    ? Object.keys(LIMIT_TEXT).filter((k) => lim[k] != null).map((k) => `${LIMIT_TEXT[k]} \u2264 ${num(lim[k])}`).join(", ")
+    : null;
+  return card("Verdict", [
+    h("p", { class: `checks-summary ${v.passed ? "pass" : "fail"}`, "data-testid": "verdict-summary" },
+      v.passed ? "\u2713 Passes its checks and the model's limits" : `\u2717 Fails: ${reasons.length} reason${reasons.length === 1 ? "" : "s"}`),
+    reasons.length ? h("ul", { class: "plain-list verdict-reasons", "data-testid": "verdict-reasons" },
+      reasons.map((r) => h("li", { class: "fail-text" }, r))) : null,
+    warnings.length ? [h("h3", {}, "Warnings"), h("ul", { class: "plain-list", "data-testid": "verdict-warnings" },
+      warnings.map((r) => h("li", {}, r)))] : null,
+    h("p", { class: "muted small" }, `Basis: ${BASIS_TEXT[v.basis] || v.basis}. `,
+      lim ? `Limits of ${lim.model} (${lim.kind}, SI): ${limitsText || "none set"}; set by ${lim.updated_by || "\u2013"} `
+        : `No pass/fail limits are set for ${cal.unit_model || "this model"}; only the checks decide. `,
+      lim ? dateTime(lim.updated_at) : null),
+  ], { testid: "verdict-card", hint: v.basis === "at approval" ? "frozen" : "live" });
+}
+
+function approvalDetails(cal) {
+  const a = cal.approval;
+  return h("dl", { class: "props", "data-testid": "approval" },
+    h("dt", {}, "Approved by"), h("dd", {}, a.display_name ? `${a.display_name} (${a.approved_by})` : a.approved_by, ` \u00b7 ${a.role}`),
+    h("dt", {}, "When"), h("dd", {}, dateTime(a.approved_at)),
+    a.comment ? [h("dt", {}, "Comment"), h("dd", {}, a.comment)] : null,
+    a.override_reason ? [h("dt", {}, "Override"), h("dd", { class: "fail-text" }, a.override_reason)] : null,
+    a.supersedes ? [h("dt", {}, "Supersedes"), h("dd", {}, h("a", { href: href("/calibrations", String(a.supersedes)) }, `#${a.supersedes}`))] : null,
+    a.superseded_by ? [h("dt", {}, "Superseded by"), h("dd", {}, h("a", { href: href("/calibrations", String(a.superseded_by)) }, `#${a.superseded_by}`))] : null);
+}
+
+/** The Approve form: comment, and a required override reason when the verdict failed. */
+function approveForm(cal, ctx) {
+  const failed = cal.verdict && !cal.verdict.passed;
+  const comment = h("textarea", { id: "approve-comment", rows: "2", maxlength: "2000" });
+  const reason = failed ? h("textarea", { id: "approve-override", rows: "2", maxlength: "2000", required: true, "aria-describedby": "approve-override-hint" }) : null;
+  const button = h("button", { type: "submit", class: "button button-primary", "data-testid": "approve" }, failed ? "Approve despite the failed verdict" : "Approve");
+  const status = h("div", { "aria-live": "polite" });
+  const form = h("form", { class: "approve-form", novalidate: true, "data-testid": "approve-form" },
+    h("p", { class: "muted small" }, "Approving makes this revision the one in force for the unit's ",
+      `${cal.kind} calibration; it can no longer change, and an older approved revision becomes superseded.`),
+    failed ? [h("label", { for: "approve-override" }, "Why it may ship anyway (required)"), reason,
+      h("p", { class: "field-hint", id: "approve-override-hint" }, "At least 5 characters; printed on the certificate and kept in the audit log.")] : null,
+    h("label", { for: "approve-comment" }, "Comment (optional, printed on the certificate)"), comment,
+    h("div", { class: "form-actions" }, button), status);
+  form.addEventListener("submit", async (event) => {
+    event.preventDefault();
+    const body = {};
+    if (comment.value.trim()) body.comment = comment.value.trim();
+    if (failed) {
+      const why = reason.value.trim();
+      if (why.length < 5) {
+        reason.setAttribute("aria-invalid", "true");
+        replace(status, h("p", { class: "field-error" }, "Say why it may ship anyway (at least 5 characters): the verdict failed."));
+        reason.focus();
+        return;
+      }
+      body.override_reason = why;
+    }
+    button.disabled = true;
+    replace(status, loading("Approving"));
+    try {
+      await api.approve(cal.id, Object.keys(body).length ? body : undefined, { signal: ctx.signal });
+      ctx.rerender();
+    } catch (err) {
+      if (err.name === "AbortError" || (err instanceof ApiError && err.status === 401)) return;
+      replace(status, errorNotice(err, { context: "Approval" }));
+      button.disabled = false;
+    }
+  });
+  return form;
+}
+
+function approvalCard(cal, ctx) {
+  let body;
+  if (cal.approval) body = approvalDetails(cal);
+  else if (cal.status !== "draft") body = h("p", { class: "muted" }, `Status ${cal.status}; no approval record.`);
+  else if (hasRole("supervisor", "admin")) body = approveForm(cal, ctx);
+  else {
+    const who = getSession();
+    body = h("p", { class: "muted", "data-testid": "approval-pending" }, "Draft: waiting for a supervisor's approval",
+      who ? ` (you are signed in as ${who.role}).` : ".");
+  }
+  return card("Approval", body, { testid: "approval-card", hint: cal.status });
+}
+
+const ANNOTATIONS = [
+  ["temperature_c", "Temperature (\u00b0C)"], ["procedure", "Procedure"], ["location", "Location"],
+  ["equipment", "Equipment"], ["notes", "Notes"],
+];
+
+function annotationsShown(c) {
+  return ANNOTATIONS.filter(([k]) => c[k] != null && c[k] !== "" && !(Array.isArray(c[k]) && !c[k].length))
+    .map(([k, label]) => [label, Array.isArray(c[k]) ? c[k].join("; ") : String(c[k])]);
+}
+
+/** Drafts: a form for what the capture request did not say (printed on the certificate). */
+function annotateCard(cal, ctx) {
+  const c = cal.conditions || {};
+  if (cal.status !== "draft" || !hasRole("fixture", "technician", "supervisor", "admin")) {
+    const rows = annotationsShown(c);
+    return rows.length ? propsCard("Annotations", rows, { testid: "annotations", hint: "immutable" }) : null;
+  }
+  const field = (key, label, input) => h("div", { class: key === "notes" || key === "equipment" ? "full" : "span-2" },
+    h("label", { for: `annotate-${key}` }, label), input);
+  const inputs = {
+    temperature_c: h("input", { id: "annotate-temperature_c", type: "number", step: "0.1", min: "-60", max: "150", value: c.temperature_c ?? "" }),
+    procedure: h("input", { id: "annotate-procedure", type: "text", maxlength: "500", value: c.procedure ?? "" }),
+    location: h("input", { id: "annotate-location", type: "text", maxlength: "200", value: c.location ?? "" }),
+    equipment: h("input", { id: "annotate-equipment", type: "text", value: (c.equipment || []).join("; "), "aria-describedby": "annotate-equipment-hint" }),
+    notes: h("textarea", { id: "annotate-notes", rows: "2", maxlength: "4000" }, c.notes ?? ""),
+  };
+  const button = h("button", { type: "submit", class: "button", "data-testid": "annotate-save" }, "Save annotations");
+  const status = h("div", { "aria-live": "polite" });
+  const form = h("form", { class: "form-grid", novalidate: true, "data-testid": "annotate-form" },
+    field("temperature_c", "Temperature (\u00b0C)", inputs.temperature_c),
+    field("procedure", "Procedure", inputs.procedure),
+    field("location", "Location", inputs.location),
+    h("div", { class: "full" }, h("label", { for: "annotate-equipment" }, "Equipment"), inputs.equipment,
+      h("p", { class: "field-hint", id: "annotate-equipment-hint" }, "Separate items with semicolons: \u201caluminium cube S/N 12; rate table RT-3\u201d.")),
+    field("notes", "Notes", inputs.notes),
+    h("div", { class: "form-actions full" }, button), h("div", { class: "full" }, status));
+  form.addEventListener("submit", async (event) => {
+    event.preventDefault();
+    const t = inputs.temperature_c.value.trim();
+    const body = {
+      temperature_c: t === "" ? null : Number(t),
+      procedure: inputs.procedure.value.trim() || null,
+      location: inputs.location.value.trim() || null,
+      equipment: inputs.equipment.value.split(";").map((x) => x.trim()).filter(Boolean),
+      notes: inputs.notes.value.trim() || null,
+    };
+    if (!body.equipment.length) body.equipment = null;
+    if (t !== "" && !Number.isFinite(body.temperature_c)) {
+      inputs.temperature_c.setAttribute("aria-invalid", "true");
+      replace(status, h("p", { class: "field-error" }, "Temperature: enter a number in \u00b0C, e.g. 22.5."));
+      return;
+    }
+    button.disabled = true;
+    replace(status, loading("Saving"));
+    try {
+      await api.annotate(cal.id, body, { signal: ctx.signal });
+      replace(status, h("p", { class: "notice notice-ok", "data-testid": "annotate-saved" }, "Saved. The certificate prints these."));
+    } catch (err) {
+      if (err.name === "AbortError" || (err instanceof ApiError && err.status === 401)) return;
+      replace(status, errorNotice(err, { context: "Annotations" }));
+    } finally {
+      button.disabled = false;
+    }
+  });
+  return card("Annotations", [h("p", { class: "muted small" }, "What the capture did not record: printed on the certificate. "
+    + "Editable while the calibration is a draft."), form], { testid: "annotations", hint: "draft" });
+}
+
+/** Links to the printable certificate. A session cookie lets a plain link open it; a bearer token needs a fetch. */
+export function certificateLinks(cal, ctx) {
+  const url = (format) => `/api/calibrations/${encodeURIComponent(cal.id)}/certificate?format=${format}`;
+  const session = getSession();
+  if (session && session.authenticated_by === "session") {
+    return h("div", { class: "certificate-links small" }, "Certificate: ",
+      h("a", { href: url("html"), target: "_blank", rel: "noopener", "data-testid": "certificate-html" }, "HTML"), " \u00b7 ",
+      h("a", { href: url("pdf"), target: "_blank", rel: "noopener", "data-testid": "certificate-pdf" }, "PDF"));
+  }
+  const status = h("span", { "aria-live": "polite" });
+  const get = (format) => async () => {
+    replace(status, " preparing\u2026");
+    try {
+      const { blob, filename } = await api.certificate(cal.id, format, { signal: ctx.signal });
+      saveBlob(blob, filename);
+      replace(status, ` saved ${filename}`);
+    } catch (err) {
+      if (err.name === "AbortError" || (err instanceof ApiError && err.status === 401)) return;
+      replace(status, errorNotice(err, { context: "Certificate" }));
+    }
+  };
+  return h("div", { class: "certificate-links small" }, "Certificate: ",
+    h("button", { type: "button", class: "link-button", "data-testid": "certificate-html", onClick: get("html") }, "HTML"), " \u00b7 ",
+    h("button", { type: "button", class: "link-button", "data-testid": "certificate-pdf", onClick: get("pdf") }, "PDF"), status);
+}
+
+/** Verdict, approval and annotations, under the page head. */
+export function recordBlock(cal, ctx) {
+  return h("div", { class: "grid grid-record section", "data-testid": "record" },
+    verdictCard(cal), approvalCard(cal, ctx), annotateCard(cal, ctx));
 }

@@ -1,8 +1,10 @@
-// #/units/<serial>: the unit and its calibrations, newest first.
+// #/units/<serial>: the unit and its calibrations, newest first; its revision
+// history per kind (draft, approved, superseded; the one in force), and the audit
+// trail of everything done to it.
 
 import { api } from "../api.js";
 import { h, replace, table, loading } from "../dom.js";
-import { dateTime } from "../format.js";
+import { dateTime, humanize, shortHash } from "../format.js";
 import { href } from "../router.js";
 import { breadcrumbs, card, errorNotice, KIND_LABEL, pageHead, resultBadge, statusBadge } from "../ui.js";
 
@@ -20,6 +22,44 @@ function calibrationRows(cals) {
       h("td", {}, c.created_by || "\u2013"),
       h("td", { class: "muted small" }, c.method || ""));
   });
+}
+
+function historyCard(hist) {
+  const kinds = Object.entries(hist.kinds || {}).filter(([, k]) => k.revisions.length);
+  if (!kinds.length) return null;
+  return card("History", kinds.map(([kind, k]) => [
+    h("h3", {}, `${KIND_LABEL[kind] || kind}`, h("span", { class: "muted small" },
+      k.current ? ` · in force: #${k.current}` : " · none approved yet")),
+    table({
+      testid: `history-${kind}`,
+      head: ["Revision", "Calibration", "Status", "Result", "Recorded", "Approved", "Inputs"].map((t) => h("th", { scope: "col" }, t)),
+      rows: k.revisions.map((r) => h("tr", { "data-calibration": r.id, class: r.id === k.current ? "current" : undefined },
+        h("td", {}, `r${r.revision}`, r.id === k.current ? h("span", { class: "badge badge-approved" }, "in force") : null),
+        h("th", { scope: "row" }, h("a", { href: href("/calibrations", String(r.id)) }, `#${r.id}`)),
+        h("td", {}, statusBadge(r.status), r.superseded_by ? h("span", { class: "muted small" }, ` by #${r.superseded_by}`) : null),
+        h("td", {}, resultBadge(r.passed)),
+        h("td", {}, dateTime(r.created_at), h("span", { class: "muted small" }, ` ${r.created_by}`)),
+        h("td", {}, r.approved_at ? [dateTime(r.approved_at), h("span", { class: "muted small" }, ` ${r.approved_by}`)] : "\u2013"),
+        h("td", {}, shortHash(r.inputs_sha256)))),
+    })]), { hint: "oldest first, per kind", testid: "history" });
+}
+
+function auditCard(events) {
+  return card("Audit trail", events.length
+    ? h("details", { class: "captures-more", "data-testid": "audit", open: events.length <= 8 },
+      h("summary", {}, `${events.length} entr${events.length === 1 ? "y" : "ies"}`, h("span", { class: "muted" }, " \u00b7 who did what, when")),
+      table({
+        testid: "audit-table",
+        head: ["When", "Who", "Action", "What", "Inputs"].map((t) => h("th", { scope: "col" }, t)),
+        rows: events.map((e) => h("tr", { "data-action": e.action },
+          h("td", {}, dateTime(e.at)),
+          h("td", {}, e.actor, h("span", { class: "muted small" }, ` ${e.role || ""}${e.token_id ? ` \u00b7 token ${e.token_id}` : ""}`)),
+          h("td", {}, humanize(e.action.replace(/\./g, " "))),
+          h("td", {}, e.entity === "calibration" ? h("a", { href: href("/calibrations", String(e.entity_id)) }, `calibration #${e.entity_id}`)
+            : `${e.entity} ${e.entity_id}`),
+          h("td", {}, e.inputs_sha256 ? shortHash(e.inputs_sha256) : "\u2013"))),
+      }))
+    : h("p", { class: "empty" }, "No audit entries for this unit."), { hint: "newest first, append-only", testid: "audit-card" });
 }
 
 export default {
@@ -47,6 +87,12 @@ export default {
       }
       if (!ctx.isCurrent()) return;
       const latest = cals[0];
+      // History and audit are extras: the page stands without them.
+      const [hist, events] = await Promise.all([
+        api.unitHistory(serial, { signal: ctx.signal }).catch((err) => err),
+        api.audit({ unit: serial, limit: 200 }, { signal: ctx.signal }).catch((err) => err),
+      ]);
+      if (!ctx.isCurrent()) return;
       replace(body,
         pageHead({
           title: h("span", { class: "mono", "data-testid": "unit-serial" }, unit.serial),
@@ -67,7 +113,9 @@ export default {
           })
           : h("p", { class: "empty" }, "No calibrations yet. A fixture posts the six static captures to ",
             h("code", {}, `POST /api/units/${unit.serial}/accel-calibrations`), "."),
-        { hint: "newest first" }));
+        { hint: "newest first" }),
+        h("div", { class: "section" }, hist instanceof Error ? errorNotice(hist, { context: "History" }) : historyCard(hist)),
+        h("div", { class: "section" }, events instanceof Error ? errorNotice(events, { context: "Audit trail" }) : auditCard(events)));
     }
     await load();
   },

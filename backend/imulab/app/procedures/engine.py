@@ -1,0 +1,412 @@
+"""The engine: one runner thread per active procedure, fed by the IMU's live samples.
+
+``app.state.procedures`` is a :class:`ProcedureEngine`. The database row is the
+truth (service.py commits every transition); the engine holds only what is
+live: for each active procedure a :class:`Runner` that subscribes to the IMU
+(:meth:`imulab.devices.manager.DeviceManager.subscribe_queue`, unbounded, so a
+capture never drops a sample), places a simulated unit when a step asks for it,
+watches the last ``settle_s`` of data while positioning
+(:func:`.detect.status`), collects exactly the step's samples while capturing,
+and hands them to the service (``positioned`` / ``captured``), which commits.
+
+Locking: one re-entrant lock per procedure serialises the operator's actions
+(request threads) and the runner's transitions; a transition also checks that
+(state, step, attempt) is still the one the runner saw, so an abort or retake
+that wins the race is never overwritten. A runner never holds its own lock
+while calling the service.
+
+After a restart, :meth:`ProcedureEngine.startup` resumes every active
+procedure (service.resume_on_start). A runner waits (and says so in ``live``)
+while its IMU is missing, streams at another rate, or is a different unit
+(serial) from the one the procedure began with.
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+import math
+import queue
+import threading
+import time
+from dataclasses import dataclass
+from datetime import datetime, timezone
+
+import numpy as np
+
+from . import detect
+
+log = logging.getLogger("imulab.procedures")
+
+#: Blocks that arrived this soon after a simulated placement may hold samples
+#: from before it (a block spans ~25 ms, the GX3-25's onboard window 15 ms).
+PLACE_SKIP_S = 0.06
+#: No block for this long while the device says streaming: tell the operator.
+STALL_S = 2.0
+
+
+@dataclass(frozen=True)
+class Phase:
+    """What a runner needs to know about its procedure's current state."""
+
+    version: int
+    state: str
+    kind: str
+    step_index: int
+    attempt: int
+    step: dict
+    settle_s: float
+    rate_hz: float
+    imu: str
+    imu_serial: str | None
+    table: str | None
+    simulated: bool
+    place: bool
+
+    @property
+    def key(self) -> tuple:
+        return (self.state, self.step_index, self.attempt)
+
+    @property
+    def capture_n(self) -> int:
+        return max(1, int(math.ceil(self.step["capture_s"] * self.rate_hz - 1e-9)))
+
+    @property
+    def settle_n(self) -> int:
+        return max(3, int(math.ceil(self.settle_s * self.rate_hz - 1e-9)))
+
+
+class Runner:
+    """The live side of one procedure (a daemon thread)."""
+
+    def __init__(self, engine: "ProcedureEngine", procedure_id: int, phase: Phase):
+        self.engine = engine
+        self.pid = procedure_id
+        self._plock = threading.Lock()
+        self._phase = phase
+        self._fresh = True
+        self._stop = threading.Event()
+        self._live: dict = {"detection": None, "device": None, "captured_s": None}
+        self.thread = threading.Thread(target=self._run, name=f"procedure-{procedure_id}", daemon=True)
+
+    # ------------------------------------------------------------ control
+    def start(self):
+        self.thread.start()
+        return self
+
+    def set_phase(self, phase: Phase):
+        with self._plock:
+            self._phase = phase
+            self._fresh = True
+
+    def stop(self, timeout: float = 2.0):
+        self._stop.set()
+        if self.thread.is_alive() and self.thread is not threading.current_thread():
+            self.thread.join(timeout)
+
+    def live(self) -> dict:
+        with self._plock:
+            out = dict(self._live)
+        return out
+
+    def _set_live(self, **kw):
+        with self._plock:
+            self._live.update(kw)
+            self._live["updated_at"] = datetime.now(timezone.utc).isoformat()
+
+    # ------------------------------------------------------------ thread
+    def _run(self):
+        sub = None
+        last_block = time.monotonic()
+        phase = None
+        while not self._stop.is_set():
+            with self._plock:
+                fresh, self._fresh = self._fresh, False
+                phase = self._phase
+            if fresh:
+                self._enter(phase)
+            if sub is None:
+                sub, problem = self._subscribe(phase)
+                if sub is None:
+                    self._set_live(device=problem, detection=None)
+                    self._stop.wait(1.0)
+                    continue
+                self._set_live(device=None)
+                last_block = time.monotonic()
+            if not self._placed:
+                self._place(phase)
+            try:
+                block = sub.queue.get(timeout=0.25)
+            except queue.Empty:
+                idle = time.monotonic() - last_block
+                if idle > STALL_S:
+                    problem = self._stalled(phase, idle)
+                    self._set_live(device=problem)
+                    if problem and "not connected" in problem:
+                        sub.close()
+                        sub = None
+                continue
+            last_block = time.monotonic()
+            if self._live.get("device"):
+                self._set_live(device=None)
+            try:
+                self._on_block(phase, block)
+            except Exception:  # a bug here must not kill the procedure's live side
+                log.exception("procedure %s: processing a block failed", self.pid)
+                self._set_live(device="internal error while reading the IMU's data (see the server log)")
+                self._stop.wait(0.5)
+        if sub is not None:
+            sub.close()
+
+    def _enter(self, phase: Phase):
+        self._win_a = np.empty((0, 3))
+        self._win_g = np.empty((0, 3))
+        self._cap: list[np.ndarray] = []
+        self._cap_n = 0
+        self._missing = 0
+        self._started_at = None
+        self._t0 = None
+        self._skip_until = 0.0
+        self._placed = not phase.place
+        self._blocks = 0
+        self._set_live(captured_s=0.0 if phase.state == "capturing" else None, phase=phase.state)
+
+    def _subscribe(self, phase: Phase):
+        dm = self.engine.devices
+        if dm is None:
+            return None, "the device manager is not running"
+        try:
+            d = dm.get(phase.imu)
+        except KeyError:
+            return None, f"The IMU {phase.imu} is not connected. Connect it; the procedure waits."
+        if phase.imu_serial and d.get("serial") and d["serial"] != phase.imu_serial:
+            return None, (f"{phase.imu} is now unit {d['serial']}, but this procedure began with unit "
+                          f"{phase.imu_serial}. Connect that unit (or abort).")
+        rate = d.get("rate_hz")
+        if rate and abs(float(rate) - phase.rate_hz) > 1e-6 * phase.rate_hz:
+            return None, (f"{phase.imu} samples at {float(rate):g} Hz; this procedure needs {phase.rate_hz:g} Hz. "
+                          "Set the rate back.")
+        try:
+            return dm.subscribe_queue(phase.imu), None
+        except KeyError as e:
+            return None, str(e)
+
+    def _stalled(self, phase: Phase, idle: float) -> str:
+        dm = self.engine.devices
+        try:
+            d = dm.get(phase.imu)
+        except (KeyError, AttributeError):
+            return f"The IMU {phase.imu} is not connected. Connect it; the procedure waits."
+        return (f"No data from {phase.imu} for {idle:.0f} s ({d.get('status')}: {d.get('message') or 'no message'}). "
+                "Check the cable; the procedure waits.")
+
+    def _place(self, phase: Phase):
+        """Let the simulated fixture / the table driver put the unit where the step asks."""
+        self._placed = True
+        if phase.state != "positioning":
+            return
+        try:
+            did = self.engine.place(phase)
+        except Exception as e:
+            log.warning("procedure %s: placing failed: %s", self.pid, e)
+            self._set_live(device=f"Could not set the {'fixture' if phase.kind == 'six-face' else 'table'}: "
+                                  f"{getattr(e, 'message', e)}")
+            return
+        if did:
+            self._skip_until = time.time() + PLACE_SKIP_S
+
+    def _on_block(self, phase: Phase, block):
+        if self._skip_until and block.host_time and block.host_time < self._skip_until:
+            return
+        self._blocks += 1
+        if phase.state == "capturing":
+            self._capture(phase, block)
+            return
+        a = np.vstack([self._win_a, block.accel])[-phase.settle_n:]
+        g = np.vstack([self._win_g, block.gyro])[-phase.settle_n:]
+        self._win_a, self._win_g = a, g
+        if phase.state == "positioning":
+            st = detect.status(phase.kind, phase.step, a, g, self.engine.limits)
+            full = a.shape[0] >= phase.settle_n
+            det = st.to_dict()
+            if st.ok and not full:
+                det["ok"] = False
+                det["message"] = (f"{st.message.rstrip('.')}: checking for {phase.settle_s:g} s "
+                                  f"({a.shape[0] / phase.rate_hz:.1f} s so far).")
+            self._set_live(detection=det)
+            if st.ok and full:
+                from . import service
+
+                service.positioned(self.engine.factory, self.engine, self.pid, phase.key, det)
+                # The service's notify() sets the next phase; the loop picks it up.
+        elif self._blocks % 4 == 1:  # hints only (awaiting the operator, reviewing)
+            if a.shape[0] >= 3:
+                self._set_live(detection=detect.status(phase.kind, phase.step, a, g, self.engine.limits).to_dict())
+
+    def _capture(self, phase: Phase, block):
+        if self._started_at is None:
+            self._started_at = datetime.now(timezone.utc)
+            self._t0 = float(block.t[0])
+            # Records lost before this block's first sample fell before the capture.
+            self._missing += sum(gp.missing for gp in block.gaps if gp.index > 0)
+        else:
+            self._missing += block.missing
+        rows = np.column_stack([block.t - self._t0, block.accel, block.gyro])
+        need = phase.capture_n - self._cap_n
+        rows = rows[:need]
+        self._cap.append(rows)
+        self._cap_n += rows.shape[0]
+        self._set_live(captured_s=self._cap_n / phase.rate_hz)
+        # Live hint during the capture: the last settle window (did it move?).
+        if self._blocks % 4 == 1:
+            tail = np.vstack(self._cap)[-phase.settle_n:]
+            self._set_live(detection=detect.status(phase.kind, phase.step, tail[:, 1:4], tail[:, 4:7],
+                                                   self.engine.limits).to_dict())
+        if self._cap_n >= phase.capture_n:
+            from . import service
+
+            samples = np.vstack(self._cap)
+            self._cap = []
+            service.captured(self.engine.factory, self.engine, self.pid, phase.key, samples, int(self._missing),
+                             self._started_at)
+
+
+class ProcedureEngine:
+    """Live side of every active procedure (``app.state.procedures``)."""
+
+    def __init__(self, app, factory, limits: detect.Limits = detect.LIMITS):
+        self.app = app
+        self.factory = factory
+        self.limits = limits
+        self._mu = threading.Lock()
+        self._locks: dict[int, threading.RLock] = {}
+        self._runners: dict[int, Runner] = {}
+        self._versions = itertools.count(1)
+        #: (state, step_index, attempt) of each procedure as last committed, for long polls.
+        self._keys: dict[int, tuple] = {}
+        self._changed = threading.Condition()
+        self.closed = False
+
+    @property
+    def devices(self):
+        return getattr(self.app.state, "devices", None)
+
+    def lock(self, procedure_id: int) -> threading.RLock:
+        with self._mu:
+            lk = self._locks.get(procedure_id)
+            if lk is None:
+                lk = self._locks[procedure_id] = threading.RLock()
+            return lk
+
+    # ------------------------------------------------------------ state changes (called by the service)
+    def phase(self, proc, place: bool = False) -> Phase:
+        return Phase(version=next(self._versions), state=proc.state, kind=proc.kind, step_index=proc.step_index,
+                     attempt=proc.attempt, step=dict(proc.plan[proc.step_index]), settle_s=proc.settle_s,
+                     rate_hz=proc.rate_hz, imu=proc.imu_device, imu_serial=proc.imu_serial,
+                     table=proc.table_device, simulated=proc.simulated, place=place)
+
+    def notify(self, proc, place: bool = False) -> None:
+        """The procedure's row changed (committed): update or start / stop its runner."""
+        from .models import ACTIVE_STATES
+
+        with self._changed:
+            self._keys[proc.id] = (proc.state, proc.step_index, proc.attempt)
+            self._changed.notify_all()
+        if proc.state not in ACTIVE_STATES:
+            with self._mu:
+                runner = self._runners.pop(proc.id, None)
+            if runner is not None:
+                runner.stop(timeout=0 if threading.current_thread() is runner.thread else 2.0)
+            return
+        ph = self.phase(proc, place)
+        with self._mu:
+            if self.closed:
+                return
+            runner = self._runners.get(proc.id)
+            if runner is None or not runner.thread.is_alive():
+                runner = self._runners[proc.id] = Runner(self, proc.id, ph).start()
+                return
+        runner.set_phase(ph)
+
+    def release(self, proc) -> None:
+        """A procedure ended: stop its rate table (if it has a driver)."""
+        if proc.table_device and self.devices is not None:
+            try:
+                self.devices.rate_table(proc.table_device).stop()
+            except Exception as e:  # the end of a procedure must not fail on a table that went away
+                log.warning("procedure %s: stopping table %s failed: %s", proc.id, proc.table_device, e)
+
+    def place(self, phase: Phase) -> bool:
+        """Put the unit where the step asks, if something can (True); False when the operator does it."""
+        dm = self.devices
+        if dm is None:
+            return False
+        if phase.kind == "six-face":
+            fixture = dm.fixture(phase.imu) if phase.simulated else None
+            if fixture is None:
+                return False
+            fixture.set_face(phase.step["face"])
+            return True
+        if not phase.table:
+            return False
+        table = dm.rate_table(phase.table)
+        c = phase.step["case"]
+        if hasattr(table, "set_case"):
+            table.set_case(c["roll_deg"], c["pitch_deg"], c["rpm"], c["direction"])
+        else:
+            table.set_tilt(c["roll_deg"], c["pitch_deg"])
+            table.set_rate(c["rpm"], c["direction"])
+        return True
+
+    # ------------------------------------------------------------ reading
+    def wait_change(self, procedure_id: int, known: tuple, timeout: float) -> bool:
+        """Block until the procedure's (state, step, attempt) differs from ``known`` (True) or ``timeout`` s."""
+        with self._changed:
+            if procedure_id not in self._keys:
+                return True  # not followed here (finished long ago, or another server): answer at once
+            return self._changed.wait_for(lambda: self._keys.get(procedure_id) != known or self.closed, timeout)
+
+    def live(self, procedure_id: int) -> dict | None:
+        with self._mu:
+            runner = self._runners.get(procedure_id)
+        return runner.live() if runner is not None else None
+
+    def truth(self, proc) -> dict | None:
+        """The simulator's true parameters of the procedure's unit (None if not the same simulated unit)."""
+        dm = self.devices
+        if dm is None:
+            return None
+        try:
+            d = dm.get(proc.imu_device)
+        except KeyError:
+            return None
+        if not d.get("simulated") or (proc.imu_serial and d.get("serial") != proc.imu_serial):
+            return None
+        return d.get("truth")
+
+    # ------------------------------------------------------------ lifecycle
+    def startup(self) -> int:
+        """Resume every active procedure (after a server start). Returns how many."""
+        from . import repository, service
+
+        with self.factory() as s:
+            ids = repository.active_ids(s)
+        for pid in ids:
+            try:
+                service.resume_on_start(self.factory, self, pid)
+            except Exception:
+                log.exception("resuming procedure %s failed", pid)
+        if ids:
+            log.info("resumed %d procedure(s): %s", len(ids), ", ".join(map(str, ids)))
+        return len(ids)
+
+    def shutdown(self) -> None:
+        with self._changed:
+            self.closed = True
+            self._changed.notify_all()
+        with self._mu:
+            self.closed = True
+            runners = list(self._runners.values())
+            self._runners.clear()
+        for r in runners:
+            r.stop()

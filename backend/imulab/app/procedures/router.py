@@ -1,0 +1,70 @@
+from __future__ import annotations
+
+from fastapi import APIRouter, Query, Request
+
+from ..auth.deps import AnyRole, SessionDep, Writer
+from ..strict_json import StrictJSONRoute
+from . import service
+from .schemas import EventPublic, ProcedureAction, ProcedureCreate, ProcedurePublic, ProcedureSummary
+
+router = APIRouter(tags=["procedures"], route_class=StrictJSONRoute)
+
+
+def _engine(request: Request):
+    return request.app.state.procedures
+
+
+@router.post("/api/units/{serial}/procedures", status_code=201, response_model=ProcedurePublic,
+             summary="Start a guided calibration (six-face or rate table)",
+             description="A state machine stored in the database: `awaiting_operator` -> (ready) `positioning` "
+                         "(until the live data show the unit in place and still, or the table at the asked rate) "
+                         "-> `capturing` (capture_s) -> `reviewing` (the step's checks; ready goes on, retake "
+                         "captures again) -> ... -> `awaiting_acceptance` (the result, not yet stored) -> (accept "
+                         "or ready) `done` with `calibration_id`; abort at any time. Survives a server restart. "
+                         "With a simulated IMU, ready makes the simulated fixture (six-face) or the simulated "
+                         "table (rate-table, `table` given) put the unit where the step asks.")
+def create_procedure(serial: str, body: ProcedureCreate, request: Request, session: SessionDep,
+                     principal: Writer) -> ProcedurePublic:
+    return service.create(session, _engine(request), serial, body, principal)
+
+
+@router.get("/api/units/{serial}/procedures", response_model=list[ProcedureSummary],
+            summary="A unit's procedures, newest first")
+def unit_procedures(serial: str, session: SessionDep, principal: AnyRole) -> list[ProcedureSummary]:
+    return service.for_unit(session, serial)
+
+
+@router.get("/api/procedures", response_model=list[ProcedureSummary], summary="Procedures, newest first")
+def list_procedures(session: SessionDep, principal: AnyRole,
+                    active: bool | None = Query(None, description="true: only unfinished ones; false: finished")
+                    ) -> list[ProcedureSummary]:
+    return service.listing(session, active)
+
+
+@router.get("/api/procedures/{procedure_id}", response_model=ProcedurePublic, summary="One procedure, live",
+            description="With `known` (the `state:step.index:step.attempt` the caller has) and `wait_s`, the answer "
+                        "comes as soon as that changes, or after `wait_s` (at most 5 s): a long poll.")
+def get_procedure(procedure_id: int, request: Request, session: SessionDep, principal: AnyRole,
+                  known: str | None = Query(None, max_length=64, description="state:step:attempt already seen"),
+                  wait_s: float = Query(0.0, ge=0.0, le=5.0)) -> ProcedurePublic:
+    return service.get(session, _engine(request), procedure_id, known=known, wait_s=wait_s)
+
+
+@router.post("/api/procedures/{procedure_id}/actions", response_model=ProcedurePublic,
+             summary="Operator action: ready | retake | abort | accept",
+             description="`ready`: the unit is placed, go on (in `reviewing`: accept this step's capture and go to "
+                         "the next step; in `awaiting_acceptance`: store the result). `retake`: capture the current "
+                         "step again (in `awaiting_acceptance`, `step` names which). `abort`: stop for good. "
+                         "`accept`: store the reviewed result. An action the state does not allow is a 409 that "
+                         "says what is possible.")
+def procedure_action(procedure_id: int, body: ProcedureAction, request: Request, session: SessionDep,
+                     principal: Writer) -> ProcedurePublic:
+    return service.act(session, _engine(request), procedure_id, body, principal)
+
+
+@router.get("/api/procedures/{procedure_id}/events", response_model=list[EventPublic],
+            summary="Who did what, when (every transition)")
+def procedure_events(procedure_id: int, session: SessionDep, principal: AnyRole) -> list[EventPublic]:
+    return [EventPublic(at=e.at, actor=e.actor, action=e.action, from_state=e.from_state, to_state=e.to_state,
+                        step_index=e.step_index, attempt=e.attempt, detail=e.detail)
+            for e in service.events(session, procedure_id)]

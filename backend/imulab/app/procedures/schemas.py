@@ -1,0 +1,135 @@
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+ACTIONS = ("ready", "retake", "abort", "accept")
+
+
+class ProcedureCreate(BaseModel):
+    """Start a guided calibration of the unit with a connected IMU (``GET /api/devices`` lists them)."""
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
+        {"kind": "six-face", "imu": "imu-1", "capture_s": 10},
+        {"kind": "rate-table", "imu": "imu-1", "table": "rate-table-1", "capture_s": 60}]})
+
+    kind: Literal["six-face", "rate-table"]
+    imu: str = Field(min_length=1, max_length=64, description="Device id of the IMU (GET /api/devices)")
+    table: str | None = Field(None, max_length=64, description="rate-table only: device id of a rate table with a "
+                                                               "driver; leave out to set the table by hand")
+    capture_s: float | None = Field(None, ge=1.0, le=600.0,
+                                    description="Seconds captured per step (default 10 six-face, 60 rate-table; "
+                                                "rate-table captures are rounded up to whole revolutions when "
+                                                "at least one revolution long)")
+    settle_s: float = Field(1.0, ge=0.25, le=10.0,
+                            description="The unit must be in place and still (or at the table rate) for this "
+                                        "long before a capture starts")
+    gravity: float | None = Field(None, gt=9.7, lt=9.9, description="Local gravity, m/s^2 (six-face; else from "
+                                                                     "latitude/altitude, else 9.80665)")
+    latitude_deg: float | None = Field(None, ge=-90, le=90)
+    altitude_m: float | None = Field(None, ge=-500, le=10_000)
+
+
+class ProcedureAction(BaseModel):
+    """``ready``: the unit is placed (or: accept this step and go on; at the end: store the result).
+    ``retake``: capture the current step again (at the end: ``step`` names which).
+    ``abort``: stop for good. ``accept``: store the reviewed result (same as ready at the end)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    action: Literal["ready", "retake", "abort", "accept"]
+    step: int | None = Field(None, ge=0, description="retake: the step index to capture again (default: the "
+                                                     "current step)")
+
+
+class StepPublic(BaseModel):
+    model_config = ConfigDict(extra="allow")
+
+    index: int
+    total: int
+    label: str
+    instruction: str
+    title: str = ""
+    face: str | None = None
+    case: dict | None = None
+    capture_s: float = Field(description="Length of this step's capture, s (whole revolutions when possible)")
+    revolutions: int | None = None
+    attempt: int = 1
+    positioner: str = Field(description='"simulated fixture", "simulated rate table", "rate-table driver" or '
+                                        '"operator": who puts the unit in place when you press ready')
+
+
+class StepRecord(BaseModel):
+    """What happened at one step: its latest capture's checks and every attempt."""
+
+    index: int
+    label: str
+    status: Literal["todo", "captured", "failed", "accepted"]
+    attempts: int
+    capture_id: int | None = None
+    checks: list[dict] = []
+    summary: dict | None = None
+
+
+class ProcedurePublic(BaseModel):
+    model_config = ConfigDict(extra="allow")
+
+    id: int
+    unit: str
+    kind: str
+    state: str = Field(description="awaiting_operator | positioning | capturing | reviewing | awaiting_acceptance "
+                                   "| done | aborted")
+    step: StepPublic
+    progress: dict = Field(description="steps_done, total, fraction")
+    time_left_s: float | None = Field(None, description="capturing: seconds left of this capture")
+    remaining_s: float = Field(description="Estimate of the seconds of capture left in the whole procedure")
+    message: str
+    error: dict | None = None
+    actions: list[str] = Field(description="Actions possible in this state")
+    checks: list[dict] = Field(description="Checks of the current step's latest capture (reviewing)")
+    steps: list[StepRecord]
+    live: dict | None = Field(None, description="What the live data show now (detection), when the IMU streams")
+    result: dict | None = Field(None, description="awaiting_acceptance / done: the computed calibration")
+    calibration_id: int | None = None
+    imu: str
+    imu_serial: str | None = None
+    simulated: bool
+    table: str | None = None
+    capture_s: float
+    settle_s: float
+    rate_hz: float
+    conditions: dict
+    created_by: str
+    operator: str
+    created_at: datetime
+    updated_at: datetime
+    finished_at: datetime | None = None
+
+
+class ProcedureSummary(BaseModel):
+    id: int
+    unit: str
+    kind: str
+    state: str
+    step_index: int
+    total: int
+    label: str
+    calibration_id: int | None = None
+    imu: str
+    created_by: str
+    operator: str
+    created_at: datetime
+    updated_at: datetime
+
+
+class EventPublic(BaseModel):
+    at: datetime
+    actor: str
+    action: str
+    from_state: str | None
+    to_state: str
+    step_index: int
+    attempt: int
+    detail: dict

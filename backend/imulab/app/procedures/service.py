@@ -1,0 +1,642 @@
+"""The procedure state machine. Every transition is one committed transaction.
+
+States (``Procedure.state``)::
+
+    awaiting_operator --ready--> positioning --(in place and still, settle_s)--> capturing
+        --(capture_s of samples, capture stored)--> reviewing
+    reviewing --ready (checks passed)--> positioning of the next step
+              --ready after the last step--> awaiting_acceptance (result computed, not stored)
+              --retake--> positioning of the same step (attempt + 1)
+    awaiting_acceptance --accept | ready--> done (a draft calibration, ``calibration_id``)
+                        --retake {step}--> positioning of that step; its review leads back here
+    any active state --abort--> aborted
+    positioning / capturing --retake--> positioning (the partial capture is dropped)
+
+"ready" always means "the unit is (being) placed for what the page shows: go
+on". With a simulated IMU "ready" also makes the simulated fixture turn the
+unit to the step's face (six-face), and a rate table with a driver (the
+simulated one included) takes the step's case; without a driver the operator
+sets the table and presses ready.
+
+Review before saving: the result is computed when the last step is accepted
+and shown in ``awaiting_acceptance``; nothing is stored as a calibration until
+``accept`` (or ``ready``). Then the calibration goes through the same code as
+the REST endpoints (:func:`imulab.app.calibrations.service.store`), with the
+accelerometer (six-face) or gyro (rate-table) channels of the accepted
+captures as its raw captures, so posting those captures to
+``/accel-calibrations`` or ``/gyro-calibrations`` gives the same numbers and
+the same ``inputs_sha256``.
+
+A server restart: captures are committed when they end, so finished steps are
+never lost. A procedure that was positioning or capturing goes back to
+positioning of the same step (a simulated unit is placed again) and carries
+on by itself; the other states wait for the operator as before.
+
+Who: the creator is ``created_by``; every action records its actor in
+``procedure_events`` and as the procedure's ``operator``; automatic
+transitions (detection, end of capture) are logged with actor "imulab".
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+
+import numpy as np
+from sqlalchemy.orm import Session
+
+from ...core import calibration as core_cal
+from ...core import earth, ratetable
+from ...core.errors import InputError
+from ..audit.repository import record
+from ..calibrations.service import RawCapture, store
+from ..db import utcnow
+from ..errors import Conflict, NotFound
+from ..units import repository as units_repo
+from ..units.models import Unit
+from . import detect, plans, repository
+from .models import ACTIVE_STATES, Procedure
+from .schemas import ProcedureAction, ProcedureCreate, ProcedurePublic, ProcedureSummary, StepPublic, StepRecord
+
+log = logging.getLogger("imulab.procedures")
+
+SYSTEM = "imulab"
+TITLES = {"six-face": "six-face accelerometer calibration", "rate-table": "rate-table gyro calibration"}
+ACTIONS_BY_STATE = {
+    "awaiting_operator": ["ready", "abort"],
+    "positioning": ["ready", "retake", "abort"],
+    "capturing": ["retake", "abort"],
+    "reviewing": ["ready", "retake", "abort"],
+    "awaiting_acceptance": ["accept", "ready", "retake", "abort"],
+    "done": [],
+    "aborted": [],
+}
+
+
+# ---------------------------------------------------------------- helpers
+def positioner(proc: Procedure) -> str:
+    if proc.kind == "six-face":
+        return "simulated fixture" if proc.simulated else "operator"
+    if proc.table_device:
+        return "simulated rate table" if proc.simulated else "rate-table driver"
+    return "operator"
+
+
+def _step(proc: Procedure, index: int | None = None) -> dict:
+    return proc.plan[proc.step_index if index is None else index]
+
+
+def _n(proc: Procedure) -> int:
+    return len(proc.plan)
+
+
+def _where(proc: Procedure, index: int | None = None) -> str:
+    i = proc.step_index if index is None else index
+    return f"Step {i + 1} of {_n(proc)} ({proc.plan[i]['label']})"
+
+
+def _place_hint(proc: Procedure, step: dict) -> str:
+    who = positioner(proc)
+    if proc.kind == "six-face":
+        if who == "simulated fixture":
+            return f"Press Ready: the simulated fixture turns the unit {step['face']} up."
+        return "Press Ready, then place the unit; the capture starts by itself once it is in place and still."
+    c = step["case"]
+    if who == "operator":
+        return "Press Ready when the table turns steadily; the capture starts once the rate is detected."
+    return (f"Press Ready: the {who} takes {c['rpm']:g} rpm {plans.DIRECTION_TEXT[c['direction']]}"
+            + (" (mount the unit first)." if step.get("remount") and who == "rate-table driver" else "."))
+
+
+def _awaiting_message(proc: Procedure, prefix: str = "") -> str:
+    step = _step(proc)
+    return f"{prefix}{_where(proc)}: {step['instruction']} {_place_hint(proc, step)}"
+
+
+def _positioning_message(proc: Procedure) -> str:
+    step = _step(proc)
+    if proc.kind == "six-face":
+        return (f"{_where(proc)}: waiting for the unit to rest {step['face']} up and still "
+                f"({proc.settle_s:g} s). {step['instruction']}")
+    c = step["case"]
+    return (f"{_where(proc)}: waiting for the table to turn {c['rpm']:g} rpm {plans.DIRECTION_TEXT[c['direction']]} "
+            f"with the unit {step.get('mount', '')}. {step['instruction']}")
+
+
+def _move(session: Session, proc: Procedure, to_state: str, *, actor: str, action: str, message: str,
+          detail: dict | None = None) -> None:
+    """Change the state (and log it); the caller commits."""
+    now = utcnow()
+    repository.add_event(session, procedure_id=proc.id, at=now, actor=actor, action=action, from_state=proc.state,
+                         to_state=to_state, step_index=proc.step_index, attempt=proc.attempt, detail=detail or {})
+    if to_state != proc.state:
+        proc.state_changed_at = now
+    proc.state = to_state
+    proc.updated_at = now
+    proc.message = message[:1000]
+    if actor != SYSTEM:
+        proc.operator = actor
+    if to_state in ("done", "aborted"):
+        proc.finished_at = now
+
+
+def _next_attempt(session: Session, proc: Procedure, index: int) -> int:
+    cap = repository.latest_capture(session, proc.id, index)
+    return 1 if cap is None else cap.attempt + 1
+
+
+def _accepted(session: Session, proc: Procedure) -> dict[int, object]:
+    return {c.step_index: c for c in repository.captures(session, proc.id) if c.status == "accepted"}
+
+
+def _next_step(session: Session, proc: Procedure) -> int | None:
+    done = {c.step_index for c in repository.capture_summaries(session, proc.id) if c.status == "accepted"}
+    for i in range(_n(proc)):
+        if i not in done:
+            return i
+    return None
+
+
+def _go_positioning(session, proc, index, *, actor, action, note="", detail=None):
+    proc.step_index = index
+    proc.attempt = _next_attempt(session, proc, index)
+    proc.error = None
+    _move(session, proc, "positioning", actor=actor, action=action, message=note + _positioning_message(proc),
+          detail=detail)
+
+
+def _get(session: Session, procedure_id: int, *, for_update: bool = False) -> Procedure:
+    if for_update:
+        repository.begin_write(session)
+    proc = repository.get(session, procedure_id, for_update=for_update)
+    if proc is None:
+        raise NotFound(f"procedure {procedure_id}")
+    return proc
+
+
+# ---------------------------------------------------------------- create
+def create(session: Session, engine, serial: str, body: ProcedureCreate, principal) -> ProcedurePublic:
+    repository.begin_write(session)
+    unit = units_repo.get_by_serial(session, serial)
+    if unit is None:
+        raise NotFound(f"unit {serial!r}")
+    dm = engine.devices
+    connected = ", ".join(d["id"] for d in dm.devices()) if dm is not None else ""
+    try:
+        dev = dm.get(body.imu) if dm is not None else None
+    except KeyError:
+        dev = None
+    if dev is None:
+        raise InputError("imu", f"no device {body.imu!r} is connected (connected: {connected or 'none'}); "
+                                "GET /api/devices lists them, POST /api/devices connects one")
+    if dev["kind"] != "imu":
+        raise InputError("imu", f"{body.imu} is a {dev['kind']}, not an IMU; give the IMU's id")
+    if dev.get("status") != "streaming":
+        raise InputError("imu", f"{body.imu} is not streaming ({dev.get('status')}: {dev.get('message') or 'no data'}); "
+                                "check its cable and wait until GET /api/devices shows it streaming")
+    table = body.table
+    if body.kind == "six-face" and table is not None:
+        raise InputError("table", "a six-face procedure uses no rate table; leave table out")
+    if body.kind == "rate-table":
+        tables = [d["id"] for d in dm.devices() if d["kind"] == "rate-table"]
+        if table is not None:
+            try:
+                tdev = dm.get(table)
+            except KeyError:
+                raise InputError("table", f"no rate table {table!r} is connected (rate tables: "
+                                          f"{', '.join(tables) or 'none'}); leave table out to set the table by hand")
+            if tdev["kind"] != "rate-table":
+                raise InputError("table", f"{table} is a {tdev['kind']}, not a rate table")
+        elif dev.get("simulated"):
+            raise InputError("table", f"{body.imu} is simulated: only a simulated rate table can turn it; give "
+                                      f"table ({', '.join(tables) or 'none connected'})")
+    for dev_id, fld in ((body.imu, "imu"), (table, "table")):
+        if dev_id is None:
+            continue
+        busy = repository.active_on_device(session, dev_id)
+        if busy is not None:
+            raise Conflict(f"{fld} {dev_id} is in use by procedure {busy.id} ({busy.kind}, {busy.state}, step "
+                           f"{busy.step_index + 1} of {len(busy.plan)}); finish or abort it first "
+                           f"(POST /api/procedures/{busy.id}/actions {{\"action\": \"abort\"}})")
+    capture_s = float(body.capture_s if body.capture_s is not None else plans.DEFAULT_CAPTURE_S[body.kind])
+    rate_hz = float(dev.get("rate_hz") or 0.0)
+    if not rate_hz > 0:
+        raise InputError("imu", f"{body.imu} reports no sample rate; reconnect it")
+    if capture_s * rate_hz < ratetable.MIN_SAMPLES:
+        raise InputError("capture_s", f"{capture_s:g} s at {rate_hz:g} Hz is {capture_s * rate_hz:.0f} samples; "
+                                      f"capture at least {ratetable.MIN_SAMPLES / rate_hz:g} s")
+    gravity, gsource = earth.resolve_gravity(body.gravity, body.latitude_deg, body.altitude_m)
+    conditions = {"gravity": gravity, "gravity_source": gsource, "latitude_deg": body.latitude_deg,
+                  "altitude_m": body.altitude_m, "gravity_given": body.gravity}
+    plan = plans.build(body.kind, capture_s)
+    now = utcnow()
+    proc = repository.add(
+        session, unit_id=unit.id, kind=body.kind, state="awaiting_operator", imu_device=body.imu,
+        imu_serial=dev.get("serial"), imu_model=dev.get("model") or "", simulated=bool(dev.get("simulated")),
+        table_device=table, capture_s=capture_s, settle_s=float(body.settle_s), rate_hz=rate_hz, plan=plan,
+        step_index=0, attempt=1, message="", error=None, conditions=conditions, result=None, calibration_id=None,
+        created_by=principal.name, operator=principal.name, created_at=now, updated_at=now, state_changed_at=now)
+    proc.message = _awaiting_message(proc)
+    repository.add_event(session, procedure_id=proc.id, at=now, actor=principal.name, action="create", from_state=None,
+                         to_state=proc.state, step_index=0, attempt=1,
+                         detail={"kind": body.kind, "imu": body.imu, "imu_serial": proc.imu_serial, "table": table,
+                                 "capture_s": capture_s, "rate_hz": rate_hz})
+    record(session, principal, "procedure.create", "procedure", proc.id, unit_serial=unit.serial,
+           detail={"kind": body.kind, "imu": body.imu, "imu_serial": proc.imu_serial, "table": table,
+                   "capture_s": capture_s})
+    session.commit()
+    engine.notify(proc)
+    return to_public(session, engine, proc, unit)
+
+
+# ---------------------------------------------------------------- operator actions
+def act(session: Session, engine, procedure_id: int, body: ProcedureAction, principal) -> ProcedurePublic:
+    with engine.lock(procedure_id):
+        proc = _get(session, procedure_id, for_update=True)
+        place = _act(session, engine, proc, body, principal)
+        session.commit()
+        engine.notify(proc, place=place)
+        if proc.state in ("done", "aborted"):
+            engine.release(proc)
+    return to_public(session, engine, proc)
+
+
+def _act(session, engine, proc: Procedure, body: ProcedureAction, principal) -> bool:
+    """Apply one action (not committed). Returns True when the unit must be (re)placed for the step."""
+    a, state, who = body.action, proc.state, principal.name
+    if state in ("done", "aborted"):
+        extra = f" as calibration {proc.calibration_id}" if proc.calibration_id else ""
+        raise Conflict(f"procedure {proc.id} is {state}{extra}; nothing more can be done with it (start a new one)")
+    if body.step is not None and not (0 <= body.step < _n(proc)):
+        raise InputError("step", f"step {body.step} does not exist; steps are 0..{_n(proc) - 1}")
+    if a == "abort":
+        _move(session, proc, "aborted", actor=who, action="abort",
+              message=f"Aborted by {who} at {_where(proc).lower()}. The captures so far are kept with the procedure.")
+        record(session, principal, "procedure.abort", "procedure", proc.id,
+               unit_serial=session.get(Unit, proc.unit_id).serial, detail={"step": proc.step_index})
+        return False
+    if a == "accept" or (a == "ready" and state == "awaiting_acceptance"):
+        if state != "awaiting_acceptance":
+            raise Conflict(f"nothing to accept yet: the procedure is {state} at {_where(proc).lower()}; "
+                           "accept comes after the last step, when the result is shown")
+        _accept(session, proc, principal, action=a)
+        return False
+    if a == "ready":
+        if state == "awaiting_operator":
+            _go_positioning(session, proc, proc.step_index, actor=who, action="ready")
+            return True
+        if state == "positioning":
+            _move(session, proc, "positioning", actor=who, action="ready", message=_positioning_message(proc))
+            return True
+        if state == "capturing":
+            raise Conflict(f"a capture is running ({_where(proc).lower()}); wait for it to end, or retake to start "
+                           "it again")
+        # reviewing
+        cap = repository.latest_capture(session, proc.id, proc.step_index)
+        if cap is None or cap.status != "pending":
+            raise Conflict(f"{_where(proc)} has no capture to accept; retake it")
+        if not cap.passed:
+            failed = [c["detail"] for c in cap.checks if not c["passed"] and c.get("severity") != "warning"]
+            raise Conflict(f"{_where(proc)} did not pass its checks ({'; '.join(failed)}); retake it")
+        cap.status = "accepted"
+        session.flush()
+        nxt = _next_step(session, proc)
+        if nxt is None:
+            _finish(session, proc, actor=who)
+            return False
+        _go_positioning(session, proc, nxt, actor=who, action="ready", detail={"accepted_capture": cap.id},
+                        note=f"{_where(proc)} accepted. ")
+        return True
+    # retake
+    index = proc.step_index if body.step is None else body.step
+    if state == "awaiting_operator":
+        raise Conflict(f"{_where(proc)} has not been captured yet; press ready to capture it")
+    if state in ("positioning", "capturing", "reviewing"):
+        if index != proc.step_index:
+            raise Conflict(f"finish {_where(proc).lower()} first (ready or retake it); earlier steps can be retaken "
+                           "when the result is shown at the end")
+        if state == "reviewing":
+            cap = repository.latest_capture(session, proc.id, index)
+            if cap is not None and cap.status == "pending":
+                cap.status = "retaken"
+        session.flush()
+        _go_positioning(session, proc, index, actor=who, action="retake",
+                        note="Retake: " if state == "reviewing" else "Restarted: ")
+        return True
+    # awaiting_acceptance: any step
+    for cap in repository.capture_summaries(session, proc.id):
+        if cap.step_index == index and cap.status == "accepted":
+            cap.status = "retaken"
+    proc.result = None
+    session.flush()
+    _go_positioning(session, proc, index, actor=who, action="retake", note="Retake: ", detail={"step": index})
+    return True
+
+
+# ---------------------------------------------------------------- automatic transitions (runner thread)
+def positioned(factory, engine, procedure_id: int, key: tuple, detection: dict) -> bool:
+    """The unit is in place: start capturing (if nothing changed meanwhile)."""
+    with engine.lock(procedure_id), factory() as s:
+        proc = _get(s, procedure_id, for_update=True)
+        if (proc.state, proc.step_index, proc.attempt) != key:
+            return False
+        step = _step(proc)
+        _move(s, proc, "capturing", actor=SYSTEM, action="positioned",
+              message=f"{_where(proc)}: capturing {step['capture_s']:g} s. Do not touch the unit.",
+              detail={"detection": {k: detection.get(k) for k in ("message", "face", "tilt_deg", "rpm", "direction")
+                                    if k in detection}})
+        s.commit()
+        engine.notify(proc)
+    return True
+
+
+def captured(factory, engine, procedure_id: int, key: tuple, samples: np.ndarray, missing: int, started_at) -> bool:
+    """A capture ended: store it with its checks and show them for review."""
+    with engine.lock(procedure_id), factory() as s:
+        proc = _get(s, procedure_id, for_update=True)
+        if (proc.state, proc.step_index, proc.attempt) != ("capturing", key[1], key[2]):
+            return False
+        step = _step(proc)
+        expected = int(samples.shape[0] + missing)
+        checks, summary = detect.step_checks(proc.kind, step, samples[:, 1:4], samples[:, 4:7], missing=missing,
+                                             expected=expected, limits=engine.limits)
+        ok = detect.passed(checks)
+        cap = repository.add_capture(s, procedure_id=proc.id, step_index=proc.step_index, attempt=proc.attempt,
+                                     label=step["label"], rate_hz=proc.rate_hz, samples=samples, missing=missing,
+                                     summary=summary, checks=checks, passed=ok, started_at=started_at)
+        last = _next_step_after(s, proc) is None
+        if ok:
+            nxt = "see the result" if last else f"go on to step {_next_step_after(s, proc) + 1}"
+            msg = f"{_where(proc)} captured; all checks passed. Press Ready to {nxt}, or Retake."
+        else:
+            failed = [c["detail"] for c in checks if not c["passed"] and c.get("severity") != "warning"]
+            msg = f"{_where(proc)} failed: {'; '.join(failed)}. Retake it."
+        _move(s, proc, "reviewing", actor=SYSTEM, action="captured", message=msg,
+              detail={"capture_id": cap.id, "passed": ok, "n_samples": int(samples.shape[0]), "missing": missing})
+        s.commit()
+        engine.notify(proc)
+    return True
+
+
+def _next_step_after(session, proc) -> int | None:
+    """The step that follows the current one once it is accepted."""
+    done = {c.step_index for c in repository.capture_summaries(session, proc.id) if c.status == "accepted"}
+    done.add(proc.step_index)
+    for i in range(_n(proc)):
+        if i not in done:
+            return i
+    return None
+
+
+def resume_on_start(factory, engine, procedure_id: int) -> bool:
+    """After a server start: positioning/capturing go back to positioning of the same step. Returns place?"""
+    with engine.lock(procedure_id), factory() as s:
+        proc = _get(s, procedure_id, for_update=True)
+        place = False
+        if proc.state in ("positioning", "capturing"):
+            was = proc.state
+            note = ("The server restarted during the capture; it starts again. " if was == "capturing"
+                    else "The server restarted. ")
+            _move(s, proc, "positioning", actor=SYSTEM, action="resume", message=note + _positioning_message(proc),
+                  detail={"was": was})
+            s.commit()
+            place = True
+        engine.notify(proc, place=place)
+        return place
+
+
+# ---------------------------------------------------------------- result
+def _field_step(proc: Procedure, field: str) -> int | None:
+    """The step an InputError's field points at (faces.+y, cases[3].samples)."""
+    if field.startswith("faces."):
+        face = field.split(".")[1]
+        for s in proc.plan:
+            if s.get("face") == face:
+                return s["index"]
+    if field.startswith("cases[") and "]" in field:
+        try:
+            return int(field[6:field.index("]")])
+        except ValueError:
+            return None
+    return None
+
+
+def _compute(proc: Procedure, caps: dict) -> tuple[dict, list[RawCapture], dict]:
+    cond = proc.conditions
+    if proc.kind == "six-face":
+        by_face = {proc.plan[i]["face"]: repository.samples(c) for i, c in caps.items()}
+        faces = {f: np.ascontiguousarray(by_face[f][:, 1:4]) for f in earth.FACES}
+        result = core_cal.six_face(faces, proc.rate_hz, gravity=cond["gravity"], gravity_source=cond["gravity_source"],
+                                   units="m/s^2").to_dict()
+        raw = [RawCapture(f, faces[f], "m/s^2", proc.rate_hz) for f in earth.FACES]
+        conditions = {"rate_hz": proc.rate_hz, "units": "m/s^2", "gravity": cond["gravity"],
+                      "gravity_source": cond["gravity_source"], "latitude_deg": cond.get("latitude_deg"),
+                      "altitude_m": cond.get("altitude_m"), "result_units": "SI"}
+    else:
+        cases, raw = [], []
+        for i in range(_n(proc)):
+            c = proc.plan[i]["case"]
+            g = np.ascontiguousarray(repository.samples(caps[i])[:, 4:7])
+            raw.append(RawCapture(f"{c['direction']}-{c['rpm']:g}rpm-r{c['roll_deg']:g}-p{c['pitch_deg']:g}", g,
+                                  "rad/s", proc.rate_hz))
+            cases.append(ratetable.Case(c["roll_deg"], c["pitch_deg"], c["rpm"], c["direction"], g))
+        result = ratetable.rate_table(cases, proc.rate_hz, latitude_deg=cond.get("latitude_deg"),
+                                      gravity=cond["gravity"], units="rad/s", require_pairs=True).to_dict()
+        conditions = {"rate_hz": proc.rate_hz, "units": "rad/s", "latitude_deg": cond.get("latitude_deg"),
+                      "gravity": cond["gravity"], "gravity_source": cond["gravity_source"], "result_units": "SI"}
+    conditions.update(procedure_id=proc.id, imu_device=proc.imu_device, imu_serial=proc.imu_serial,
+                      simulated=proc.simulated, capture_s=proc.capture_s)
+    return result, raw, conditions
+
+
+def _finish(session: Session, proc: Procedure, *, actor: str) -> None:
+    """Every step accepted: compute the result for review (awaiting_acceptance), or send the operator back."""
+    caps = _accepted(session, proc)
+    try:
+        result, _, _ = _compute(proc, caps)
+    except InputError as e:
+        i = _field_step(proc, e.field)
+        if i is None:
+            proc.error = e.to_dict()
+            proc.result = None
+            _move(session, proc, "awaiting_acceptance", actor=actor, action="ready",
+                  message=f"The calibration could not be computed: {e.message}. Retake a step or abort.",
+                  detail={"error": e.to_dict()})
+            return
+        cap = caps[i]
+        cap.status = "pending"
+        cap.passed = False
+        cap.checks = [*cap.checks, {"name": "solver", "passed": False, "detail": e.message, "subject": cap.label,
+                                    "value": None, "limit": None, "severity": "error"}]
+        proc.step_index, proc.attempt = i, cap.attempt
+        proc.error = e.to_dict()
+        _move(session, proc, "reviewing", actor=actor, action="ready",
+              message=f"{_where(proc)} was refused by the calibration: {e.message}. Retake it.",
+              detail={"error": e.to_dict()})
+        return
+    proc.result = result
+    proc.error = None
+    proc.step_index = _n(proc) - 1
+    passed = all(c["passed"] or c.get("severity") == "warning" for c in result["checks"])
+    _move(session, proc, "awaiting_acceptance", actor=actor, action="ready",
+          message=("All steps captured. Review the result and press Accept to store it"
+                   + ("" if passed else " (some checks failed: retake the steps they name, or store it as failed)")
+                   + ", or retake a step."),
+          detail={"passed": passed})
+
+
+def _accept(session: Session, proc: Procedure, principal, *, action: str) -> None:
+    if proc.result is None:
+        raise Conflict("there is no computed result to accept" + (f" ({proc.error['message']})" if proc.error else "")
+                       + "; retake a step or abort")
+    unit = units_repo.get_by_serial(session, session.get(Unit, proc.unit_id).serial, for_update=True)
+    caps = _accepted(session, proc)
+    result, raw, conditions = _compute(proc, caps)  # the same numbers as reviewed (deterministic)
+    cal = store(session, unit, kind="accel" if proc.kind == "six-face" else "gyro", result=result,
+                conditions=conditions, raw=raw, principal=principal)
+    session.flush()
+    proc.calibration_id = cal.id
+    proc.result = result
+    _move(session, proc, "done", actor=principal.name, action=action,
+          message=f"Stored as {('accelerometer' if proc.kind == 'six-face' else 'gyroscope')} calibration "
+                  f"#{cal.id} (revision {cal.revision}, draft). A supervisor approves it on the calibration page.",
+          detail={"calibration_id": cal.id})
+    record(session, principal, "procedure.accept", "procedure", proc.id, unit_serial=unit.serial,
+           detail={"calibration_id": cal.id, "kind": proc.kind})
+
+
+# ---------------------------------------------------------------- reading
+def get(session: Session, engine, procedure_id: int, *, known: str | None = None,
+        wait_s: float = 0.0) -> ProcedurePublic:
+    """One procedure; with ``known`` ("state:step:attempt") and ``wait_s``, answer when that changes
+    (or after ``wait_s``): a long poll, so a page sees the end of a capture at once."""
+    if known and wait_s > 0:
+        try:
+            state, step, attempt = known.split(":")
+            key = (state, int(step), int(attempt))
+        except ValueError:
+            raise InputError("known", f"{known!r} is not state:step:attempt (e.g. capturing:2:1)") from None
+        # Give the connection back while waiting; the read below starts a fresh snapshot.
+        session.rollback()
+        engine.wait_change(procedure_id, key, min(float(wait_s), 5.0))
+    return to_public(session, engine, _get(session, procedure_id))
+
+
+def for_unit(session: Session, serial: str) -> list[ProcedureSummary]:
+    unit = units_repo.get_by_serial(session, serial)
+    if unit is None:
+        raise NotFound(f"unit {serial!r}")
+    return [summary(p, unit.serial) for p in repository.for_unit(session, unit.id)]
+
+
+def listing(session: Session, active: bool | None) -> list[ProcedureSummary]:
+    rows = repository.listing(session, active=active)
+    serials = {u.id: u.serial for u in session.query(Unit).filter(Unit.id.in_({p.unit_id for p in rows}))} if rows else {}
+    return [summary(p, serials.get(p.unit_id, "?")) for p in rows]
+
+
+def summary(p: Procedure, serial: str) -> ProcedureSummary:
+    return ProcedureSummary(id=p.id, unit=serial, kind=p.kind, state=p.state, step_index=p.step_index,
+                            total=len(p.plan), label=p.plan[p.step_index]["label"], calibration_id=p.calibration_id,
+                            imu=p.imu_device, created_by=p.created_by, operator=p.operator, created_at=p.created_at,
+                            updated_at=p.updated_at)
+
+
+def events(session: Session, procedure_id: int):
+    _get(session, procedure_id)
+    return repository.events(session, procedure_id)
+
+
+def _truth_comparison(proc: Procedure, truth: dict | None) -> dict | None:
+    """Simulated unit: (estimate - truth) / sigma of bias and matrix (the simulator's true parameters)."""
+    if truth is None or proc.result is None:
+        return None
+    r = proc.result
+    key = "accel" if proc.kind == "six-face" else "gyro"
+    t = truth.get(key) or {}
+    tb, tm = np.asarray(t.get("bias"), float), np.asarray(t.get("matrix"), float)
+    if key == "gyro" and r.get("g_sensitivity") is None and r.get("bias_up") is not None and "g_sensitivity" in t:
+        # The cases determine the bias with 1 g along bias_up (ratetable.rate_table): compare like with like.
+        tb = tb + np.asarray(t["g_sensitivity"], float) @ (proc.conditions["gravity"] * np.asarray(r["bias_up"]))
+    out = {"sensor": key}
+    for name, true in (("bias", tb), ("matrix", tm)):
+        est = np.asarray(r[name], float)
+        sig = np.asarray(r["uncertainty"][name], float)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            z = np.where(sig > 0, (est - true) / sig, np.nan)
+        out[name] = {"truth": true.tolist(), "error": (est - true).tolist(),
+                     "z": [None if not math.isfinite(v) else float(v) for v in np.ravel(z)],
+                     "max_abs_z": float(np.nanmax(np.abs(z))) if np.isfinite(z).any() else None}
+    return out
+
+
+def _step_records(proc: Procedure, caps) -> list[StepRecord]:
+    by_step: dict[int, list] = {}
+    for c in caps:
+        by_step.setdefault(c.step_index, []).append(c)
+    out = []
+    for s in proc.plan:
+        lst = by_step.get(s["index"], [])
+        acc = [c for c in lst if c.status == "accepted"]
+        pend = [c for c in lst if c.status == "pending"]
+        shown = acc[-1] if acc else (pend[-1] if pend else None)
+        status = "accepted" if acc else ("captured" if pend and pend[-1].passed else ("failed" if pend else "todo"))
+        out.append(StepRecord(index=s["index"], label=s["label"], status=status, attempts=len(lst),
+                              capture_id=shown.id if shown else None, checks=shown.checks if shown else [],
+                              summary=shown.summary if shown else None))
+    return out
+
+
+def to_public(session: Session, engine, proc: Procedure, unit: Unit | None = None) -> ProcedurePublic:
+    unit = unit or session.get(Unit, proc.unit_id)
+    caps = repository.capture_summaries(session, proc.id)
+    records = _step_records(proc, caps)
+    step = _step(proc)
+    live = engine.live(proc.id) if proc.state in ACTIVE_STATES else None
+    time_left = None
+    if proc.state == "capturing" and live and live.get("captured_s") is not None:
+        time_left = max(0.0, step["capture_s"] - live["captured_s"])
+    elif proc.state == "capturing":
+        time_left = step["capture_s"]
+    remaining = 0.0
+    if proc.state in ACTIVE_STATES:
+        for s, rec in zip(proc.plan, records):
+            if rec.status == "accepted":
+                continue
+            if s["index"] == proc.step_index:
+                if proc.state == "capturing":
+                    remaining += time_left or 0.0
+                elif proc.state in ("awaiting_operator", "positioning") or rec.status == "failed":
+                    remaining += s["capture_s"]
+            else:
+                remaining += s["capture_s"]
+    done = sum(r.status == "accepted" for r in records)
+    checks = []
+    if proc.state in ("reviewing",):
+        checks = records[proc.step_index].checks
+    elif proc.state in ("awaiting_acceptance", "done") and proc.result is not None:
+        checks = proc.result.get("checks", [])
+    result = None
+    if proc.result is not None and proc.state in ("awaiting_acceptance", "done"):
+        result = dict(proc.result)
+        truth = engine.truth(proc) if proc.simulated else None
+        cmp = _truth_comparison(proc, truth)
+        if cmp is not None:
+            result["simulator_truth"] = cmp
+    public_step = StepPublic(index=proc.step_index, total=_n(proc), label=step["label"],
+                             instruction=step["instruction"], title=step.get("title", ""), face=step.get("face"),
+                             case=step.get("case"), capture_s=step["capture_s"], revolutions=step.get("revolutions"),
+                             attempt=proc.attempt, positioner=positioner(proc), mount=step.get("mount"),
+                             heading=step.get("heading") or step["label"],
+                             remount=step.get("remount"), reverse=step.get("reverse"))
+    return ProcedurePublic(
+        id=proc.id, unit=unit.serial, kind=proc.kind, title=TITLES[proc.kind], state=proc.state, step=public_step,
+        progress={"steps_done": int(done), "total": _n(proc), "fraction": done / _n(proc)},
+        time_left_s=time_left, remaining_s=float(remaining), message=proc.message, error=proc.error,
+        actions=list(ACTIONS_BY_STATE[proc.state]), checks=checks, steps=records, live=live, result=result,
+        calibration_id=proc.calibration_id, imu=proc.imu_device, imu_serial=proc.imu_serial,
+        simulated=proc.simulated, table=proc.table_device, capture_s=proc.capture_s, settle_s=proc.settle_s,
+        rate_hz=proc.rate_hz, conditions=proc.conditions, created_by=proc.created_by, operator=proc.operator,
+        created_at=proc.created_at, updated_at=proc.updated_at, finished_at=proc.finished_at,
+        plan=[{k: s.get(k) for k in ("index", "label", "heading", "title", "face", "case", "capture_s", "revolutions",
+                                     "mount", "remount")} for s in proc.plan])

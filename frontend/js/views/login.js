@@ -1,0 +1,111 @@
+// The sign-in box: username and password (a browser session: HttpOnly cookie,
+// CSRF token in memory), with the API token form of index.html kept below it as
+// "Use an API token instead" for scripts' tokens and the first-start admin token.
+//
+// main.js owns showing/hiding the box; this module builds the password form
+// once (mountSignIn) and resets it for each showing (box.reset).
+
+import { api, ApiError, clearToken, setSession } from "../api.js";
+import { h } from "../dom.js";
+
+function minutes(seconds) {
+  const m = Math.ceil(seconds / 60);
+  return `${m} minute${m === 1 ? "" : "s"}`;
+}
+
+/** Plain-language text of a refused login. */
+export function loginFailure(err) {
+  if (!(err instanceof ApiError)) return (err && err.message) || String(err);
+  if (err.status === 401) return "Wrong username or password. Check both and try again (the password is case-sensitive).";
+  if (err.status === 429) {
+    const wait = err.retryAfter ? ` for another ${minutes(err.retryAfter)}` : "";
+    return `Too many wrong passwords: this account is locked${wait}. Wait, or ask an admin to unlock it on the Admin page.`;
+  }
+  if (err.status === 422) return "Enter both a username and a password.";
+  return err.message;
+}
+
+/**
+ * Build the password form into the #signin section. `els` are main.js's elements
+ * (signin section, token form, message, token input). `onSignedIn(session)` runs
+ * after a successful password sign-in. Returns `{reset({token}), focus()}`.
+ */
+export function mountSignIn(els, { onSignedIn }) {
+  const username = h("input", {
+    id: "signin-username", name: "username", type: "text", autocomplete: "username",
+    autocapitalize: "off", spellcheck: "false", required: true,
+  });
+  const password = h("input", {
+    id: "signin-password", name: "password", type: "password", autocomplete: "current-password", required: true,
+  });
+  const submit = h("button", { type: "submit", class: "button button-primary", id: "login-submit" }, "Sign in");
+  const loginError = h("p", { class: "notice notice-error", role: "alert", id: "login-error", hidden: true });
+
+  // The token form becomes the fallback: its heading goes (the new card has it), its
+  // message notice moves up so every reason (session ended, signed out) shows on top.
+  const oldTitle = els.form.querySelector("h1");
+  if (oldTitle) oldTitle.remove();
+  const tokenBox = h("details", { class: "signin-token-box", id: "signin-token-box" },
+    h("summary", {}, "Use an API token instead"), els.form);
+  els.form.classList.remove("card");
+
+  const loginForm = h("form", { id: "login-form", class: "card signin-card", novalidate: true },
+    h("h1", { id: "signin-title" }, "Sign in"),
+    els.message,
+    h("p", { class: "muted" }, "Sign in with the username and password an administrator gave you."),
+    loginError,
+    h("label", { for: "signin-username" }, "Username"), username,
+    h("label", { for: "signin-password" }, "Password"), password,
+    h("div", { class: "form-actions" }, submit),
+    h("p", { class: "muted small" }, "The session lasts until you sign out or it expires; the browser keeps it in an "
+      + "HttpOnly cookie that page scripts cannot read."),
+    tokenBox);
+  els.signin.prepend(loginForm);
+
+  function showError(text, field) {
+    loginError.textContent = text;
+    loginError.hidden = false;
+    for (const input of [username, password]) input.removeAttribute("aria-invalid");
+    if (field) { field.setAttribute("aria-invalid", "true"); field.focus(); }
+  }
+
+  loginForm.addEventListener("submit", async (event) => {
+    event.preventDefault();
+    const name = username.value.trim();
+    if (!name) return showError("Enter your username.", username);
+    if (!password.value) return showError("Enter your password.", password);
+    submit.disabled = true;
+    try {
+      const session = await api.login(name, password.value);
+      clearToken(); // a token in local storage would win over the cookie
+      setSession(session);
+      password.value = "";
+      loginError.hidden = true;
+      onSignedIn(session);
+    } catch (err) {
+      showError(loginFailure(err), err instanceof ApiError && err.status === 401 ? password : null);
+      if (err instanceof ApiError && err.status === 401) password.select();
+    } finally {
+      submit.disabled = false;
+    }
+  });
+
+  return {
+    /** Ready the box for a new sign-in; `token` opens the token form (a token was just refused). */
+    reset({ token = false } = {}) {
+      loginError.hidden = true;
+      password.value = "";
+      for (const input of [username, password]) input.removeAttribute("aria-invalid");
+      tokenBox.open = token;
+      (token ? els.token : (username.value ? password : username)).focus();
+    },
+  };
+}
+
+/** "Signed in as alice (supervisor)" for the header. */
+export function sessionText(session) {
+  if (!session) return "Signed in";
+  return session.authenticated_by === "token"
+    ? `Signed in with token \u201c${session.name}\u201d (${session.role})`
+    : `Signed in as ${session.name} (${session.role})`;
+}

@@ -1,0 +1,695 @@
+// Guided calibration: #/calibrate (start one, or resume an unfinished one) and
+// #/procedures/<id> (run it).
+//
+// The procedure is a state machine on the server (POST /api/units/{serial}/procedures,
+// GET /api/procedures/{id}, POST /api/procedures/{id}/actions): this page only shows
+// its state and sends the operator's actions, so a reload (or a restarted server)
+// lands exactly where it was. The state is polled (300 ms while active); the live
+// figure reads the IMU's WebSocket (/api/devices/{id}/live).
+//
+// Keys: Enter = the primary action (Ready / Next step / Accept), R = Retake,
+// Esc = Abort (asks first). A chime when a capture ends (two rising notes: passed;
+// one low note: failed), with a visual flash; the sound can be switched off.
+
+import { getToken, request } from "../api.js";
+import { h, loading, replace } from "../dom.js";
+import { humanize, num, qty } from "../format.js";
+import { facePicture, tablePicture } from "../plots/orientation.js";
+import { createProcedurePlot } from "../plots/procedure-live.js";
+import { badge, breadcrumbs, errorNotice, pageHead } from "../ui.js";
+
+const enc = encodeURIComponent;
+const POLL_MS = 250; // at least this long between two reads of the state
+const POLL_IDLE_MS = 3000;
+const G0 = 9.80665;
+const R2D = 180 / Math.PI;
+const SOUND_KEY = "imulab.procedure.sound";
+const KIND_TEXT = {
+  "six-face": { title: "Six-face (accelerometer)", short: "Six-face",
+    about: "Six static positions, one per face. About 2 minutes with 10 s captures." },
+  "rate-table": { title: "Rate table (gyroscope)", short: "Rate table",
+    about: "The 24 cases: 1, 6, 12, 18 rpm, both senses, level / rolled 85\u00b0 / pitched 85\u00b0. About 25 minutes with 60 s captures." },
+};
+const DEFAULT_CAPTURE = { "six-face": 10, "rate-table": 60 };
+const STATE_TEXT = {
+  awaiting_operator: ["Your turn", "approved"],
+  positioning: ["Waiting for the unit", "warn"],
+  capturing: ["Capturing", "capture"],
+  reviewing: ["Review the step", "approved"],
+  awaiting_acceptance: ["Review the result", "approved"],
+  done: ["Stored", "pass"],
+  aborted: ["Aborted", "fail"],
+};
+const FACE_UP = { "+x": [1, 0, 0], "-x": [-1, 0, 0], "+y": [0, 1, 0], "-y": [0, -1, 0], "+z": [0, 0, 1], "-z": [0, 0, -1] };
+
+function loadCss() {
+  if (document.getElementById("procedure-css")) return;
+  document.head.append(h("link", { id: "procedure-css", rel: "stylesheet", href: "/static/css/procedure.css" }));
+}
+
+function upVector(step) {
+  if (step.face) return FACE_UP[step.face];
+  const c = step.case || { roll_deg: 0, pitch_deg: 0 };
+  const r = c.roll_deg / R2D, p = c.pitch_deg / R2D;
+  return [Math.sin(p), -Math.sin(r) * Math.cos(p), -Math.cos(r) * Math.cos(p)];
+}
+
+function duration(s, { tenths = false } = {}) {
+  if (!Number.isFinite(s)) return "\u2013";
+  if (tenths && s < 10) return `${Math.max(0, s).toFixed(1)} s`;
+  s = Math.max(0, Math.round(s));
+  if (s < 60) return `${s} s`;
+  const m = Math.floor(s / 60), r = s % 60;
+  return r ? `${m} min ${r} s` : `${m} min`;
+}
+
+// ------------------------------------------------------------------ sound
+let audio = null;
+function soundOn() { try { return localStorage.getItem(SOUND_KEY) !== "off"; } catch { return true; } }
+function setSound(on) { try { localStorage.setItem(SOUND_KEY, on ? "on" : "off"); } catch { /* private mode */ } }
+function unlockAudio() {
+  if (audio || !window.AudioContext) return;
+  try { audio = new AudioContext(); } catch { audio = null; }
+}
+function chime(passed) {
+  if (!soundOn() || !audio) return;
+  const notes = passed ? [[880, 0], [1320, 0.16]] : [[220, 0], [196, 0.2]];
+  for (const [f, at] of notes) {
+    const o = audio.createOscillator(), g = audio.createGain();
+    o.frequency.value = f;
+    o.type = passed ? "sine" : "triangle";
+    const t0 = audio.currentTime + at;
+    g.gain.setValueAtTime(0.0001, t0);
+    g.gain.exponentialRampToValueAtTime(0.25, t0 + 0.02);
+    g.gain.exponentialRampToValueAtTime(0.0001, t0 + (passed ? 0.18 : 0.4));
+    o.connect(g).connect(audio.destination);
+    o.start(t0);
+    o.stop(t0 + 0.45);
+  }
+}
+
+// ------------------------------------------------------------------ start page
+async function renderStart(outlet, _params, ctx) {
+  loadCss();
+  const body = h("div", {}, loading("Loading units and devices"));
+  replace(outlet, pageHead({ title: "Calibrate a unit", meta: "Guided six-face and rate-table procedures" }), body);
+  let units, devices, active;
+  try {
+    [units, devices, active] = await Promise.all([
+      request("/api/units", { signal: ctx.signal }),
+      request("/api/devices", { signal: ctx.signal }).catch((e) => { if (e.name === "AbortError") throw e; return { error: e }; }),
+      request("/api/procedures?active=true", { signal: ctx.signal }),
+    ]);
+  } catch (err) {
+    if (err.name === "AbortError" || !ctx.isCurrent() || err.status === 401) return;
+    replace(body, errorNotice(err, { retry: () => ctx.rerender(), context: "Loading" }));
+    return;
+  }
+  if (!ctx.isCurrent()) return;
+  const devList = Array.isArray(devices) ? devices : [];
+  const imus = devList.filter((d) => d.kind === "imu");
+  const tables = devList.filter((d) => d.kind === "rate-table");
+
+  const resume = active.length ? h("section", { class: "card proc-resume", "data-testid": "unfinished" },
+    h("h2", {}, "Unfinished procedures"),
+    h("ul", { class: "proc-resume-list" }, active.map((p) => h("li", {},
+      h("a", { class: "button button-primary", href: `#/procedures/${p.id}`, "data-procedure": p.id },
+        `Resume #${p.id}`),
+      h("span", {}, h("strong", {}, `${KIND_TEXT[p.kind].short}`), ` of unit ${p.unit}: step ${p.step_index + 1} of ${p.total} (${p.label}), ${humanize(p.state).toLowerCase()}`),
+      h("span", { class: "muted small" }, ` \u00b7 by ${p.operator}`))))) : null;
+
+  // The form: unit, procedure, devices, capture length.
+  const unitInput = h("input", { id: "proc-unit", list: "proc-units", autocomplete: "off", spellcheck: "false",
+    placeholder: "serial number", required: true, value: units.length ? units[0].serial : "" });
+  const unitList = h("datalist", { id: "proc-units" }, units.map((u) => h("option", { value: u.serial }, u.model)));
+  const modelInput = h("input", { id: "proc-model", value: "3DM-GX3-25", autocomplete: "off" });
+  const newUnitNote = h("p", { class: "muted small", hidden: true }, "A new serial: the unit is registered with this model when you start.");
+  const modelRow = h("div", { class: "inline-field", hidden: true }, h("label", { for: "proc-model" }, "Model of the new unit"), modelInput, newUnitNote);
+  const known = () => units.some((u) => u.serial === unitInput.value.trim());
+  const syncUnit = () => { const n = unitInput.value.trim() && !known(); modelRow.hidden = !n; newUnitNote.hidden = !n; };
+  unitInput.addEventListener("input", syncUnit);
+
+  let kind = "six-face";
+  const kindButtons = Object.entries(KIND_TEXT).map(([k, t]) => h("button", {
+    type: "button", class: "proc-kind", "aria-pressed": k === kind ? "true" : "false", "data-kind": k,
+    onClick: () => { kind = k; syncKind(); },
+  }, h("span", { class: "proc-kind-title" }, t.title), h("span", { class: "proc-kind-about" }, t.about)));
+  const imuSelect = h("select", { id: "proc-imu" }, imus.map((d) => h("option", { value: d.id },
+    `${d.id} \u00b7 ${d.model}${d.serial ? ` \u00b7 serial ${d.serial}` : ""}${d.simulated ? " \u00b7 simulated" : ""} \u00b7 ${d.status}`)));
+  const tableSelect = h("select", { id: "proc-table" },
+    tables.map((d) => h("option", { value: d.id }, `${d.id} \u00b7 ${d.model}${d.simulated ? " (simulated)" : ""}`)),
+    h("option", { value: "" }, "No driver: I set the table by hand"));
+  const tableRow = h("div", { class: "inline-field" }, h("label", { for: "proc-table" }, "Rate table"), tableSelect);
+  const capture = h("input", { id: "proc-capture", type: "number", min: 1, max: 600, step: "any", value: DEFAULT_CAPTURE[kind] });
+  const settle = h("input", { id: "proc-settle", type: "number", min: 0.25, max: 10, step: "any", value: 1 });
+  const latitude = h("input", { id: "proc-lat", type: "number", min: -90, max: 90, step: "any", placeholder: "optional" });
+  const captureHint = h("p", { class: "muted small" });
+  function syncKind() {
+    kindButtons.forEach((b) => b.setAttribute("aria-pressed", b.dataset.kind === kind ? "true" : "false"));
+    tableRow.hidden = kind !== "rate-table";
+    capture.value = DEFAULT_CAPTURE[kind];
+    captureHint.textContent = kind === "rate-table"
+      ? "Each case is rounded up to whole revolutions when it lasts at least one (60 s is whole turns at every rate)."
+      : "At least 1 s; 10 s averages the noise well below the unit's bias stability.";
+  }
+  syncKind();
+  syncUnit();
+
+  const status = h("div", { "aria-live": "polite" });
+  const submit = h("button", { type: "submit", class: "button button-primary button-big", "data-testid": "start" }, "Start");
+  const form = h("form", { class: "card proc-start", novalidate: true },
+    h("h2", {}, "New procedure"),
+    h("div", { class: "proc-kinds", role: "group", "aria-label": "Procedure" }, kindButtons),
+    h("div", { class: "proc-form-grid" },
+      h("div", { class: "inline-field" }, h("label", { for: "proc-unit" }, "Unit serial"), unitInput, unitList),
+      modelRow,
+      h("div", { class: "inline-field" }, h("label", { for: "proc-imu" }, "IMU"), imuSelect),
+      tableRow,
+      h("div", { class: "inline-field" }, h("label", { for: "proc-capture" }, "Capture per step (s)"), capture, captureHint),
+      h("details", { class: "proc-advanced" }, h("summary", {}, "More settings"),
+        h("div", { class: "proc-form-grid" },
+          h("div", { class: "inline-field" }, h("label", { for: "proc-settle" }, "Still / steady for (s) before capturing"), settle),
+          h("div", { class: "inline-field" }, h("label", { for: "proc-lat" }, "Latitude (deg): local gravity, Earth rate"), latitude)))),
+    status,
+    h("div", { class: "form-actions" }, submit));
+  if (!imus.length) {
+    status.append(h("div", { class: "notice notice-error", role: "alert" },
+      devices && devices.error ? `The device list could not be read: ${devices.error.message}` :
+        "No IMU is connected. Connect one on the Devices page, or start the workbench with simulated devices (imulab serve --simulate)."));
+    submit.disabled = true;
+  }
+
+  form.addEventListener("submit", async (e) => {
+    e.preventDefault();
+    replace(status);
+    const serial = unitInput.value.trim();
+    if (!serial) {
+      status.append(h("div", { class: "notice notice-error", role: "alert" }, "Type the unit's serial number first."));
+      unitInput.focus();
+      return;
+    }
+    const bodyJson = { kind, imu: imuSelect.value, capture_s: Number(capture.value) || DEFAULT_CAPTURE[kind],
+      settle_s: Number(settle.value) || 1 };
+    if (kind === "rate-table" && tableSelect.value) bodyJson.table = tableSelect.value;
+    if (latitude.value !== "") bodyJson.latitude_deg = Number(latitude.value);
+    submit.disabled = true;
+    unlockAudio();
+    try {
+      if (!known()) {
+        await request("/api/units", { method: "POST", body: { serial, model: modelInput.value.trim() || "3DM-GX3-25" }, signal: ctx.signal });
+      }
+      const p = await request(`/api/units/${enc(serial)}/procedures`, { method: "POST", body: bodyJson, signal: ctx.signal });
+      location.hash = `#/procedures/${p.id}`;
+    } catch (err) {
+      if (err.name === "AbortError" || !ctx.isCurrent()) return;
+      status.append(errorNotice(err, { context: "Starting the procedure" }));
+      submit.disabled = false;
+    }
+  });
+  replace(body, resume, form);
+}
+
+// ------------------------------------------------------------------ run page
+function stepPicture(step) {
+  return step.face ? facePicture(step.face) : tablePicture(step.case);
+}
+
+function checkList(checks, testid = "checks") {
+  if (!checks || !checks.length) return null;
+  return h("ul", { class: "proc-checks", "data-testid": testid }, checks.map((c) => {
+    const kind = c.passed ? "pass" : (c.severity === "warning" ? "warn" : "fail");
+    return h("li", { class: `proc-check ${kind}`, "data-check": c.name, "data-passed": c.passed ? "true" : "false" },
+      h("span", { class: "proc-check-mark", "aria-hidden": "true" }, c.passed ? "\u2713" : (kind === "warn" ? "!" : "\u2717")),
+      h("span", {}, h("strong", {}, humanize(c.name)), c.subject ? h("span", { class: "muted" }, ` ${c.subject}`) : null, ": ", c.detail));
+  }));
+}
+
+function progressBar(p) {
+  return h("ol", { class: "proc-progress", "aria-label": `Step ${p.step.index + 1} of ${p.step.total}`, "data-testid": "progress" },
+    p.steps.map((s) => {
+      const cls = s.index === p.step.index && !["done", "aborted"].includes(p.state) ? `current ${s.status}` : s.status;
+      return h("li", { class: cls, title: `${s.index + 1}. ${s.label}: ${s.status}${s.attempts > 1 ? ` (${s.attempts} attempts)` : ""}` });
+    }));
+}
+
+function resultTable(p) {
+  const r = p.result;
+  if (!r) return null;
+  const accel = p.kind === "six-face";
+  const u = r.uncertainty || {};
+  const rows = ["x", "y", "z"].map((axis, i) => h("tr", {},
+    h("th", { scope: "row", class: "axis" }, axis),
+    h("td", { class: "num" }, accel ? qty(r.bias[i], u.bias && u.bias[i], { factor: 1000 / G0, unit: " mg" })
+      : qty(r.bias[i], u.bias && u.bias[i], { factor: R2D, unit: " deg/s" })),
+    h("td", { class: "num" }, qty(r.scale[i], u.scale && u.scale[i])),
+    h("td", { class: "num" }, ["x", "y", "z"].filter((_, j) => j !== i).map((b, k) => {
+      const j = ["x", "y", "z"].indexOf(b);
+      return h("span", { class: "proc-mis" }, `${axis}${b} `, qty(r.misalignment[i][j] * 1000, u.misalignment && u.misalignment[i][j] * 1000), k === 0 ? "  " : "");
+    }))));
+  return h("div", { class: "table-wrap" }, h("table", { class: "proc-result", "data-testid": "result-table" },
+    h("thead", {}, h("tr", {}, h("th", {}, "Axis"), h("th", {}, "Bias \u00b1 1\u03c3"), h("th", {}, "Scale \u00b1 1\u03c3"),
+      h("th", {}, "Misalignment (mrad) \u00b1 1\u03c3"))),
+    h("tbody", {}, rows)));
+}
+
+function truthNote(p) {
+  const t = p.result && p.result.simulator_truth;
+  if (!t) return null;
+  const zb = t.bias.max_abs_z, zm = t.matrix.max_abs_z;
+  const worst = Math.max(zb || 0, zm || 0);
+  const ok = worst <= 4;
+  return h("p", { class: `notice ${ok ? "notice-ok" : "notice-error"}`, "data-testid": "truth-check" },
+    `Simulated unit: the result ${ok ? "agrees with" : "is off"} the simulator's true parameters `,
+    `(largest |error| / \u03c3: bias ${num(zb, 2)}, matrix ${num(zm, 2)}; ${ok ? "within" : "beyond"} 4\u03c3).`);
+}
+
+export const procedureRun = {
+  path: "/procedures/:id",
+  section: "calibrate",
+  title: (p) => `Procedure ${p.id}`,
+  async render(outlet, { id }, ctx) {
+    loadCss();
+    let proc = null;
+    let prevState = null;
+    let busy = false;
+    let pollTimer = 0;
+    let plot = null;
+    let ws = null;
+    let wsRetry = 0;
+    let stepKey = null;
+    let lastError = null;
+    let tickTimer = 0;
+    let polledAt = 0;
+    let lastRoundTrip = 0;
+
+    const crumbs = h("div");
+    const head = h("div");
+    const notices = h("div", { "aria-live": "assertive" });
+    const main = h("section", { class: "proc-main card", "aria-live": "polite", "data-testid": "procedure" });
+    const picture = h("figure", { class: "proc-picture", "data-testid": "picture" });
+    const side = h("aside", { class: "proc-side" }, picture);
+    const liveBox = h("div", { class: "proc-live-figure", "data-testid": "live-plot" });
+    const liveNote = h("p", { class: "figure-note", "data-testid": "live-note" }, "Connecting to the live data\u2026");
+    const dialog = h("dialog", { class: "proc-dialog", "data-testid": "abort-dialog" });
+    const soundBox = h("input", { type: "checkbox", id: "proc-sound", checked: soundOn(), onChange: (e) => setSound(e.target.checked) });
+    const liveSection = h("section", { class: "card proc-live" },
+      h("h2", {}, h("span", {}, "Live data"), h("label", { class: "proc-sound", for: "proc-sound" }, soundBox, " sound cue")),
+      liveBox, liveNote);
+    replace(outlet, crumbs, head, notices,
+      h("div", { class: "proc-grid" }, h("div", { class: "proc-left" }, main, liveSection), side),
+      dialog);
+    replace(main, loading(`Loading procedure ${id}`));
+
+    // ------------------------------------------------------------ actions
+    async function act(action, extra = {}) {
+      if (busy || !proc) return;
+      busy = true;
+      unlockAudio();
+      main.querySelectorAll("button[data-action]").forEach((b) => { b.disabled = true; });
+      try {
+        const p = await request(`/api/procedures/${enc(id)}/actions`, { method: "POST", body: { action, ...extra }, signal: ctx.signal });
+        lastError = null;
+        show(p);
+      } catch (err) {
+        if (err.name === "AbortError" || !ctx.isCurrent()) return;
+        lastError = err;
+        replace(notices, errorNotice(err, { context: `${humanize(action)}` }));
+        poll(true);
+      } finally {
+        busy = false;
+        main.querySelectorAll("button[data-action]").forEach((b) => { b.disabled = false; });
+        if (proc) draw();
+      }
+    }
+
+    function askAbort() {
+      if (!proc || !proc.actions.includes("abort")) return;
+      replace(dialog,
+        h("form", { method: "dialog" },
+          h("h2", {}, "Abort this procedure?"),
+          h("p", {}, "The captures so far are kept with the procedure, but it cannot be continued. ",
+            "To stop for a moment, just leave the page: the procedure waits, and you can resume it later."),
+          h("div", { class: "form-actions" },
+            h("button", { type: "button", class: "button button-danger", "data-testid": "confirm-abort",
+              onClick: () => { dialog.close(); act("abort"); } }, "Abort procedure"),
+            h("button", { type: "submit", class: "button", autofocus: true, "data-testid": "keep-going" }, "Keep going"))));
+      dialog.showModal();
+    }
+
+    function primary() {
+      if (!proc) return null;
+      const a = proc.actions;
+      if (proc.state === "reviewing") {
+        const rec = proc.steps[proc.step.index];
+        return rec && rec.status === "failed" ? "retake" : "ready";
+      }
+      if (proc.state === "awaiting_acceptance") return proc.result ? "accept" : null;
+      if (proc.state === "awaiting_operator") return "ready";
+      return a.includes("ready") && proc.state !== "positioning" ? "ready" : null;
+    }
+
+    function onKey(e) {
+      if (dialog.open || !proc || e.altKey || e.ctrlKey || e.metaKey) return;
+      const t = e.target;
+      const field = t && (t.tagName === "INPUT" || t.tagName === "SELECT" || t.tagName === "TEXTAREA" || t.isContentEditable);
+      if (e.key === "Escape") { e.preventDefault(); askAbort(); return; }
+      if (field) return;
+      if (e.key === "Enter") {
+        // Also when a button has focus: Enter always means the primary action (never "click the
+        // button focused last", which could be Retake).
+        if (t && t.tagName === "A") return;
+        e.preventDefault();
+        const a = primary();
+        if (a) act(a);
+        return;
+      }
+      if ((e.key === "r" || e.key === "R") && proc.actions.includes("retake")) {
+        e.preventDefault();
+        if (proc.state === "awaiting_acceptance") return; // which step: the buttons ask
+        act("retake");
+      }
+    }
+    document.addEventListener("keydown", onKey);
+    ctx.onCleanup(() => document.removeEventListener("keydown", onKey));
+    const unlock = () => unlockAudio();
+    document.addEventListener("pointerdown", unlock, { once: true });
+    ctx.onCleanup(() => document.removeEventListener("pointerdown", unlock));
+
+    // ------------------------------------------------------------ drawing
+    function button(action, text, { kind = "", key, testid } = {}) {
+      return h("button", { type: "button", class: `button ${kind}`.trim(), "data-action": action,
+        "data-testid": testid || `action-${action}`, disabled: busy,
+        onClick: () => (action === "abort" ? askAbort() : act(action)) },
+        text, key ? h("kbd", {}, key) : null);
+    }
+
+    function detectionLine(p) {
+      const live = p.live || {};
+      if (live.device) return h("p", { class: "proc-detect proc-detect-bad", "data-testid": "detection" }, "\u26a0 ", live.device);
+      const d = live.detection;
+      if (!d) return h("p", { class: "proc-detect muted", "data-testid": "detection" }, "Waiting for the live data\u2026");
+      return h("p", { class: `proc-detect ${d.ok ? "proc-detect-ok" : "proc-detect-bad"}`, "data-testid": "detection" },
+        d.ok ? "\u2713 " : "\u2022 ", d.message);
+    }
+
+    function captureBar(p) {
+      const total = p.step.capture_s;
+      const left = p.time_left_s ?? total;
+      const extrapolated = Math.max(0, left - (performance.now() - polledAt) / 1000);
+      const frac = total > 0 ? Math.min(1, Math.max(0, 1 - extrapolated / total)) : 0;
+      return h("div", { class: "proc-capture", "data-testid": "capture" },
+        h("div", { class: "proc-capture-bar" }, h("span", { style: `width:${(100 * frac).toFixed(1)}%` })),
+        h("p", { class: "proc-countdown" }, h("strong", { "data-testid": "time-left" }, duration(extrapolated, { tenths: true })), " left \u00b7 do not touch the unit"));
+    }
+
+    function nextStepHint(p) {
+      const nxt = p.plan.find((s) => s.index !== p.step.index && p.steps[s.index].status !== "accepted");
+      if (!nxt) return h("p", { class: "muted" }, "This was the last step: Ready shows the result.");
+      const who = p.step.positioner === "operator" ? "" : ` (the ${p.step.positioner} moves it when you press Ready)`;
+      return h("p", { class: `proc-next${nxt.remount ? " proc-remount" : ""}`, "data-testid": "next-step" },
+        nxt.remount ? "Next: re-mount the unit, " : "Next: ",
+        h("strong", {}, `${nxt.index + 1}. ${nxt.heading || nxt.label}`), nxt.title ? ` \u2013 ${nxt.title}` : "", who);
+    }
+
+    // Parts are rebuilt only when what they show changed, so a button under the pointer is
+    // never swapped for a new one between press and release (the state is polled 3 times a
+    // second); the detection line, the message and the countdown update in place.
+    let headSig = "", mainSig = "", listSig = "";
+    function draw() {
+      const p = proc;
+      const [stateText, stateKind] = STATE_TEXT[p.state] || [p.state, "neutral"];
+      const final = p.state === "done" || p.state === "aborted";
+      const hs = JSON.stringify([p.state, p.step.index, p.progress, p.operator, Math.round(p.remaining_s),
+        p.steps.map((r) => r.status)]);
+      if (hs !== headSig) {
+        headSig = hs;
+        drawHead(p, stateText, stateKind, final);
+      }
+      const ms = JSON.stringify([p.state, p.step.index, p.step.attempt, p.actions, p.checks,
+        p.steps.map((r) => [r.status, r.attempts]), !!p.result, p.error, p.calibration_id]);
+      if (ms !== mainSig) {
+        mainSig = ms;
+        drawMain(p, final);
+      } else {
+        const det = main.querySelector("[data-testid=detection]");
+        if (det) det.replaceWith(detectionLine(p));
+        const msg = main.querySelector("[data-testid=message]");
+        if (msg && msg.textContent !== p.message) msg.textContent = p.message;
+      }
+      const ls = JSON.stringify([p.step.index, p.state, p.steps.map((r) => [r.status, r.attempts])]);
+      if (ls !== listSig) {
+        listSig = ls;
+        drawStepList(p);
+      }
+    }
+
+    function drawHead(p, stateText, stateKind, final) {
+      replace(crumbs, breadcrumbs([["Calibrate", "#/calibrate"], [`Unit ${p.unit}`, `#/units/${enc(p.unit)}`], [`Procedure ${p.id}`]]));
+      replace(head, pageHead({
+        title: [h("span", {}, `${KIND_TEXT[p.kind].short}: unit `), h("span", { class: "mono" }, p.unit)],
+        badges: [badge(stateText, stateKind === "capture" ? "warn" : stateKind, { "data-testid": "state", "data-state": p.state })],
+        meta: `${p.title} \u00b7 IMU ${p.imu}${p.imu_serial ? ` (serial ${p.imu_serial})` : ""}${p.simulated ? ", simulated" : ""}${p.table ? ` \u00b7 table ${p.table}` : ""} \u00b7 started by ${p.created_by}${p.operator !== p.created_by ? `, now ${p.operator}` : ""}`,
+        actions: h("div", { class: "proc-progress-box" },
+          h("div", { class: "proc-stepcount", "data-testid": "step-count" },
+            final ? `${p.progress.steps_done} of ${p.progress.total} steps` : `Step ${p.step.index + 1} of ${p.step.total}`),
+          progressBar(p),
+          final || p.state === "awaiting_acceptance" ? null : h("div", { class: "muted small", "data-testid": "remaining" },
+            `about ${duration(p.remaining_s + (p.progress.total - p.progress.steps_done) * (p.settle_s + 1))} left`)),
+      }));
+    }
+
+    function drawMain(p, final) {
+      const step = p.step;
+      const kids = [];
+      const big = (text) => h("p", { class: "proc-instruction", "data-testid": "instruction" }, text);
+      if (p.state === "awaiting_operator" || p.state === "positioning" || p.state === "capturing" || p.state === "reviewing") {
+        kids.push(h("div", { class: "proc-steptitle" },
+          h("span", { class: "proc-stepnum" }, `${step.index + 1}`),
+          h("div", {}, h("h2", { "data-testid": "step-label" }, step.heading || step.label), step.title ? h("p", { class: "proc-subtitle" }, step.title) : null,
+            step.attempt > 1 ? h("p", { class: "muted small" }, `attempt ${step.attempt}`) : null)));
+      }
+      if (p.state === "awaiting_operator") {
+        kids.push(big(step.instruction));
+        kids.push(h("p", { class: "proc-hint" }, step.positioner === "operator"
+          ? "Press Ready; the capture starts by itself as soon as the unit is in place and still."
+          : p.kind === "six-face" ? `Press Ready: the ${step.positioner} turns the unit ${step.face} up.`
+            : `Press Ready: the ${step.positioner} sets the tilt and the rate.`));
+        kids.push(detectionLine(p));
+        kids.push(h("div", { class: "proc-actions" }, button("ready", "Ready", { kind: "button-primary button-big", key: "Enter" }),
+          button("abort", "Abort", { kind: "button-quiet", key: "Esc" })));
+      } else if (p.state === "positioning") {
+        kids.push(big(step.instruction));
+        kids.push(detectionLine(p));
+        kids.push(h("p", { class: "proc-hint" }, p.kind === "six-face"
+          ? `The capture starts by itself once the unit rests ${step.face} up and still for ${num(p.settle_s)} s.`
+          : `The capture starts by itself once the table turns at the asked rate for ${num(p.settle_s)} s.`));
+        kids.push(h("div", { class: "proc-actions" },
+          step.positioner !== "operator" ? button("ready", "Place again", { kind: "button" }) : null,
+          button("retake", "Restart step", { key: "R" }), button("abort", "Abort", { kind: "button-quiet", key: "Esc" })));
+      } else if (p.state === "capturing") {
+        kids.push(captureBar(p));
+        kids.push(detectionLine(p));
+        kids.push(h("div", { class: "proc-actions" }, button("retake", "Restart capture", { key: "R" }),
+          button("abort", "Abort", { kind: "button-quiet", key: "Esc" })));
+      } else if (p.state === "reviewing") {
+        const rec = p.steps[step.index];
+        const failed = rec.status === "failed";
+        kids.push(h("p", { class: `proc-verdict ${failed ? "bad" : "good"}`, "data-testid": "verdict" },
+          failed ? "\u2717 This capture failed its checks: retake it." : "\u2713 Captured; all checks passed."));
+        kids.push(checkList(p.checks));
+        if (!failed) kids.push(nextStepHint(p));
+        kids.push(h("div", { class: "proc-actions" },
+          failed ? button("retake", "Retake", { kind: "button-primary button-big", key: "R / Enter" })
+            : button("ready", p.progress.steps_done + 1 >= p.progress.total ? "See the result" : "Next step", { kind: "button-primary button-big", key: "Enter" }),
+          failed ? null : button("retake", "Retake", { key: "R" }),
+          button("abort", "Abort", { kind: "button-quiet", key: "Esc" })));
+      } else if (p.state === "awaiting_acceptance") {
+        kids.push(h("h2", { class: "proc-result-title" }, "Review the result before it is stored"));
+        if (p.error) kids.push(h("div", { class: "notice notice-error", role: "alert" }, p.error.message));
+        kids.push(truthNote(p));
+        kids.push(resultTable(p));
+        const failedChecks = (p.checks || []).filter((c) => !c.passed);
+        const errorsFailed = failedChecks.filter((c) => c.severity !== "warning");
+        kids.push(checkList(failedChecks, "result-checks"));
+        kids.push(h("p", {}, errorsFailed.length
+          ? h("strong", { class: "proc-bad" }, `${errorsFailed.length} check${errorsFailed.length === 1 ? "" : "s"} failed (above): retake the steps they name, or store the result as failed. `)
+          : failedChecks.length ? `All checks passed but ${failedChecks.length} warning${failedChecks.length === 1 ? "" : "s"} (above). `
+            : `All ${p.checks.length} checks passed. `,
+          h("span", { class: "muted" }, "Nothing is stored until you accept; then a supervisor approves it.")));
+        kids.push(h("details", { class: "proc-allchecks" }, h("summary", {}, `All ${p.checks.length} checks`), checkList(p.checks, "all-checks")));
+        const pick = h("select", { id: "retake-step", "aria-label": "Step to retake" },
+          p.plan.map((s) => h("option", { value: s.index }, `${s.index + 1}. ${s.label}`)));
+        kids.push(h("div", { class: "proc-actions" },
+          p.result ? button("accept", "Accept and store", { kind: "button-primary button-big", key: "Enter" }) : null,
+          h("span", { class: "proc-retake-pick" }, pick,
+            h("button", { type: "button", class: "button", "data-action": "retake", "data-testid": "action-retake-step",
+              onClick: () => act("retake", { step: Number(pick.value) }) }, "Retake this step")),
+          button("abort", "Abort", { kind: "button-quiet", key: "Esc" })));
+      } else if (p.state === "done") {
+        kids.push(h("p", { class: "proc-verdict good", "data-testid": "verdict" }, `\u2713 Stored as calibration #${p.calibration_id} (draft).`));
+        kids.push(truthNote(p));
+        kids.push(resultTable(p));
+        kids.push(h("div", { class: "proc-actions" },
+          h("a", { class: "button button-primary button-big", href: `#/calibrations/${p.calibration_id}`, "data-testid": "open-calibration" }, "Open the calibration"),
+          h("a", { class: "button", href: "#/calibrate" }, "Calibrate another unit")));
+      } else if (p.state === "aborted") {
+        kids.push(h("p", { class: "proc-verdict bad", "data-testid": "verdict" }, p.message));
+        kids.push(h("div", { class: "proc-actions" }, h("a", { class: "button button-primary", href: "#/calibrate" }, "Start a new procedure")));
+      }
+      if (!["awaiting_operator", "aborted"].includes(p.state)) {
+        kids.push(h("p", { class: "proc-message muted small", "data-testid": "message" }, p.message));
+      }
+      replace(main, ...kids);
+
+      // Picture and step list, redrawn only when the step changes.
+      const key = `${p.step.index}|${final}`;
+      if (final) {
+        liveSection.hidden = true;
+        picture.hidden = true;
+        stopLive();
+      }
+      if (key !== stepKey && !final) {
+        stepKey = key;
+        replace(picture, stepPicture(step),
+          h("figcaption", {}, step.face ? `${step.face} up: ${step.title}` : `${step.heading}, ${step.title}`));
+        if (plot) plot.setUp(upVector(step), step.face ? `tilt from ${step.face} (deg)` : "tilt (deg)");
+      }
+    }
+
+    const stepList = h("ol", { class: "proc-steps", "data-testid": "steps" });
+    side.append(h("div", { class: "proc-steps-box" }, h("h3", { class: "proc-steps-title" }, "Steps"), stepList));
+    function drawStepList(p) {
+      replace(stepList, p.plan.map((s) => {
+        const rec = p.steps[s.index];
+        const cur = s.index === p.step.index && !["done", "aborted"].includes(p.state);
+        const mark = { accepted: "\u2713", captured: "\u2022", failed: "\u2717", todo: "" }[rec.status];
+        return h("li", { class: `${rec.status}${cur ? " current" : ""}`, "aria-current": cur ? "step" : undefined },
+          h("span", { class: "proc-steps-mark", "aria-hidden": "true" }, mark),
+          h("span", {}, `${s.index + 1}. ${s.label}`),
+          rec.attempts > 1 ? h("span", { class: "muted small" }, ` \u00d7${rec.attempts}`) : null);
+      }));
+      const cur = stepList.querySelector(".current");
+      if (cur && stepList.scrollHeight > stepList.clientHeight) cur.scrollIntoView({ block: "nearest" });
+    }
+
+    function cue(p) {
+      const rec = p.steps[p.step.index];
+      const passed = !(rec && rec.status === "failed");
+      chime(passed);
+      main.classList.remove("flash-good", "flash-bad");
+      void main.offsetWidth; // restart the animation
+      main.classList.add(passed ? "flash-good" : "flash-bad");
+    }
+
+    function show(p) {
+      const was = prevState;
+      proc = p;
+      polledAt = performance.now();
+      prevState = p.state;
+      if (was === "capturing" && p.state === "reviewing") cue(p);
+      if (!lastError) replace(notices);
+      if (!busy) draw();
+      if (!plot && !["done", "aborted"].includes(p.state)) startLive(p);
+    }
+
+    // ------------------------------------------------------------ polling
+    async function poll(once = false) {
+      clearTimeout(pollTimer);
+      try {
+        // A long poll: the server answers when the state changes (end of a capture) or after
+        // half a second (fresh detection messages), whichever comes first.
+        const live = proc && !["done", "aborted"].includes(proc.state);
+        const q = live ? `?known=${enc(`${proc.state}:${proc.step.index}:${proc.step.attempt}`)}&wait_s=0.5` : "";
+        const asked = performance.now();
+        const p = await request(`/api/procedures/${enc(id)}${q}`, { signal: ctx.signal });
+        lastRoundTrip = performance.now() - asked;
+        if (!ctx.isCurrent()) return;
+        if (lastError && lastError.status === 0) { lastError = null; replace(notices); }
+        // An answer older than what an action already showed is dropped.
+        if (!proc || p.updated_at >= proc.updated_at || p.state === proc.state) show(p);
+      } catch (err) {
+        if (err.name === "AbortError" || !ctx.isCurrent() || err.status === 401) return;
+        if (!proc) {
+          replace(main, errorNotice(err, { retry: () => poll(), context: `Loading procedure ${id}` }));
+          if (err.status === 404) return;
+        } else {
+          lastError = err;
+          replace(notices, errorNotice(err, { context: "Reading the procedure (retrying)" }));
+        }
+      }
+      if (once || !ctx.isCurrent()) return;
+      const active = proc && !["done", "aborted"].includes(proc.state);
+      // Right away after a long poll that waited; a short pause when the server answered at once.
+      const pause = !active ? POLL_IDLE_MS : Math.max(0, POLL_MS - lastRoundTrip);
+      pollTimer = setTimeout(() => poll(), pause);
+    }
+    ctx.onCleanup(() => clearTimeout(pollTimer));
+    // The countdown moves between polls.
+    tickTimer = setInterval(() => {
+      if (proc && proc.state === "capturing" && !busy) {
+        const box = main.querySelector("[data-testid=capture]");
+        if (box) box.replaceWith(captureBar(proc));
+      }
+    }, 100);
+    ctx.onCleanup(() => clearInterval(tickTimer));
+
+    // ------------------------------------------------------------ live data
+    async function startLive(p) {
+      plot = { pending: true, setUp() {}, push() {}, destroy() {} };
+      try {
+        plot = await createProcedurePlot(liveBox, { windowS: 10, displayHz: 25 });
+      } catch (err) {
+        liveNote.textContent = `The live figure could not be drawn: ${err.message}`;
+        return;
+      }
+      if (!ctx.isCurrent()) { plot.destroy(); return; }
+      ctx.onCleanup(() => plot.destroy());
+      plot.setUp(upVector(proc.step), proc.step.face ? `tilt from ${proc.step.face} (deg)` : "tilt (deg)");
+      openSocket(p.imu);
+    }
+
+    function openSocket(imu) {
+      if (!ctx.isCurrent()) return;
+      const proto = location.protocol === "https:" ? "wss" : "ws";
+      const url = `${proto}://${location.host}/api/devices/${enc(imu)}/live?hz=25&token=${enc(getToken())}`;
+      try { ws = new WebSocket(url); } catch (err) { liveNote.textContent = `Live data unavailable: ${err.message}`; return; }
+      let n = 0;
+      ws.onmessage = (ev) => {
+        let msg;
+        try { msg = JSON.parse(ev.data); } catch { return; }
+        if (msg.type === "data") {
+          plot.push(msg);
+          n += 1;
+          if (n === 1 || n % 25 === 0) liveNote.textContent = `Live from ${imu} (${num(msg.decimation)}-sample means), last 10 s. The tilt is the angle between the measured gravity and the up direction this step asks for.`;
+        } else if (msg.type === "error") {
+          liveNote.textContent = `Live data unavailable: ${msg.detail}`;
+        } else if (msg.type === "status" && msg.status !== "streaming") {
+          liveNote.textContent = `The IMU is ${msg.status}: ${msg.message || ""}`;
+        }
+      };
+      ws.onclose = (ev) => {
+        ws = null;
+        if (!ctx.isCurrent()) return;
+        if (ev.code === 4401 || ev.code === 4404) return; // said why in the error message
+        liveNote.textContent = "The live data connection dropped; reconnecting\u2026";
+        wsRetry = setTimeout(() => openSocket(imu), 2000);
+      };
+    }
+    function stopLive() {
+      clearTimeout(wsRetry);
+      if (ws) { ws.onclose = null; ws.close(); ws = null; }
+    }
+    ctx.onCleanup(stopLive);
+
+    await poll();
+  },
+};
+
+export default {
+  path: "/calibrate",
+  section: "calibrate",
+  nav: { label: "Calibrate", href: "#/calibrate", order: 20 },
+  title: "Calibrate",
+  render: renderStart,
+};
+

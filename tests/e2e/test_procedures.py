@@ -1,0 +1,300 @@
+"""Guided procedures in headless Chromium against ``imulab serve --simulate``, by clicking.
+
+A technician starts each procedure from the Calibrate page, presses Ready (by
+mouse and by Enter), retakes a step, reloads the page in the middle (the page
+comes back at the same step and state), and accepts the result; the stored
+calibration must agree with the simulator's truth. Captures are 1 s and the
+settle window 0.25 s so that a run stays under a minute (the simulated unit
+streams in real time at 200 Hz). Screenshots: /tmp/imulab-procedure-e2e-*.png.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+import uuid
+
+import httpx
+import numpy as np
+import pytest
+
+from tests.conftest import _test_database
+from tests.e2e.conftest import STARTUP_S, LiveServer, _free_port, _log_tail
+
+pytestmark = pytest.mark.e2e
+
+SEED = 4242
+SHOT = "/tmp/imulab-procedure-e2e-{}.png"
+STEP_TIMEOUT_MS = 20_000
+
+
+@pytest.fixture(scope="module")
+def sim_server(tmp_path_factory):
+    """``imulab serve --simulate`` (seeded) on a fresh database, one technician token."""
+    from sqlalchemy.engine import make_url
+
+    import sqlalchemy as sa
+    from imulab.app.auth.service import create_token
+    from imulab.app.db import make_engine, make_sessionmaker, upgrade
+
+    tmp = tmp_path_factory.mktemp("procedures-e2e")
+    target = _test_database()
+    admin = name = None
+    if target == "sqlite":
+        url = f"sqlite:///{tmp / 'e2e.db'}"
+    else:
+        name = f"imulab_p_{uuid.uuid4().hex[:10]}"
+        admin = sa.create_engine(make_url(target).set(database="postgres"), isolation_level="AUTOCOMMIT")
+        with admin.connect() as c:
+            c.exec_driver_sql(f'CREATE DATABASE "{name}"')
+        url = make_url(target).set(database=name).render_as_string(hide_password=False)
+    upgrade(url)
+    eng = make_engine(url)
+    with make_sessionmaker(eng)() as s:
+        _, token = create_token(s, role="technician", name="Ann Technician")
+        s.commit()
+    eng.dispose()
+    port = _free_port()
+    log = tmp / "server.log"
+    env = {**os.environ, "PYTHONUNBUFFERED": "1", "IMULAB_SIMULATE_SEED": str(SEED)}
+    env.pop("IMULAB_DATABASE_URL", None)
+    with open(log, "wb") as out:
+        proc = subprocess.Popen([sys.executable, "-m", "imulab.cli", "serve", "--host", "127.0.0.1", "--port", str(port),
+                                 "--database", url, "--simulate"], stdout=out, stderr=subprocess.STDOUT, env=env, cwd=tmp)
+    base = f"http://127.0.0.1:{port}"
+    try:
+        deadline = time.monotonic() + STARTUP_S
+        while True:
+            if proc.poll() is not None:
+                pytest.fail(f"imulab serve exited with {proc.returncode}:\n{_log_tail(log)}")
+            try:
+                if httpx.get(f"{base}/api/health", timeout=1.0).status_code == 200:
+                    break
+            except httpx.TransportError:
+                pass
+            if time.monotonic() > deadline:
+                pytest.fail(f"imulab serve did not answer within {STARTUP_S:g} s:\n{_log_tail(log)}")
+            time.sleep(0.1)
+        yield LiveServer(base, token)
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=5)
+        if admin is not None:
+            with admin.connect() as c:
+                c.exec_driver_sql(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+            admin.dispose()
+
+
+def _page(browser, server, width=1280, height=800):
+    ctx = browser.new_context(viewport={"width": width, "height": height})
+    ctx.add_init_script(f"window.localStorage.setItem('imulab.token', {json.dumps(server.token)})")
+    page = ctx.new_page()
+    errors = []
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+    return ctx, page, errors
+
+
+def _state(page, state, timeout=STEP_TIMEOUT_MS):
+    try:
+        page.wait_for_selector(f"[data-testid=state][data-state={state}]", timeout=timeout)
+    except Exception:
+        page.screenshot(path=SHOT.format(f"failed-waiting-for-{state}"), full_page=True)
+        raise
+
+
+def _step(page) -> str:
+    return page.locator("[data-testid=step-count]").inner_text()
+
+
+def _start(page, server, kind, serial):
+    page.goto(f"{server.base_url}/#/calibrate")
+    try:
+        page.wait_for_selector("[data-testid=start]:not([disabled])", timeout=STEP_TIMEOUT_MS)
+    except Exception:
+        page.screenshot(path=SHOT.format("start-failed"))
+        raise
+    page.locator("#proc-unit").fill(serial)
+    page.locator(f"[data-kind={kind}]").click()
+    page.locator("#proc-capture").fill("1")
+    page.locator("details.proc-advanced summary").click()
+    page.locator("#proc-settle").fill("0.25")
+    page.locator("[data-testid=start]").click()
+    _state(page, "awaiting_operator")
+
+
+def _next(page, k, total, *, keyboard=False, shot=None):
+    """In reviewing of step k (1-based): go on to step k + 1 (or the result). Few round trips to the browser."""
+    seen = page.evaluate("""() => [document.querySelector('[data-testid=step-count]').innerText,
+                                   document.querySelector('[data-testid=verdict]').innerText]""")
+    assert seen[0] == f"Step {k} of {total}" and seen[1].startswith("\u2713"), seen
+    if keyboard:
+        page.keyboard.press("Enter")
+    else:
+        page.locator("[data-testid=action-ready]").click()
+    if shot:  # the page shows the capture (a 1 s state) with its countdown
+        _state(page, "capturing")
+        page.wait_for_selector("[data-testid=time-left]")
+        page.screenshot(path=SHOT.format(shot))
+    want = (f"Step {k + 1} of {total}", "reviewing") if k < total else (f"Step {k} of {total}", "awaiting_acceptance")
+    try:
+        page.wait_for_function("""([text, state]) => {
+            const c = document.querySelector('[data-testid=step-count]');
+            const s = document.querySelector('[data-testid=state]');
+            return c && s && c.innerText === text && s.dataset.state === state; }""", arg=list(want),
+                               timeout=STEP_TIMEOUT_MS)
+    except Exception:
+        page.screenshot(path=SHOT.format(f"failed-step-{k}"), full_page=True)
+        raise
+
+
+def _truth_ok(page):
+    note = page.locator("[data-testid=truth-check]").inner_text()
+    assert "agrees with" in note, note
+
+
+def _no_overflow(page):
+    assert page.evaluate("document.documentElement.scrollWidth <= document.documentElement.clientWidth + 1")
+
+
+def test_six_face_by_clicking_with_a_retake_and_a_reload(browser, sim_server):
+    ctx, page, errors = _page(browser, sim_server)
+    serial = f"E2E-6F-{uuid.uuid4().hex[:6]}"
+    _start(page, sim_server, "six-face", serial)
+    assert _step(page) == "Step 1 of 6"
+    assert page.locator("[data-testid=picture] svg [data-face='-z'].face-up").count() == 1
+    assert "Ready" in page.locator("[data-testid=action-ready]").inner_text()
+    page.screenshot(path=SHOT.format("sixface-start"))
+    page.locator("[data-testid=action-ready]").click()
+    _state(page, "reviewing")
+    page.screenshot(path=SHOT.format("sixface-review"))
+    assert page.locator("[data-testid=checks] [data-passed=true]").count() >= 3
+    # Retake step 1 (the R key), then go on by Enter.
+    page.keyboard.press("r")
+    page.wait_for_selector("[data-testid=state]:not([data-state=reviewing])", timeout=STEP_TIMEOUT_MS)
+    _state(page, "reviewing")
+    assert "attempt 2" in page.locator("[data-testid=procedure]").inner_text()
+    _next(page, 1, 6, keyboard=True)
+    _next(page, 2, 6)
+    # Esc asks before aborting; "Keep going" leaves it running.
+    page.keyboard.press("Escape")
+    page.wait_for_selector("[data-testid=abort-dialog][open]")
+    page.locator("[data-testid=keep-going]").click()
+    page.wait_for_selector("[data-testid=abort-dialog]:not([open])", state="attached")
+    # A reload in the middle comes back at the same step and state.
+    url = page.url
+    page.reload()
+    _state(page, "reviewing")
+    assert page.url == url and _step(page) == "Step 3 of 6"
+    assert page.locator("[data-testid=picture] svg [data-face='+y'].face-up").count() == 1
+    _next(page, 3, 6)
+    _next(page, 4, 6, keyboard=True)
+    _next(page, 5, 6)
+    _next(page, 6, 6)
+    _truth_ok(page)
+    page.screenshot(path=SHOT.format("sixface-result"), full_page=True)
+    page.locator("[data-testid=action-accept]").click()
+    _state(page, "done")
+    assert "Stored as calibration #" in page.locator("[data-testid=verdict]").inner_text()
+    page.screenshot(path=SHOT.format("sixface-done"))
+    page.locator("[data-testid=open-calibration]").click()
+    page.wait_for_selector("[data-testid=result]", timeout=STEP_TIMEOUT_MS)
+    # The stored calibration (via the API) agrees with the simulator's truth within 4 sigma.
+    with sim_server.client() as c:
+        cal = c.get(f"/api/units/{serial}/calibrations").json()[0]
+        truth = c.get("/api/devices/imu-1").json()["truth"]["accel"]
+        procs = c.get(f"/api/units/{serial}/procedures").json()
+    assert cal["kind"] == "accel" and cal["created_by"] == "Ann Technician"
+    for key in ("bias", "matrix"):
+        err = np.array(cal[key]) - np.array(truth[key])
+        assert np.all(np.abs(err) <= 4 * np.array(cal["uncertainty"][key])), (key, err)
+    assert procs[0]["state"] == "done" and procs[0]["calibration_id"] == cal["id"]
+    assert errors == [], errors
+    ctx.close()
+
+
+def test_rate_table_by_clicking_with_a_retake_and_a_reload(browser, sim_server):
+    ctx, page, errors = _page(browser, sim_server)
+    serial = f"E2E-RT-{uuid.uuid4().hex[:6]}"
+    _start(page, sim_server, "rate-table", serial)
+    assert _step(page) == "Step 1 of 24"
+    assert "1 rpm counter-clockwise" in page.locator("[data-testid=step-label]").inner_text()
+    page.locator("[data-testid=action-ready]").click()
+    _state(page, "reviewing")
+    assert {"Mounting", "Rate", "Steady"} <= set(page.locator("[data-testid=checks] strong").all_inner_texts())
+    page.locator("[data-testid=action-retake]").click()  # retake the first case
+    page.wait_for_selector("[data-testid=state]:not([data-state=reviewing])", timeout=STEP_TIMEOUT_MS)
+    _state(page, "reviewing")
+    for k in range(1, 24):
+        if k == 8:
+            assert "re-mount" in page.locator("[data-testid=next-step]").inner_text()
+            page.screenshot(path=SHOT.format("ratetable-remount"))
+        if k == 12:
+            page.reload()
+            _state(page, "reviewing")
+            assert _step(page) == "Step 12 of 24"
+        _next(page, k, 24, keyboard=k % 2 == 0, shot="ratetable-capturing" if k == 2 else None)
+    _next(page, 24, 24)
+    _truth_ok(page)
+    page.screenshot(path=SHOT.format("ratetable-result"), full_page=True)
+    page.keyboard.press("Enter")  # accept
+    _state(page, "done")
+    with sim_server.client() as c:
+        cal = c.get(f"/api/units/{serial}/calibrations").json()[0]
+    assert cal["kind"] == "gyro" and len(cal["cases"]) == 24 and len(cal["captures"]) == 24
+    assert errors == [], errors
+    ctx.close()
+
+
+def test_orientation_pictures_are_right_handed(browser, sim_server):
+    """The cube is drawn as the unit really is (not a mirror image), with the asked face up."""
+    ctx, page, errors = _page(browser, sim_server)
+    page.goto(f"{sim_server.base_url}/#/calibrate")
+    page.wait_for_selector("[data-testid=start]")
+    out = page.evaluate("""async () => {
+      const m = await import('/static/js/plots/orientation.js');
+      const det = ({x, y, z}) => x[0] * (y[1] * z[2] - y[2] * z[1]) - x[1] * (y[0] * z[2] - y[2] * z[0])
+                                 + x[2] * (y[0] * z[1] - y[1] * z[0]);
+      const res = {};
+      for (const [face, [r, p]] of Object.entries(m.FACE_ATTITUDE)) {
+        const a = m.screenAxes(r, p);
+        const up = {'+x': a.x, '-x': a.x.map((c) => -c), '+y': a.y, '-y': a.y.map((c) => -c),
+                    '+z': a.z, '-z': a.z.map((c) => -c)}[face];
+        const svg = m.facePicture(face);
+        res[face] = [det(a), up[1], svg.querySelectorAll(`[data-face="${face}"].face-up`).length];
+      }
+      for (const [r, p] of [[85, 0], [0, 85]]) res[`table ${r} ${p}`] = [det(m.screenAxes(r, p)), null, 1];
+      return res;
+    }""")
+    for name, (det, up_screen, highlighted) in out.items():
+        assert det == pytest.approx(1.0), (name, det)
+        assert highlighted == 1, name
+        if up_screen is not None:  # the face that must point up is drawn pointing up (screen "up" component)
+            assert up_screen == pytest.approx(np.sqrt(2.0 / 3.0)), (name, up_screen)
+    assert errors == [], errors
+    ctx.close()
+
+
+def test_tablet_layout(browser, sim_server):
+    """A tablet in portrait: one column, nothing wider than the screen, the actions reachable."""
+    ctx, page, errors = _page(browser, sim_server, width=820, height=1180)
+    _start(page, sim_server, "six-face", f"E2E-TAB-{uuid.uuid4().hex[:6]}")
+    _no_overflow(page)
+    box = page.locator("[data-testid=action-ready]").bounding_box()
+    assert box["y"] + box["height"] < 1180 and box["height"] >= 44  # a finger-sized target above the fold
+    page.locator("[data-testid=action-ready]").click()
+    _state(page, "reviewing")
+    _no_overflow(page)
+    page.screenshot(path=SHOT.format("tablet"), full_page=True)
+    page.keyboard.press("Escape")
+    page.locator("[data-testid=confirm-abort]").click()
+    _state(page, "aborted")
+    assert errors == [], errors
+    ctx.close()
