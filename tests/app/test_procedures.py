@@ -161,6 +161,17 @@ def test_detection_rules():
     st = detect.status("six-face", step, leaning, still_g)
     assert not st.ok and "leans" in st.message
 
+    # A still capture passes every check; one knocked half-way fails stillness and drift
+    # (the drift limit comes from the noise inside each third, which a jump cannot inflate).
+    checks, summary = detect.step_checks("six-face", step, on_x, still_g, missing=0, expected=200)
+    assert all(c["passed"] for c in checks), checks
+    assert summary["face"] == "+x" and summary["n"] == 200
+    knocked = on_x.copy()
+    knocked[120:] += [0.0, 0.3, 0.0]  # tilted by ~2 deg for the last 40 %
+    checks, _ = detect.step_checks("six-face", step, knocked, still_g, missing=5, expected=205)
+    by = {c["name"]: c["passed"] for c in checks}
+    assert by == {"face": True, "stillness": False, "drift": False, "continuity": False}, checks
+
     case_step = plans.rate_table_plan(1.0)[1]  # level, 6 rpm ccw
     up = earth.up_vector(0, 0)
     accel = g * up + rng.normal(0, 0.005, (200, 3))

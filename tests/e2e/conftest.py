@@ -70,7 +70,8 @@ def live_server(fresh_database, tmp_path):
 
     port = _free_port()
     log = tmp_path / "server.log"
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    # No demo drives: they would share the two cores with the test (tests/app tests the seeding).
+    env = {**os.environ, "PYTHONUNBUFFERED": "1", "IMULAB_DEMOS": "0"}
     env.pop("IMULAB_DATABASE_URL", None)
     with open(log, "wb") as out:
         proc = subprocess.Popen(

@@ -9,6 +9,7 @@ metadata below only mirrors it (a test compares the two).
 from __future__ import annotations
 
 from collections.abc import Iterator
+from contextvars import ContextVar
 from datetime import datetime, timezone
 from pathlib import Path
 
@@ -27,6 +28,10 @@ NAMING_CONVENTION = {
     "fk": "fk_%(table_name)s_%(column_0_name)s_%(referred_table_name)s",
     "pk": "pk_%(table_name)s",
 }
+
+#: Set for requests that only read (GET): their SQLite transactions begin
+#: deferred instead of taking the write lock (see make_engine).
+READ_ONLY: ContextVar[bool] = ContextVar("imulab_read_only", default=False)
 
 #: JSON on SQLite, JSONB on PostgreSQL.
 JSONType = sa.JSON().with_variant(JSONB(), "postgresql")
@@ -87,6 +92,9 @@ def make_engine(url: str, **kw) -> sa.Engine:
 
         @event.listens_for(engine, "begin")
         def _on_begin(conn):
+            if READ_ONLY.get():
+                conn.exec_driver_sql("BEGIN")  # a GET: readers never block anyone in WAL mode
+                return
             # IMMEDIATE: take the write lock up front. With a deferred BEGIN, a
             # transaction that read before another connection committed cannot
             # become a writer in WAL mode and fails at once ("database is

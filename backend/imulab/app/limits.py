@@ -52,3 +52,26 @@ class BodySizeLimit:
 
 class _TooLarge(Exception):
     pass
+
+
+#: GETs that write (the audit entry of an export or certificate) keep the write lock.
+_WRITING_GET = ("/export", "/certificate")
+
+
+class ReadOnlyGets:
+    """Mark plain GET requests read-only for the database layer (db.READ_ONLY)."""
+
+    def __init__(self, app):
+        self.app = app
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] == "http" and scope["method"] in ("GET", "HEAD") \
+                and not scope["path"].endswith(_WRITING_GET):
+            from .db import READ_ONLY
+
+            token = READ_ONLY.set(True)
+            try:
+                return await self.app(scope, receive, send)
+            finally:
+                READ_ONLY.reset(token)
+        return await self.app(scope, receive, send)

@@ -19,7 +19,7 @@ from . import procedures
 from .devices import service as devices
 from .db import ROOT, make_engine, make_sessionmaker
 from .jobs import JobRunner
-from .limits import BodySizeLimit
+from .limits import BodySizeLimit, ReadOnlyGets
 
 FRONTEND = ROOT / "frontend"
 #: Domain routers, in the order their routes are matched ("<folder>.router").
@@ -106,4 +106,5 @@ def create_app(settings: Settings | None = None, *, session_factory: sessionmake
     app.mount("/static", NoCacheStatic(directory=FRONTEND), name="static")
 
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
+    app.add_middleware(ReadOnlyGets)
     return app

@@ -127,6 +127,8 @@ def create(session: Session, serial: str, body: NoiseAnalysisCreate, principal, 
         raise InputError("samples", f"{len(raw)} samples are too few for any cluster time; record at least "
                                     f"{MIN_SAMPLES} (minutes to hours give bias instability and random walk)")
     inline = len(raw) <= INLINE_MAX_SAMPLES
+    if inline:
+        session.rollback()  # end the read (SQLite: the write lock) before the computation
     result = analyse(raw, fs, a_units, g_units, body.per_decade) if inline else None  # may raise InputError
     if cap is None:
         cap = captures.add(session, unit_id=unit.id, label="noise", rate_hz=fs, units=f"{a_units}|{g_units}",

@@ -163,9 +163,8 @@ def _face_status(face, accel, gyro, limits) -> Status:
     v = _face_values(accel, gyro)
     moving = _moving(v, limits)
     if v["face"] != face:
-        msg = (f"The data show {v['face']} up ({_face_title(v['face'])}); this step needs {face} up "
-               f"({_face_title(face)}).")
-        return Status(False, msg + (" " + moving if moving else ""), v)
+        return Status(False, f"The data show {v['face']} up ({_face_title(v['face'])}); this step needs {face} up "
+                             f"({_face_title(face)}).", v)
     if v["tilt_deg"] > limits.face_tilt_deg:
         return Status(False, f"{face} is up but the unit leans {v['tilt_deg']:.0f} deg (limit "
                              f"{limits.face_tilt_deg:g} deg). Rest it squarely on the face.", v)
@@ -239,7 +238,11 @@ def step_checks(kind: str, step: dict, accel, gyro, *, missing: int = 0, expecte
                             value=sa, limit=limits.accel_std))
         third = max(n // 3, 1)
         drift = accel[-third:].mean(axis=0) - accel[:third].mean(axis=0)
-        se = np.sqrt(2.0 * np.asarray(v["accel_std"]) ** 2 * _tau(accel) / third)
+        # Noise of a third's mean from the thirds themselves (each de-meaned; the median of the
+        # three), so a jump inside one third cannot loosen the limit it is held to.
+        parts = [accel[k * third:(k + 1) * third] for k in range(3)] if n >= 9 else [accel]
+        var_tau = np.median([p.var(axis=0, ddof=1) * _tau(p) for p in parts], axis=0)
+        se = np.sqrt(2.0 * var_tau / third)
         lim = np.maximum(limits.drift, limits.drift_sigmas * se)
         j = int(np.argmax(np.abs(drift) / lim))
         checks.append(Check("drift", bool(abs(drift[j]) <= lim[j]),

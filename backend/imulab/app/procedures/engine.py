@@ -266,9 +266,13 @@ class Runner:
             from . import service
 
             samples = np.vstack(self._cap)
-            self._cap = []
-            service.captured(self.engine.factory, self.engine, self.pid, phase.key, samples, int(self._missing),
-                             self._started_at)
+            started, missing = self._started_at, int(self._missing)
+            self._cap, self._cap_n, self._missing, self._started_at = [], 0, 0, None
+            try:
+                service.captured(self.engine.factory, self.engine, self.pid, phase.key, samples, missing, started)
+            except Exception as e:  # e.g. the database went away: capture this step again
+                log.exception("procedure %s: storing the capture failed", self.pid)
+                self._set_live(device=f"The capture could not be stored ({type(e).__name__}); capturing it again.")
 
 
 class ProcedureEngine:

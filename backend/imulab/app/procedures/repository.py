@@ -6,6 +6,7 @@ import sqlalchemy as sa
 from sqlalchemy.orm import Session, defer
 
 from ..captures.blob import pack, unpack
+from ..units.models import Unit
 from .models import ACTIVE_STATES, Procedure, ProcedureCapture, ProcedureEvent
 
 
@@ -38,6 +39,20 @@ def get(session: Session, procedure_id: int, *, for_update: bool = False) -> Pro
     if for_update:
         q = q.with_for_update()
     return session.scalar(q)
+
+
+def unit_of(session: Session, proc: Procedure, *, for_update: bool = False) -> Unit:
+    q = sa.select(Unit).where(Unit.id == proc.unit_id)
+    if for_update:
+        q = q.with_for_update()
+    return session.scalar(q)
+
+
+def serials(session: Session, unit_ids) -> dict[int, str]:
+    ids = set(unit_ids)
+    if not ids:
+        return {}
+    return dict(session.execute(sa.select(Unit.id, Unit.serial).where(Unit.id.in_(ids))).all())
 
 
 def for_unit(session: Session, unit_id: int, *, limit: int = 200) -> list[Procedure]:

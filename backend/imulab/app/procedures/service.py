@@ -273,7 +273,7 @@ def _act(session, engine, proc: Procedure, body: ProcedureAction, principal) -> 
         _move(session, proc, "aborted", actor=who, action="abort",
               message=f"Aborted by {who} at {_where(proc).lower()}. The captures so far are kept with the procedure.")
         record(session, principal, "procedure.abort", "procedure", proc.id,
-               unit_serial=session.get(Unit, proc.unit_id).serial, detail={"step": proc.step_index})
+               unit_serial=repository.unit_of(session, proc).serial, detail={"step": proc.step_index})
         return False
     if a == "accept" or (a == "ready" and state == "awaiting_acceptance"):
         if state != "awaiting_acceptance":
@@ -489,7 +489,7 @@ def _accept(session: Session, proc: Procedure, principal, *, action: str) -> Non
     if proc.result is None:
         raise Conflict("there is no computed result to accept" + (f" ({proc.error['message']})" if proc.error else "")
                        + "; retake a step or abort")
-    unit = units_repo.get_by_serial(session, session.get(Unit, proc.unit_id).serial, for_update=True)
+    unit = repository.unit_of(session, proc, for_update=True)
     caps = _accepted(session, proc)
     result, raw, conditions = _compute(proc, caps)  # the same numbers as reviewed (deterministic)
     cal = store(session, unit, kind="accel" if proc.kind == "six-face" else "gyro", result=result,
@@ -531,7 +531,7 @@ def for_unit(session: Session, serial: str) -> list[ProcedureSummary]:
 
 def listing(session: Session, active: bool | None) -> list[ProcedureSummary]:
     rows = repository.listing(session, active=active)
-    serials = {u.id: u.serial for u in session.query(Unit).filter(Unit.id.in_({p.unit_id for p in rows}))} if rows else {}
+    serials = repository.serials(session, (p.unit_id for p in rows))
     return [summary(p, serials.get(p.unit_id, "?")) for p in rows]
 
 
@@ -588,7 +588,7 @@ def _step_records(proc: Procedure, caps) -> list[StepRecord]:
 
 
 def to_public(session: Session, engine, proc: Procedure, unit: Unit | None = None) -> ProcedurePublic:
-    unit = unit or session.get(Unit, proc.unit_id)
+    unit = unit or repository.unit_of(session, proc)
     caps = repository.capture_summaries(session, proc.id)
     records = _step_records(proc, caps)
     step = _step(proc)

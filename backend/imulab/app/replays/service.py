@@ -166,6 +166,7 @@ def create(session: Session, body: dict, principal, runner) -> tuple[dict, int]:
     if params["static_s"] is None:
         raise InputError("static_s", "give the length of the rest period at the start, in seconds")
     inline = len(samples) <= INLINE_MAX_SAMPLES
+    session.rollback()  # end the read (SQLite: the write lock) before the long computation
     if inline:
         result = run(samples, nmea, params)  # raises InputError before anything is stored
     else:
@@ -197,15 +198,20 @@ def get(session: Session, replay_id: int, *, max_points: int | None = None) -> d
 
 
 def list_replays(session: Session) -> list[dict]:
-    rows = session.scalars(sa.select(Replay).order_by(Replay.id.desc()).limit(200))
-    return [summary(r) for r in rows]
+    # Only the drift table of each result: a result holds megabytes of trajectories.
+    cols = (Replay.id, Replay.name, Replay.status, Replay.progress, Replay.created_by, Replay.created_at,
+            Replay.finished_at, Replay.error, Replay.result["drift"].label("drift"))
+    rows = session.execute(sa.select(*cols).order_by(Replay.id.desc()).limit(200))
+    return [summary(r, r.drift) for r in rows]
 
 
-def summary(row: Replay) -> dict:
+def summary(row, drift=None) -> dict:
+    if drift is None and isinstance(getattr(row, "result", None), dict):
+        drift = row.result.get("drift")
     return {"id": row.id, "name": row.name, "status": row.status, "progress": row.progress,
             "created_by": row.created_by, "created_at": row.created_at.isoformat(),
             "finished_at": row.finished_at.isoformat() if row.finished_at else None,
-            "drift": (row.result or {}).get("drift"), "error": row.error}
+            "drift": drift, "error": row.error}
 
 
 def to_public(row: Replay, *, max_points: int | None = None) -> dict:
