@@ -12,6 +12,7 @@ job, the page shows its progress and then the result, decimated for display.
 
 from __future__ import annotations
 
+from playwright.sync_api import expect
 import math
 import re
 import time
@@ -218,7 +219,7 @@ def _upload(page, live_server, tmp_path, short, drive, files, seen):
     _fill(page, short, csv, log, "bad drive")
     page.fill("#replay-static_s", "")
     page.locator('[data-testid="upload-submit"]').click()
-    assert "rest period" in page.locator("#replay-static_s-error").inner_text()
+    expect(page.locator("#replay-static_s-error")).to_contain_text("rest period")  # waits for the page
     page.fill("#replay-static_s", f"{short.static_s}")
     with page.expect_response(lambda r: r.url.endswith("/api/replays/upload")) as bad:
         page.locator('[data-testid="upload-submit"]').click()
