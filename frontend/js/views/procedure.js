@@ -11,7 +11,7 @@
 // Esc = Abort (asks first). A chime when a capture ends (two rising notes: passed;
 // one low note: failed), with a visual flash; the sound can be switched off.
 
-import { getToken, request } from "../api.js";
+import { ApiError, describeDetail, getToken, request } from "../api.js";
 import { h, loading, replace } from "../dom.js";
 import { humanize, num, qty } from "../format.js";
 import { facePicture, tablePicture } from "../plots/orientation.js";
@@ -86,6 +86,15 @@ function chime(passed) {
     o.start(t0);
     o.stop(t0 + 0.45);
   }
+}
+
+/** An error in plain language; a 409 here means "not possible in this state" (the detail says why). */
+function problem(err, context) {
+  if (err instanceof ApiError && err.status === 409) {
+    return h("div", { class: "notice notice-error", role: "alert", "data-testid": "error" },
+      h("strong", {}, `${context}: not possible now. `), describeDetail(err.detail));
+  }
+  return errorNotice(err, { context });
 }
 
 // ------------------------------------------------------------------ start page
@@ -202,7 +211,7 @@ async function renderStart(outlet, _params, ctx) {
       location.hash = `#/procedures/${p.id}`;
     } catch (err) {
       if (err.name === "AbortError" || !ctx.isCurrent()) return;
-      status.append(errorNotice(err, { context: "Starting the procedure" }));
+      status.append(problem(err, "Starting the procedure"));
       submit.disabled = false;
     }
   });
@@ -313,7 +322,7 @@ export const procedureRun = {
       } catch (err) {
         if (err.name === "AbortError" || !ctx.isCurrent()) return;
         lastError = err;
-        replace(notices, errorNotice(err, { context: `${humanize(action)}` }));
+        replace(notices, problem(err, humanize(action)));
         poll(true);
       } finally {
         busy = false;
