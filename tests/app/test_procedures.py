@@ -134,9 +134,14 @@ def test_plans_order_and_revolutions():
     mounts = [(c[0], c[1]) for c in cases]
     assert sum(s["remount"] for s in rt) == 3  # the first mounting and two re-mounts
     assert sum(a != b for a, b in zip(mounts, mounts[1:])) == 2
-    assert sum(s["reverse"] for s in rt) == 3  # one reversal per mounting
+    # The cw/ccw partners of each rate follow each other (the bias must not wander between them);
+    # the sense reverses only inside a pair.
+    for a, b in zip(rt[::2], rt[1::2]):
+        assert a["case"]["rpm"] == b["case"]["rpm"] and a["case"]["direction"] != b["case"]["direction"]
+        assert (a["case"]["roll_deg"], a["case"]["pitch_deg"]) == (b["case"]["roll_deg"], b["case"]["pitch_deg"])
+    assert sum(s["reverse"] for s in rt) == 12 and all(s["reverse"] for s in rt[1::2])
     # 60 s is a whole number of turns at every standard rate.
-    assert [s["revolutions"] for s in rt[:4]] == [1, 6, 12, 18]
+    assert [s["revolutions"] for s in rt[:8:2]] == [1, 6, 12, 18]
     assert all(s["capture_s"] == pytest.approx(60.0) for s in rt)
     # Shorter than one turn: kept, marked partial; longer: rounded up to whole turns.
     assert plans.revolutions(20.0, 1.0) == (20.0, None)
@@ -172,7 +177,7 @@ def test_detection_rules():
     by = {c["name"]: c["passed"] for c in checks}
     assert by == {"face": True, "stillness": False, "drift": False, "continuity": False}, checks
 
-    case_step = plans.rate_table_plan(1.0)[1]  # level, 6 rpm ccw
+    case_step = next(s for s in plans.rate_table_plan(1.0) if s["label"] == "level, 6 rpm ccw")
     up = earth.up_vector(0, 0)
     accel = g * up + rng.normal(0, 0.005, (200, 3))
     ref = ratetable.reference_rate(0, 0, 6, "ccw")
@@ -352,13 +357,13 @@ def test_rate_table_steps_follow_the_table(api):
     assert {c["name"] for c in p["checks"]} >= {"mounting", "rate", "steady"}
     assert p["steps"][0]["summary"]["rpm"] == pytest.approx(1.0, abs=0.1)
     table = api.app.state.devices.rate_table("rate-table-1")
-    api.act(pid, "ready")  # step 2: 6 rpm ccw
-    _wait_for(lambda: table.state()["rpm"] == 6)
-    table.set_case(0, 0, 6, "cw")  # the technician turned the wrong way
+    api.act(pid, "ready")  # step 2: 1 rpm cw, the partner of step 1
+    _wait_for(lambda: table.state()["direction"] == "cw")
+    table.set_case(0, 0, 1, "ccw")  # the technician did not reverse the table
     time.sleep(0.6)
     p = api.get(pid)
     assert p["state"] == "positioning" and "Reverse" in p["live"]["detection"]["message"]
-    table.set_case(0, 0, 6, "ccw")
+    table.set_case(0, 0, 1, "cw")
     p = api.wait(pid, "reviewing", step=1)
     assert all(c["passed"] for c in p["checks"])
     # Left: the 22 steps after this one (this one is captured and only waits for ready).

@@ -9,10 +9,15 @@ tips it 90 deg between pairs::
 
 Rate table: the study's 24 cases (method.md 2.2: 1, 6, 12, 18 rpm, cw and ccw,
 level / rolled 85 deg / pitched 85 deg) grouped by mounting, so the unit is
-re-mounted twice in all; within a mounting the table speeds up counter-clockwise
-and slows down clockwise (ccw 1, 6, 12, 18, then cw 18, 12, 6, 1 rpm): one
-reversal per mounting, and the first case after each re-mount is the slowest,
-where a loose mounting is safest to notice.
+re-mounted twice in all. Within a mounting the cw and ccw cases of each rate
+follow each other, and the rate only goes up (ccw 1, cw 1, cw 6, ccw 6, ccw 12,
+cw 12, cw 18, ccw 18 rpm): the study's bias and gain come from the half sum and
+half difference of a cw/ccw pair, which assumes the bias did not move between
+the two, and a GX3-25's bias wanders (18 deg/h in-run), so a pair taken minutes
+apart (as "all ccw, then all cw" would do at the slowest rate) folds that wander
+into the gain. The sense reverses only inside a pair (a reversal is cheap, a
+re-mount is not), and the first case after each re-mount is the slowest, where a
+loose mounting is safest to notice.
 
 Whole revolutions: the horizontal part of Earth's rate (and any once-per-turn
 table wobble) averages out over whole turns only (method.md 2.2), so each
@@ -98,9 +103,9 @@ def rate_table_order() -> list[ratetable.Case]:
     """The 24 standard cases in the order of the procedure (module docstring)."""
     out = []
     for roll, pitch in ratetable.STANDARD_TILTS:
-        up = [ratetable.Case(roll, pitch, rpm, "ccw") for rpm in ratetable.STANDARD_RPM]
-        down = [ratetable.Case(roll, pitch, rpm, "cw") for rpm in reversed(ratetable.STANDARD_RPM)]
-        out += up + down
+        for i, rpm in enumerate(ratetable.STANDARD_RPM):
+            senses = ("ccw", "cw") if i % 2 == 0 else ("cw", "ccw")
+            out += [ratetable.Case(roll, pitch, rpm, d) for d in senses]
     return out
 
 
