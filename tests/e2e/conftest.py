@@ -10,6 +10,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import socket
 import subprocess
@@ -53,36 +54,41 @@ def _log_tail(path: Path, n: int = 40) -> str:
         return "(no log)"
 
 
-@pytest.fixture()
-def live_server(fresh_database, tmp_path):
+def migrated_with_token(url: str, name: str = "e2e-technician") -> str:
+    """Migrate the database at ``url`` and return a new technician token."""
     from imulab.app.auth.service import create_token
     from imulab.app.db import make_engine, make_sessionmaker, upgrade
 
-    url = fresh_database
     upgrade(url)
     engine = make_engine(url)
     try:
         with make_sessionmaker(engine)() as s:
-            _, token = create_token(s, role="technician", name="e2e-technician")
+            _, token = create_token(s, role="technician", name=name)
             s.commit()
     finally:
         engine.dispose()
+    return token
 
+
+@contextlib.contextmanager
+def running_server(url: str, token: str, workdir, *, simulate: bool = False, env: dict | None = None):
+    """``imulab serve`` in a subprocess on a free port until the block ends (log in workdir/server.log)."""
     port = _free_port()
-    log = tmp_path / "server.log"
+    log = workdir / "server.log"
     # No demo drives: they would share the two cores with the test (tests/app tests the seeding).
-    env = {**os.environ, "PYTHONUNBUFFERED": "1", "IMULAB_DEMOS": "0"}
-    env.pop("IMULAB_DATABASE_URL", None)
+    full_env = {**os.environ, "PYTHONUNBUFFERED": "1", "IMULAB_DEMOS": "0", **(env or {})}
+    full_env.pop("IMULAB_DATABASE_URL", None)
+    cmd = [sys.executable, "-m", "imulab.cli", "serve", "--host", "127.0.0.1", "--port", str(port), "--database", url]
+    if simulate:
+        cmd.append("--simulate")
     with open(log, "wb") as out:
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "imulab.cli", "serve", "--host", "127.0.0.1", "--port", str(port), "--database", url],
-            stdout=out, stderr=subprocess.STDOUT, env=env, cwd=tmp_path)
+        proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, env=full_env, cwd=workdir)
     base_url = f"http://127.0.0.1:{port}"
     try:
         deadline = time.monotonic() + STARTUP_S
         while True:
             if proc.poll() is not None:
-                pytest.fail(f"imulab serve exited with {proc.returncode} before answering:\n{_log_tail(log)}")
+                pytest.fail(f"{' '.join(cmd[3:])} exited with {proc.returncode} before answering:\n{_log_tail(log)}")
             try:
                 if httpx.get(f"{base_url}/api/health", timeout=1.0).status_code == 200:
                     break
@@ -99,6 +105,12 @@ def live_server(fresh_database, tmp_path):
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait(timeout=5)
+
+
+@pytest.fixture()
+def live_server(fresh_database, tmp_path):
+    with running_server(fresh_database, migrated_with_token(fresh_database), tmp_path) as server:
+        yield server
 
 
 @pytest.fixture(scope="session")

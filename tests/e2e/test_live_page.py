@@ -9,15 +9,10 @@ as the API reports it, and disconnect a device.
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
-import time
 
-import httpx
 import pytest
 
-from .conftest import STARTUP_S, LiveServer, _free_port, _log_tail
+from .conftest import migrated_with_token, running_server
 from .test_browser import _context, _watch
 
 pytestmark = pytest.mark.e2e
@@ -29,47 +24,10 @@ G0 = 9.80665
 @pytest.fixture()
 def simulated_server(fresh_database, tmp_path):
     """Like conftest's live_server, with --simulate (and a fixed simulator seed)."""
-    from imulab.app.auth.service import create_token
-    from imulab.app.db import make_engine, make_sessionmaker, upgrade
-
-    upgrade(fresh_database)
-    engine = make_engine(fresh_database)
-    try:
-        with make_sessionmaker(engine)() as s:
-            _, token = create_token(s, role="technician", name="e2e-technician")
-            s.commit()
-    finally:
-        engine.dispose()
-    port = _free_port()
-    log = tmp_path / "server.log"
-    env = {**os.environ, "PYTHONUNBUFFERED": "1", "IMULAB_SIMULATE_SEED": "3", "TMPDIR": str(tmp_path)}
-    env.pop("IMULAB_DATABASE_URL", None)
-    with open(log, "wb") as out:
-        proc = subprocess.Popen([sys.executable, "-m", "imulab.cli", "serve", "--simulate", "--host", "127.0.0.1",
-                                 "--port", str(port), "--database", fresh_database],
-                                stdout=out, stderr=subprocess.STDOUT, env=env, cwd=tmp_path)
-    base_url = f"http://127.0.0.1:{port}"
-    try:
-        deadline = time.monotonic() + STARTUP_S
-        while True:
-            if proc.poll() is not None:
-                pytest.fail(f"imulab serve --simulate exited with {proc.returncode}:\n{_log_tail(log)}")
-            try:
-                if httpx.get(f"{base_url}/api/health", timeout=1.0).status_code == 200:
-                    break
-            except httpx.TransportError:
-                pass
-            if time.monotonic() > deadline:
-                pytest.fail(f"imulab serve --simulate did not answer within {STARTUP_S:g} s:\n{_log_tail(log)}")
-            time.sleep(0.1)
-        yield LiveServer(base_url, token)
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(timeout=5)
+    token = migrated_with_token(fresh_database)
+    with running_server(fresh_database, token, tmp_path, simulate=True,
+                        env={"IMULAB_SIMULATE_SEED": "3", "TMPDIR": str(tmp_path)}) as server:
+        yield server
 
 
 def _trace_length(page) -> int:

@@ -11,18 +11,13 @@ streams in real time at 200 Hz). Screenshots: /tmp/imulab-procedure-e2e-*.png.
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import sys
-import time
 import uuid
 
-import httpx
 import numpy as np
 import pytest
 
 from tests.conftest import _test_database
-from tests.e2e.conftest import STARTUP_S, LiveServer, _free_port, _log_tail
+from tests.e2e.conftest import migrated_with_token, running_server
 
 pytestmark = pytest.mark.e2e
 
@@ -37,8 +32,6 @@ def sim_server(tmp_path_factory):
     from sqlalchemy.engine import make_url
 
     import sqlalchemy as sa
-    from imulab.app.auth.service import create_token
-    from imulab.app.db import make_engine, make_sessionmaker, upgrade
 
     tmp = tmp_path_factory.mktemp("procedures-e2e")
     target = _test_database()
@@ -51,41 +44,11 @@ def sim_server(tmp_path_factory):
         with admin.connect() as c:
             c.exec_driver_sql(f'CREATE DATABASE "{name}"')
         url = make_url(target).set(database=name).render_as_string(hide_password=False)
-    upgrade(url)
-    eng = make_engine(url)
-    with make_sessionmaker(eng)() as s:
-        _, token = create_token(s, role="technician", name="Ann Technician")
-        s.commit()
-    eng.dispose()
-    port = _free_port()
-    log = tmp / "server.log"
-    env = {**os.environ, "PYTHONUNBUFFERED": "1", "IMULAB_SIMULATE_SEED": str(SEED)}
-    env.pop("IMULAB_DATABASE_URL", None)
-    with open(log, "wb") as out:
-        proc = subprocess.Popen([sys.executable, "-m", "imulab.cli", "serve", "--host", "127.0.0.1", "--port", str(port),
-                                 "--database", url, "--simulate"], stdout=out, stderr=subprocess.STDOUT, env=env, cwd=tmp)
-    base = f"http://127.0.0.1:{port}"
+    token = migrated_with_token(url, name="Ann Technician")
     try:
-        deadline = time.monotonic() + STARTUP_S
-        while True:
-            if proc.poll() is not None:
-                pytest.fail(f"imulab serve exited with {proc.returncode}:\n{_log_tail(log)}")
-            try:
-                if httpx.get(f"{base}/api/health", timeout=1.0).status_code == 200:
-                    break
-            except httpx.TransportError:
-                pass
-            if time.monotonic() > deadline:
-                pytest.fail(f"imulab serve did not answer within {STARTUP_S:g} s:\n{_log_tail(log)}")
-            time.sleep(0.1)
-        yield LiveServer(base, token)
+        with running_server(url, token, tmp, simulate=True, env={"IMULAB_SIMULATE_SEED": str(SEED)}) as server:
+            yield server
     finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(timeout=5)
         if admin is not None:
             with admin.connect() as c:
                 c.exec_driver_sql(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
