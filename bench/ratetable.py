@@ -73,19 +73,13 @@ def bench_core(repeat=50):
 
 def bench_rest(n=30):
     """REST round trip of the same 24 cases x 10 s x 200 Hz, p50/p95 over ``n`` requests."""
-    import httpx
-
-    from restclient import live_server, time_posts
+    from restclient import bench_calibration_post
 
     cases = make_cases(seed=1)
     body = {"rate_hz": FS, "units": "rad/s", "latitude_deg": LAT,
             "cases": [{"roll_deg": c.roll_deg, "pitch_deg": c.pitch_deg, "rpm": c.rpm, "direction": c.direction,
                        "samples": np.asarray(c.samples).tolist()} for c in cases]}
-    with live_server() as (base, headers):
-        httpx.post(f"{base}/api/units", json={"serial": "BENCH-G", "model": "3DM-GX3-25"}, headers=headers)
-        r = time_posts(base, headers, "/api/units/BENCH-G/gyro-calibrations", body, n=n)
-    print(f"REST round trip (24 cases, {r['body_mb']:.1f} MB JSON): p50 {r['p50_ms']:.0f} ms, "
-          f"p95 {r['p95_ms']:.0f} ms over {r['n']} requests")
+    bench_calibration_post("gyro", body, n=n, label="24 cases", target="")
 
 
 def main():

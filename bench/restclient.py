@@ -76,3 +76,14 @@ def time_posts(base, headers, path, body: dict, n: int = 50, warmup: int = 3):
     t = np.array(times)
     return {"p50_ms": float(np.percentile(t, 50)), "p95_ms": float(np.percentile(t, 95)),
             "body_mb": len(payload) / 1e6, "n": n}
+
+
+def bench_calibration_post(kind: str, body: dict, *, n: int, label: str, target: str = "") -> dict:
+    """Register a unit on a fresh server and print p50/p95 of ``n`` POSTs of a ``kind`` calibration."""
+    serial = f"BENCH-{kind.upper()}"
+    with live_server() as (base, headers):
+        httpx.post(f"{base}/api/units", json={"serial": serial, "model": "3DM-GX3-25"}, headers=headers)
+        r = time_posts(base, headers, f"/api/units/{serial}/{kind}-calibrations", body, n=n)
+    print(f"REST round trip ({label}, {r['body_mb']:.2f} MB JSON): p50 {r['p50_ms']:.0f} ms, "
+          f"p95 {r['p95_ms']:.0f} ms over {r['n']} requests{target}")
+    return r

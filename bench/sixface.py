@@ -98,17 +98,11 @@ def bench_rest(n=50):
     JSON encode, HTTP, validation, solve, compressed raw captures, commit.
     Target: p50 <= 150 ms.
     """
-    import httpx
-
-    from restclient import live_server, time_posts
+    from restclient import bench_calibration_post
 
     faces = make_faces(seed=1)
     body = {"rate_hz": FS, "units": "m/s^2", "faces": {k: np.asarray(v).tolist() for k, v in faces.items()}}
-    with live_server() as (base, headers):
-        httpx.post(f"{base}/api/units", json={"serial": "BENCH-A", "model": "3DM-GX3-25"}, headers=headers)
-        r = time_posts(base, headers, "/api/units/BENCH-A/accel-calibrations", body, n=n)
-    print(f"REST round trip (6 faces, {r['body_mb']:.2f} MB JSON): p50 {r['p50_ms']:.0f} ms, "
-          f"p95 {r['p95_ms']:.0f} ms over {r['n']} requests (target p50 <= 150 ms)")
+    bench_calibration_post("accel", body, n=n, label="6 faces", target=" (target p50 <= 150 ms)")
 
 
 def main():

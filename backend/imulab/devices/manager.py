@@ -150,6 +150,23 @@ class _Worker:
         self._close()
         self._set_status("stopped", "closed")
 
+    def _try_connect(self) -> bool:
+        """One connection attempt; on failure report it and wait before the next (the port may come back)."""
+        try:
+            self.connect_once()
+            return True
+        except (PortNotFound, DeviceDisconnected) as e:
+            self._set_status("disconnected", e.message)
+            self._sleep(self.reconnect_s)
+        except DeviceError as e:
+            self._set_status("error", e.message)
+            self._sleep(4 * self.reconnect_s)
+        except Exception as e:  # unexpected: report, keep trying
+            log.exception("%s connect failed", self.port)
+            self._set_status("error", f"{self.port}: {e}")
+            self._sleep(4 * self.reconnect_s)
+        return False
+
     def _sleep(self, s: float):
         self._stop.wait(s)
 
@@ -242,22 +259,8 @@ class ImuStream(_Worker):
     # ---------------------------------------------------------------- thread
     def _run(self):
         while not self._stop.is_set():
-            if self.driver is None:
-                try:
-                    self.connect_once()
-                except (PortNotFound, DeviceDisconnected) as e:
-                    self._set_status("disconnected", e.message)
-                    self._sleep(self.reconnect_s)
-                    continue
-                except DeviceError as e:
-                    self._set_status("error", e.message)
-                    self._sleep(4 * self.reconnect_s)
-                    continue
-                except Exception as e:  # unexpected: report, keep trying
-                    log.exception("IMU connect failed")
-                    self._set_status("error", f"{self.port}: {e}")
-                    self._sleep(4 * self.reconnect_s)
-                    continue
+            if self.driver is None and not self._try_connect():
+                continue
             try:
                 self._serve_calls()
                 block = self.driver.read_samples(self.block_s)
@@ -354,17 +357,8 @@ class GpsStream(_Worker):
 
     def _run(self):
         while not self._stop.is_set():
-            if self.reader is None:
-                try:
-                    self.connect_once()
-                except (PortNotFound, DeviceDisconnected) as e:
-                    self._set_status("disconnected", e.message)
-                    self._sleep(self.reconnect_s)
-                    continue
-                except DeviceError as e:
-                    self._set_status("error", e.message)
-                    self._sleep(4 * self.reconnect_s)
-                    continue
+            if self.reader is None and not self._try_connect():
+                continue
             try:
                 fixes = self.reader.read_fixes(self.block_s)
             except DeviceDisconnected as e:
