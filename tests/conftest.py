@@ -40,6 +40,7 @@ def db_url(tmp_path_factory) -> str:
     try:
         with eng.connect() as c:
             c.exec_driver_sql("DROP SCHEMA IF EXISTS public CASCADE")
+            c.exec_driver_sql("DROP SCHEMA IF EXISTS procrastinate CASCADE")  # the job engine's (migration 0010)
             c.exec_driver_sql("CREATE SCHEMA public")
     finally:
         eng.dispose()

@@ -91,6 +91,33 @@ def _cmd_audit_verify(args) -> int:
     return run_verify_cli(database_url(args.database), as_json=args.json)
 
 
+def _cmd_worker(args) -> int:
+    from .app.worker import WorkerOptions, run_worker
+
+    return run_worker(WorkerOptions(
+        database_url=database_url(args.database), concurrency=args.concurrency, name=args.name,
+        heartbeat_s=args.heartbeat_s, stalled_s=args.stalled_s, recover_s=args.recover_s,
+        shutdown_timeout_s=args.shutdown_timeout_s, wait_schema_s=args.wait_schema_s))
+
+
+def _add_worker_parser(sub) -> None:
+    w = sub.add_parser("worker", help="run background jobs (noise analyses, long replays) from the job engine "
+                                      "(PostgreSQL; any number, on any host that reaches the database)")
+    w.add_argument("--database", help="PostgreSQL URL (default: $IMULAB_DATABASE_URL)")
+    w.add_argument("--concurrency", type=int, default=1, help="jobs run at once (default 1: they are CPU-bound)")
+    w.add_argument("--name", help="the worker's name in logs (default host-pid)")
+    w.add_argument("--heartbeat-s", type=float, default=10.0, help="seconds between heartbeats (default 10)")
+    w.add_argument("--stalled-s", type=float, default=30.0,
+                   help="a worker silent this long is taken for dead; its jobs run again elsewhere (default 30)")
+    w.add_argument("--recover-s", type=float, default=10.0,
+                   help="seconds between checks for stalled jobs and lost defers (default 10)")
+    w.add_argument("--shutdown-timeout-s", type=float, default=60.0,
+                   help="on SIGTERM, how long the current job may finish before it is handed back (default 60)")
+    w.add_argument("--wait-schema-s", type=float, default=60.0,
+                   help="how long to wait at start for `imulab db upgrade` (default 60)")
+    w.set_defaults(func=_cmd_worker)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="imulab", description="Calibration workbench for MEMS IMUs.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -153,6 +180,8 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--database")
     v.add_argument("--key", help="public key file (PEM or raw hex)")
     v.set_defaults(func=_cmd_verify)
+
+    _add_worker_parser(sub)
     return p
 
 

@@ -30,7 +30,9 @@ class Settings:
     max_body_bytes: int = field(default_factory=lambda: int(os.environ.get("IMULAB_MAX_BODY_BYTES", DEFAULT_MAX_BODY)))
     #: Longest wait for the database (a lock, a pooled connection), s; then 503 (``IMULAB_DB_BUSY_TIMEOUT_S``).
     db_busy_timeout_s: float | None = None
-    #: "thread": background jobs on a thread pool; "inline": in the request (tests).
-    jobs_mode: str = "thread"
+    #: Who runs background jobs (``IMULAB_JOBS``): "auto" (the default) the job engine on PostgreSQL
+    #: (``imulab worker`` processes) and the server's thread pool on SQLite; "engine", "thread" force
+    #: one; "inline": in the request (tests). See jobs.py.
+    jobs_mode: str = field(default_factory=lambda: os.environ.get("IMULAB_JOBS") or "auto")
     #: Queue the study's two demo drives as replays when the database has none (``imulab serve``).
     seed_demos: bool = False

@@ -1,4 +1,4 @@
-"""Background jobs for long analyses (noise analyses, replays).
+"""Background jobs for long analyses (noise analyses, replays, the demo drives).
 
 Work functions must end their read transaction (``session.rollback()``)
 before the long computation: on SQLite every transaction holds the write lock
@@ -6,16 +6,29 @@ before the long computation: on SQLite every transaction holds the write lock
 
 A job is a row (status queued -> running -> done | failed, progress 0..1)
 whose inputs are already stored, so the work can be redone from the database
-alone: a server killed mid-job picks its queued and running jobs up again on
-the next start (:meth:`JobRunner.resume`).
+alone. Who runs it depends on the database (:func:`make_runner`):
 
-``mode="thread"`` runs jobs on a small thread pool (the service); ``"inline"``
-runs them in the request's thread right after its commit (tests that share
-one rolled-back connection, where a second thread must not use it).
+* SQLite: the server itself, on a small thread pool (``mode="thread"``); a
+  server killed mid-job picks its queued and running jobs up again on the next
+  start (:meth:`JobRunner.resume`).
+* PostgreSQL: the job engine (procrastinate, :mod:`imulab.app.job_engine`);
+  the server only defers, and ``imulab worker`` processes run the jobs
+  (:mod:`imulab.app.worker`). Without a running worker the jobs wait, queued.
+
+``mode="inline"`` runs jobs in the request's thread right after its commit
+(tests that share one rolled-back connection, where a second thread must not
+use it).
+
+Exactly one result per job, however often it runs (a worker killed mid-job, a
+job handed back at shutdown, a defer repeated by the sweep): every status
+write is conditional on the row not being finished (``done``/``failed``), so
+the first run that finishes stores the result and every later one finds the
+row finished and stores nothing. The row's primary key is the job's key.
 """
 
 from __future__ import annotations
 
+import importlib
 import logging
 import threading
 import time
@@ -23,6 +36,7 @@ from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 
 import sqlalchemy as sa
+from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session, sessionmaker
 
 from ..core.errors import InputError
@@ -32,8 +46,12 @@ log = logging.getLogger("imulab.jobs")
 
 #: How long a job's status write is retried while the database is busy, s.
 STATUS_RETRY_S = 60.0
+#: The statuses after which a job's row never changes again.
+FINISHED = ("done", "failed")
+#: The modules whose import registers the job handlers (a worker imports them all).
+HANDLER_MODULES = ("imulab.app.analyses.service", "imulab.app.replays.service", "imulab.app.replays.demo")
 
-#: job kind -> (ORM model, work function(session, row, progress) -> result dict)
+#: job kind -> (ORM model, work function(session, row, progress) -> result dict); one kind per model.
 _HANDLERS: dict[str, tuple[type, Callable]] = {}
 
 
@@ -47,14 +65,37 @@ def handler(kind: str, model: type):
     return deco
 
 
-class Progress:
-    """Throttled progress writes (at most every 0.25 s) in their own session."""
+def load_handlers() -> dict[str, tuple[type, Callable]]:
+    """Import every module that registers a handler; the registry (kind -> (model, work))."""
+    for name in HANDLER_MODULES:
+        importlib.import_module(name)
+    return _HANDLERS
 
-    def __init__(self, factory: sessionmaker[Session], model: type, row_id: int):
+
+class HandBack(Exception):
+    """The worker is stopping: the job goes back to the queue, to be run again from its stored inputs."""
+
+
+def _unfinished(model: type, row_id: int):
+    return sa.and_(model.id == row_id, model.status.not_in(FINISHED))
+
+
+class Progress:
+    """Throttled progress writes (at most every 0.25 s) in their own session.
+
+    ``should_stop`` (the worker's "stop requested") is asked at every call:
+    a job is handed back (:class:`HandBack`) at its next progress report.
+    """
+
+    def __init__(self, factory: sessionmaker[Session], model: type, row_id: int,
+                 should_stop: Callable[[], bool] | None = None):
         self.factory, self.model, self.row_id = factory, model, row_id
+        self.should_stop = should_stop
         self._last = 0.0
 
     def __call__(self, fraction: float) -> None:
+        if self.should_stop is not None and self.should_stop():
+            raise HandBack(f"job {self.row_id} handed back at {fraction:.0%}")
         now = time.monotonic()
         if now - self._last < 0.25 and fraction < 1.0:
             return
@@ -63,7 +104,7 @@ class Progress:
 
         try:
             with self.factory() as s:
-                s.execute(sa.update(self.model).where(self.model.id == self.row_id)
+                s.execute(sa.update(self.model).where(self.model.id == self.row_id, self.model.status == "running")
                           .values(progress=float(min(max(fraction, 0.0), 1.0))))
                 s.commit()
         except Exception as exc:  # progress is a hint: a busy database skips one update, not the job
@@ -73,14 +114,36 @@ class Progress:
 
 
 def submit_after_commit(runner, kind: str, row_id: int) -> None:
-    """Queue a stored job; after the commit nothing may fail the request (a lost submit is resumed at start)."""
+    """Queue a stored job; after the commit nothing may fail the request (a lost submit is found again:
+    at the next start on SQLite, by a worker's sweep on PostgreSQL)."""
     try:
         runner.submit(kind, row_id)
     except Exception:
-        log.exception("job %s %s: could not be queued now; it runs at the next start", kind, row_id)
+        log.exception("job %s %s: could not be queued now; it is queued again later", kind, row_id)
+
+
+def uses_engine(database_url: str, jobs_mode: str = "auto") -> bool:
+    """Whether jobs go to the job engine (PostgreSQL, ``auto``/``engine``) or run in the server."""
+    if jobs_mode in ("thread", "inline"):
+        return False
+    postgres = make_url(database_url).get_backend_name() == "postgresql"
+    if jobs_mode == "engine" and not postgres:
+        raise ValueError("the job engine needs PostgreSQL; on SQLite the server runs the jobs itself")
+    return postgres
+
+
+def make_runner(factory: sessionmaker[Session], database_url: str, jobs_mode: str = "auto"):
+    """The server's runner: the job engine on PostgreSQL, the server's own thread pool on SQLite."""
+    if uses_engine(database_url, jobs_mode):
+        from .job_engine import EngineRunner
+
+        return EngineRunner(database_url)
+    return JobRunner(factory, mode="inline" if jobs_mode == "inline" else "thread")
 
 
 class JobRunner:
+    """Runs jobs in this process (a thread pool, or inline); :meth:`run` is also what a worker calls."""
+
     def __init__(self, factory: sessionmaker[Session], *, mode: str = "thread", workers: int = 1):
         self.factory = factory
         self.mode = mode
@@ -89,16 +152,18 @@ class JobRunner:
 
     def submit(self, kind: str, row_id: int) -> Future | None:
         if self.mode == "inline":
-            self._run(kind, row_id)
+            self.run(kind, row_id)
             return None
-        return self._pool.submit(self._run, kind, row_id)
+        return self._pool.submit(self.run, kind, row_id)
 
-    def _set(self, model: type, row_id: int, **values) -> None:
+    def _set(self, model: type, row_id: int, **values) -> bool:
         """Write a job's status in its own short transaction, retried while the database is busy.
 
-        A failure must never leave a job "running": the write is retried with
-        backoff for up to ~:data:`STATUS_RETRY_S`; if the database stays busy
-        past that, :meth:`resume` finds the job at the next start.
+        The write applies only while the row is unfinished; returns whether it
+        applied (False: another run finished the job first). A failure must
+        never leave a job "running": the write is retried with backoff for up
+        to ~:data:`STATUS_RETRY_S`; if the database stays busy past that, the
+        job is found again (resume at the next start; a worker's sweep).
         """
         from .busy import is_busy
 
@@ -106,9 +171,9 @@ class JobRunner:
         while True:
             try:
                 with self.factory() as s:
-                    s.execute(sa.update(model).where(model.id == row_id).values(**values))
+                    done = s.execute(sa.update(model).where(_unfinished(model, row_id)).values(**values)).rowcount
                     s.commit()
-                return
+                return bool(done)
             except Exception as exc:
                 if not is_busy(exc) or time.monotonic() + delay > deadline:
                     log.exception("job %s: could not write %s", row_id, sorted(values))
@@ -116,39 +181,56 @@ class JobRunner:
                 time.sleep(delay)
                 delay = min(delay * 2, 2.0)
 
-    def _run(self, kind: str, row_id: int) -> None:
+    def run(self, kind: str, row_id: int, should_stop: Callable[[], bool] | None = None) -> str:
+        """Run one job to its end; returns the row's outcome: ``done``, ``failed`` or ``skipped``.
+
+        ``skipped``: the row is gone or already finished (by another run).
+        Raises :class:`HandBack` (the row is queued again) when ``should_stop``
+        turns true at a progress report.
+        """
         model, work = _HANDLERS[kind]
         with read_only(), self.factory() as s:  # a read: no write lock while checking
             row = s.get(model, row_id)
-            if row is None or row.status in ("done", "failed"):
-                return
+            if row is None or row.status in FINISHED:
+                return "skipped"
             s.rollback()
-        self._set(model, row_id, status="running", progress=0.0)
+        if not self._set(model, row_id, status="running", progress=0.0):
+            return "skipped"
         with self.factory() as s:
             try:
                 with read_only():  # load the row, then hold nothing: the work may compute for minutes
                     row = s.get(model, row_id)
                     s.commit()
-                result = work(s, row, Progress(self.factory, model, row_id))
+                result = work(s, row, Progress(self.factory, model, row_id, should_stop))
+            except HandBack:
+                s.rollback()
+                self._set(model, row_id, status="queued", progress=0.0)
+                log.info("job %s %s handed back to the queue", kind, row_id)
+                raise
             except InputError as exc:
                 s.rollback()
                 self._set(model, row_id, status="failed", error=exc.to_dict(), finished_at=utcnow())
-                return
+                return "failed"
             except Exception as exc:  # a bug (or a busy database) must not leave the job "running" forever
                 log.exception("job %s %s failed", kind, row_id)
                 s.rollback()
                 self._set(model, row_id, status="failed", finished_at=utcnow(),
                           error={"field": None, "message": f"internal error: {type(exc).__name__}: {exc}"})
-                return
+                return "failed"
             # End the work's read transaction first: on SQLite (WAL) a transaction that
             # began before the progress writes committed may not become a writer.
             s.rollback()
-        self._set(model, row_id, result=result, status="done", progress=1.0, finished_at=utcnow())
+        if not self._set(model, row_id, result=result, status="done", progress=1.0, finished_at=utcnow()):
+            log.warning("job %s %s: finished by another run first; this run's result is not stored", kind, row_id)
+            return "skipped"
+        return "done"
+
+    _run = run  # former name
 
     def resume(self) -> int:
         """Resubmit every queued or running job (after a restart). Returns how many."""
         n = 0
-        for kind, (model, _) in _HANDLERS.items():
+        for kind, (model, _) in load_handlers().items():
             with self.factory() as s:
                 ids = list(s.scalars(sa.select(model.id).where(model.status.in_(("queued", "running")))))
                 if ids:

@@ -20,7 +20,7 @@ from .config import Settings
 from . import procedures, security
 from .devices import service as devices
 from .db import ROOT, make_engine, make_sessionmaker
-from .jobs import JobRunner
+from .jobs import make_runner
 from .limits import BodySizeLimit, ReadOnlyGets
 
 FRONTEND = ROOT / "frontend"
@@ -99,7 +99,7 @@ def create_app(settings: Settings | None = None, *, session_factory: sessionmake
     app.state.settings = settings
     app.state.engine = engine
     app.state.sessionmaker = session_factory
-    app.state.jobs = JobRunner(session_factory, mode=settings.jobs_mode)
+    app.state.jobs = make_runner(session_factory, settings.database_url, settings.jobs_mode)  # engine on PostgreSQL
     devices.create_state(app, settings, session_factory)  # app.state.devices, app.state.recorder
     procedures.create_state(app, session_factory)  # app.state.procedures
     errors.install(app)

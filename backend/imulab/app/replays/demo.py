@@ -5,7 +5,8 @@ sloped path at heading 72 deg, 140 s, turning a full circle
 (docs/method.md §5), simulated with :mod:`imulab.core.drives` at
 MEMS ("commercial") grade with a mounting misalignment, so the replay shows
 the study's sequence: raw INS, denoised, denoised + mounting removed, INS/GPS.
-They are created as background jobs on the first start of ``imulab serve``.
+They are created as background jobs (kind ``replay``, told apart by
+``params["demo"]``) on the first start of ``imulab serve``.
 """
 
 from __future__ import annotations
@@ -15,7 +16,6 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from ...core import drives
 from ..captures import repository as captures
-from ..jobs import handler
 from .models import Replay
 from .service import run
 
@@ -31,6 +31,9 @@ def seed(factory: sessionmaker[Session], runner) -> int:
     """Queue the demo replays that the database does not have yet."""
     made = []
     with factory() as s:
+        if s.get_bind().dialect.name == "postgresql":
+            # Several server processes start at once (serve --workers N): one seeds, the others then find them.
+            s.execute(sa.text("SELECT pg_advisory_xact_lock(hashtext('imulab.demo-seed'))"))
         have = set(s.scalars(sa.select(Replay.name).where(Replay.name.like("Demo:%"))))
         for path, name in DEMOS.items():
             if name in have:
@@ -42,12 +45,16 @@ def seed(factory: sessionmaker[Session], runner) -> int:
             made.append(row.id)
         s.commit()
     for row_id in made:
-        runner.submit("demo-replay", row_id)
+        runner.submit("replay", row_id)
     return len(made)
 
 
-@handler("demo-replay", Replay)
-def _work(session: Session, row: Replay, progress) -> dict:
+def work(session: Session, row: Replay, progress) -> dict:
+    """The job of a demo row (called by the replay handler): simulate the drive once, then replay it.
+
+    Run again (a worker killed mid-job), it reuses the capture the first run
+    stored (the simulation is seeded, so the samples are the same).
+    """
     path = row.params["demo"]
     d = drives.demo_drive(path, grade="commercial", seed=1, mounting_deg=DEMO_MOUNTING_DEG)
     body = d.to_request()
@@ -60,10 +67,11 @@ def _work(session: Session, row: Replay, progress) -> dict:
     import numpy as np
 
     samples = np.asarray(body["imu"]["samples"])
-    cap = captures.add(session, unit_id=None, label=f"demo-{path}", rate_hz=d.fs, units="s|m/s^2|rad/s",
-                       samples=samples)
-    session.flush()
-    row.imu_capture_id, row.params, row.nmea = cap.id, params, body["nmea"]
+    if row.imu_capture_id is None:
+        cap = captures.add(session, unit_id=None, label=f"demo-{path}", rate_hz=d.fs, units="s|m/s^2|rad/s",
+                           samples=samples)
+        session.flush()
+        row.imu_capture_id, row.params, row.nmea = cap.id, params, body["nmea"]
     session.commit()
     progress(0.1)
     return run(samples, body["nmea"], params, progress)

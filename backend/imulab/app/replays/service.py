@@ -138,6 +138,10 @@ def run(samples: np.ndarray, nmea: list, params: dict, progress=None) -> dict:
 
 @handler("replay", Replay)
 def _work(session: Session, row: Replay, progress) -> dict:
+    if "demo" in row.params:  # one job kind per table: the demo drives are replays too
+        from .demo import work as demo_work
+
+        return demo_work(session, row, progress)
     cap = captures.get(session, row.imu_capture_id)
     samples, nmea, params = captures.samples(cap), row.nmea, row.params
     session.rollback()  # end the read before the long computation (SQLite: BEGIN IMMEDIATE locks)
