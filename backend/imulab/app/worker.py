@@ -74,6 +74,17 @@ def _wait_for_schema(engine, opts: WorkerOptions, shown: str) -> bool:
     return True
 
 
+def _warm_kernels() -> None:
+    """Load the numba kernels from their cache before the first job (it would otherwise pay ~1 s or more)."""
+    try:
+        from ..core import allan, nav
+
+        allan.warm_up()
+        nav.warm_up()
+    except Exception:
+        log.warning("numba kernels not warmed", exc_info=True)
+
+
 def _register_task(papp, runner):
     """The one task: run ``kind`` of ``row_id`` through the runner, asking procrastinate whether to stop.
 
@@ -126,6 +137,7 @@ async def _main(opts: WorkerOptions, factory) -> None:
     from .jobs import JobRunner, load_handlers
 
     handlers = load_handlers()
+    await asyncio.to_thread(_warm_kernels)
     runner = JobRunner(factory, mode="inline")
     papp = make_app(opts.database_url, sync=False, min_size=2, max_size=4 + opts.concurrency)
     _register_task(papp, runner)
