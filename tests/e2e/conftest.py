@@ -94,6 +94,11 @@ def running_server(url: str, token: str, workdir, *, simulate: bool = False, env
     with open(log, "wb") as out:
         proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, env=full_env, cwd=workdir)
     base_url = f"http://127.0.0.1:{port}"
+    worker = None
+    if url.startswith("postgresql"):  # on PostgreSQL the server defers background jobs: one worker runs them
+        with open(workdir / "worker.log", "wb") as out:
+            worker = subprocess.Popen([sys.executable, "-m", "imulab.cli", "worker", "--database", url],
+                                      stdout=out, stderr=subprocess.STDOUT, env=full_env, cwd=workdir)
     try:
         deadline = time.monotonic() + STARTUP_S
         while True:
@@ -109,12 +114,15 @@ def running_server(url: str, token: str, workdir, *, simulate: bool = False, env
             time.sleep(0.1)
         yield LiveServer(base_url, token)
     finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(timeout=5)
+        for p in (proc, worker):
+            if p is None:
+                continue
+            p.terminate()
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait(timeout=5)
 
 
 @pytest.fixture()
