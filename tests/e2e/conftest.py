@@ -2,7 +2,8 @@
 
 * ``live_server``: a fresh database of the backend under test (SQLite or
   PostgreSQL, ``IMULAB_TEST_DATABASE``), migrated, with one technician token,
-  served by ``imulab serve`` on a free port. Yields ``LiveServer(base_url, token)``.
+  served by ``imulab serve`` on a free port (on PostgreSQL with one ``imulab worker``
+  beside it for the background jobs). Yields ``LiveServer(base_url, token)``.
 * ``browser``: headless Chromium from ``/usr/bin/chromium`` driven by
   Playwright (never a downloaded browser build); the tests are skipped, with the
   reason, when it is missing.

@@ -225,8 +225,6 @@ class JobRunner:
             return "skipped"
         return "done"
 
-    _run = run  # former name
-
     def resume(self) -> int:
         """Resubmit every queued or running job (after a restart). Returns how many."""
         n = 0
