@@ -110,7 +110,7 @@ def test_background_job_threads_and_resume(fresh_database):
     old = service.INLINE_MAX_SAMPLES
     service.INLINE_MAX_SAMPLES = 100
     try:
-        with TestClient(create_app(Settings(database_url=fresh_database))) as c:
+        with TestClient(create_app(Settings(database_url=fresh_database, jobs_mode="thread"))) as c:
             c.post("/api/units", json={"serial": "J1", "model": "m"}, headers=h)
             r = c.post("/api/units/J1/noise-analyses", json={"rate_hz": 100.0, "samples": x.tolist()}, headers=h)
             assert r.status_code == 202
@@ -126,7 +126,7 @@ def test_background_job_threads_and_resume(fresh_database):
             row = s.get(NoiseAnalysis, jid)
             row.status, row.result, row.progress = "running", None, 0.3
             s.commit()
-        with TestClient(create_app(Settings(database_url=fresh_database))) as c:
+        with TestClient(create_app(Settings(database_url=fresh_database, jobs_mode="thread"))) as c:
             for _ in range(300):
                 got = c.get(f"/api/noise-analyses/{jid}", headers=h).json()
                 if got["status"] == "done":

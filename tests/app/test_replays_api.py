@@ -123,7 +123,7 @@ def test_demo_drives_are_seeded_once(fresh_database):
         s.commit()
     eng.dispose()
     h = {"Authorization": f"Bearer {tok}"}
-    settings = Settings(database_url=fresh_database, seed_demos=True)
+    settings = Settings(database_url=fresh_database, seed_demos=True, jobs_mode="thread")  # the server runs them
     with TestClient(create_app(settings)) as c:
         for _ in range(600):
             rows = c.get("/api/replays", headers=h).json()
