@@ -228,6 +228,12 @@ def test_a_lost_defer_is_found_by_the_sweep(engine_api, monkeypatch):
     assert again == [("noise-analysis", aid)] and gave_up == 0
 
 
+def test_worker_refuses_settings_that_would_take_a_live_worker_for_dead():
+    r = subprocess.run([sys.executable, "-m", "imulab.cli", "worker", "--database", "postgresql+psycopg://u@h/db",
+                        "--heartbeat-s", "10", "--stalled-s", "5"], capture_output=True, text=True, timeout=WAIT_S)
+    assert r.returncode == 2 and "--stalled-s must be longer than --heartbeat-s" in r.stderr
+
+
 def test_worker_on_sqlite_says_why_it_is_not_needed(tmp_path):
     r = subprocess.run([sys.executable, "-m", "imulab.cli", "worker", "--database", f"sqlite:///{tmp_path}/x.db"],
                        capture_output=True, text=True, timeout=WAIT_S)

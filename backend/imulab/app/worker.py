@@ -171,6 +171,14 @@ def run_worker(opts: WorkerOptions) -> int:
               "Worker processes are for PostgreSQL: give --database postgresql+psycopg://user@host/db "
               "(or IMULAB_DATABASE_URL).", file=sys.stderr)
         return EXIT_UNUSABLE
+    problem = (opts.concurrency < 1 and "--concurrency must be 1 or more") or \
+        (min(opts.heartbeat_s, opts.recover_s) <= 0 and "--heartbeat-s and --recover-s must be more than 0") or \
+        (opts.stalled_s <= opts.heartbeat_s and "--stalled-s must be longer than --heartbeat-s (else a live worker "
+                                                "is taken for dead)") or \
+        (opts.shutdown_timeout_s < 0 and "--shutdown-timeout-s must be 0 or more")
+    if problem:
+        print(f"imulab worker: {problem}", file=sys.stderr)
+        return EXIT_UNUSABLE
     logging.basicConfig(level=logging.INFO, stream=sys.stderr,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     opts = opts if opts.name else WorkerOptions(**{**opts.__dict__, "name": f"{socket.gethostname()}-{os.getpid()}"})
