@@ -127,6 +127,12 @@ def main() -> int:
             h = {"Authorization": f"Bearer {token}"}
             with workers(url, n_workers, logdir), TestClient(create_app(Settings(database_url=url, jobs_mode="engine"))) as c:
                 c.post("/api/units", json={"serial": "BENCH-1", "model": "3DM-GX3-25"}, headers=h)
+                # One job on idle workers: the engine's own latency (defer -> a worker starts it).
+                t_idle = time.monotonic()
+                first = c.post("/api/units/BENCH-1/noise-analyses", json=body, headers=h).json()["id"]
+                while c.get(f"/api/noise-analyses/{first}", headers=h).json()["status"] not in ("done", "failed"):
+                    time.sleep(0.02)
+                idle_total = time.monotonic() - t_idle
                 t0 = time.monotonic()
                 ids = [c.post("/api/units/BENCH-1/noise-analyses", json=body, headers=h).json()["id"]
                        for _ in range(args.jobs)]
@@ -135,11 +141,14 @@ def main() -> int:
                     time.sleep(0.05)
                 wall = time.monotonic() - t0
                 statuses = {c.get(f"/api/noise-analyses/{i}", headers=h).json()["status"] for i in ids}
-            ev = events(url, list(range(1, args.jobs + 1)))
+            ev = events(url, list(range(1, args.jobs + 2)))
+            idle = ev.pop(1)
             wait = [e["started"] - e["deferred"] for e in ev.values() if "started" in e]
             run = [e["succeeded"] - e["started"] for e in ev.values() if "succeeded" in e]
-            print(f"{n_workers} worker(s): {args.jobs / wall:.2f} jobs/s (wall {wall:.1f} s incl. posting), statuses {statuses}; "
-                  f"queue wait p50/p95 {pct(wait, 50):.3f}/{pct(wait, 95):.3f} s, run p50/p95 {pct(run, 50):.3f}/{pct(run, 95):.3f} s")
+            print(f"{n_workers} worker(s): idle job: defer -> start {idle['started'] - idle['deferred']:.3f} s, "
+                  f"202 -> done seen by polling {idle_total:.2f} s; batch of {args.jobs}: {args.jobs / wall:.2f} jobs/s "
+                  f"(wall {wall:.1f} s incl. posting), statuses {statuses}; queue wait p50/p95 "
+                  f"{pct(wait, 50):.3f}/{pct(wait, 95):.3f} s, run p50/p95 {pct(run, 50):.3f}/{pct(run, 95):.3f} s")
     # The kill: a slowed worker takes the job, is SIGKILLed; a second worker finishes it.
     with fresh_db(args.pg) as url:
         upgrade(url)
