@@ -237,6 +237,7 @@ def profile(repeat: int = 5) -> None:
     from imulab.app.auth.service import Principal
     from imulab.app.calibrations import service
     from imulab.app.calibrations.schemas import AccelCalibrationCreate
+    from imulab.app.records import readmodel
     from imulab.app.db import make_engine, make_sessionmaker, upgrade
     from imulab.app.units import repository as units_repo
     from imulab.app.units.models import Unit
@@ -290,7 +291,7 @@ def profile(repeat: int = 5) -> None:
                                     raw=prep.raw, principal=principal, packed=prep.packed, digest=prep.digest)
                 s.flush()
                 t = lap("store (insert, flush)", t)
-                public = service.to_public(s, cal, unit)
+                public = readmodel.to_public(s, cal, unit)
                 t = lap("response model", t)
                 content = render(public)
                 t = lap("response JSON", t)

@@ -82,7 +82,7 @@ def _cmd_capture(args) -> int:
 def _cmd_verify(args) -> int:
     from .app.exports.verify import run_verify
 
-    return run_verify(args.file, database=args.database, key=args.key)
+    return run_verify(args.file, database=database_url(args.database), key=args.key)
 
 
 def _cmd_audit_verify(args) -> int:

@@ -9,6 +9,9 @@ from ..db import Base, JSONType, UTCDateTime, utcnow
 
 KINDS = ("accel", "gyro", "thermal")
 STATUSES = ("draft", "approved", "superseded")
+#: The keys of ``parameters``: the static model of accel and gyro, the polynomials of thermal.
+PARAMETER_KEYS = ("bias", "matrix", "scale", "misalignment")
+THERMAL_KEYS = ("reference_c", "range_c", "order", "accel", "gyro")
 
 
 class Calibration(Base):

@@ -9,6 +9,8 @@ from ..auth.deps import AnyRole, SessionDep, Writer
 from ..exports import formats as export_formats
 from ..exports import service as export_service
 from ..idempotency import Idem
+from ..records import readmodel
+from ..units.service import get as get_unit
 from . import service
 from .schemas import AccelCalibrationCreate, CalibrationPublic, GyroCalibrationCreate, ThermalCalibrationCreate
 
@@ -22,7 +24,7 @@ router = APIRouter(tags=["calibrations"], route_class=StrictJSONRoute)
                          "(1 sigma) from the residual noise. Stores the raw captures with the result.")
 def create_accel_calibration(serial: str, body: AccelCalibrationCreate, session: SessionDep,
                              principal: Writer, idem: Idem) -> CalibrationPublic:
-    return service.create_accel(session, serial, body, principal, idem)
+    return service.create_accel(session, serial, body, principal, idem, render=readmodel.to_public)
 
 
 @router.post("/api/units/{serial}/gyro-calibrations", status_code=201, response_model=CalibrationPublic,
@@ -33,7 +35,7 @@ def create_accel_calibration(serial: str, body: AccelCalibrationCreate, session:
                          "follow the order given.")
 def create_gyro_calibration(serial: str, body: GyroCalibrationCreate, session: SessionDep,
                             principal: Writer, idem: Idem) -> CalibrationPublic:
-    return service.create_gyro(session, serial, body, principal, idem)
+    return service.create_gyro(session, serial, body, principal, idem, render=readmodel.to_public)
 
 
 @router.post("/api/units/{serial}/thermal-calibrations", status_code=201, response_model=CalibrationPublic,
@@ -46,18 +48,17 @@ def create_gyro_calibration(serial: str, body: GyroCalibrationCreate, session: S
                          "temperature rate, residuals). Exports: json, px4 (TC_A0_*/TC_G0_*), ardupilot (INS_TCAL1_*).")
 def create_thermal_calibration(serial: str, body: ThermalCalibrationCreate, session: SessionDep,
                                principal: Writer, idem: Idem) -> CalibrationPublic:
-    return service.create_thermal(session, serial, body, principal, idem)
+    return service.create_thermal(session, serial, body, principal, idem, render=readmodel.to_public)
 
 
 @router.get("/api/units/{serial}/calibrations", response_model=list[CalibrationPublic], summary="A unit's calibrations, newest first")
 def list_calibrations(serial: str, session: SessionDep, principal: AnyRole) -> list[CalibrationPublic]:
-    return service.for_unit(session, serial)
+    return [v.public() for v in readmodel.for_unit(session, get_unit(session, serial))]
 
 
 @router.get("/api/calibrations/{calibration_id}", response_model=CalibrationPublic, summary="One calibration")
 def get_calibration(calibration_id: IdPath, session: SessionDep, principal: AnyRole) -> CalibrationPublic:
-    cal, unit = service.get(session, calibration_id)
-    return service.to_public(session, cal, unit)
+    return readmodel.load(session, calibration_id).public()
 
 
 @router.get("/api/export-formats", summary="Export formats the server can write")
@@ -72,8 +73,7 @@ def list_formats(principal: AnyRole) -> list[dict]:
                 503: error("the signing key is locked (the message says how to unlock it)")})
 def export_calibration(calibration_id: IdPath, session: SessionDep, principal: AnyRole,
                        format: str = Query("json", description="one of GET /api/export-formats")) -> Response:
-    cal, unit = service.get(session, calibration_id)
-    public = service.to_public(session, cal, unit)
-    content, media_type, filename = export_service.export(session, public, format, principal)
+    view = readmodel.load(session, calibration_id, with_noise=format == "kalibr")
+    content, media_type, filename = export_service.export(session, view, format, principal)
     return Response(content=content, media_type=media_type,
                     headers={"Content-Disposition": f'attachment; filename="{filename}"'})

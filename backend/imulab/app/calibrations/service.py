@@ -6,11 +6,16 @@ writes in one short transaction (:func:`write`): the result, every raw capture
 it was computed from and the audit entry together, so a stored number always
 has its inputs beside it. The answer is rendered before that commit, so nothing
 can fail after it (a client never misses a calibration that was stored).
+
+The answer (verdict, approval: records) is rendered by the ``render`` the caller
+hands in (the router passes :func:`imulab.app.records.readmodel.to_public`):
+records build on calibrations, never the other way round.
 """
 
 from __future__ import annotations
 
 import hashlib
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -29,19 +34,12 @@ from ..idempotency import Idempotency
 from ..errors import NotFound
 from ..units import repository as units_repo
 from ..units.models import Unit
-from ..units.service import get as get_unit
 from . import repository
-from .models import Calibration
-from .schemas import (
-    AccelCalibrationCreate,
-    CalibrationPublic,
-    CapturePublic,
-    GyroCalibrationCreate,
-    ThermalCalibrationCreate,
-)
+from .models import PARAMETER_KEYS, THERMAL_KEYS, Calibration
+from .schemas import AccelCalibrationCreate, CalibrationPublic, GyroCalibrationCreate, ThermalCalibrationCreate
 
-PARAMETER_KEYS = ("bias", "matrix", "scale", "misalignment")
-THERMAL_KEYS = ("reference_c", "range_c", "order", "accel", "gyro")
+#: ``render(session, calibration, unit)``: the 201 answer of a stored calibration.
+Render = Callable[[Session, Calibration, Unit], CalibrationPublic]
 
 
 @dataclass(frozen=True)
@@ -175,7 +173,8 @@ def prepare_gyro(body: GyroCalibrationCreate) -> Prepared:
     return Prepared("gyro", result, conditions, raw)
 
 
-def write(session: Session, serial: str, prep: Prepared, principal, idem: Idempotency | None = None):
+def write(session: Session, serial: str, prep: Prepared, principal, idem: Idempotency | None = None, *,
+          render: Render):
     """Store a prepared calibration in one short write transaction; the rendered 201 answer."""
     idem = idem or Idempotency()
     idem.claim(session)
@@ -185,7 +184,7 @@ def write(session: Session, serial: str, prep: Prepared, principal, idem: Idempo
     cal = store(session, unit, kind=prep.kind, result=prep.result, conditions=prep.conditions, raw=prep.raw,
                 principal=principal, packed=prep.packed, digest=prep.digest)
     session.flush()
-    return idem.commit(session, to_public(session, cal, unit), 201)
+    return idem.commit(session, render(session, cal, unit), 201)
 
 
 def prepare_thermal(body: ThermalCalibrationCreate) -> Prepared:
@@ -217,25 +216,29 @@ def prepare_thermal(body: ThermalCalibrationCreate) -> Prepared:
     return Prepared("thermal", result, conditions, raw)
 
 
-def create(session: Session, serial: str, prepare, body, principal, idem: Idempotency | None = None):
+def create(session: Session, serial: str, prepare, body, principal, idem: Idempotency | None = None, *,
+           render: Render):
     """POST .../{accel,gyro,thermal}-calibrations: ``prepare(body)`` outside any transaction,
-    then one short write; the rendered 201 answer (a Response)."""
+    then one short write; the 201 answer ``render`` gives (a Response)."""
     idem = idem or Idempotency()
     idem.lookup(session)
     _require_unit(session, serial)
-    return write(session, serial, prepare(body), principal, idem)
+    return write(session, serial, prepare(body), principal, idem, render=render)
 
 
-def create_accel(session: Session, serial: str, body: AccelCalibrationCreate, principal, idem=None):
-    return create(session, serial, prepare_accel, body, principal, idem)
+def create_accel(session: Session, serial: str, body: AccelCalibrationCreate, principal, idem=None, *,
+                 render: Render):
+    return create(session, serial, prepare_accel, body, principal, idem, render=render)
 
 
-def create_gyro(session: Session, serial: str, body: GyroCalibrationCreate, principal, idem=None):
-    return create(session, serial, prepare_gyro, body, principal, idem)
+def create_gyro(session: Session, serial: str, body: GyroCalibrationCreate, principal, idem=None, *,
+                render: Render):
+    return create(session, serial, prepare_gyro, body, principal, idem, render=render)
 
 
-def create_thermal(session: Session, serial: str, body: ThermalCalibrationCreate, principal, idem=None):
-    return create(session, serial, prepare_thermal, body, principal, idem)
+def create_thermal(session: Session, serial: str, body: ThermalCalibrationCreate, principal, idem=None, *,
+                   render: Render):
+    return create(session, serial, prepare_thermal, body, principal, idem, render=render)
 
 
 def get(session: Session, calibration_id: int) -> tuple[Calibration, Unit]:
@@ -243,36 +246,3 @@ def get(session: Session, calibration_id: int) -> tuple[Calibration, Unit]:
     if cal is None:
         raise NotFound(f"calibration {calibration_id}")
     return cal, session.get(Unit, cal.unit_id)
-
-
-def _passed(cal: Calibration) -> bool:
-    return all(c.get("passed", True) or c.get("severity") == "warning" for c in cal.checks)
-
-
-def to_public(session: Session, cal: Calibration, unit: Unit) -> CalibrationPublic:
-    caps = [CapturePublic(id=c.id, label=c.label, rate_hz=c.rate_hz, units=c.units, n_samples=c.n_samples,
-                          n_channels=c.n_channels, sha256=c.sha256, status=c.status)
-            for c in captures.for_calibration(session, cal.id)]
-    extra = {}
-    # Gyro results carry their per-case table and cw/ccw pairs at the top level (docs/contract.md §2.2).
-    for key in ("cases", "pairs"):
-        if key in cal.details:
-            extra[key] = cal.details[key]
-    if "g_sensitivity" in cal.parameters:
-        extra["g_sensitivity"] = cal.parameters["g_sensitivity"]
-    # Verdict (checks + the model's limits), approval, unit model (records/).
-    from ..records.service import decorate  # records imports this module
-
-    extra.update(decorate(session, cal, unit))
-    keys = THERMAL_KEYS if cal.kind == "thermal" else PARAMETER_KEYS
-    return CalibrationPublic(id=cal.id, unit=unit.serial, kind=cal.kind, revision=cal.revision, status=cal.status,
-                             method=cal.method, **{k: cal.parameters[k] for k in keys},
-                             uncertainty=cal.uncertainty, checks=cal.checks, conditions=cal.conditions,
-                             details={k: v for k, v in cal.details.items() if k not in extra}, inputs_sha256=cal.inputs_sha256, captures=caps,
-                             created_by=cal.created_by, created_at=cal.created_at, approved_by=cal.approved_by,
-                             approved_at=cal.approved_at, passed=_passed(cal), **extra)
-
-
-def for_unit(session: Session, serial: str) -> list[CalibrationPublic]:
-    unit = get_unit(session, serial)
-    return [to_public(session, c, unit) for c in repository.for_unit(session, unit.id)]

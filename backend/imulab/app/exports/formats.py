@@ -55,9 +55,12 @@ from dataclasses import dataclass, field
 from datetime import datetime
 
 import numpy as np
+import yaml
 
 from ... import __version__
 from ...core.errors import InputError
+from ..records.verdict import worst_axis
+from . import signing
 
 SCHEMA_VERSION = 1
 SCHEMA_ID = "imulab-calibration/1"
@@ -301,8 +304,6 @@ def _yaml_bytes(doc: dict) -> bytes:
     scalar, which its own reader then folds into a space; such a document is written with every non-ASCII
     character escaped (``allow_unicode=False``), which round-trips.
     """
-    import yaml
-
     for allow_unicode in (True, False):
         text = yaml.safe_dump(doc, sort_keys=False, allow_unicode=allow_unicode, default_flow_style=None, width=120)
         if yaml.safe_load(text) == doc:
@@ -403,16 +404,6 @@ def render_ardupilot(rec: ExportRecord) -> bytes:
 
 
 # --------------------------------------------------------------------------- Kalibr
-def worst_axis(v) -> float | None:
-    """The largest finite value of a scalar or per-axis list (None entries: axis not resolved)."""
-    if v is None:
-        return None
-    a = np.atleast_1d(np.asarray([np.nan if x is None else x for x in np.atleast_1d(np.asarray(v, dtype=object))],
-                                 dtype=float))
-    a = a[np.isfinite(a)]
-    return float(a.max()) if a.size else None
-
-
 def _noise_value(noise: dict, group: str, keys: tuple[str, ...]):
     g = (noise or {}).get(group) or {}
     for k in keys:
@@ -784,8 +775,6 @@ def filename(rec: ExportRecord, fmt: Format) -> str:
 
 def render_record(fmt_name: str, rec: ExportRecord, signer=None) -> tuple[bytes, str, str]:
     """(content, media type, file name) of ``rec`` in ``fmt_name``, signed when ``signer`` is given."""
-    from . import signing
-
     fmt = get_format(fmt_name)
     kinds = kinds_of(fmt)
     if rec.kind not in kinds:
@@ -802,14 +791,3 @@ def render_record(fmt_name: str, rec: ExportRecord, signer=None) -> tuple[bytes,
         if fmt.signature == "text" and signer is not None:
             body = signing.sign_text(body, signer, fmt.comment)
     return body, fmt.media_type, filename(rec, fmt)
-
-
-def render(fmt: str, cal, *, session, principal=None):
-    """Export a :class:`CalibrationPublic`: signed with the workbench key and audited
-    (:func:`imulab.app.exports.service.export`)."""
-    from . import service
-
-    return service.export(session, cal, fmt, principal)
-
-
-from . import thermal as _thermal  # noqa: E402,F401  (routes kind "thermal" to its renderers)

@@ -1,75 +1,72 @@
-"""Export use cases: build the record, sign the file, write the audit entry."""
+"""Export use cases: the record from the read model, the signed file, the audit entry."""
 
 from __future__ import annotations
 
 import hashlib
 
-import sqlalchemy as sa
 from sqlalchemy.orm import Session
 
 from ..audit.repository import record as audit
 from ..db import utcnow
-from ..errors import NotFound
-from . import signing
+from ..records import readmodel
+from ..records.readmodel import THERMAL_KEYS, CalibrationView
 from .formats import ExportRecord, get_format, render_record
+from .signing import signer_or_503
+
+__all__ = ["build_record", "export", "export_record", "signer_or_503"]
 
 
-def signer_or_503(session: Session) -> signing.Signer:
-    """The workbench key, or a 503 that says how to unlock it."""
-    from fastapi import HTTPException
+def export_record(view: CalibrationView, *, principal=None, with_noise: bool = False) -> ExportRecord:
+    """The :class:`ExportRecord` of a calibration's read model (plain values, SI; no query).
 
-    try:
-        return signing.get_signer(session)
-    except signing.SigningKeyUnavailable as exc:
-        raise HTTPException(503, detail=exc.message) from None
-
-
-def latest_noise(session: Session, unit_id: int) -> dict | None:
-    """The unit's most recent finished noise analysis, as a plain dict (None when there is none)."""
-    from ..analyses.models import NoiseAnalysis
-
-    row = session.scalar(sa.select(NoiseAnalysis).where(NoiseAnalysis.unit_id == unit_id, NoiseAnalysis.status == "done")
-                         .order_by(NoiseAnalysis.created_at.desc(), NoiseAnalysis.id.desc()).limit(1))
-    if row is None:
-        return None
-    return {"id": row.id, "rate_hz": row.rate_hz, "n_samples": row.n_samples, "result": row.result,
-            "created_at": row.created_at.isoformat()}
-
-
-def build_record(session: Session, public, *, principal=None, with_noise: bool = False) -> ExportRecord:
-    """An :class:`ExportRecord` from a :class:`CalibrationPublic` (with its verdict and approval)."""
-    from ..units.models import Unit
-
-    unit = session.scalar(sa.select(Unit).where(Unit.serial == public.unit))
-    if unit is None:  # pragma: no cover - a stored calibration always has its unit
-        raise NotFound(f"unit {public.unit!r}")
-    extra = public.model_extra or {}
-    thermal = None
-    if public.kind == "thermal":  # no static model; the polynomials travel in ``thermal``
-        thermal = {k: extra.get(k) for k in ("reference_c", "range_c", "order", "accel", "gyro")}
+    ``with_noise``: carry the unit's latest noise analysis (Kalibr), which the
+    view must have been loaded with (``readmodel.load(..., with_noise=True)``).
+    """
+    cal = view.cal
+    if cal.kind == "thermal":  # no static model; the polynomials travel in ``thermal``
+        thermal = {k: cal.parameters.get(k) for k in THERMAL_KEYS}
         eye = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
         bias, matrix, scale, mis = [0.0] * 3, eye, [1.0] * 3, eye
     else:
-        bias, matrix, scale, mis = public.bias, public.matrix, public.scale, public.misalignment
+        thermal = None
+        p = cal.parameters
+        bias, matrix, scale, mis = p["bias"], p["matrix"], p["scale"], p["misalignment"]
     return ExportRecord(
-        id=public.id, unit=public.unit, unit_model=unit.model, kind=public.kind, revision=public.revision,
-        status=public.status, method=public.method, bias=list(bias), matrix=[list(r) for r in matrix],
-        scale=list(scale), misalignment=[list(r) for r in mis], uncertainty=public.uncertainty, thermal=thermal,
-        conditions=public.conditions, checks=public.checks, created_by=public.created_by,
-        created_at=public.created_at, inputs_sha256=public.inputs_sha256,
-        captures=[c.model_dump() for c in public.captures],
-        g_sensitivity=extra.get("g_sensitivity"), verdict=extra.get("verdict"), approval=extra.get("approval"),
-        noise=latest_noise(session, unit.id) if with_noise else None,
+        id=cal.id, unit=view.unit.serial, unit_model=view.unit.model, kind=cal.kind, revision=cal.revision,
+        status=cal.status, method=cal.method, bias=[float(v) for v in bias],
+        matrix=[[float(v) for v in r] for r in matrix], scale=[float(v) for v in scale],
+        misalignment=[[float(v) for v in r] for r in mis], uncertainty=cal.uncertainty, thermal=thermal,
+        conditions=cal.conditions, checks=cal.checks, created_by=cal.created_by, created_at=cal.created_at,
+        inputs_sha256=cal.inputs_sha256, captures=[c.model_dump() for c in view.captures],
+        g_sensitivity=cal.parameters.get("g_sensitivity"), verdict=view.verdict, approval=view.approval_public(),
+        noise=view.noise if with_noise else None,
         exported_at=utcnow().replace(microsecond=0), exported_by=getattr(principal, "name", None),
     )
 
 
-def export(session: Session, public, fmt: str, principal=None) -> tuple[bytes, str, str]:
-    """(content, media type, file name); signed where the format allows; audited with the file's SHA-256."""
+def _view(session: Session, calibration, with_noise: bool) -> CalibrationView:
+    """The read model of ``calibration``: a view, or anything with the calibration's ``id``
+    (a ``CalibrationPublic``, a row), loaded once."""
+    if isinstance(calibration, CalibrationView) and (not with_noise or calibration.noise is not None):
+        return calibration
+    return readmodel.load(session, calibration.id, with_noise=with_noise)
+
+
+def build_record(session: Session, calibration, *, principal=None, with_noise: bool = False) -> ExportRecord:
+    """An :class:`ExportRecord` of ``calibration`` (a view, a ``CalibrationPublic`` or a row)."""
+    return export_record(_view(session, calibration, with_noise), principal=principal, with_noise=with_noise)
+
+
+def export(session: Session, calibration, fmt: str, principal=None) -> tuple[bytes, str, str]:
+    """(content, media type, file name); signed where the format allows; audited with the file's SHA-256.
+
+    ``calibration``: its read model (:class:`~imulab.app.records.readmodel.CalibrationView`), or
+    anything with its ``id``.
+    """
     f = get_format(fmt)
     # A format that cannot carry the kind (thermal in a C header) is refused by render_record.
     principal = principal if principal is not None else session.info.get("principal")
-    rec = build_record(session, public, principal=principal, with_noise=f.name == "kalibr")
+    rec = build_record(session, calibration, principal=principal, with_noise=f.name == "kalibr")
     signer = signer_or_503(session) if f.signature != "none" else None
     content, media_type, filename = render_record(f.name, rec, signer)
     if principal is not None:

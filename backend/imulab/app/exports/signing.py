@@ -37,9 +37,14 @@ from dataclasses import dataclass
 from decimal import Decimal
 from pathlib import Path
 
+import sqlalchemy as sa
+import yaml
+from fastapi import HTTPException
 from cryptography.exceptions import InvalidSignature
 from cryptography.hazmat.primitives import serialization
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey, Ed25519PublicKey
+
+from .models import SigningKey
 
 ALGORITHM = "Ed25519"
 CANONICALIZATION = "RFC 8785 (JCS) of the document without its top-level \"signature\" member, UTF-8"
@@ -181,8 +186,6 @@ def _passphrase() -> bytes | None:
 
 def generate_key_row():
     """A new :class:`SigningKey` row (not added to any session)."""
-    from .models import SigningKey
-
     priv = Ed25519PrivateKey.generate()
     raw = priv.public_key().public_bytes(serialization.Encoding.Raw, serialization.PublicFormat.Raw)
     pw = _passphrase()
@@ -194,10 +197,6 @@ def generate_key_row():
 
 def get_signer(session) -> Signer:
     """The workbench's active key (the oldest one not retired), created on first use."""
-    import sqlalchemy as sa
-
-    from .models import SigningKey
-
     row = session.scalar(sa.select(SigningKey).where(SigningKey.retired_at.is_(None)).order_by(SigningKey.id).limit(1))
     if row is None:
         row = generate_key_row()
@@ -215,12 +214,16 @@ def get_signer(session) -> Signer:
     return Signer(key_id=row.key_id, public_raw=bytes(row.public_key), _private=priv)
 
 
+def signer_or_503(session) -> Signer:
+    """The workbench key, or a 503 that says how to unlock it."""
+    try:
+        return get_signer(session)
+    except SigningKeyUnavailable as exc:
+        raise HTTPException(503, detail=exc.message) from None
+
+
 def public_keys(session) -> dict[str, bytes]:
     """Every public key the workbench ever used: ``{key_id: raw 32 bytes}``."""
-    import sqlalchemy as sa
-
-    from .models import SigningKey
-
     return {r.key_id: bytes(r.public_key) for r in session.scalars(sa.select(SigningKey))}
 
 
@@ -365,8 +368,6 @@ def verify_text(data: bytes, keys: dict[str, bytes]) -> Verification:
 
 def verify_bytes(data: bytes, keys: dict[str, bytes]) -> Verification:
     """Check any signed export: JSON, YAML, or a text file with a signature line."""
-    import json
-
     if not keys:
         return Verification(False, "no trusted public key: the database holds no signing key yet, or none was given")
     text = None
@@ -383,8 +384,6 @@ def verify_bytes(data: bytes, keys: dict[str, bytes]) -> Verification:
         doc = None
     if doc is None:
         try:
-            import yaml
-
             doc = yaml.safe_load(text)
         except Exception:
             doc = None

@@ -13,6 +13,10 @@ import os
 import sys
 from pathlib import Path
 
+from sqlalchemy.engine import make_url
+
+from ..config import Settings
+from ..db import make_engine, make_sessionmaker
 from . import signing
 from .standing import UNKNOWN, standing, standing_from_document
 
@@ -25,10 +29,6 @@ class NoDatabase(Exception):
 
 def _check_with_database(url: str, data: bytes):
     """(keys, verification, standing) against the database at ``url``."""
-    from sqlalchemy.engine import make_url
-
-    from ..db import make_engine, make_sessionmaker
-
     u = make_url(url)
     if u.get_backend_name() == "sqlite" and u.database and u.database != ":memory:" and not Path(u.database).exists():
         raise NoDatabase(f"there is no database at {u.database} (verifying never creates one)")
@@ -44,7 +44,10 @@ def _check_with_database(url: str, data: bytes):
 
 
 def run_verify(file, database: str | None = None, key: str | None = None) -> int:
-    """Check ``file`` against ``key`` (a public key file) or the keys in ``database``; print the outcome."""
+    """Check ``file`` against ``key`` (a public key file) or the keys in ``database``; print the outcome.
+
+    ``database``: the URL (the CLI resolves ``--database``); None reads the settings (``IMULAB_DATABASE_URL``).
+    """
     path = Path(file)
     try:
         data = path.read_bytes()
@@ -58,9 +61,7 @@ def run_verify(file, database: str | None = None, key: str | None = None) -> int
             result = signing.verify_bytes(data, keys)
             where = standing_from_document(result.document) if result.valid else None
         else:
-            from ...cli import database_url
-
-            url = database_url(database)
+            url = database or Settings().database_url
             source = f"database {url}"
             keys, result, where = _check_with_database(url, data)
     except NoDatabase as exc:

@@ -13,6 +13,7 @@ import os
 import shutil
 import subprocess
 import tempfile
+from datetime import datetime, timezone
 from html import escape
 from pathlib import Path
 
@@ -114,8 +115,6 @@ def certificate_number(cal) -> str:
 
 def _time(t) -> str:
     """An ISO time (datetime or string) to the second, in UTC."""
-    from datetime import datetime, timezone
-
     if t is None:
         return ""
     if isinstance(t, str):

@@ -6,6 +6,7 @@ from typing import Literal
 from fastapi import APIRouter, Body, HTTPException, Query
 from fastapi.responses import HTMLResponse, Response
 
+from ..security import csp_allowing
 from ..strict_json import StrictJSONRoute
 from ..errors import error
 from ..params import IdPath
@@ -61,8 +62,6 @@ def get_certificate(calibration_id: IdPath, session: SessionDep, principal: AnyR
         return Response(pdf, media_type="application/pdf",
                         headers={"Content-Disposition": f'inline; filename="{_safe(name)}.pdf"'})
     service.audit_certificate(session, cal, principal, "html", hashlib.sha256(html.encode()).hexdigest())
-    from ..security import csp_allowing
-
     return HTMLResponse(html, headers={"Content-Disposition": f'inline; filename="{_safe(name)}.html"',
                                        "Content-Security-Policy": csp_allowing(certificate.PRINT_SCRIPT)})
 

@@ -9,12 +9,8 @@ superseded records never change (409 here, and database triggers refuse the
 raw SQL, migration 0003). Every action is written to the audit log in the
 same transaction as the change.
 
-Verdict
-    ``{passed, reasons, warnings, limits, basis}``: failed error checks and
-    every parameter outside its model's limit are reasons (with the value,
-    the limit and their units); a warning check, a parameter within 2 sigma of
-    its limit, or a limit that could not be assessed are warnings. The
-    verdict of an approved record is the one frozen at approval.
+The verdict is :mod:`.verdict`'s; every answer about a calibration is rendered
+from its read model (:mod:`.readmodel`), loaded in a fixed number of statements.
 """
 
 from __future__ import annotations
@@ -26,148 +22,26 @@ from sqlalchemy.orm import Session
 
 from ..audit.repository import record
 from ..calibrations.models import Calibration
+from ..captures.repository import for_calibration
 from ..db import utcnow
 from ..errors import Conflict, NotFound
+from ..exports.signing import signer_or_503
+from ..units import repository as units_repo
 from ..units.models import Unit
-from . import repository
+from ..units.service import get as get_unit
+from ..users.repository import get_user_by_id
+from . import readmodel, repository, signature
+from .readmodel import LOCKED
+from .verdict import AXES
 from .schemas import (ApproveRequest, CalibrationAnnotate, ControlLimits, FleetStats, HistoryEntry, KindHistory,
                       KindLimits, LimitsPublic, LimitsSet, ModelSummary, Series, UnitHistory, UnitPoint, UnitTrend)
 
-AXES = "xyz"
-LOCKED = ("approved", "superseded")
-#: A parameter this many sigma from its limit gets a warning (about 95 % two-sided).
-GUARD_SIGMA = 2.0
 D2_MOVING_RANGE = 1.128  # E[|x_i - x_{i-1}|] / sigma for normal data (n = 2), Montgomery, SQC, table VI
 
 
-# --------------------------------------------------------------------------- verdict
-def _si_unit(kind: str) -> str:
-    return "m/s^2" if kind == "accel" else "rad/s"
-
-
-def _bias_friendly(kind: str, v: float) -> str:
-    return f"{v / 9.80665e-3:.3g} mg" if kind == "accel" else f"{np.degrees(v) * 3600:.3g} deg/h"
-
-
-def _noise_from(kind: str, cal: Calibration, noise: dict | None) -> tuple[float | None, str]:
-    """The white-noise density to hold against ``noise_max``, and where it came from."""
-    if noise and noise.get("result"):
-        group = (noise["result"] or {}).get(kind) or {}
-        from ..exports.formats import worst_axis
-
-        v = worst_axis(group.get("vrw" if kind == "accel" else "arw"))
-        if v is not None:
-            return v, f"noise analysis {noise.get('id')}"
-    faces = (cal.details or {}).get("faces") if kind == "accel" else None
-    rate = (cal.conditions or {}).get("rate_hz")
-    if faces and rate and (cal.conditions or {}).get("units") != "counts":
-        stds = [np.asarray(f.get("std"), dtype=float) for f in faces.values() if f.get("std") is not None]
-        if stds:
-            # White noise of density N sampled at fs has per-sample sigma N sqrt(fs) (sim.py, docs/formats.md §3).
-            return float(np.max(np.median(np.vstack(stds), axis=0)) / np.sqrt(rate)), \
-                "the calibration's static captures (median per-face std / sqrt(rate))"
-    return None, ""
-
-
-def evaluate(cal: Calibration, unit_model: str, limits_row, noise: dict | None = None) -> dict:
-    """The verdict of ``cal`` against the checks and its model's limits (a JSON-ready dict)."""
-    reasons: list[str] = []
-    warnings: list[str] = []
-    for c in cal.checks or []:
-        if c.get("passed", True):
-            continue
-        where = f" ({c['subject']})" if c.get("subject") else ""
-        text = f"check {c.get('name')}{where}: {c.get('detail', 'failed')}"
-        (warnings if c.get("severity") == "warning" else reasons).append(text)
-    kind = cal.kind
-    lim_doc = (limits_row.limits or {}).get(kind) if limits_row is not None else None
-    lim = KindLimits(**lim_doc) if lim_doc else None
-    unit = _si_unit(kind)
-    p = cal.parameters
-    u = cal.uncertainty or {}
-    counts = (cal.conditions or {}).get("units") == "counts"
-    if lim is not None and counts:
-        warnings.append("limits not applied: this calibration maps raw counts, the limits are in SI units")
-        lim = None
-    if lim is not None:
-        bias = np.asarray(p["bias"], dtype=float)
-        sb = np.asarray(u.get("bias", np.zeros(3)), dtype=float)
-        if lim.bias_max is not None:
-            for i, a in enumerate(AXES):
-                if abs(bias[i]) > lim.bias_max:
-                    reasons.append(f"bias {a} = {bias[i]:+.4g} {unit} ({_bias_friendly(kind, bias[i])}) exceeds the "
-                                   f"limit +-{lim.bias_max:.4g} {unit} ({_bias_friendly(kind, lim.bias_max)})")
-                elif abs(bias[i]) + GUARD_SIGMA * sb[i] > lim.bias_max:
-                    warnings.append(f"bias {a} = {bias[i]:+.4g} {unit} is within {GUARD_SIGMA:g} sigma "
-                                    f"({sb[i]:.2g} {unit}) of its limit {lim.bias_max:.4g} {unit}")
-        if lim.scale_error_max is not None:
-            scale = np.asarray(p["scale"], dtype=float)
-            ss = np.asarray(u.get("scale", np.zeros(3)), dtype=float)
-            for i, a in enumerate(AXES):
-                err = scale[i] - 1.0
-                if abs(err) > lim.scale_error_max:
-                    reasons.append(f"scale {a} = {scale[i]:.6f} ({err * 1e6:+.0f} ppm) is off by more than the limit "
-                                   f"{lim.scale_error_max * 1e6:.0f} ppm")
-                elif abs(err) + GUARD_SIGMA * ss[i] > lim.scale_error_max:
-                    warnings.append(f"scale {a} error {err * 1e6:+.0f} ppm is within {GUARD_SIGMA:g} sigma of its "
-                                    f"limit {lim.scale_error_max * 1e6:.0f} ppm")
-        if lim.misalignment_max is not None:
-            m = np.asarray(p["misalignment"], dtype=float)
-            for i in range(3):
-                for j in range(3):
-                    if i != j and abs(m[i, j]) > lim.misalignment_max:
-                        reasons.append(f"misalignment {AXES[i]}{AXES[j]} = {m[i, j]:+.3g} rad "
-                                       f"({np.degrees(m[i, j]):+.3g} deg) exceeds the limit "
-                                       f"{lim.misalignment_max:.3g} rad ({np.degrees(lim.misalignment_max):.3g} deg)")
-        if lim.noise_max is not None:
-            n, source = _noise_from(kind, cal, noise)
-            nunit = "m/s^2/sqrt(Hz)" if kind == "accel" else "rad/s/sqrt(Hz)"
-            if n is None:
-                warnings.append(f"noise not assessed: no noise analysis of this unit (limit {lim.noise_max:.3g} "
-                                f"{nunit}); run one to check it")
-            elif n > lim.noise_max:
-                reasons.append(f"white-noise density {n:.3g} {nunit} (from {source}) exceeds the limit "
-                               f"{lim.noise_max:.3g} {nunit}")
-    return {
-        "passed": not reasons,
-        "reasons": reasons,
-        "warnings": warnings,
-        "limits": ({"model": unit_model, "kind": kind, **lim.model_dump(),
-                    "updated_at": limits_row.updated_at.isoformat(), "updated_by": limits_row.updated_by}
-                   if lim is not None else None),
-        "basis": "live",
-    }
-
-
-def _noise(session: Session, unit_id: int) -> dict | None:
-    from ..exports.service import latest_noise
-
-    return latest_noise(session, unit_id)
-
-
 def live_verdict(session: Session, cal: Calibration, unit: Unit) -> dict:
-    limits = repository.get_limits(session, unit.model)
-    wants_noise = limits is not None and ((limits.limits or {}).get(cal.kind) or {}).get("noise_max") is not None
-    return evaluate(cal, unit.model, limits, _noise(session, unit.id) if wants_noise else None)
-
-
-def approval_public(session: Session, row, cal: Calibration) -> dict:
-    return {"approved_by": row.approved_by, "display_name": row.display_name, "role": row.role,
-            "approved_at": row.approved_at.isoformat(), "comment": row.comment, "override_reason": row.override_reason,
-            "token_id": row.token_id, "user_id": row.user_id, "supersedes": row.supersedes_id,
-            "key_id": row.key_id,
-            "superseded_by": repository.superseded_by(session, cal.id)}
-
-
-def decorate(session: Session, cal: Calibration, unit: Unit) -> dict:
-    """Extra fields of every calibration response: ``verdict``, ``approval``, ``unit_model``."""
-    approval = repository.approval_for(session, cal.id) if cal.status in LOCKED else None
-    if approval is not None:
-        verdict = {**approval.verdict, "basis": "at approval"}
-        appr = approval_public(session, approval, cal)
-    else:
-        verdict, appr = live_verdict(session, cal, unit), None
-    return {"verdict": verdict, "approval": appr, "unit_model": unit.model}
+    """The verdict of draft ``cal`` against its model's limits as they stand now (:mod:`.verdict`)."""
+    return readmodel.view_of(session, cal, unit).verdict
 
 
 # --------------------------------------------------------------------------- approval, annotation
@@ -185,9 +59,7 @@ def _get(session: Session, calibration_id: int, *, for_update: bool = False) -> 
 
 
 def _public(session: Session, cal: Calibration, unit: Unit):
-    from ..calibrations.service import to_public
-
-    return to_public(session, cal, unit)
+    return readmodel.to_public(session, cal, unit)
 
 
 def approve(session: Session, calibration_id: int, body: ApproveRequest | None, principal):
@@ -195,8 +67,6 @@ def approve(session: Session, calibration_id: int, body: ApproveRequest | None, 
     cal, unit = _get(session, calibration_id)
     # Lock the unit, then the calibration (the order calibration creation locks in): approvals
     # of one unit are serialised on PostgreSQL.
-    from ..units import repository as units_repo
-
     units_repo.get_by_serial(session, unit.serial, for_update=True)
     cal = repository.get_calibration(session, calibration_id, for_update=True)
     session.refresh(cal)
@@ -212,10 +82,6 @@ def approve(session: Session, calibration_id: int, body: ApproveRequest | None, 
     if not verdict["passed"] and not body.override_reason:
         raise Conflict(f"calibration {cal.id} fails its verdict: {'; '.join(verdict['reasons'])}. A supervisor may "
                        "still approve it with {\"override_reason\": \"why it may ship\"}")
-    from ..captures.repository import for_calibration
-    from ..exports.service import signer_or_503
-    from . import signature
-
     signer = signer_or_503(session)  # before any change: a locked key stores nothing
     t = utcnow()
     superseded = [c for c in current if c.revision < cal.revision]
@@ -227,8 +93,6 @@ def approve(session: Session, calibration_id: int, body: ApproveRequest | None, 
     session.flush()
     display = None
     if getattr(principal, "user_id", None) is not None:
-        from ..users.repository import get_user_by_id
-
         u = get_user_by_id(session, principal.user_id)
         display = (u.display_name or None) if u else None
     limits_row = repository.get_limits(session, unit.model)
@@ -321,20 +185,17 @@ def list_models(session: Session) -> list[ModelSummary]:
 
 # --------------------------------------------------------------------------- history
 def history(session: Session, serial: str) -> UnitHistory:
-    from ..units.service import get as get_unit
-
     unit = get_unit(session, serial)
     kinds: dict[str, KindHistory] = {}
-    for cal in repository.for_unit_kind(session, unit.id):
+    for view in readmodel.load_many(session, repository.for_unit_kind(session, unit.id), units=[unit]):
+        cal = view.cal
         h = kinds.setdefault(cal.kind, KindHistory(revisions=[]))
-        approval = repository.approval_for(session, cal.id) if cal.status in LOCKED else None
-        passed = approval.verdict.get("passed", True) if approval else live_verdict(session, cal, unit)["passed"]
+        passed = view.verdict.get("passed", True)
         h.revisions.append(HistoryEntry(id=cal.id, revision=cal.revision, status=cal.status, method=cal.method,
                                         created_by=cal.created_by, created_at=cal.created_at,
                                         approved_by=cal.approved_by, approved_at=cal.approved_at, passed=passed,
                                         inputs_sha256=cal.inputs_sha256,
-                                        superseded_by=repository.superseded_by(session, cal.id)
-                                        if cal.status == "superseded" else None))
+                                        superseded_by=view.superseded_by if cal.status == "superseded" else None))
         if cal.status == "approved":
             h.current = cal.id
     return UnitHistory(unit=unit.serial, model=unit.model, kinds=kinds)
@@ -425,15 +286,10 @@ def fleet(session: Session, model: str, kind: str, basis: str) -> FleetStats:
 
 # --------------------------------------------------------------------------- certificate
 def certificate_context(session: Session, calibration_id: int, principal) -> dict:
-    """Everything the certificate prints, and an audit entry of its issue (committed)."""
-    from ..calibrations.service import get as get_cal
-
-    cal, unit = get_cal(session, calibration_id)
-    public = _public(session, cal, unit)
-    from ..exports.service import signer_or_503
-
+    """Everything the certificate prints: the calibration's read model rendered once, the key, the issue."""
+    view = readmodel.load(session, calibration_id)
     signer = signer_or_503(session)
-    return {"cal": public, "unit": unit, "key_id": signer.key_id, "issued_at": utcnow().replace(microsecond=0),
+    return {"cal": view.public(), "unit": view.unit, "view": view, "key_id": signer.key_id, "issued_at": utcnow().replace(microsecond=0),
             "issued_by": principal.name}
 
 
