@@ -15,6 +15,7 @@ records build on calibrations, never the other way round.
 from __future__ import annotations
 
 import hashlib
+import itertools
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -57,16 +58,30 @@ def inputs_digest(raw: list[RawCapture]) -> str:
     h = hashlib.sha256()
     for c in raw:
         h.update(f"{c.label}|{c.units}|{c.rate_hz!r}|".encode())
-        h.update(np.ascontiguousarray(c.samples, dtype="<f8").tobytes())
+        h.update(np.ascontiguousarray(c.samples, dtype="<f8").data)  # the array's own bytes, no copy
     return h.hexdigest()
+
+
+def _rows_fast(rows, width: int) -> np.ndarray | None:
+    """``rows`` (a list of ``width``-long lists of numbers) as an (n, width) array, flattened in one
+    pass (about twice as fast as ``np.asarray`` on nested lists); None for anything else."""
+    if type(rows) is not list or not rows or set(map(type, rows)) != {list} or set(map(len, rows)) != {width}:
+        return None
+    try:
+        return np.fromiter(itertools.chain.from_iterable(rows), dtype=float, count=len(rows) * width
+                           ).reshape(len(rows), width)
+    except (TypeError, ValueError):
+        return None
 
 
 def as_samples(rows, field: str, width: int = 3) -> np.ndarray:
     """A JSON list of rows -> (n, width) float array, or an InputError naming ``field``."""
-    try:
-        a = np.asarray(rows, dtype=float)
-    except (TypeError, ValueError):
-        raise InputError(field, f"every sample must be a list of {width} numbers") from None
+    a = _rows_fast(rows, width)
+    if a is None:
+        try:
+            a = np.asarray(rows, dtype=float)
+        except (TypeError, ValueError):
+            raise InputError(field, f"every sample must be a list of {width} numbers") from None
     if a.ndim != 2 or a.shape[1] != width:
         got = "x".join(map(str, a.shape)) if a.ndim else "a scalar"
         raise InputError(field, f"expected rows of {width} numbers ([[x, y, z], ...]), got an array of shape {got}")

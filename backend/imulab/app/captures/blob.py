@@ -8,13 +8,27 @@ import zlib
 import numpy as np
 
 
+#: A capture longer than four probes is deflated only when its first PROBE_BYTES shrink by MIN_SAVING at
+#: level 1: full-mantissa float64 noise shrinks by ~7 % for ~25x the CPU of storing it (level 0, still a
+#: zlib stream that :func:`unpack` reads the same); float32 sensor data read as float64 shrinks by ~half.
+PROBE_BYTES = 8192
+MIN_SAVING = 0.10
+
+
+def deflate(raw: bytes) -> bytes:
+    """``raw`` as a zlib stream: level 1, or stored (level 0) where compression would save little."""
+    if len(raw) > 4 * PROBE_BYTES and len(zlib.compress(raw[:PROBE_BYTES], 1)) > (1 - MIN_SAVING) * PROBE_BYTES:
+        return zlib.compress(raw, 0)
+    return zlib.compress(raw, 1)
+
+
 def pack(samples) -> tuple[bytes, str, tuple[int, int]]:
-    """(compressed bytes, sha256 of the raw little-endian float64 bytes, shape)."""
+    """(zlib stream, sha256 of the raw little-endian float64 bytes, shape)."""
     a = np.ascontiguousarray(np.asarray(samples, dtype="<f8"))
     if a.ndim == 1:
         a = a[:, None]
     raw = a.tobytes()
-    return zlib.compress(raw, 1), hashlib.sha256(raw).hexdigest(), a.shape
+    return deflate(raw), hashlib.sha256(raw).hexdigest(), a.shape
 
 
 def unpack(data: bytes, n_samples: int, n_channels: int, sha256: str | None = None) -> np.ndarray:
