@@ -12,6 +12,8 @@ it names (``from .x import y`` is module ``x.y`` when that is a module, else ``x
   calibrations import neither (their routers, the HTTP edge, may);
 * an import inside a function has a comment on its line or the line above
   saying why (a lazily loaded heavy or optional library, a plug-in seam).
+
+The rules are written down in docs/architecture.md.
 """
 
 from __future__ import annotations
@@ -203,3 +205,10 @@ def test_function_level_imports_say_why():
     assert len(elsewhere) <= UNREASONED_BUDGET, (
         f"{len(elsewhere)} function-level imports without a reason in imulab.app (budget {UNREASONED_BUDGET}): "
         "import at the top, or say why on the line above")
+
+
+def test_routers_are_the_http_edge():
+    """Only the app factory imports a router (services never reach up into HTTP)."""
+    bad = [i for i in imports() if i.target.rsplit(".", 1)[-1] == "router" and i.target in modules()
+           and i.source != "imulab.app.main"]
+    assert not bad, bad

@@ -14,7 +14,7 @@ noise analyses), so a list of 100 costs what a list of 10 does.
 
 Dependency direction: this module reads the tables of ``calibrations``,
 ``captures``, ``units``, ``analyses`` and ``records``; ``records.service``,
-``exports`` and the routers import it, it imports none of them.
+``exports`` and the routers import it, it imports none of them (docs/architecture.md §2).
 """
 
 from __future__ import annotations
