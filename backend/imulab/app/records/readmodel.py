@@ -26,7 +26,8 @@ import sqlalchemy as sa
 from sqlalchemy.orm import Session
 
 from ..analyses.models import NoiseAnalysis
-from ..calibrations.models import Calibration
+from ..calibrations import repository as calibrations_repo
+from ..calibrations.models import PARAMETER_KEYS, THERMAL_KEYS, Calibration
 from ..calibrations.schemas import CalibrationPublic, CapturePublic
 from ..captures.models import Capture
 from ..errors import NotFound
@@ -36,8 +37,6 @@ from .verdict import evaluate, wants_noise
 
 #: Statuses whose verdict is the one frozen at approval.
 LOCKED = ("approved", "superseded")
-PARAMETER_KEYS = ("bias", "matrix", "scale", "misalignment")
-THERMAL_KEYS = ("reference_c", "range_c", "order", "accel", "gyro")
 #: The capture columns an answer prints (the ``data`` blob is never loaded here).
 CAPTURE_COLUMNS = (Capture.id, Capture.calibration_id, Capture.label, Capture.rate_hz, Capture.units,
                    Capture.n_samples, Capture.n_channels, Capture.sha256, Capture.status)
@@ -182,9 +181,7 @@ def load(session: Session, calibration_id: int, *, with_noise: bool = False) -> 
 
 def for_unit(session: Session, unit: Unit) -> list[CalibrationView]:
     """A unit's calibrations, newest first."""
-    cals = session.scalars(sa.select(Calibration).where(Calibration.unit_id == unit.id)
-                           .order_by(Calibration.created_at.desc(), Calibration.id.desc()))
-    return load_many(session, cals, units=[unit])
+    return load_many(session, calibrations_repo.for_unit(session, unit.id), units=[unit])
 
 
 def to_public(session: Session, cal: Calibration, unit: Unit | None = None) -> CalibrationPublic:

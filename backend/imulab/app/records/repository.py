@@ -33,15 +33,6 @@ def all_limits(session: Session) -> dict[str, ModelLimits]:
     return {r.model: r for r in session.scalars(sa.select(ModelLimits))}
 
 
-def approval_for(session: Session, calibration_id: int) -> CalibrationApproval | None:
-    return session.scalar(sa.select(CalibrationApproval).where(CalibrationApproval.calibration_id == calibration_id))
-
-
-def superseded_by(session: Session, calibration_id: int) -> int | None:
-    return session.scalar(sa.select(CalibrationApproval.calibration_id)
-                          .where(CalibrationApproval.supersedes_id == calibration_id))
-
-
 def add_approval(session: Session, **fields) -> CalibrationApproval:
     row = CalibrationApproval(**fields)
     session.add(row)

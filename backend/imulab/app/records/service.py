@@ -32,9 +32,9 @@ from ..units.service import get as get_unit
 from ..users.repository import get_user_by_id
 from . import readmodel, repository, signature
 from .readmodel import LOCKED
-from .verdict import AXES
 from .schemas import (ApproveRequest, CalibrationAnnotate, ControlLimits, FleetStats, HistoryEntry, KindHistory,
                       KindLimits, LimitsPublic, LimitsSet, ModelSummary, Series, UnitHistory, UnitPoint, UnitTrend)
+from .verdict import AXES
 
 D2_MOVING_RANGE = 1.128  # E[|x_i - x_{i-1}|] / sigma for normal data (n = 2), Montgomery, SQC, table VI
 
