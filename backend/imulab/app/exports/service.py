@@ -7,9 +7,9 @@ import hashlib
 from sqlalchemy.orm import Session
 
 from ..audit.repository import record as audit
+from ..calibrations.models import THERMAL_KEYS
 from ..db import utcnow
 from ..records import readmodel
-from ..calibrations.models import THERMAL_KEYS
 from ..records.readmodel import CalibrationView
 from .formats import ExportRecord, get_format, render_record
 from .signing import signer_or_503
