@@ -35,6 +35,9 @@ import sqlalchemy as sa
 from sqlalchemy.dialects.postgresql import JSONB
 from sqlalchemy.engine import make_url
 
+from .db import utcnow
+from .handback import HandBack
+
 log = logging.getLogger("imulab.jobs")
 
 #: The PostgreSQL schema of procrastinate's tables (migration 0010_jobs).
@@ -78,8 +81,6 @@ class RetryStrategy(procrastinate.BaseRetryStrategy):
     """
 
     def get_retry_decision(self, *, exception, job):
-        from .jobs import HandBack
-
         if isinstance(exception, HandBack):
             return procrastinate.RetryDecision(retry_in={"seconds": 0})
         if isinstance(exception, JobFailed) or job.attempts + 1 >= MAX_RUNS:
@@ -138,8 +139,6 @@ def sweep(factory, handlers: dict, *, older_than_s: float) -> tuple[list[tuple[s
     failed while the row is unfinished (its :data:`MAX_RUNS` runs could not
     write the row) is marked failed instead, with a message saying so.
     """
-    from .db import utcnow
-
     again: list[tuple[str, int]] = []
     gave_up = 0
     jobs = sa.table("procrastinate_jobs", sa.column("task_name"), sa.column("status"), sa.column("args", JSONB),

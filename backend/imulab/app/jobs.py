@@ -40,7 +40,9 @@ from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session, sessionmaker
 
 from ..core.errors import InputError
+from .busy import is_busy
 from .db import read_only, utcnow
+from .handback import HandBack
 
 log = logging.getLogger("imulab.jobs")
 
@@ -49,7 +51,7 @@ STATUS_RETRY_S = 60.0
 #: The statuses after which a job's row never changes again.
 FINISHED = ("done", "failed")
 #: The modules whose import registers the job handlers (a worker imports them all).
-HANDLER_MODULES = ("imulab.app.analyses.service", "imulab.app.replays.service", "imulab.app.replays.demo")
+HANDLER_MODULES = ("imulab.app.analyses.service", "imulab.app.replays.job")
 
 #: job kind -> (ORM model, work function(session, row, progress) -> result dict); one kind per model.
 _HANDLERS: dict[str, tuple[type, Callable]] = {}
@@ -70,10 +72,6 @@ def load_handlers() -> dict[str, tuple[type, Callable]]:
     for name in HANDLER_MODULES:
         importlib.import_module(name)
     return _HANDLERS
-
-
-class HandBack(Exception):
-    """The worker is stopping: the job goes back to the queue, to be run again from its stored inputs."""
 
 
 def _unfinished(model: type, row_id: int):
@@ -100,8 +98,6 @@ class Progress:
         if now - self._last < 0.25 and fraction < 1.0:
             return
         self._last = now
-        from .busy import is_busy
-
         try:
             with self.factory() as s:
                 s.execute(sa.update(self.model).where(self.model.id == self.row_id, self.model.status == "running")
@@ -135,6 +131,7 @@ def uses_engine(database_url: str, jobs_mode: str = "auto") -> bool:
 def make_runner(factory: sessionmaker[Session], database_url: str, jobs_mode: str = "auto"):
     """The server's runner: the job engine on PostgreSQL, the server's own thread pool on SQLite."""
     if uses_engine(database_url, jobs_mode):
+        # Only on PostgreSQL: procrastinate (and its pool) stays unloaded on SQLite.
         from .job_engine import EngineRunner
 
         return EngineRunner(database_url)
@@ -165,8 +162,6 @@ class JobRunner:
         to ~:data:`STATUS_RETRY_S`; if the database stays busy past that, the
         job is found again (resume at the next start; a worker's sweep).
         """
-        from .busy import is_busy
-
         delay, deadline = 0.05, time.monotonic() + STATUS_RETRY_S
         while True:
             try:

@@ -29,6 +29,13 @@ import sys
 import time
 from dataclasses import dataclass
 
+from sqlalchemy.engine import make_url
+
+from ..core import allan, nav
+from .db import current_revision, head_revision, make_engine, make_sessionmaker
+from .job_engine import MAX_RUNS, TASK, JobFailed, RetryStrategy, job_lock, make_app, sweep
+from .jobs import JobRunner, load_handlers
+
 log = logging.getLogger("imulab.worker")
 
 #: Exit status when there is nothing for a worker to do (SQLite) or no usable database.
@@ -53,8 +60,6 @@ class WorkerOptions:
 
 
 def _schema_ready(engine) -> bool:
-    from .db import current_revision, head_revision
-
     try:
         return current_revision(engine) == head_revision()
     except Exception:  # unreachable, or no alembic_version yet
@@ -77,8 +82,6 @@ def _wait_for_schema(engine, opts: WorkerOptions, shown: str) -> bool:
 def _warm_kernels() -> None:
     """Load the numba kernels from their cache before the first job (it would otherwise pay ~1 s or more)."""
     try:
-        from ..core import allan, nav
-
         allan.warm_up()
         nav.warm_up()
     except Exception:
@@ -90,8 +93,6 @@ def _register_task(papp, runner):
 
     Any abort (the worker stopping, an operator's request) hands the job back at its next progress report.
     """
-    from .job_engine import TASK, JobFailed, RetryStrategy
-
     @papp.task(name=TASK, pass_context=True, retry=RetryStrategy())
     def run_job(context, kind: str, row_id: int) -> str:
         outcome = runner.run(kind, row_id, should_stop=lambda: context.abort_reason() is not None)
@@ -104,8 +105,6 @@ def _register_task(papp, runner):
 
 async def _repair(papp, factory, handlers, opts: WorkerOptions) -> None:
     """One repair round: stalled jobs back to the queue, lost defers deferred again."""
-    from .job_engine import MAX_RUNS, TASK, job_lock, sweep
-
     for job in await papp.job_manager.get_stalled_jobs(task_name=TASK, seconds_since_heartbeat=opts.stalled_s):
         try:
             await papp.job_manager.retry_job(job)
@@ -133,9 +132,6 @@ async def _repair_loop(papp, factory, handlers, opts: WorkerOptions) -> None:
 
 
 async def _main(opts: WorkerOptions, factory) -> None:
-    from .job_engine import make_app
-    from .jobs import JobRunner, load_handlers
-
     handlers = load_handlers()
     await asyncio.to_thread(_warm_kernels)
     runner = JobRunner(factory, mode="inline")
@@ -161,8 +157,6 @@ async def _main(opts: WorkerOptions, factory) -> None:
 
 def run_worker(opts: WorkerOptions) -> int:
     """The ``imulab worker`` command; its exit status."""
-    from sqlalchemy.engine import make_url
-
     u = make_url(opts.database_url)
     shown = u.render_as_string(hide_password=True)
     if u.get_backend_name() != "postgresql":
@@ -182,8 +176,6 @@ def run_worker(opts: WorkerOptions) -> int:
     logging.basicConfig(level=logging.INFO, stream=sys.stderr,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     opts = opts if opts.name else WorkerOptions(**{**opts.__dict__, "name": f"{socket.gethostname()}-{os.getpid()}"})
-    from .db import make_engine, make_sessionmaker
-
     engine = make_engine(opts.database_url)
     try:
         if not _wait_for_schema(engine, opts, shown):

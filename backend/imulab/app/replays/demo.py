@@ -11,6 +11,7 @@ They are created as background jobs (kind ``replay``, told apart by
 
 from __future__ import annotations
 
+import numpy as np
 import sqlalchemy as sa
 from sqlalchemy.orm import Session, sessionmaker
 
@@ -64,8 +65,6 @@ def work(session: Session, row: Replay, progress) -> dict:
               # (mounting {run_start_s, run_end_s}).
               "mounting": {"roll_deg": DEMO_MOUNTING_DEG[0], "pitch_deg": DEMO_MOUNTING_DEG[1],
                            "yaw_deg": DEMO_MOUNTING_DEG[2]}}
-    import numpy as np
-
     samples = np.asarray(body["imu"]["samples"])
     if row.imu_capture_id is None:
         cap = captures.add(session, unit_id=None, label=f"demo-{path}", rate_hz=d.fs, units="s|m/s^2|rad/s",

@@ -8,7 +8,7 @@ from ..params import IdPath
 from ..auth.deps import AnyRole, SessionDep, Writer
 from ..idempotency import Idem
 from ..strict_json import StrictJSONRoute
-from . import demo, service, uploads  # noqa: F401  (demo registers its job)
+from . import demo, job, service, uploads  # noqa: F401  (job registers the replay job)
 
 router = APIRouter(tags=["replays"], route_class=StrictJSONRoute)
 

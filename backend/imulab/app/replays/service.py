@@ -23,7 +23,7 @@ from ..db import utcnow
 from ..errors import NotFound
 from ..captures.blob import pack
 from ..idempotency import Idempotency
-from ..jobs import handler, submit_after_commit
+from ..jobs import submit_after_commit
 from ..units import repository as units_repo
 from . import gps as gps_input
 from .models import Replay
@@ -134,18 +134,6 @@ def run(samples: np.ndarray, nmea: list, params: dict, progress=None) -> dict:
     drift.update({name: _drift(v, truth, result["gps"]) for name, v in variants.items()})
     result["drift"] = drift
     return result
-
-
-@handler("replay", Replay)
-def _work(session: Session, row: Replay, progress) -> dict:
-    if "demo" in row.params:  # one job kind per table: the demo drives are replays too
-        from .demo import work as demo_work
-
-        return demo_work(session, row, progress)
-    cap = captures.get(session, row.imu_capture_id)
-    samples, nmea, params = captures.samples(cap), row.nmea, row.params
-    session.rollback()  # end the read before the long computation (SQLite: BEGIN IMMEDIATE locks)
-    return run(samples, nmea, params, progress)
 
 
 def _decimate(traj: dict, max_points: int) -> dict:
