@@ -554,6 +554,17 @@ class DeviceManager:
             self._devices[did] = _Entry(did, "rate-table", table.model, table.simulated, table=table)
         return self.get(did)
 
+    def register(self, device_id: str, kind: str, model: str, simulated: bool, *, stream=None, sim=None,
+                 table=None) -> str:
+        """Register a device whose driver lives in its own module (e.g. :mod:`.mavlink`: a vehicle and
+        its IMU instances). ``stream`` needs ``to_dict()``, ``stop()`` and, for kind "imu", ``blocks``
+        and ``wait_status``; ``sim`` ``truth()``, ``pose`` and ``close()``. Returns ``device_id``."""
+        with self._lock:
+            if device_id in self._devices:
+                raise DeviceError(device_id, f"a device {device_id!r} is connected already")
+            self._devices[device_id] = _Entry(device_id, kind, model, simulated, stream=stream, sim=sim, table=table)
+        return device_id
+
     # ---------------------------------------------------------------- query
     def _entry(self, device_id: str) -> _Entry:
         with self._lock:
@@ -568,7 +579,7 @@ class DeviceManager:
         d = {"id": e.id, "kind": e.kind, "model": e.model, "simulated": e.simulated}
         if e.stream is not None:
             d.update(e.stream.to_dict())
-            if e.kind == "imu" and e.stream.info is not None:
+            if e.kind == "imu" and getattr(e.stream, "info", None) is not None:
                 d["model"] = e.stream.info.model
         if e.table is not None:
             d.update(status="ready", port=None, message="", state=e.table.state())
@@ -648,6 +659,8 @@ class DeviceManager:
         e = self._entry(device_id)
         with self._lock:
             self._devices.pop(device_id, None)
+            for child in getattr(e.stream, "child_ids", ()):  # a vehicle's IMU instances and table go with it
+                self._devices.pop(child, None)
         if e.stream is not None:
             e.stream.stop()
         if e.sim is not None:
@@ -660,6 +673,9 @@ class DeviceManager:
         with self._lock:
             ids = list(self._devices)
         for i in ids:
+            with self._lock:
+                if i not in self._devices:  # went with its vehicle
+                    continue
             try:
                 self.disconnect(i)
             except Exception:
