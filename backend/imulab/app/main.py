@@ -37,6 +37,7 @@ ROUTERS = [
     "users.router",
     "exports.router",
     "devices.router",
+    "vehicles.router",
     "recordings.router",
     "procedures.router",
 ]

@@ -14,7 +14,8 @@ from .recordings.models import Recording, RecordingChunk
 from .replays.models import Replay
 from .units.models import Unit
 from .users.models import LoginFailure, User, UserSession
+from .vehicles.models import VehicleWrite
 
 __all__ = ["AuditEvent", "ApiToken", "Base", "Calibration", "CalibrationApproval", "Capture", "IdempotencyKey", "ModelLimits",
            "NoiseAnalysis", "Procedure", "ProcedureCapture", "ProcedureEvent", "Recording", "RecordingChunk",
-           "Replay", "SigningKey", "Unit", "User", "UserSession", "LoginFailure"]
+           "Replay", "SigningKey", "Unit", "User", "UserSession", "LoginFailure", "VehicleWrite"]

@@ -642,7 +642,7 @@ def connect(dm, url: str, *, baud: int = 57600, imu_rate_hz: float = 100.0, devi
 
 def connect_simulated(dm, *, seed: int | None = None, autopilot: str = "px4", imus: int = 3,
                       imu_rate_hz: float = 100.0, transport: str = "udp", link: str | None = None,
-                      table: bool = True, **kwargs) -> tuple[list[dict], object]:
+                      table: bool = True, device_id: str | None = None, **kwargs) -> tuple[list[dict], object]:
     """Start a :class:`~imulab.devices.sim_fc.SimulatedFlightController`, connect it by MAVLink, register it.
 
     Returns (device dicts, the simulator) so tests can inject faults.
@@ -657,4 +657,9 @@ def connect_simulated(dm, *, seed: int | None = None, autopilot: str = "px4", im
         ln.stop()
         fc.close()
         raise
-    return attach(dm, ln, simulated=True, sim=fc, table=table), fc
+    try:
+        return attach(dm, ln, device_id=device_id, simulated=True, sim=fc, table=table), fc
+    except BaseException:
+        ln.stop()
+        fc.close()
+        raise

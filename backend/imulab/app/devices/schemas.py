@@ -56,16 +56,19 @@ class DeviceTruth(BaseModel):
 class DevicePublic(BaseModel):
     """A connected device. IMUs add ``serial``, ``firmware``, ``rate_hz``, ``settings``, ``stats``; rate tables
     ``state``; GPS ``last_fix``, ``counts``; chambers ``state`` (``setpoint_c``, ``air_c``, ``stable``);
-    simulated IMUs ``truth`` and ``pose``; IMUs ``temperature_c`` (0xD1, the inertial boards)."""
+    simulated IMUs ``truth`` and ``pose``; IMUs ``temperature_c`` (0xD1, the inertial boards). Vehicles (flight
+    controllers over MAVLink) ``autopilot`` ("px4" | "ardupilot"), ``firmware``, ``uid``, ``imus`` (the ids of
+    their IMU instances, each an "imu" device with ``vehicle`` and ``instance``)."""
 
     model_config = ConfigDict(extra="allow")
 
     id: str
-    kind: Literal["imu", "rate-table", "gps", "chamber"]
+    kind: Literal["imu", "rate-table", "gps", "chamber", "vehicle"]
     model: str
     simulated: bool
     status: str = Field(description="connecting | streaming | disconnected | error | stopped | ready")
     message: str = ""
     port: str | None = None
-    truth: DeviceTruth | None = None
+    truth: DeviceTruth | dict[str, DeviceTruth] | None = Field(
+        None, description="Simulated IMU: its truth; simulated vehicle: the truth of each IMU instance by id")
     live: str | None = Field(None, description="WebSocket path of the live data (IMU and GPS)")

@@ -126,6 +126,20 @@ def startup(app) -> None:
         devs = app.state.devices.connect_simulated(seed=settings.simulate_seed, rate_hz=200.0,
                                                    chamber_speed=settings.simulate_chamber_speed)
         log.info("simulated devices: %s", ", ".join(f"{d['id']} ({d['model']})" for d in devs))
+        connect_simulated_vehicle(app.state.devices, settings.simulate_seed)
+
+
+def connect_simulated_vehicle(dm, seed) -> None:
+    """``--simulate``'s flight controller (docs/vehicles.md): PX4 unless IMULAB_SIMULATE_AUTOPILOT=ardupilot."""
+    from ...devices import mavlink
+
+    autopilot = os.environ.get("IMULAB_SIMULATE_AUTOPILOT", "px4")
+    try:
+        devs, _ = mavlink.connect_simulated(dm, seed=seed, autopilot=autopilot, device_id="vehicle-1")
+    except (DeviceError, ValueError) as e:  # the bench still serves its other devices
+        log.warning("the simulated flight controller did not connect: %s", e)
+        return
+    log.info("simulated vehicle: %s", ", ".join(f"{d['id']} ({d['model']})" for d in devs))
 
 
 def shutdown(app) -> None:

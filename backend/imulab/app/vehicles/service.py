@@ -1,0 +1,187 @@
+"""Vehicle use cases: read a flight controller's parameters; write an approved calibration and verify it.
+
+The write (:func:`apply`), in order, so that nothing is left half-applied without saying so:
+
+1. refuse before touching the vehicle: a calibration that is not the approved one in force,
+   a device that is not a vehicle carrying the calibrated unit, parameters the vehicle lacks;
+2. read every parameter's present value from the vehicle (``previous``: what undoes the write);
+3. PARAM_SET each (retried until the vehicle answers with the value it now holds);
+4. read every one back (PARAM_REQUEST_READ) and compare with the parameter type's precision
+   (:func:`imulab.devices.mavproto.same_value`);
+5. a refused or changed value: the parameters that took are written back to ``previous``, and
+   the answer is 409 naming what did not take; a link lost on the way: 409 with ``previous`` for
+   the rollback, never a success.
+
+Every attempt that reached the vehicle is kept (``vehicle_writes``) with an audit entry
+``calibration.apply``: who wrote what to which vehicle.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+
+from fastapi.responses import JSONResponse
+from sqlalchemy.orm import Session
+
+from ...core.errors import InputError
+from ...devices.errors import DeviceError
+from ...devices.mavproto import same_value
+from ..audit.repository import record as audit
+from ..db import utcnow
+from ..errors import Conflict, NotFound
+from . import params as vparams
+from .models import VehicleWrite
+
+log = logging.getLogger("imulab.vehicles")
+
+_locks: dict[int, threading.Lock] = {}
+_locks_mu = threading.Lock()
+
+
+def _vehicle(devices, device_id: str, field: str = "device"):
+    """(vehicle link, its device dict) for a vehicle id or one of its IMU instances' ids."""
+    try:
+        d = devices.get(device_id)
+    except KeyError:
+        raise NotFound(f"device {device_id!r}") from None
+    if d["kind"] == "imu" and d.get("vehicle"):
+        return _vehicle(devices, d["vehicle"], field)
+    if d["kind"] != "vehicle":
+        vehicles = [x["id"] for x in devices.devices() if x["kind"] == "vehicle"]
+        raise InputError(field, f"{device_id} is a {d['kind']}, not a vehicle (flight controller); vehicles "
+                                f"connected: {', '.join(vehicles) or 'none'}")
+    return devices.stream(d["id"]), d
+
+
+def parameters(devices, device_id: str, refresh: bool = False) -> dict:
+    """``{NAME: value}`` of a vehicle (as last heard; ``refresh`` reads the whole list again)."""
+    link, _ = _vehicle(devices, device_id, "device_id")
+    if refresh:
+        try:
+            return link.fetch_parameters()
+        except DeviceError as e:
+            raise Conflict(f"the parameters of {device_id} could not be read: {e.message}") from None
+    return {k: v for k, (v, _) in sorted(link.params.items())}
+
+
+def _lock(link) -> threading.Lock:
+    with _locks_mu:
+        return _locks.setdefault(id(link), threading.Lock())
+
+
+def _refuse(message: str, **extra) -> JSONResponse:
+    return JSONResponse(status_code=409, content={"detail": {"msg": message, **extra}})
+
+
+def apply(session: Session, devices, calibration_id: int, device_id: str, principal):
+    """Write calibration ``calibration_id`` into vehicle ``device_id`` (see the module docstring)."""
+    from ..calibrations import service as calibrations
+
+    cal, unit = calibrations.get(session, calibration_id)
+    if cal.status != "approved":
+        why = ("a draft: a supervisor approves it first" if cal.status == "draft" else
+               "superseded by a newer approved revision; write that one")
+        raise Conflict(f"calibration {calibration_id} is {why}. Only the approved calibration in force is "
+                       "written into a vehicle")
+    link, vdev = _vehicle(devices, device_id)
+    if link.status != "streaming":
+        raise Conflict(f"vehicle {vdev['id']} is {link.status} ({link.message or 'no message'}); nothing was "
+                       "written. Check its cable or radio and try again")
+    imu = next((i for i in link.imus if i.serial == unit.serial), None)
+    if imu is None:
+        have = ", ".join(f"{i.link_id} (unit {i.serial})" for i in link.imus) or "none"
+        raise InputError("device", f"calibration {calibration_id} is of unit {unit.serial}, which is not an IMU of "
+                                   f"vehicle {vdev['id']} (its IMUs: {have}); give the vehicle that carries it")
+    autopilot = link.autopilot
+    try:
+        base = vparams.export_parameters(session, calibration_id, autopilot)
+    except InputError as e:  # the export refuses values the firmware would not accept
+        raise InputError("calibration", e.message) from None
+    wanted = vparams.for_instance(base, autopilot, cal.kind, imu.index, imu.device_id)
+    missing = [n for n, _ in wanted if n not in link.params]
+    if missing:
+        raise Conflict(f"vehicle {vdev['id']} ({link.autopilot_label} {link.firmware or ''}) has no parameter "
+                       f"{', '.join(missing)}; nothing was written. Is its firmware the {autopilot} the vehicle "
+                       f"reports, and IMU {imu.index} enabled?")
+    lock = _lock(link)
+    if not lock.acquire(blocking=False):
+        raise Conflict(f"a calibration is being written to vehicle {vdev['id']} now; wait for it to finish")
+    try:
+        return _write(session, link, vdev, imu, cal, unit, wanted, principal)
+    finally:
+        lock.release()
+
+
+def _write(session, link, vdev, imu, cal, unit, wanted, principal):
+    names = [n for n, _ in wanted]
+    previous: dict = {}
+    try:
+        for n in names:
+            previous[n] = link.read_param(n)
+    except (DeviceError, KeyError) as e:
+        raise Conflict(f"vehicle {vdev['id']} stopped answering while its present values were read "
+                       f"({getattr(e, 'message', e)}); nothing was written") from None
+    sent: list[str] = []
+    results = {}
+    outcome, lost = "verified", None
+    try:
+        for n, v in wanted:
+            sent.append(n)
+            results[n] = link.set_param(n, v)
+        readback = {n: link.read_param(n) for n in names}
+    except DeviceError as e:
+        outcome, lost, readback = "link_lost", e.message, {n: (r.got if r.got is not None else None)
+                                                            for n, r in results.items()}
+    want = dict(wanted)
+    not_taken = []
+    if outcome == "verified":
+        for n in names:
+            ptype = link.param_type(n)
+            if not same_value(want[n], readback[n], ptype):
+                not_taken.append({"name": n, "wanted": want[n], "got": readback[n]})
+        if not_taken:
+            outcome = "not_taken"
+    rolled_back = None
+    if outcome == "not_taken":
+        rolled_back = _rollback(link, [n for n in names if n not in {x["name"] for x in not_taken}], previous)
+    row = VehicleWrite(calibration_id=cal.id, device=vdev["id"], imu_device=imu.link_id,
+                       vehicle_uid=vdev.get("uid"), autopilot=link.autopilot, firmware=link.firmware,
+                       outcome=outcome, written=sent, wanted=want, previous=previous, readback=readback,
+                       not_taken=not_taken, actor=principal.name, at=utcnow())
+    session.add(row)
+    session.flush()
+    audit(session, principal, "calibration.apply", "calibration", cal.id, unit_serial=unit.serial,
+          inputs_sha256=cal.inputs_sha256,
+          detail={"vehicle": vdev["id"], "vehicle_uid": vdev.get("uid"), "autopilot": link.autopilot,
+                  "firmware": link.firmware, "imu": imu.link_id, "instance": imu.index, "outcome": outcome,
+                  "write_id": row.id, "written": sent, "values": want, "previous": previous,
+                  "not_taken": [x["name"] for x in not_taken], "rolled_back": rolled_back})
+    session.commit()
+    if outcome == "link_lost":
+        log.warning("vehicle %s: link lost while writing calibration %s: %s", vdev["id"], cal.id, lost)
+        return _refuse(f"the link to vehicle {vdev['id']} was lost during the write ({lost}). The vehicle may hold "
+                       f"some of the new values: when it answers again, write the calibration again, or write "
+                       f"'previous' back to undo", outcome=outcome, sent=sent, not_confirmed=names, previous=previous,
+                       write_id=row.id)
+    if outcome == "not_taken":
+        listed = ", ".join(f"{x['name']} (sent {x['wanted']:.9g}, holds {x['got']})" for x in not_taken)
+        return _refuse(f"vehicle {vdev['id']} did not take {listed}. "
+                       + ("The other parameters were written back to their previous values, so the vehicle is as "
+                          "before." if rolled_back else "Writing the others back failed: the vehicle holds a mix; "
+                          "'previous' lists the values to restore."),
+                       outcome=outcome, not_taken=not_taken, rolled_back=rolled_back, previous=previous,
+                       write_id=row.id)
+    return {"written": sent, "verified": True, "previous": previous, "values": readback, "device": vdev["id"],
+            "imu": imu.link_id, "autopilot": link.autopilot, "calibration_id": cal.id, "write_id": row.id}
+
+
+def _rollback(link, names: list[str], previous: dict) -> bool:
+    """Write ``previous`` back to ``names``; True when every one took."""
+    ok = True
+    for n in names:
+        try:
+            ok = link.set_param(n, previous[n]).ok and ok
+        except DeviceError:
+            return False
+    return ok
