@@ -178,3 +178,20 @@ def test_link_lost_mid_write_is_never_a_success(client, auth, vehicle):
     assert len(d["previous"]) == len(d["not_confirmed"]) >= 3
     fc.set_silent(False)
     assert link.wait_status(("streaming",), 10.0) == "streaming"
+
+
+def test_connect_a_vehicle_by_its_mavlink_link(app, client, auth):
+    from imulab.devices.sim_fc import SimulatedFlightController
+
+    with SimulatedFlightController(8, autopilot="ardupilot", imus=1) as fc:
+        r = client.post("/api/devices", json={"kind": "vehicle", "port": fc.url}, headers=auth("technician"))
+        assert r.status_code == 201, r.text
+        d = r.json()
+        assert d["kind"] == "vehicle" and d["autopilot"] == "ardupilot" and d["simulated"] is False
+        assert len(d["imus"]) == 1 and client.get(f"/api/devices/{d['imus'][0]}", headers=auth()).status_code == 200
+        assert client.post("/api/devices", json={"kind": "vehicle", "port": fc.url}, headers=auth("fixture")).status_code == 403
+        client.delete(f"/api/devices/{d['id']}", headers=auth("technician"))
+        assert client.get(f"/api/devices/{d['imus'][0]}", headers=auth()).status_code == 404  # it went with its vehicle
+    for bad in ("http://example.com:80", "udp:1.2.3.4", "relative/path"):
+        r = client.post("/api/devices", json={"kind": "vehicle", "port": bad}, headers=auth("technician"))
+        assert r.status_code == 422 and r.json()["detail"][0]["field"] == "port", (bad, r.text)

@@ -636,8 +636,12 @@ def attach(dm, link: VehicleLink, *, device_id: str | None = None, simulated: bo
 def connect(dm, url: str, *, baud: int = 57600, imu_rate_hz: float = 100.0, device_id: str | None = None) -> list[dict]:
     """Connect a real flight controller on ``url`` and register it (see :func:`attach`)."""
     link = VehicleLink(url, baud=baud, imu_rate_hz=imu_rate_hz)
-    link.connect_once()
-    return attach(dm, link, device_id=device_id)
+    try:
+        link.connect_once()
+        return attach(dm, link, device_id=device_id)
+    except BaseException:
+        link.stop()
+        raise
 
 
 def connect_simulated(dm, *, seed: int | None = None, autopilot: str = "px4", imus: int = 3,

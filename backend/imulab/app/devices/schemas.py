@@ -10,8 +10,10 @@ class DeviceConnect(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    port: str = Field(..., min_length=1, max_length=400, description="Device path, e.g. /dev/ttyUSB0 (or a symlink)")
-    kind: Literal["imu", "gps"] = Field("imu", description="imu (3DM-GX3-25) or gps (NMEA)")
+    port: str = Field(..., min_length=1, max_length=400, description="Device path, e.g. /dev/ttyUSB0 (or a symlink); "
+                      "a vehicle also on udpin:HOST:PORT (listen), udpout:HOST:PORT or tcp:HOST:PORT")
+    kind: Literal["imu", "gps", "vehicle"] = Field("imu", description="imu (3DM-GX3-25), gps (NMEA) or vehicle (a "
+                                                                  "PX4 / ArduPilot flight controller over MAVLink)")
     baud: int | None = Field(None, gt=0, le=4_000_000, description="Line speed (IMU 115200, GPS 9600 if omitted)")
     rate_hz: float | None = Field(None, gt=0, le=1000, description="IMU output rate to set (200 Hz if omitted)")
 

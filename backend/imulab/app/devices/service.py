@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import os
+import re
 import stat
 
 from fastapi import HTTPException
@@ -69,9 +70,26 @@ def check_port(port: str) -> None:
                                      "path of the serial port, e.g. /dev/ttyUSB0 (ls /dev/serial/by-id/ lists them)")
 
 
+#: MAVLink links a vehicle may use besides a serial port (pymavlink's connection strings).
+VEHICLE_URL = re.compile(r"^(udpin|udpout|tcp):[A-Za-z0-9.\-]{1,253}:[0-9]{1,5}$")
+
+
 def connect(devices, *, port: str, kind: str, baud: int | None, rate_hz: float | None) -> dict:
-    check_port(port)
+    if kind == "vehicle" and VEHICLE_URL.match(port):
+        pass  # a network link: pymavlink opens it
+    elif kind == "vehicle" and "://" not in port and ":" in port.split("/")[0]:
+        raise InputError("port", f"{port!r} is not a link a vehicle can use; give a serial device path "
+                                 "(/dev/ttyACM0), udpin:0.0.0.0:14550, udpout:HOST:PORT or tcp:HOST:PORT")
+    else:
+        check_port(port)
     try:
+        if kind == "vehicle":
+            from ...devices import mavlink
+
+            if rate_hz is not None and not 1 <= rate_hz <= 400:
+                raise InputError("rate_hz", "a vehicle streams its IMUs at 1 to 400 Hz; 100 Hz if omitted")
+            return with_links(mavlink.connect(devices, port, baud=baud or 57600,
+                                              imu_rate_hz=rate_hz if rate_hz is not None else 100.0)[0])
         if kind == "imu":
             d = devices.connect(port, kind="imu", baud=baud, rate_hz=rate_hz if rate_hz is not None else 200.0)
         else:
