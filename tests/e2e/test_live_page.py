@@ -38,7 +38,9 @@ def _trace_length(page) -> int:
 def test_live_page_lists_devices_and_streams_the_imu(simulated_server, browser):
     with simulated_server.client() as c:
         devs = c.get("/api/devices").json()
-    assert [d["kind"] for d in devs] == ["imu", "rate-table", "gps", "chamber"]
+    # --simulate also connects a simulated flight controller (its IMUs and table follow): see test_vehicle_page.py
+    assert [d["kind"] for d in devs][:4] == ["imu", "rate-table", "gps", "chamber"]
+    devs = devs[:4]
     imu = devs[0]
     ctx = _context(browser, simulated_server, simulated_server.token)
     page = ctx.new_page()
