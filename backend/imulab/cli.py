@@ -73,6 +73,13 @@ def _cmd_simulate_imu(args) -> int:
     return run_imu_simulator(link=args.link, seed=args.seed)
 
 
+def _cmd_simulate_vehicle(args) -> int:
+    from .devices.sim_fc import run_vehicle_simulator
+
+    return run_vehicle_simulator(autopilot=args.autopilot, imus=args.imus, link=args.link, udp_port=args.udp_port,
+                                 seed=args.seed)
+
+
 def _cmd_capture(args) -> int:
     from .devices.capture import run_capture
 
@@ -99,7 +106,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--host", default="127.0.0.1")
     s.add_argument("--port", type=int, default=8000)
     s.add_argument("--database", help="SQLAlchemy URL (default: $IMULAB_DATABASE_URL or sqlite:///var/imulab.db)")
-    s.add_argument("--simulate", action="store_true", help="connect a simulated 3DM-GX3-25, rate table, GPS and temperature chamber")
+    s.add_argument("--simulate", action="store_true", help="connect a simulated 3DM-GX3-25, rate table, GPS, temperature chamber "
+                                                            "and flight controller (PX4; IMULAB_SIMULATE_AUTOPILOT=ardupilot)")
     s.set_defaults(func=_cmd_serve)
 
     db = sub.add_parser("db", help="database migrations").add_subparsers(dest="db_command", required=True)
@@ -133,6 +141,13 @@ def build_parser() -> argparse.ArgumentParser:
     si.add_argument("--link", required=True, help="path of the symlink to the pty")
     si.add_argument("--seed", type=int, default=None)
     si.set_defaults(func=_cmd_simulate_imu)
+    sv = sim.add_parser("vehicle", help="a simulated PX4 / ArduPilot flight controller speaking MAVLink 2")
+    sv.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4")
+    sv.add_argument("--imus", type=int, choices=(1, 2, 3), default=3)
+    sv.add_argument("--link", default=None, help="serve on a pty and make this path a symlink to it")
+    sv.add_argument("--udp-port", type=int, default=14560, help="else UDP on 127.0.0.1 at this port (default 14560)")
+    sv.add_argument("--seed", type=int, default=None)
+    sv.set_defaults(func=_cmd_simulate_vehicle)
 
     cap = sub.add_parser("capture", help="record 0xC2 accel/rate records to CSV")
     cap.add_argument("--port", required=True)

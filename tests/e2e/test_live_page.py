@@ -26,7 +26,9 @@ def simulated_server(fresh_database, tmp_path):
     """Like conftest's live_server, with --simulate (and a fixed simulator seed)."""
     token = migrated_with_token(fresh_database)
     with running_server(fresh_database, token, tmp_path, simulate=True,
-                        env={"IMULAB_SIMULATE_SEED": "3", "TMPDIR": str(tmp_path)}) as server:
+                        env={"IMULAB_SIMULATE_SEED": "3", "TMPDIR": str(tmp_path),
+                             # the bench of this page's test; the flight controller has its own (test_vehicle_page.py)
+                             "IMULAB_SIMULATE_AUTOPILOT": "none"}) as server:
         yield server
 
 
@@ -38,9 +40,7 @@ def _trace_length(page) -> int:
 def test_live_page_lists_devices_and_streams_the_imu(simulated_server, browser):
     with simulated_server.client() as c:
         devs = c.get("/api/devices").json()
-    # --simulate also connects a simulated flight controller (its IMUs and table follow): see test_vehicle_page.py
-    assert [d["kind"] for d in devs][:4] == ["imu", "rate-table", "gps", "chamber"]
-    devs = devs[:4]
+    assert [d["kind"] for d in devs] == ["imu", "rate-table", "gps", "chamber"]
     imu = devs[0]
     ctx = _context(browser, simulated_server, simulated_server.token)
     page = ctx.new_page()

@@ -93,18 +93,29 @@ class ParamWrite:
 
 
 class _Hub:
-    def __init__(self):
+    """Callbacks; ``on_change(n)`` is told the number of subscribers after each add and remove."""
+
+    def __init__(self, on_change=None):
         self._lock = threading.Lock()
         self._subs: list = []
+        self._on_change = on_change
+
+    def __len__(self):
+        with self._lock:
+            return len(self._subs)
 
     def add(self, cb):
         with self._lock:
             self._subs.append(cb)
+        if self._on_change is not None:
+            self._on_change()
 
         def remove():
             with self._lock:
                 if cb in self._subs:
                     self._subs.remove(cb)
+            if self._on_change is not None:
+                self._on_change()
 
         return remove
 
@@ -126,7 +137,8 @@ class VehicleImu:
 
     def __init__(self, link: "VehicleLink", index: int, device_id: int | None):
         self.link, self.index, self.device_id = link, index, device_id
-        self.blocks = _Hub()
+        # The vehicle streams its IMUs while someone listens (a procedure, a recording, the live page).
+        self.blocks = _Hub(on_change=link._streams_changed)
         self.settings = None
         self.temperature: dict | None = None
         self.records = 0
@@ -268,6 +280,7 @@ class VehicleLink:
         self._acks: dict[int, int] = {}
         self._version_msg = None
         self._last_heartbeat = 0.0
+        self._streaming = False
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 
@@ -364,7 +377,27 @@ class VehicleLink:
             self.imus.append(VehicleImu(self, i, did or None))
 
     def _request_streams(self):
-        self.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_HIGHRES_IMU, 1e6 / self.imu_rate_hz)
+        """HIGHRES_IMU at ``imu_rate_hz`` while any IMU instance has a subscriber, else off (MAVLink: -1).
+
+        Streaming only on demand keeps an idle link (and the decoding in this process) quiet.
+        """
+        wanted = any(len(i.blocks) for i in self.imus)
+        if wanted and not self._streaming:
+            for i in self.imus:
+                i._prev_t = None  # the pause between streams is not a gap
+        self._streaming = wanted
+        self.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_HIGHRES_IMU,
+                     1e6 / self.imu_rate_hz if wanted else -1, wait_ack=False)
+
+    def _streams_changed(self):
+        if self._conn is None or not self.alive:
+            return  # asked again when the link is (back) up
+        wanted = any(len(i.blocks) for i in self.imus)
+        if wanted != self._streaming:
+            try:
+                self._request_streams()
+            except DeviceError:
+                pass
 
     # ---------------------------------------------------------------- sending
     def _send(self, fn, *args):

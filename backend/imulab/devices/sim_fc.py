@@ -375,7 +375,7 @@ class SimulatedFlightController:
     def _run(self):
         while not self._stop.is_set():
             try:
-                r, _, _ = select.select([self._link], [], [], 0.005)
+                r, _, _ = select.select([self._link], [], [], 0.01)
             except (OSError, ValueError):
                 break
             if r:
@@ -486,8 +486,8 @@ class SimulatedFlightController:
             beat = now_c >= self._next_heartbeat
             if beat:
                 self._next_heartbeat = now_c + 1.0
-            pending = self._pending_list[:20]  # ~20 parameters per 5 ms tick: a list takes a fraction of a second
-            del self._pending_list[:20]
+            pending = self._pending_list[:40]  # ~40 parameters per 10 ms tick: a list takes a fraction of a second
+            del self._pending_list[:40]
             intervals = dict(self._intervals)
         if beat:
             mav_type = mav.MAV_TYPE_QUADROTOR
@@ -561,3 +561,33 @@ def _mg(a) -> list[int]:
 
 def _mrad(g) -> list[int]:
     return [int(np.clip(round(v * 1000.0), -32768, 32767)) for v in g]
+
+
+def run_vehicle_simulator(*, autopilot: str = "px4", imus: int = 3, link: str | None = None, udp_port: int = 0,
+                          seed: int | None = None) -> int:
+    """``imulab simulate vehicle``: a simulated flight controller until SIGTERM/SIGINT.
+
+    On a pty (``link`` given: the symlink to it) or UDP 127.0.0.1 (``udp_port``, 0 = any);
+    prints where a ground station or ``POST /api/devices`` (kind vehicle) reaches it.
+    """
+    import signal
+    import sys
+
+    stop = threading.Event()
+    old = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        try:
+            fc = SimulatedFlightController(seed, autopilot=autopilot, imus=imus,
+                                           transport="pty" if link else "udp", link=link, udp_port=udp_port)
+        except (ValueError, OSError) as e:
+            print(f"imulab simulate vehicle: {e}", file=sys.stderr)
+            return 2
+        with fc:
+            print(f"simulated {autopilot} flight controller (seed {fc.seed}, {imus} IMUs, uid {fc.uid:016X}) on "
+                  f"{fc.url}. Stop with SIGTERM or Ctrl-C.", file=sys.stderr, flush=True)
+            while not stop.wait(0.2):
+                pass
+        return 0
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)

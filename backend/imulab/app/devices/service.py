@@ -148,10 +148,12 @@ def startup(app) -> None:
 
 
 def connect_simulated_vehicle(dm, seed) -> None:
-    """``--simulate``'s flight controller (docs/vehicles.md): PX4 unless IMULAB_SIMULATE_AUTOPILOT=ardupilot."""
+    """``--simulate``'s flight controller (docs/vehicles.md): PX4; IMULAB_SIMULATE_AUTOPILOT=ardupilot or none."""
     from ...devices import mavlink
 
     autopilot = os.environ.get("IMULAB_SIMULATE_AUTOPILOT", "px4")
+    if autopilot == "none":  # the bench without a vehicle
+        return
     try:
         devs, _ = mavlink.connect_simulated(dm, seed=seed, autopilot=autopilot, device_id="vehicle-1")
     except (DeviceError, ValueError) as e:  # the bench still serves its other devices
