@@ -192,6 +192,6 @@ def test_connect_a_vehicle_by_its_mavlink_link(app, client, auth):
         assert client.post("/api/devices", json={"kind": "vehicle", "port": fc.url}, headers=auth("fixture")).status_code == 403
         client.delete(f"/api/devices/{d['id']}", headers=auth("technician"))
         assert client.get(f"/api/devices/{d['imus'][0]}", headers=auth()).status_code == 404  # it went with its vehicle
-    for bad in ("http://example.com:80", "udp:1.2.3.4", "relative/path"):
+    for bad in ("http://example.com:80", "udp:1.2.3.4", "relative/path", "tcp:somewhere.example.com:5760"):
         r = client.post("/api/devices", json={"kind": "vehicle", "port": bad}, headers=auth("technician"))
         assert r.status_code == 422 and r.json()["detail"][0]["field"] == "port", (bad, r.text)

@@ -71,7 +71,8 @@ def check_port(port: str) -> None:
 
 
 #: MAVLink links a vehicle may use besides a serial port (pymavlink's connection strings).
-VEHICLE_URL = re.compile(r"^(udpin|udpout|tcp):[A-Za-z0-9.\-]{1,253}:[0-9]{1,5}$")
+#: The host is an IPv4 address (or localhost): no name lookups on behalf of a request.
+VEHICLE_URL = re.compile(r"^(udpin|udpout|tcp):(localhost|[0-9]{1,3}(\.[0-9]{1,3}){3}):[0-9]{1,5}$")
 
 
 def connect(devices, *, port: str, kind: str, baud: int | None, rate_hz: float | None) -> dict:
@@ -79,7 +80,7 @@ def connect(devices, *, port: str, kind: str, baud: int | None, rate_hz: float |
         pass  # a network link: pymavlink opens it
     elif kind == "vehicle" and "://" not in port and ":" in port.split("/")[0]:
         raise InputError("port", f"{port!r} is not a link a vehicle can use; give a serial device path "
-                                 "(/dev/ttyACM0), udpin:0.0.0.0:14550, udpout:HOST:PORT or tcp:HOST:PORT")
+                                 "(/dev/ttyACM0), udpin:0.0.0.0:14550, udpout:IP:PORT or tcp:IP:PORT (an IPv4 address)")
     else:
         check_port(port)
     try:
