@@ -26,7 +26,9 @@ def simulated_server(fresh_database, tmp_path):
     """Like conftest's live_server, with --simulate (and a fixed simulator seed)."""
     token = migrated_with_token(fresh_database)
     with running_server(fresh_database, token, tmp_path, simulate=True,
-                        env={"IMULAB_SIMULATE_SEED": "3", "TMPDIR": str(tmp_path)}) as server:
+                        env={"IMULAB_SIMULATE_SEED": "3", "TMPDIR": str(tmp_path),
+                             # the bench of this page's test; the flight controller has its own (test_vehicle_page.py)
+                             "IMULAB_SIMULATE_AUTOPILOT": "none"}) as server:
         yield server
 
 

@@ -10,8 +10,10 @@ class DeviceConnect(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    port: str = Field(..., min_length=1, max_length=400, description="Device path, e.g. /dev/ttyUSB0 (or a symlink)")
-    kind: Literal["imu", "gps"] = Field("imu", description="imu (3DM-GX3-25) or gps (NMEA)")
+    port: str = Field(..., min_length=1, max_length=400, description="Device path, e.g. /dev/ttyUSB0 (or a symlink); "
+                      "a vehicle also on udpin:HOST:PORT (listen), udpout:HOST:PORT or tcp:HOST:PORT")
+    kind: Literal["imu", "gps", "vehicle"] = Field("imu", description="imu (3DM-GX3-25), gps (NMEA) or vehicle (a "
+                                                                  "PX4 / ArduPilot flight controller over MAVLink)")
     baud: int | None = Field(None, gt=0, le=4_000_000, description="Line speed (IMU 115200, GPS 9600 if omitted)")
     rate_hz: float | None = Field(None, gt=0, le=1000, description="IMU output rate to set (200 Hz if omitted)")
 
@@ -56,16 +58,19 @@ class DeviceTruth(BaseModel):
 class DevicePublic(BaseModel):
     """A connected device. IMUs add ``serial``, ``firmware``, ``rate_hz``, ``settings``, ``stats``; rate tables
     ``state``; GPS ``last_fix``, ``counts``; chambers ``state`` (``setpoint_c``, ``air_c``, ``stable``);
-    simulated IMUs ``truth`` and ``pose``; IMUs ``temperature_c`` (0xD1, the inertial boards)."""
+    simulated IMUs ``truth`` and ``pose``; IMUs ``temperature_c`` (0xD1, the inertial boards). Vehicles (flight
+    controllers over MAVLink) ``autopilot`` ("px4" | "ardupilot"), ``firmware``, ``uid``, ``imus`` (the ids of
+    their IMU instances, each an "imu" device with ``vehicle`` and ``instance``)."""
 
     model_config = ConfigDict(extra="allow")
 
     id: str
-    kind: Literal["imu", "rate-table", "gps", "chamber"]
+    kind: Literal["imu", "rate-table", "gps", "chamber", "vehicle"]
     model: str
     simulated: bool
     status: str = Field(description="connecting | streaming | disconnected | error | stopped | ready")
     message: str = ""
     port: str | None = None
-    truth: DeviceTruth | None = None
+    truth: DeviceTruth | dict[str, DeviceTruth] | None = Field(
+        None, description="Simulated IMU: its truth; simulated vehicle: the truth of each IMU instance by id")
     live: str | None = Field(None, description="WebSocket path of the live data (IMU and GPS)")

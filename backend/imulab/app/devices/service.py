@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import os
+import re
 import stat
 
 from fastapi import HTTPException
@@ -69,9 +70,27 @@ def check_port(port: str) -> None:
                                      "path of the serial port, e.g. /dev/ttyUSB0 (ls /dev/serial/by-id/ lists them)")
 
 
+#: MAVLink links a vehicle may use besides a serial port (pymavlink's connection strings).
+#: The host is an IPv4 address (or localhost): no name lookups on behalf of a request.
+VEHICLE_URL = re.compile(r"^(udpin|udpout|tcp):(localhost|[0-9]{1,3}(\.[0-9]{1,3}){3}):[0-9]{1,5}$")
+
+
 def connect(devices, *, port: str, kind: str, baud: int | None, rate_hz: float | None) -> dict:
-    check_port(port)
+    if kind == "vehicle" and VEHICLE_URL.match(port):
+        pass  # a network link: pymavlink opens it
+    elif kind == "vehicle" and "://" not in port and ":" in port.split("/")[0]:
+        raise InputError("port", f"{port!r} is not a link a vehicle can use; give a serial device path "
+                                 "(/dev/ttyACM0), udpin:0.0.0.0:14550, udpout:IP:PORT or tcp:IP:PORT (an IPv4 address)")
+    else:
+        check_port(port)
     try:
+        if kind == "vehicle":
+            from ...devices import mavlink
+
+            if rate_hz is not None and not 1 <= rate_hz <= 400:
+                raise InputError("rate_hz", "a vehicle streams its IMUs at 1 to 400 Hz; 100 Hz if omitted")
+            return with_links(mavlink.connect(devices, port, baud=baud or 57600,
+                                              imu_rate_hz=rate_hz if rate_hz is not None else 100.0)[0])
         if kind == "imu":
             d = devices.connect(port, kind="imu", baud=baud, rate_hz=rate_hz if rate_hz is not None else 200.0)
         else:
@@ -126,6 +145,22 @@ def startup(app) -> None:
         devs = app.state.devices.connect_simulated(seed=settings.simulate_seed, rate_hz=200.0,
                                                    chamber_speed=settings.simulate_chamber_speed)
         log.info("simulated devices: %s", ", ".join(f"{d['id']} ({d['model']})" for d in devs))
+        connect_simulated_vehicle(app.state.devices, settings.simulate_seed)
+
+
+def connect_simulated_vehicle(dm, seed) -> None:
+    """``--simulate``'s flight controller (docs/vehicles.md): PX4; IMULAB_SIMULATE_AUTOPILOT=ardupilot or none."""
+    from ...devices import mavlink
+
+    autopilot = os.environ.get("IMULAB_SIMULATE_AUTOPILOT", "px4")
+    if autopilot == "none":  # the bench without a vehicle
+        return
+    try:
+        devs, _ = mavlink.connect_simulated(dm, seed=seed, autopilot=autopilot, device_id="vehicle-1")
+    except (DeviceError, ValueError) as e:  # the bench still serves its other devices
+        log.warning("the simulated flight controller did not connect: %s", e)
+        return
+    log.info("simulated vehicle: %s", ", ".join(f"{d['id']} ({d['model']})" for d in devs))
 
 
 def shutdown(app) -> None:
