@@ -33,6 +33,11 @@ def _run(connection) -> None:
     # render_as_batch: SQLite alters tables by copy; batch mode does that for us.
     context.configure(connection=connection, target_metadata=target_metadata, render_as_batch=True)
     with context.begin_transaction():
+        if connection.dialect.name == "postgresql":
+            # Several processes starting at once (replicas, docker compose up) migrate one after the
+            # other: the later ones find the schema at head and do nothing.
+            connection.exec_driver_sql("SET LOCAL lock_timeout = '120s'")
+            connection.exec_driver_sql("SELECT pg_advisory_xact_lock(4242, 1)")
         context.run_migrations()
 
 

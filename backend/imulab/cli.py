@@ -22,7 +22,16 @@ def database_url(arg: str | None) -> str:
 def _cmd_serve(args) -> int:
     from .app.server import serve
 
-    return serve(host=args.host, port=args.port, database=database_url(args.database), simulate=args.simulate)
+    return serve(host=args.host, port=args.port, database=database_url(args.database), simulate=args.simulate,
+                 workers=args.workers, relay=args.relay)
+
+
+def _cmd_station(args) -> int:
+    from .app.station import run_station
+
+    return run_station(database=database_url(args.database), name=args.name, simulate=args.simulate,
+                       imus=args.imu, gps=args.gps, seed=args.seed, chamber_speed=args.chamber_speed,
+                       id_prefix=args.id_prefix)
 
 
 def _cmd_db_upgrade(args) -> int:
@@ -100,7 +109,28 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--port", type=int, default=8000)
     s.add_argument("--database", help="SQLAlchemy URL (default: $IMULAB_DATABASE_URL or sqlite:///var/imulab.db)")
     s.add_argument("--simulate", action="store_true", help="connect a simulated 3DM-GX3-25, rate table, GPS and temperature chamber")
+    s.add_argument("--workers", type=int, default=1,
+                   help="server processes on the one port (N > 1 needs PostgreSQL; the devices then belong to "
+                        "'imulab station' processes, --simulate starts one)")
+    s.add_argument("--relay", action="store_true",
+                   help="one process of several (replicas): the devices belong to 'imulab station' processes "
+                        "(PostgreSQL)")
     s.set_defaults(func=_cmd_serve)
+
+    st = sub.add_parser("station", help="own a host's serial ports (devices) for the API servers (PostgreSQL)")
+    st.add_argument("--database", help="SQLAlchemy URL of the central PostgreSQL database "
+                                       "(default: $IMULAB_DATABASE_URL)")
+    st.add_argument("--name", help="this station's name (default: host name and process id)")
+    st.add_argument("--simulate", action="store_true",
+                    help="own a simulated 3DM-GX3-25, rate table, GPS and temperature chamber")
+    st.add_argument("--imu", action="append", default=[], metavar="PORT", help="a 3DM-GX3-25 on PORT (repeatable)")
+    st.add_argument("--gps", action="append", default=[], metavar="PORT", help="an NMEA GPS on PORT (repeatable)")
+    st.add_argument("--seed", type=int, default=None, help="simulated unit's seed (default $IMULAB_SIMULATE_SEED or 1)")
+    st.add_argument("--chamber-speed", type=float, default=None,
+                    help="simulated chamber: thermal seconds per real second (default $IMULAB_SIMULATE_CHAMBER_SPEED or 1)")
+    st.add_argument("--id-prefix", default=None,
+                    help="put before every device id (several stations on one workbench: one prefix each)")
+    st.set_defaults(func=_cmd_station)
 
     db = sub.add_parser("db", help="database migrations").add_subparsers(dest="db_command", required=True)
     u = db.add_parser("upgrade", help="apply the Alembic migrations")

@@ -34,3 +34,6 @@ class Settings:
     jobs_mode: str = "thread"
     #: Queue the study's two demo drives as replays when the database has none (``imulab serve``).
     seed_demos: bool = False
+    #: Relay mode (``imulab serve --workers N``, ``--relay``): the devices and the procedures' live side
+    #: belong to ``imulab station`` processes; this server relays them (PostgreSQL only).
+    relay: bool = False

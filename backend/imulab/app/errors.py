@@ -95,7 +95,7 @@ def install(app: FastAPI) -> None:
     async def _unexpected(request: Request, exc: Exception):
         # Last resort, for bugs only: every foreseeable bad input is a 4xx at its cause (tests/app/test_no_5xx.py,
         # tests/app/test_schemathesis.py count these at 0). The client gets an id to quote; the log has the trace.
-        request_id = uuid.uuid4().hex[:16]
+        request_id = getattr(request.state, "request_id", None) or uuid.uuid4().hex[:16]  # requestlog.py's
         log.error("unexpected error, request id %s: %s %s", request_id, request.method, request.url.path,
                   exc_info=exc)
         return JSONResponse(status_code=500, headers={"X-Request-ID": request_id},

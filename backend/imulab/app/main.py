@@ -108,6 +108,9 @@ def create_app(settings: Settings | None = None, *, session_factory: sessionmake
     def health() -> dict:
         return {"status": "ok", "version": __version__}
 
+    from . import health  # readiness (GET /api/ready) beside the contract's health above
+
+    app.include_router(health.router)
     for module in ROUTERS:
         app.include_router(importlib.import_module(f"{__package__}.{module}").router)
 
@@ -129,4 +132,8 @@ def create_app(settings: Settings | None = None, *, session_factory: sessionmake
     # Security headers on every response, the offline /docs (FastAPI's own docs pages use a CDN and
     # inline script, hence docs_url=None above), token redaction in the logs: see security.py.
     security.install(app, FRONTEND)
+    from .requestlog import RequestLog
+
+    build = app.build_middleware_stack  # outermost, so a 500 is logged with its id too
+    app.build_middleware_stack = lambda: RequestLog(build())
     return app

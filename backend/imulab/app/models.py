@@ -6,6 +6,7 @@ from .auth.models import ApiToken
 from .calibrations.models import Calibration
 from .captures.models import Capture
 from .db import Base
+from .devices.models import StationDevice
 from .exports.models import SigningKey
 from .idempotency import IdempotencyKey
 from .records.models import CalibrationApproval, ModelLimits
@@ -17,4 +18,4 @@ from .users.models import LoginFailure, User, UserSession
 
 __all__ = ["AuditEvent", "ApiToken", "Base", "Calibration", "CalibrationApproval", "Capture", "IdempotencyKey", "ModelLimits",
            "NoiseAnalysis", "Procedure", "ProcedureCapture", "ProcedureEvent", "Recording", "RecordingChunk",
-           "Replay", "SigningKey", "Unit", "User", "UserSession", "LoginFailure"]
+           "Replay", "SigningKey", "StationDevice", "Unit", "User", "UserSession", "LoginFailure"]

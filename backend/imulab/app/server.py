@@ -1,11 +1,36 @@
-"""``imulab serve``: migrate, bootstrap a first token, run uvicorn."""
+"""``imulab serve``: migrate, bootstrap a first token, run uvicorn (one process, or N on PostgreSQL).
+
+* ``imulab serve`` (the default, ``make run``): one process with everything in
+  it, devices and procedures included (SQLite or PostgreSQL), as before.
+* ``imulab serve --workers N`` (N > 1, PostgreSQL only): N uvicorn worker
+  processes on one port, each in relay mode (:mod:`imulab.app.devices.relay`,
+  :mod:`imulab.app.procedures.relay`): the devices belong to ``imulab station``
+  processes; with ``--simulate`` one station with the simulated bench is
+  started beside them (and stopped with them). On SQLite, N > 1 is refused:
+  SQLite has one writer at a time and no LISTEN/NOTIFY to carry live data
+  between processes.
+* ``imulab serve --relay``: one process in relay mode (a replica behind a
+  load balancer, docker-compose.yml).
+
+Shutdown (SIGTERM / SIGINT): uvicorn stops accepting, lets requests in flight
+finish (at most :data:`GRACEFUL_S`), then the app stops its runners and
+devices (the database holds every finished step; see procedures/engine.py).
+"""
 
 from __future__ import annotations
 
 import os
+import subprocess
 import sys
 
 from .config import Settings
+
+#: Seconds uvicorn lets requests in flight finish after SIGTERM.
+GRACEFUL_S = 30.0
+
+
+class Refused(Exception):
+    """A combination of options this backend cannot run (the message says why and what to do)."""
 
 
 def _bootstrap_token(url: str) -> None:
@@ -27,7 +52,10 @@ def _bootstrap_token(url: str) -> None:
 
 
 def _log_config() -> dict:
-    """uvicorn's logging, with API tokens and secret query values redacted from every line (security.py)."""
+    """uvicorn's logging, with API tokens and secret query values redacted from every line (security.py).
+
+    uvicorn's access log is replaced by imulab's (requestlog.py: one line per request, with its id).
+    """
     import copy
 
     from uvicorn.config import LOGGING_CONFIG
@@ -36,18 +64,90 @@ def _log_config() -> dict:
     config.setdefault("filters", {})["redact"] = {"()": "imulab.app.security.RedactSecrets"}
     for handler in config["handlers"].values():
         handler.setdefault("filters", []).append("redact")
+    config["formatters"]["imulab"] = {"()": "logging.Formatter",
+                                      "fmt": "%(asctime)s %(process)d %(levelname)s %(name)s: %(message)s"}
+    config["handlers"]["imulab"] = {"formatter": "imulab", "class": "logging.StreamHandler",
+                                    "stream": "ext://sys.stderr", "filters": ["redact"]}
+    config["loggers"]["imulab"] = {"handlers": ["imulab"], "level": "INFO", "propagate": False}
     return config
 
 
-def serve(*, host: str, port: int, database: str, simulate: bool) -> int:
+def check_options(*, database: str, workers: int, relay: bool, simulate: bool) -> None:
+    """Raise :class:`Refused` for what cannot run (N > 1 on SQLite, relay on SQLite)."""
+    from sqlalchemy.engine import make_url
+
+    backend = make_url(database).get_backend_name()
+    if workers < 1:
+        raise Refused(f"--workers {workers}: give 1 or more server processes")
+    if backend != "postgresql" and (workers > 1 or relay):
+        what = f"--workers {workers}" if workers > 1 else "--relay"
+        raise Refused(f"{what} needs PostgreSQL (--database postgresql+psycopg://...): SQLite lets one process "
+                      "write at a time and has no LISTEN/NOTIFY to carry live data and procedure progress between "
+                      "processes. On SQLite run one process: imulab serve [--simulate].")
+
+
+def app_from_environment():
+    """The app of one uvicorn worker process (``--workers N``): settings from the parent's environment."""
+    from .main import create_app
+
+    return create_app(Settings(database_url=os.environ["IMULAB_DATABASE_URL"], relay=True,
+                               seed_demos=os.environ.get("IMULAB_DEMOS", "1") != "0"))
+
+
+def _start_station(database: str) -> subprocess.Popen:
+    """``imulab station --simulate`` beside the workers of ``serve --workers N --simulate``."""
+    import socket
+
+    cmd = [sys.executable, "-m", "imulab.cli", "station", "--simulate", "--database", database,
+           "--name", f"{socket.gethostname()}-serve-{os.getpid()}"]
+    return subprocess.Popen(cmd, env=os.environ.copy())
+
+
+def serve(*, host: str, port: int, database: str, simulate: bool, workers: int = 1, relay: bool = False) -> int:
     import uvicorn
 
     from .db import upgrade
-    from .main import create_app
 
+    try:
+        check_options(database=database, workers=workers, relay=relay, simulate=simulate)
+    except Refused as e:
+        print(f"imulab serve: {e}", file=sys.stderr)
+        return 2
     upgrade(database)  # idempotent; the embedded default needs no separate step
     _bootstrap_token(database)
-    app = create_app(Settings(database_url=database, simulate=simulate, seed_demos=os.environ.get("IMULAB_DEMOS", "1") != "0"))
-    print(f"imulab workbench on http://{host}:{port}/  (API docs: /docs, database: {database})", file=sys.stderr)
-    uvicorn.run(app, host=host, port=port, log_level="info", log_config=_log_config())
+    demos = os.environ.get("IMULAB_DEMOS", "1") != "0"
+    common = dict(host=host, port=port, log_level="info", log_config=_log_config(), access_log=False,
+                  timeout_graceful_shutdown=GRACEFUL_S)
+    if workers == 1:
+        from .main import create_app
+
+        station = _start_station(database) if relay and simulate else None
+        app = create_app(Settings(database_url=database, simulate=simulate and not relay, seed_demos=demos,
+                                  relay=relay))
+        print(f"imulab workbench on http://{host}:{port}/  (API docs: /docs, database: {database}"
+              f"{', relay mode' if relay else ''})", file=sys.stderr)
+        try:
+            uvicorn.run(app, **common)
+        finally:
+            _stop(station)
+        return 0
+    os.environ["IMULAB_DATABASE_URL"] = database  # the workers' settings (app_from_environment)
+    station = _start_station(database) if simulate else None
+    print(f"imulab workbench on http://{host}:{port}/  ({workers} server processes, relay mode; API docs: /docs, "
+          f"database: {database})", file=sys.stderr)
+    try:
+        uvicorn.run("imulab.app.server:app_from_environment", factory=True, workers=workers, **common)
+    finally:
+        _stop(station)
     return 0
+
+
+def _stop(proc: subprocess.Popen | None) -> None:
+    if proc is None:
+        return
+    proc.terminate()
+    try:
+        proc.wait(15)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait(5)

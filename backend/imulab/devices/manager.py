@@ -425,6 +425,8 @@ class DeviceManager:
         Retry period while a port is gone.
     block_s : float
         IMU reading granularity (blocks delivered about every block_s).
+    id_prefix : str
+        Prefix of the generated device ids (a station's ``--name``); "" in one process.
 
     Examples
     --------
@@ -435,7 +437,10 @@ class DeviceManager:
     ...     dm.rate_table(ids["rate-table"]).set_rate(60, "ccw")
     """
 
-    def __init__(self, *, reconnect_s: float = 0.5, block_s: float = 0.025):
+    def __init__(self, *, reconnect_s: float = 0.5, block_s: float = 0.025, id_prefix: str = ""):
+        #: Put before every generated device id ("bench3." -> "bench3.imu-1"): stations on several
+        #: hosts of one workbench then never generate the same id.
+        self.id_prefix = id_prefix
         self.reconnect_s = reconnect_s
         self.block_s = block_s
         self._lock = threading.RLock()
@@ -446,7 +451,7 @@ class DeviceManager:
 
     # ---------------------------------------------------------------- connect
     def _new_id(self, kind: str) -> str:
-        return f"{kind}-{next(self._ids)}"
+        return f"{self.id_prefix}{kind}-{next(self._ids)}"
 
     def _on_status(self, device_id):
         return lambda stream, status, message: self._status.emit(device_id, status, message)
@@ -506,7 +511,8 @@ class DeviceManager:
             d = tempfile.mkdtemp(prefix="imulab-sim-")
             self._tmpdirs.append(d)
         n = next(self._ids)
-        imu_id, table_id, gps_id, chamber_id = f"imu-{n}", f"rate-table-{n}", f"gps-{n}", f"chamber-{n}"
+        imu_id, table_id, gps_id, chamber_id = (f"{self.id_prefix}{k}-{n}" for k in ("imu", "rate-table", "gps",
+                                                                                      "chamber"))
         sim = SimulatedGX3(seed, link=os.path.join(d, f"gx3-{n}"), **sim_kwargs).start()
         out = []
         try:

@@ -110,18 +110,35 @@ def disconnect(devices, device_id: str) -> None:
 
 # ---------------------------------------------------------------- app lifecycle
 def create_state(app, settings, session_factory) -> None:
-    """``app.state.devices`` (a DeviceManager) and ``app.state.recorder``; nothing connects yet."""
+    """``app.state.bus``, ``app.state.devices`` (a DeviceManager) and ``app.state.recorder``; nothing connects yet.
+
+    In relay mode (``settings.relay``) the devices are the stations' (:mod:`.relay`) and the bus is
+    PostgreSQL's LISTEN/NOTIFY (:mod:`imulab.app.pubsub`); otherwise everything stays in this process.
+    """
+    from ..pubsub import LocalBus, make_bus
+
+    if getattr(settings, "relay", False):
+        from .relay import RelayRecorder, RemoteDevices
+
+        app.state.bus = make_bus(settings.database_url)
+        app.state.devices = RemoteDevices(session_factory, app.state.bus)
+        app.state.recorder = RelayRecorder(session_factory, app.state.devices)
+        return
     from ...devices.manager import DeviceManager
     from ..recordings.recorder import Recorder
 
+    app.state.bus = LocalBus()
     app.state.devices = DeviceManager()
     app.state.recorder = Recorder(session_factory, app.state.devices)
 
 
 def startup(app) -> None:
     """Mark recordings a stopped server left behind; with ``--simulate`` connect the simulated bench."""
+    app.state.bus.start()
     app.state.recorder.recover()
     settings = app.state.settings
+    if getattr(settings, "relay", False):
+        return
     if settings.simulate:
         devs = app.state.devices.connect_simulated(seed=settings.simulate_seed, rate_hz=200.0,
                                                    chamber_speed=settings.simulate_chamber_speed)
@@ -132,3 +149,4 @@ def shutdown(app) -> None:
     """Write and close every recording (interrupted), then stop every device."""
     app.state.recorder.shutdown()
     app.state.devices.shutdown()
+    app.state.bus.close()

@@ -19,6 +19,11 @@ from __future__ import annotations
 
 def create_state(app, session_factory) -> None:
     """``app.state.procedures``: the engine (no runner starts before :func:`startup`)."""
+    if getattr(app.state.settings, "relay", False):  # a station runs them (relay.py)
+        from .relay import RelayEngine
+
+        app.state.procedures = RelayEngine(app, session_factory, app.state.bus)
+        return
     from .engine import ProcedureEngine
 
     app.state.procedures = ProcedureEngine(app, session_factory)

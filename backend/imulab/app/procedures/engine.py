@@ -113,6 +113,14 @@ class Runner:
         with self._plock:
             self._live.update(kw)
             self._live["updated_at"] = datetime.now(timezone.utc).isoformat()
+            live = dict(self._live)
+        if self.engine.on_live is not None:  # a station publishes it (app/station.py)
+            self.engine.on_live(self.pid, live)
+
+    @property
+    def key(self) -> tuple:
+        with self._plock:
+            return self._phase.key
 
     # ------------------------------------------------------------ thread
     def _run(self):
@@ -290,6 +298,10 @@ class ProcedureEngine:
         self._keys: dict[int, tuple] = {}
         self._changed = threading.Condition()
         self.closed = False
+        #: Hooks of a station (app/station.py): ``on_key(id, key)`` after every committed change this
+        #: engine learns of, ``on_live(id, live)`` on every live update of a runner. None in one process.
+        self.on_key = None
+        self.on_live = None
 
     @property
     def devices(self):
@@ -316,6 +328,8 @@ class ProcedureEngine:
         with self._changed:
             self._keys[proc.id] = (proc.state, proc.step_index, proc.attempt)
             self._changed.notify_all()
+        if self.on_key is not None:
+            self.on_key(proc.id, (proc.state, proc.step_index, proc.attempt))
         if proc.state not in ACTIVE_STATES:
             with self._mu:
                 runner = self._runners.pop(proc.id, None)
@@ -369,6 +383,16 @@ class ProcedureEngine:
             if procedure_id not in self._keys:
                 return True  # not followed here (finished long ago, or another server): answer at once
             return self._changed.wait_for(lambda: self._keys.get(procedure_id) != known or self.closed, timeout)
+
+    def runner_key(self, procedure_id: int) -> tuple | None:
+        """(state, step, attempt) the procedure's runner works on; None without a running runner."""
+        with self._mu:
+            runner = self._runners.get(procedure_id)
+        return runner.key if runner is not None and runner.thread.is_alive() else None
+
+    def runner_ids(self) -> list[int]:
+        with self._mu:
+            return list(self._runners)
 
     def live(self, procedure_id: int) -> dict | None:
         with self._mu:

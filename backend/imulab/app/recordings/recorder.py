@@ -250,12 +250,17 @@ class Recorder:
         w = self.worker(recording_id)
         return True if w is None else w.stop(reason, status, timeout)
 
-    def recover(self) -> list[int]:
-        """Mark recordings a stopped server left "recording" as interrupted; returns their ids."""
+    def recover(self, only_devices=None) -> list[int]:
+        """Mark recordings a stopped server left "recording" as interrupted; returns their ids.
+
+        ``only_devices``: only those of these device ids (a station recovers its own devices' recordings).
+        """
         out = []
         with self.factory() as s:
             for rec in repository.left_recording(s):
                 if self.worker(rec.id) is not None:
+                    continue
+                if only_devices is not None and rec.device_id not in only_devices:
                     continue
                 n, samples, missing = repository.chunk_totals(s, rec.id)
                 rec.n_chunks, rec.n_samples, rec.missing = n, samples, missing
