@@ -1,20 +1,9 @@
-"""Files the README promises: docker-compose.yml parses and wires the app to PostgreSQL."""
+"""Files the README promises (docker-compose.yml: tests/test_compose.py)."""
 
 from pathlib import Path
 
-import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def test_docker_compose_is_valid():
-    doc = yaml.safe_load((ROOT / "docker-compose.yml").read_text())
-    assert set(doc["services"]) == {"app", "db"}
-    app = doc["services"]["app"]
-    assert app["environment"]["IMULAB_DATABASE_URL"].startswith("postgresql+psycopg://")
-    assert "imulab db upgrade" in " ".join(app["command"])
-    assert app["depends_on"]["db"]["condition"] == "service_healthy"
-    assert (ROOT / "Dockerfile").exists()
 
 
 def test_readme_opens_with_the_two_commands():

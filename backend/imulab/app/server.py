@@ -34,6 +34,8 @@ class Refused(Exception):
 
 
 def _bootstrap_token(url: str) -> None:
+    import sqlalchemy as sa
+
     from .auth.repository import count_tokens
     from .auth.service import create_token
     from .db import make_engine, make_sessionmaker
@@ -41,6 +43,8 @@ def _bootstrap_token(url: str) -> None:
     engine = make_engine(url)
     try:
         with make_sessionmaker(engine)() as s:
+            if engine.dialect.name == "postgresql":  # replicas starting at once create one token, not one each
+                s.execute(sa.text("SELECT pg_advisory_xact_lock(4242, 2)"))
             if count_tokens(s) == 0:
                 _, plain = create_token(s, role="admin", name="bootstrap")
                 s.commit()
