@@ -1,10 +1,14 @@
 """The production line: many fixtures calibrating at once (prints figures; not a test).
 
-    .venv/bin/python bench/line.py [--fixtures 50] [--database URL] [--retries 6] [--profile]
+    .venv/bin/python bench/line.py [--fixtures 50] [--postgres URL [--workers 1,2,4]] [--retries 6] [--profile]
+    .venv/bin/python bench/line.py --database URL          # one pass on that database
 
 Starts a real ``imulab serve`` (uvicorn, bench/restclient.py) on a fresh
-SQLite file, or on ``--database URL`` (e.g. PostgreSQL; the run's units get a
-serial prefix of their own, so an existing database is not disturbed). Then N
+SQLite file, then, with ``--postgres URL``, on PostgreSQL with 1, 2 and 4
+server processes (``imulab serve --workers N``); the run's units get a serial
+prefix of their own, so an existing database is not disturbed. A summary
+table ends the run, with the bar of issue 13 (2 processes >= 1.5x the
+throughput of 1, p99 <= 2.5 s). Then N
 fixtures run at once, each on its own thread and HTTP connection, as a fixture
 on the line would: register a unit, post 3 six-face and 3 rate-table
 calibrations (6 faces / 24 cases x 10 s x 200 Hz from the GX3-25 simulator,
@@ -163,15 +167,23 @@ def digest_of(payload: bytes, kind: str) -> str:
     return inputs_digest(raw)
 
 
-def run_line(args) -> None:
+def make_bodies() -> tuple[dict, dict]:
     print(f"making bodies: 3 six-face + 3 rate-table ({SECONDS:g} s x {FS:g} Hz each) ...", flush=True)
     bodies = {"accel": [sixface_body(100 + i) for i in range(3)], "gyro": [ratetable_body(200 + i) for i in range(3)]}
     digests = {(k, i): digest_of(b, k) for k in bodies for i, b in enumerate(bodies[k])}
+    return bodies, digests
+
+
+def run_line(args, bodies=None, digests=None, *, database=None, workers: int = 1) -> dict:
+    """One pass of the line against one server (``workers`` processes); prints and returns its figures."""
+    if bodies is None:
+        bodies, digests = make_bodies()
     mb = {k: len(v[0]) / 1e6 for k, v in bodies.items()}
     prefix = f"LINE-{uuid.uuid4().hex[:6]}-"
-    with live_server(database=args.database, demos=args.demos) as (base, headers, url):
-        print(f"server up ({url.split('@')[-1]}); {args.fixtures} fixtures x (1 unit + 3 six-face "
-              f"{mb['accel']:.1f} MB + 3 rate-table {mb['gyro']:.1f} MB) at once ...", flush=True)
+    with live_server(database=database, demos=args.demos, workers=workers) as (base, headers, url):
+        print(f"server up ({url.split('@')[-1]}, {workers} process{'es' if workers > 1 else ''}); {args.fixtures} "
+              f"fixtures x (1 unit + 3 six-face {mb['accel']:.1f} MB + 3 rate-table {mb['gyro']:.1f} MB) at once ...",
+              flush=True)
         go = threading.Event()
         fixtures = [Fixture(base, headers, f"{prefix}{i:03d}", bodies, args.retries, go) for i in range(args.fixtures)]
         for f in fixtures:
@@ -213,6 +225,40 @@ def run_line(args) -> None:
     print(f"calibration request (first attempt to final answer): p50 {np.percentile(t, 50):.2f} s, "
           f"p95 {np.percentile(t, 95):.2f} s, p99 {np.percentile(t, 99):.2f} s, max {t.max():.2f} s")
     print(f"wall {wall:.1f} s, {n_stored / wall:.2f} calibrations stored per second; jobs left running: {jobs}")
+    return {"workers": workers, "backend": url.split(":")[0], "failed": len(failed),
+            "bad_attempts": sum(bad.values()), "phantom": phantom, "duplicate": dup, "lost": lost,
+            "stored": n_stored, "per_s": n_stored / wall, "p50": float(np.percentile(t, 50)),
+            "p95": float(np.percentile(t, 95)), "p99": float(np.percentile(t, 99)), "wall": wall}
+
+
+def run_all(args) -> None:
+    """SQLite (one process), then PostgreSQL with each of ``--workers`` (default 1, 2, 4) server processes."""
+    import os
+
+    bodies, digests = make_bodies()
+    rows = []
+    if not args.postgres_only:
+        print("\n== SQLite, 1 process", flush=True)
+        rows.append(run_line(args, bodies, digests, database=None))
+    pg = args.postgres or os.environ.get("IMULAB_BENCH_POSTGRES")
+    if pg:
+        for n in args.workers:
+            print(f"\n== PostgreSQL, {n} server process{'es' if n > 1 else ''}", flush=True)
+            rows.append(run_line(args, bodies, digests, database=pg, workers=n))
+    print(f"\nsummary ({args.fixtures} fixtures; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores "
+          "at the end)")
+    print(f"  {'backend':<12s} {'procs':>5s} {'cal/s':>7s} {'p50 s':>7s} {'p95 s':>7s} {'p99 s':>7s} "
+          f"{'errors':>6s} {'5xx/reset':>9s} {'phantom':>7s} {'dup':>4s} {'lost':>4s}")
+    for r in rows:
+        print(f"  {r['backend']:<12s} {r['workers']:>5d} {r['per_s']:>7.2f} {r['p50']:>7.2f} {r['p95']:>7.2f} "
+              f"{r['p99']:>7.2f} {r['failed']:>6d} {r['bad_attempts']:>9d} {r['phantom']:>7d} {r['duplicate']:>4d} "
+              f"{r['lost']:>4d}")
+    pgrows = {r["workers"]: r for r in rows if r["backend"].startswith("postgresql")}
+    if 1 in pgrows and 2 in pgrows:
+        ratio = pgrows[2]["per_s"] / pgrows[1]["per_s"]
+        print(f"bar: PostgreSQL 2 processes / 1 process throughput = {ratio:.2f} (bar >= 1.5: "
+              f"{'met' if ratio >= 1.5 else 'NOT met'}); p99 with 2 processes {pgrows[2]['p99']:.2f} s (bar <= 2.5 s: "
+              f"{'met' if pgrows[2]['p99'] <= 2.5 else 'NOT met'})")
 
 
 def _stuck_jobs(url: str) -> int:
@@ -307,15 +353,23 @@ def profile(repeat: int = 5) -> None:
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--fixtures", type=int, default=50)
-    ap.add_argument("--database", default=None, help="database URL (default: a fresh temporary SQLite file)")
+    ap.add_argument("--database", default=None, help="one pass on this database URL only (default: SQLite, then "
+                                                      "PostgreSQL when --postgres is given)")
+    ap.add_argument("--postgres", default=None, help="PostgreSQL URL for the multi-process passes "
+                                                      "(default $IMULAB_BENCH_POSTGRES; none: SQLite only)")
+    ap.add_argument("--workers", default="1,2,4", type=lambda v: [int(x) for x in v.split(",")],
+                    help="server processes of the PostgreSQL passes (default 1,2,4)")
+    ap.add_argument("--postgres-only", action="store_true", help="skip the SQLite pass")
     ap.add_argument("--retries", type=int, default=6, help="retries per request on 5xx / connection errors")
     ap.add_argument("--demos", action="store_true", help="let the server queue its two demo replays at start")
     ap.add_argument("--profile", action="store_true", help="only profile one six-face request in process")
     args = ap.parse_args()
     if args.profile:
         profile()
+    elif args.database:
+        run_line(args, database=args.database)
     else:
-        run_line(args)
+        run_all(args)
 
 
 if __name__ == "__main__":

@@ -35,11 +35,12 @@ def live_server():
 
 
 @contextlib.contextmanager
-def server(database: str | None = None, *, demos: bool = False):
+def server(database: str | None = None, *, demos: bool = False, workers: int = 1):
     """Yield (base_url, headers, database_url) of a server on ``database`` (default: a temporary SQLite file).
 
     ``demos``: let ``imulab serve`` queue its two demo replays (off: they would
-    compete for the CPU with what is measured).
+    compete for the CPU with what is measured). ``workers``: ``imulab serve
+    --workers N`` (N server processes on the port; PostgreSQL).
     """
     from imulab.app.auth.service import create_token
     from imulab.app.db import make_engine, make_sessionmaker, upgrade
@@ -54,18 +55,22 @@ def server(database: str | None = None, *, demos: bool = False):
         eng.dispose()
         port = _free_port()
         env = {**os.environ, "IMULAB_DEMOS": "1" if demos else "0"}
-        proc = subprocess.Popen([sys.executable, "-m", "imulab.cli", "serve", "--port", str(port), "--database", url],
-                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+        cmd = [sys.executable, "-m", "imulab.cli", "serve", "--port", str(port), "--database", url]
+        if workers > 1:
+            cmd += ["--workers", str(workers)]
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
         base = f"http://127.0.0.1:{port}"
         try:
-            for _ in range(200):
+            ready, deadline = 0, time.monotonic() + 180
+            while ready < 3 * workers:  # answered several times in a row: every worker process is up
                 try:
-                    if httpx.get(f"{base}/api/health", timeout=0.5).status_code == 200:
-                        break
+                    ok = httpx.get(f"{base}/api/health", timeout=2).status_code == 200
                 except httpx.HTTPError:
-                    time.sleep(0.1)
-            else:
-                raise RuntimeError("server did not start")
+                    ok = False
+                ready = ready + 1 if ok else 0
+                if time.monotonic() > deadline:
+                    raise RuntimeError("server did not start")
+                time.sleep(0.1 if not ok else 0.5 if workers > 1 else 0.0)
             yield base, {"Authorization": f"Bearer {token}", "Content-Type": "application/json"}, url
         finally:
             proc.terminate()
