@@ -120,7 +120,7 @@ class Station:
         for d in self.devices.devices():
             if d["kind"] not in ("imu", "gps"):
                 continue
-            sub = self.devices.subscribe_queue(d["id"])
+            sub = self.devices.subscribe_queue(d["id"], maxsize=400)  # ~10 s; live data is for display
             self._subs.append(sub)
 
             def pump(did=d["id"], kind=d["kind"], q=sub.queue):
@@ -292,8 +292,9 @@ class Station:
     def stop(self) -> None:
         """Hand back: runners stop, capturing/positioning procedures wait at positioning, devices released."""
         self._stop.set()
-        self._hand_back()
-        self.procedures.shutdown()
+        running = self.procedures.runner_ids()
+        self.procedures.shutdown()  # first: no runner moves a procedure on after it was handed back
+        self._hand_back(running)
         self.recorder.shutdown(reason=f"the station {self.name} stopped while recording")
         for sub in self._subs:
             try:
@@ -307,10 +308,10 @@ class Station:
         self.bus.close()
         self.engine.dispose()
 
-    def _hand_back(self) -> None:
+    def _hand_back(self, ids) -> None:
         from .procedures import service
 
-        for pid in self.procedures.runner_ids():
+        for pid in ids:
             try:
                 with self.procedures.lock(pid), self.factory() as s:
                     proc = service._get(s, pid, for_update=True)

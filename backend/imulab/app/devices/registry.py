@@ -136,9 +136,11 @@ class StationRegistry:
         """Remove this station's rows and give up its locks."""
         with self._lock:
             try:
-                with self.factory() as s:
-                    s.execute(sa.delete(StationDevice).where(StationDevice.station == self.station))
-                    s.commit()
+                if self.owned:
+                    with self.factory() as s:
+                        s.execute(sa.delete(StationDevice).where(StationDevice.station == self.station,
+                                                                 StationDevice.device_id.in_(self.owned)))
+                        s.commit()
             except Exception:
                 log.exception("station %s: removing its device rows failed", self.station)
             if self._conn is not None:

@@ -31,6 +31,8 @@ def seed(factory: sessionmaker[Session], runner) -> int:
     """Queue the demo replays that the database does not have yet."""
     made = []
     with factory() as s:
+        if s.get_bind().dialect.name == "postgresql":  # N server processes starting at once seed once
+            s.execute(sa.text("SELECT pg_advisory_xact_lock(4242, 3)"))
         have = set(s.scalars(sa.select(Replay.name).where(Replay.name.like("Demo:%"))))
         for path, name in DEMOS.items():
             if name in have:
