@@ -74,6 +74,7 @@ class Station:
         from .devices.registry import StationRegistry
         from .procedures.engine import ProcedureEngine
         from .pubsub import PgBus
+        from .recordings.recorder import Recorder
 
         self.database = database
         self.name = name
@@ -83,8 +84,6 @@ class Station:
         self.devices = DeviceManager(id_prefix=id_prefix)
         self.registry = StationRegistry(database, self.factory, name)
         self.state = SimpleNamespace(devices=self.devices)
-        from .recordings.recorder import Recorder
-
         self.recorder = Recorder(self.factory, self.devices)
         self.procedures = ProcedureEngine(SimpleNamespace(state=self.state), self.factory)
         self.procedures.on_key = self._on_key
@@ -114,7 +113,7 @@ class Station:
         self.registry.refresh(self.devices.devices())
 
     def _publish_streams(self) -> None:
-        """One publisher thread per IMU / GPS: its blocks from an unbounded queue onto ``imulab_live``."""
+        """One publisher thread per IMU / GPS: its blocks from a bounded queue onto ``imulab_live``."""
         from .devices import wire
 
         for d in self.devices.devices():
@@ -331,10 +330,10 @@ def run_station(*, database: str, name: str | None, simulate: bool, imus: list[s
     """``imulab station`` (the CLI); runs until SIGTERM / SIGINT. Exit 2 on a refusal (with the reason)."""
     from sqlalchemy.engine import make_url
 
+    from ..core.errors import InputError
     from ..devices.errors import DeviceError
     from .devices.registry import OwnedElsewhere
 
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     if make_url(database).get_backend_name() != "postgresql":
         print("imulab station needs PostgreSQL (--database postgresql+psycopg://...): it shares the devices with "
               "the API servers through the database's LISTEN/NOTIFY, which SQLite does not have. With SQLite, "
@@ -343,6 +342,21 @@ def run_station(*, database: str, name: str | None, simulate: bool, imus: list[s
     if not (simulate or imus or gps):
         print("nothing to own: give --simulate, --imu PORT or --gps PORT", file=sys.stderr)
         return 2
+    from .db import current_revision, head_revision, make_engine
+
+    probe = make_engine(database)
+    try:
+        current, head = current_revision(probe), head_revision()
+    except Exception as e:
+        print(f"imulab station: cannot reach the database ({type(e).__name__}: {e})", file=sys.stderr)
+        return 2
+    finally:
+        probe.dispose()
+    if current != head:
+        print(f"imulab station: the database schema is at {current or 'nothing'}, not {head}; run "
+              "'imulab db upgrade' (or start an API server, which applies the migrations) first", file=sys.stderr)
+        return 2
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(process)d %(levelname)s %(name)s: %(message)s")
     from .config import Settings
 
     defaults = Settings(database_url=database)
@@ -365,7 +379,7 @@ def run_station(*, database: str, name: str | None, simulate: bool, imus: list[s
         print(f"imulab station {name}: {e}", file=sys.stderr)
         station.stop()
         return 2
-    except (DeviceError, RuntimeError) as e:
+    except (DeviceError, InputError, RuntimeError) as e:
         print(f"imulab station {name}: {getattr(e, 'message', e)}", file=sys.stderr)
         station.stop()
         return 2

@@ -92,12 +92,11 @@ class StationRegistry:
     def claim(self, device_id: str) -> None:
         """Own ``device_id`` (raises :class:`OwnedElsewhere` when another station does)."""
         with self._lock:
-            conn = self._lock_conn()
+            self._lock_conn()
             if device_id in self.owned:
                 return
             if not self._try_lock(device_id):
                 raise OwnedElsewhere(device_id, self.owner(device_id))
-            del conn
             self.owned.add(device_id)
 
     def release(self, device_id: str) -> None:
