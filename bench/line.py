@@ -225,7 +225,9 @@ def run_line(args, bodies=None, digests=None, *, database=None, workers: int = 1
     print(f"calibration request (first attempt to final answer): p50 {np.percentile(t, 50):.2f} s, "
           f"p95 {np.percentile(t, 95):.2f} s, p99 {np.percentile(t, 99):.2f} s, max {t.max():.2f} s")
     print(f"wall {wall:.1f} s, {n_stored / wall:.2f} calibrations stored per second; jobs left running: {jobs}")
-    return {"workers": workers, "backend": url.split(":")[0], "failed": len(failed),
+    import os
+
+    return {"workers": workers, "backend": url.split(":")[0].split("+")[0], "load": os.getloadavg()[0], "failed": len(failed),
             "bad_attempts": sum(bad.values()), "phantom": phantom, "duplicate": dup, "lost": lost,
             "stored": n_stored, "per_s": n_stored / wall, "p50": float(np.percentile(t, 50)),
             "p95": float(np.percentile(t, 95)), "p99": float(np.percentile(t, 99)), "wall": wall}
@@ -248,11 +250,11 @@ def run_all(args) -> None:
     print(f"\nsummary ({args.fixtures} fixtures; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores "
           "at the end)")
     print(f"  {'backend':<12s} {'procs':>5s} {'cal/s':>7s} {'p50 s':>7s} {'p95 s':>7s} {'p99 s':>7s} "
-          f"{'errors':>6s} {'5xx/reset':>9s} {'phantom':>7s} {'dup':>4s} {'lost':>4s}")
+          f"{'errors':>6s} {'5xx/reset':>9s} {'phantom':>7s} {'dup':>4s} {'lost':>4s} {'load':>5s}")
     for r in rows:
         print(f"  {r['backend']:<12s} {r['workers']:>5d} {r['per_s']:>7.2f} {r['p50']:>7.2f} {r['p95']:>7.2f} "
               f"{r['p99']:>7.2f} {r['failed']:>6d} {r['bad_attempts']:>9d} {r['phantom']:>7d} {r['duplicate']:>4d} "
-              f"{r['lost']:>4d}")
+              f"{r['lost']:>4d} {r['load']:>5.1f}")
     pgrows = {r["workers"]: r for r in rows if r["backend"].startswith("postgresql")}
     if 1 in pgrows and 2 in pgrows:
         ratio = pgrows[2]["per_s"] / pgrows[1]["per_s"]

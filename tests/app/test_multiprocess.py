@@ -99,9 +99,9 @@ def workbench(url: str, workdir):
             procs.append(Proc(f"api{i}", ["serve", "--relay", "--host", "127.0.0.1", "--port", str(port),
                                           "--database", url], workdir, env))
         bases = [f"http://127.0.0.1:{p}" for p in ports]
-        for base in bases:
-            _wait(f"{base}/api/ready", lambda b=base: httpx.get(f"{b}/api/ready", timeout=2).status_code == 200,
-                  procs)
+        for base in bases:  # four processes start at once on a loaded 2-core box: twice one's allowance
+            _wait(f"{base}/api/ready", lambda b=base: httpx.get(f"{b}/api/ready", timeout=5).status_code == 200,
+                  procs, timeout=2 * STARTUP_S)
         yield bases, procs
     finally:
         for p in reversed(procs):
@@ -179,6 +179,18 @@ def test_kill_one_api_process_mid_procedure(fresh_database, tmp_path):
         assert sum(e["to_state"] == "done" for e in events) == 1
         # The station still streams to the surviving process.
         assert any(d["id"] == imu["id"] and d["status"] == "streaming" for d in api2.get("/api/devices").json())
+        # Recordings run on the station too: one to its end, one stopped through the API process.
+        r = api2.post(f"/api/units/{serial}/recordings", json={"device": imu["id"], "seconds": 1.0})
+        assert r.status_code == 201, r.text
+        rec = _wait("the recording's end", lambda: (lambda q: q if q["status"] != "recording" else None)(
+            api2.get(f"/api/recordings/{r.json()['id']}").json()), procs)
+        assert rec["status"] == "complete" and rec["samples"] == rec["target_samples"] == 200, rec
+        r = api2.post(f"/api/units/{serial}/recordings", json={"device": imu["id"], "seconds": 600.0})
+        assert r.status_code == 201, r.text
+        _wait("a committed chunk", lambda: api2.get(f"/api/recordings/{r.json()['id']}").json()["chunks"] >= 1, procs)
+        stopped = api2.post(f"/api/recordings/{r.json()['id']}/stop")
+        assert stopped.status_code == 200, stopped.text
+        assert stopped.json()["status"] == "complete" and stopped.json()["samples"] > 0, stopped.json()
 
 
 def test_workers_refused_on_sqlite(tmp_path):
