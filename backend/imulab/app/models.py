@@ -6,6 +6,7 @@ from .auth.models import ApiToken
 from .calibrations.models import Calibration
 from .captures.models import Capture
 from .db import Base
+from .devices.models import StationDevice
 from .exports.models import SigningKey
 from .idempotency import IdempotencyKey
 from .records.models import CalibrationApproval, ModelLimits
@@ -18,4 +19,4 @@ from .vehicles.models import VehicleWrite
 
 __all__ = ["AuditEvent", "ApiToken", "Base", "Calibration", "CalibrationApproval", "Capture", "IdempotencyKey", "ModelLimits",
            "NoiseAnalysis", "Procedure", "ProcedureCapture", "ProcedureEvent", "Recording", "RecordingChunk",
-           "Replay", "SigningKey", "Unit", "User", "UserSession", "LoginFailure", "VehicleWrite"]
+           "Replay", "SigningKey", "StationDevice", "Unit", "User", "UserSession", "LoginFailure", "VehicleWrite"]
