@@ -15,6 +15,10 @@ from pathlib import Path
 
 import pytest
 
+# Most tests record and approve with one admin token; the four-eyes rule (on by default in the
+# product) is turned on by the tests of that rule (tests/app/test_lab.py) and the day's journey.
+os.environ.setdefault("IMULAB_APPROVAL_FOUR_EYES", "0")
+
 ROOT = Path(__file__).resolve().parents[1]
 #: Real recordings shipped with the tests (each folder with its origin and licence).
 TEST_DATA = ROOT / "tests" / "data"

@@ -15,7 +15,7 @@ import pytest
 
 ROLES = ("fixture", "technician", "supervisor", "admin")
 USER_ROLES = ("technician", "supervisor", "admin")
-PUBLIC = {("GET", "/api/health"), ("POST", "/api/session")}
+PUBLIC = {("GET", "/api/health"), ("POST", "/api/session"), ("GET", "/api/setup"), ("POST", "/api/setup")}
 UNSAFE = {"POST", "PUT", "PATCH", "DELETE"}
 ALL, SUP, ADMIN = set(ROLES), {"supervisor", "admin"}, {"admin"}
 

@@ -34,6 +34,8 @@ ROUTERS = [
     "analyses.denoise",
     "replays.router",
     "records.router",
+    "lab.router",
+    "users.setup",
     "users.router",
     "exports.router",
     "devices.router",

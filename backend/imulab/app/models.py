@@ -8,6 +8,7 @@ from .captures.models import Capture
 from .db import Base
 from .exports.models import SigningKey
 from .idempotency import IdempotencyKey
+from .lab.models import LabSettings
 from .records.models import CalibrationApproval, ModelLimits
 from .procedures.models import Procedure, ProcedureCapture, ProcedureEvent
 from .recordings.models import Recording, RecordingChunk
@@ -15,6 +16,6 @@ from .replays.models import Replay
 from .units.models import Unit
 from .users.models import LoginFailure, User, UserSession
 
-__all__ = ["AuditEvent", "ApiToken", "Base", "Calibration", "CalibrationApproval", "Capture", "IdempotencyKey", "ModelLimits",
+__all__ = ["AuditEvent", "ApiToken", "Base", "Calibration", "CalibrationApproval", "Capture", "IdempotencyKey", "LabSettings", "ModelLimits",
            "NoiseAnalysis", "Procedure", "ProcedureCapture", "ProcedureEvent", "Recording", "RecordingChunk",
            "Replay", "SigningKey", "Unit", "User", "UserSession", "LoginFailure"]

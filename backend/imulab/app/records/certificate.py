@@ -72,6 +72,8 @@ dt { color: var(--muted); } dd { margin: 0; }
 ul { margin: 2px 0 2px 18px; padding: 0; }
 .sign { display: grid; grid-template-columns: 1fr 1fr; gap: 10mm; margin-top: 10px; }
 .sign div { border-top: 1px solid var(--ink); padding-top: 3px; min-height: 14mm; }
+.logo { max-height: 18mm; max-width: 60mm; display: block; margin-bottom: 2mm; }
+.lab { font-weight: bold; font-size: 12pt; }
 .simulated { border: 3px solid #b00020; background: #fde7ea; color: #7a0015; padding: 3mm 4mm; margin: 0 0 4mm; font-size: 11pt; }
 .watermark { position: absolute; top: 95mm; left: 0; right: 0; text-align: center; font-size: 54pt; font-weight: 800;
              color: rgba(164, 22, 26, .13); transform: rotate(-28deg); pointer-events: none; }
@@ -247,6 +249,21 @@ def _verdict(v: dict | None) -> str:
 PRINT_SCRIPT = 'document.getElementById("print").addEventListener("click", () => window.print());'
 
 
+def _lab_header(lab: dict) -> str:
+    """The lab's logo, name, address and accreditation (set by an admin; every value escaped, the logo
+    only as the PNG/JPEG data URL the lab settings built from checked bytes)."""
+    logo = lab.get("logo_data_uri")
+    parts = [f'<img class="logo" src="{_e(logo)}" alt="">' if logo else "",
+             f'<div class="lab">{_e(lab["lab_name"])}</div>' if lab.get("lab_name") else "",
+             f'<div class="small">{_e(lab["address"])}</div>' if lab.get("address") else "",
+             f'<div class="small">Accreditation: {_e(lab["accreditation"])}</div>' if lab.get("accreditation") else ""]
+    return "".join(parts)
+
+
+def _signatory(lab: dict) -> str:
+    return f'<div>Authorised signatory: {_e(lab["signatory"])}</div>' if lab.get("signatory") else ""
+
+
 def render_html(ctx: dict) -> str:
     """The certificate of ``ctx["cal"]`` (a CalibrationPublic with its verdict and approval)."""
     cal = ctx["cal"]
@@ -307,7 +324,7 @@ def render_html(ctx: dict) -> str:
 {watermark}
 {simulated}
 <header>
-  <div><h1>Calibration certificate</h1><div class="muted">{_e(sensor)} &middot; imulab calibration workbench</div></div>
+  <div>{_lab_header(ctx.get("lab") or {})}<h1>Calibration certificate</h1><div class="muted">{_e(sensor)} &middot; imulab calibration workbench</div></div>
   <div class="certno">Certificate <strong>{_e(number)}</strong><br>calibration id {cal.id}<br>{status_badge}</div>
 </header>
 
@@ -356,7 +373,7 @@ def render_html(ctx: dict) -> str:
 <h2>8. Approval</h2>
 {approval}
 <div class="sign"><div>Calibrated by: {_e(cal.created_by)}</div><div>Approved by: {_e((appr or {}).get("display_name")
-    or (appr or {}).get("approved_by") or "")}</div></div>
+    or (appr or {}).get("approved_by") or "")}</div>{_signatory(ctx.get("lab") or {})}</div>
 {f'<p class="small">Notes: {_e(cond.get("notes"))}</p>' if cond.get("notes") else ""}
 
 <footer class="small">

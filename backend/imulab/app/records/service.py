@@ -202,6 +202,9 @@ def approve(session: Session, calibration_id: int, body: ApproveRequest | None, 
     session.refresh(cal)
     if cal.status != "draft":
         raise Conflict(_locked_message(cal, "approved again"))
+    from ..lab.service import check_four_eyes
+
+    check_four_eyes(session, cal, principal)  # the lab's approval policy (four-eyes by default)
     current = repository.approved_of(session, cal.unit_id, cal.kind)
     newer = [c for c in current if c.revision > cal.revision]
     if newer:
@@ -433,8 +436,10 @@ def certificate_context(session: Session, calibration_id: int, principal) -> dic
     from ..exports.service import signer_or_503
 
     signer = signer_or_503(session)
+    from ..lab.service import branding
+
     return {"cal": public, "unit": unit, "key_id": signer.key_id, "issued_at": utcnow().replace(microsecond=0),
-            "issued_by": principal.name}
+            "issued_by": principal.name, "lab": branding(session)}
 
 
 def audit_certificate(session: Session, public, principal, fmt: str, sha256: str) -> None:
