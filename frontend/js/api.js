@@ -200,6 +200,14 @@ export const api = {
   unitCalibrations: (serial, opts) => request(`/api/units/${enc(serial)}/calibrations`, opts),
   calibration: (id, opts) => request(`/api/calibrations/${enc(id)}`, opts),
   exportFormats: (opts) => request("/api/export-formats", opts),
+  // first start, lab settings, recalibration due dates (issue 15)
+  setupState: (opts) => request("/api/setup", { auth: false, quiet: true, ...opts }),
+  createFirstAdmin: (body, opts) => request("/api/setup", { method: "POST", body, auth: false, quiet: true, ...opts }),
+  lab: (opts) => request("/api/lab", opts),
+  updateLab: (body, opts) => request("/api/lab", { method: "PATCH", body, ...opts }),
+  setLabLogo: (image, opts) => request("/api/lab/logo", { method: "PUT", body: { image }, ...opts }),
+  deleteLabLogo: (opts) => request("/api/lab/logo", { method: "DELETE", ...opts }),
+  recalibrationDue: (withinDays, opts) => request(`/api/recalibration-due${q({ within_days: withinDays })}`, opts),
   /** The export file as `{blob, filename}` (the header needs the token, so no plain link). */
   async exportCalibration(id, format, opts) {
     const response = await request(`/api/calibrations/${enc(id)}/export?format=${enc(format)}`, { raw: true, ...opts });

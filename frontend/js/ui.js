@@ -3,6 +3,7 @@
 
 import { h } from "./dom.js";
 import { ApiError, statusTitle, describeDetail } from "./api.js";
+import { detailsDisclosure, fieldLabel, plainText, plainWithDetails } from "./plain.js";
 
 /** Breadcrumb trail: [["Units", "#/units"], ["GX3-1", "#/units/GX3-1"], ["Calibration 3"]]. */
 export function breadcrumbs(items) {
@@ -47,12 +48,14 @@ export function errorNotice(err, { retry, context } = {}) {
   const isApi = err instanceof ApiError;
   const title = isApi ? statusTitle(err.status) : "Something went wrong in the page";
   let body;
+  // Fields in words and sentences without API jargon; the technical text behind "Details" (plain.js).
   if (isApi && err.fieldErrors.length) {
-    body = h("ul", {}, err.fieldErrors.map((e) => h("li", {},
-      e.field ? h("span", { class: "field" }, e.field) : null, e.field ? ": " : null, e.msg)));
+    body = h("div", {}, h("ul", {}, err.fieldErrors.map((e) => h("li", {},
+      e.field ? h("span", { class: "field" }, fieldLabel(e.field)) : null, e.field ? ": " : null,
+      plainText(e.msg) || "not accepted"))), detailsDisclosure(describeDetail(err.detail)));
   } else {
     const text = isApi ? describeDetail(err.detail) || err.message : (err && err.message) || String(err);
-    body = h("div", {}, text);
+    body = h("div", {}, plainWithDetails(text));
   }
   return h("div", { class: "notice notice-error", role: "alert", "data-testid": "error" },
     h("strong", {}, context ? `${context}: ${title}` : title), body,

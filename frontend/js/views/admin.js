@@ -7,6 +7,7 @@ import { api, ApiError, getSession } from "../api.js";
 import { h, replace, table, loading } from "../dom.js";
 import { G0, dateTime, num } from "../format.js";
 import { badge, card, errorNotice, pageHead } from "../ui.js";
+import { labCard } from "./lab-settings.js";
 
 const RAD_TO_DEG = 180 / Math.PI;
 const USER_ROLES = ["technician", "supervisor", "admin"];
@@ -328,6 +329,7 @@ export default {
     replace(outlet,
       pageHead({ title: "Admin", meta: "Users, API tokens and the pass/fail limits of each model" }),
       h("div", { class: "grid grid-2" }, usersCard(ctx), tokensCard(ctx)),
-      h("div", { class: "section" }, limitsCard(ctx)));
+      h("div", { class: "section" }, limitsCard(ctx)),
+      h("div", { class: "section" }, labCard(ctx)));
   },
 };

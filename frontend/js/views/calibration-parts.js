@@ -5,7 +5,8 @@
 // The record block under the head (verdict against the model's limits, approval
 // with its Approve form, annotations of a draft, certificate) is recordBlock().
 
-import { api, ApiError, getSession, hasRole, saveBlob } from "../api.js";
+import { api, ApiError, describeDetail, getSession, hasRole, saveBlob } from "../api.js";
+import { plainWithDetails } from "../plain.js";
 import { h, replace, table, loading } from "../dom.js";
 import { AXES, dateTime, humanize, num, qty, shortHash } from "../format.js";
 import { href } from "../router.js";
@@ -74,6 +75,15 @@ export function checkState(c) {
   return c.severity === "warning" ? "warn" : "fail";
 }
 const MARK = { pass: "\u2713", fail: "\u2717", warn: "!" };
+
+/** "31 of 32 passed, 1 warning" / "2 of 32 failed": the same words in the summary strip and the checks card
+ *  (a warning is not a failure: the result still passes). */
+export function checksText(checks) {
+  const failed = checks.filter((c) => checkState(c) === "fail").length;
+  const warned = checks.filter((c) => checkState(c) === "warn").length;
+  const warnings = warned ? `, ${warned} warning${warned === 1 ? "" : "s"}` : "";
+  return failed ? `${failed} of ${checks.length} failed${warnings}` : `${checks.length - warned} of ${checks.length} passed${warnings}`;
+}
 const STATE_TEXT = { pass: "passed", fail: "failed", warn: "warning" };
 
 function checkItem(c, subjectText) {
@@ -313,10 +323,23 @@ function approveForm(cal, ctx) {
       ctx.rerender();
     } catch (err) {
       if (err.name === "AbortError" || (err instanceof ApiError && err.status === 401)) return;
-      replace(status, errorNotice(err, { context: "Approval" }));
+      // 403 here is the lab's four-eyes rule (the role was allowed to see the form).
+      replace(status, err instanceof ApiError && err.status === 403
+        ? h("div", { class: "notice notice-error", role: "alert", "data-testid": "error" },
+          h("strong", {}, "Another person must approve this calibration"), h("div", {}, plainWithDetails(describeDetail(err.detail))))
+        : errorNotice(err, { context: "Approval" }));
       button.disabled = false;
     }
   });
+  // Four-eyes: say so before the click when the signed-in person recorded this calibration.
+  const me = getSession();
+  if (me && me.name === cal.created_by) {
+    api.lab({ signal: ctx.signal }).then((lab) => {
+      if (!lab.four_eyes || !form.isConnected) return;
+      replace(form, h("p", { class: "notice notice-info", "data-testid": "four-eyes" },
+        "You recorded this calibration. This lab's four-eyes rule asks another supervisor or admin to approve it."));
+    }).catch(() => { /* the form stays; the server still applies the rule */ });
+  }
   return form;
 }
 

@@ -10,7 +10,7 @@ import { href } from "../router.js";
 import { FACE_ORDER, sixFaceFigure } from "../plots/faces.js";
 import { breadcrumbs, card, errorNotice, pageHead } from "../ui.js";
 import {
-  at, calibrationHead, calibrationTitle, capturesCard, checksCard, figure, matrixTable, propsCard, summaryItem,
+  at, calibrationHead, calibrationTitle, capturesCard, checksCard, checksText, figure, matrixTable, propsCard, summaryItem,
 } from "./calibration-parts.js";
 import { renderGyro } from "./gyro.js";
 
@@ -142,13 +142,12 @@ function conditionsCard(cal) {
 
 function summaryStrip(cal, u) {
   const checks = cal.checks || [];
-  const passed = checks.filter((c) => c.passed).length;
   const d = cal.details || {};
   const faces = d.faces || {};
   const n = Object.values(faces).map((f) => f.n);
   const item = summaryItem;
   return h("div", { class: "summary" },
-    item("Checks passed", `${passed} of ${checks.length}`, "checks-passed"),
+    item("Checks", checksText(checks), "checks-passed"),
     Number.isFinite(d.residual_rms) ? item("Residual RMS", `${num(d.residual_rms * u.figure.factor, 3)} ${u.figure.unit}`, "residual-rms") : null,
     Number.isFinite(d.placement_deg) ? item("Placement scatter", `${num(d.placement_deg, 3)}\u00b0`) : null,
     cal.conditions?.gravity != null ? item("Gravity", `${num(cal.conditions.gravity, 5)} m/s\u00b2`) : null,

@@ -15,7 +15,7 @@ import { h, replace } from "../dom.js";
 import { AXES, G0, fixed, measurement, num, qty, shortHash } from "../format.js";
 import { card } from "../ui.js";
 import {
-  RAD_TO_DEG_H, at, calibrationHead, capturesCard, checksCard, figure, matrixTable, propsCard, summaryItem,
+  RAD_TO_DEG_H, at, calibrationHead, capturesCard, checksCard, checksText, figure, matrixTable, propsCard, summaryItem,
 } from "./calibration-parts.js";
 import { caseLabel, gainFigure, mountKey, mountLabel, pairsByAxis, residualFigure, studyScale } from "../plots/ratetable.js";
 
@@ -376,7 +376,6 @@ function range(values, unit, digits) {
 
 function summaryStrip(cal) {
   const checks = cal.checks || [];
-  const passed = checks.filter((c) => c.passed).length;
   const cases = cal.cases || [];
   const d = cal.details || {};
   const rate = cal.conditions?.rate_hz;
@@ -385,7 +384,7 @@ function summaryStrip(cal) {
   const revs = cases.map((c) => c.revolutions).filter(Number.isFinite);
   const whole = revs.length && revs.every((r) => Math.abs(r - Math.round(r)) < 1e-3);
   return h("div", { class: "summary summary-gyro" },
-    summaryItem("Checks passed", `${passed} of ${checks.length}`, "checks-passed"),
+    summaryItem("Checks", checksText(checks), "checks-passed"),
     summaryItem("Cases", `${cases.length} \u00b7 ${(cal.pairs || []).length} pairs`, "n-cases"),
     summaryItem("Table rates", `${rpms.map((r) => num(r)).join(", ")} rpm`, "rates"),
     n.length ? summaryItem("Samples per case", range(n, "") + (rate ? ` (${range(n.map((v) => v / rate), "s")})` : "")) : null,

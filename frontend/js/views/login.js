@@ -94,9 +94,12 @@ export function mountSignIn(els, { onSignedIn }) {
     }
   });
 
+  const firstStart = mountFirstStart(els.signin, loginForm, { onSignedIn });
+
   return {
     /** Ready the box for a new sign-in; `token` opens the token form (a token was just refused). */
     reset({ token = false } = {}) {
+      firstStart.check();
       loginError.hidden = true;
       password.value = "";
       for (const input of [username, password]) input.removeAttribute("aria-invalid");
@@ -112,4 +115,75 @@ export function sessionText(session) {
   return session.authenticated_by === "token"
     ? `Signed in with token \u201c${session.name}\u201d (${session.role})`
     : `Signed in as ${session.name} (${session.role})`;
+}
+
+/**
+ * First start: while no administrator exists, the sign-in box offers to create one (the server
+ * allows it from its own machine, or with the bootstrap token it printed on its terminal).
+ * Returns `{check()}`: asks the server whether it is the first start and shows the form if so.
+ */
+function mountFirstStart(signin, loginForm, { onSignedIn }) {
+  const field = (id, label, attrs) => [h("label", { for: id }, label), h("input", { id, name: id, ...attrs })];
+  const [lUser, user] = field("setup-username", "Username", { type: "text", autocomplete: "username", autocapitalize: "off", spellcheck: "false" });
+  const [lName, name] = field("setup-name", "Your name (printed on certificates)", { type: "text", autocomplete: "name" });
+  const [lPass, pass] = field("setup-password", "Password (at least 10 characters)", { type: "password", autocomplete: "new-password" });
+  const [lPass2, pass2] = field("setup-password2", "Password again", { type: "password", autocomplete: "new-password" });
+  const [lTok, tok] = field("setup-token", "Bootstrap token (printed on the server's terminal at its first start)", { type: "password", autocomplete: "off", spellcheck: "false" });
+  const tokenPart = h("div", { hidden: true }, h("p", { class: "muted small" }, "You are not on the server's own "
+    + "computer, so the workbench asks for the token the server printed when it started for the first time."), lTok, tok);
+  const error = h("p", { class: "notice notice-error", role: "alert", id: "setup-error", hidden: true });
+  const submit = h("button", { type: "submit", class: "button button-primary", id: "setup-submit" }, "Create administrator and sign in");
+  const form = h("form", { id: "setup-form", class: "card signin-card", novalidate: true, hidden: true },
+    h("h1", {}, "Welcome: create the first administrator"),
+    h("p", { class: "muted" }, "This workbench has no administrator yet. Choose a username and password for "
+      + "yourself; you can then add technicians and supervisors on the Admin page."),
+    error, lUser, user, lName, name, lPass, pass, lPass2, pass2, tokenPart,
+    h("div", { class: "form-actions" }, submit));
+  signin.prepend(form);
+
+  const show = (msg) => { error.textContent = msg; error.hidden = false; };
+  form.addEventListener("submit", async (event) => {
+    event.preventDefault();
+    error.hidden = true;
+    if (!user.value.trim()) { show("Choose a username."); user.focus(); return; }
+    if (pass.value.length < 10) { show("Use a password of at least 10 characters."); pass.focus(); return; }
+    if (pass.value !== pass2.value) { show("The two passwords differ; type the same password twice."); pass2.focus(); return; }
+    if (!tokenPart.hidden && !tok.value.trim()) { show("Paste the bootstrap token from the server's terminal."); tok.focus(); return; }
+    submit.disabled = true;
+    try {
+      const body = { username: user.value.trim(), display_name: name.value.trim(), password: pass.value };
+      if (!tokenPart.hidden) body.bootstrap_token = tok.value.trim();
+      const session = await api.createFirstAdmin(body);
+      clearToken();
+      setSession(session);
+      pass.value = pass2.value = tok.value = "";
+      form.hidden = true;
+      loginForm.hidden = false;
+      onSignedIn(session);
+    } catch (err) {
+      if (err instanceof ApiError && err.status === 409) { form.hidden = true; loginForm.hidden = false; return; }
+      if (err instanceof ApiError && err.status === 403) {
+        tokenPart.hidden = false;
+        show("The workbench needs the bootstrap token printed on the server's terminal (or open this page on the server itself).");
+      } else if (err instanceof ApiError && err.fieldErrors.length) {
+        show(err.fieldErrors.map((e) => e.msg).join(" "));
+      } else {
+        show(err.message);
+      }
+    } finally {
+      submit.disabled = false;
+    }
+  });
+
+  return {
+    async check() {
+      try {
+        const state = await api.setupState();
+        form.hidden = !state.needed;
+        loginForm.hidden = state.needed;
+        tokenPart.hidden = state.local;
+        if (state.needed) user.focus();
+      } catch { form.hidden = true; loginForm.hidden = false; } // an older server: the usual sign-in
+    },
+  };
 }

@@ -12,6 +12,7 @@
 // one low note: failed), with a visual flash; the sound can be switched off.
 
 import { ApiError, describeDetail, openLiveSocket, request } from "../api.js";
+import { plainWithDetails } from "../plain.js";
 import { h, loading, replace } from "../dom.js";
 import { humanize, num, qty } from "../format.js";
 import { facePicture, tablePicture } from "../plots/orientation.js";
@@ -92,7 +93,7 @@ function chime(passed) {
 function problem(err, context) {
   if (err instanceof ApiError && err.status === 409) {
     return h("div", { class: "notice notice-error", role: "alert", "data-testid": "error" },
-      h("strong", {}, `${context}: not possible now. `), describeDetail(err.detail));
+      h("strong", {}, `${context}: not possible now. `), plainWithDetails(describeDetail(err.detail)));
   }
   return errorNotice(err, { context });
 }
@@ -555,7 +556,7 @@ export const procedureRun = {
           button("abort", "Abort", { kind: "button-quiet", key: "Esc" })));
       } else if (p.state === "awaiting_acceptance") {
         kids.push(h("h2", { class: "proc-result-title" }, "Review the result before it is stored"));
-        if (p.error) kids.push(h("div", { class: "notice notice-error", role: "alert" }, p.error.message));
+        if (p.error) kids.push(h("div", { class: "notice notice-error", role: "alert" }, plainWithDetails(p.error.message)));
         kids.push(truthNote(p));
         kids.push(resultTable(p));
         const failedChecks = (p.checks || []).filter((c) => !c.passed);

@@ -5,6 +5,7 @@ import { h, replace, table, loading } from "../dom.js";
 import { dateTime } from "../format.js";
 import { href } from "../router.js";
 import { card, errorNotice, pageHead } from "../ui.js";
+import { dueCard } from "./due.js";
 
 // Same rule as the API (app/text.py), checked here first so the message is plain.
 const SERIAL_PATTERN = /^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$/;
@@ -121,9 +122,10 @@ export default {
     replace(outlet,
       pageHead({ title: "Units", meta: "Inertial measurement units registered on this workbench, newest first." }),
       card("Registered units", [h("div", { class: "toolbar" }, search, countHint), listBox], { testid: "units" }),
+      h("div", { class: "section" }, dueCard(ctx)),
       h("div", { class: "section" },
         card("Register a unit", registerForm(() => load()),
-          { hint: "Fixtures register units through POST /api/units as well" })));
+          { hint: "Fixtures on the production line register units by themselves" })));
     await load();
   },
 };
