@@ -10,6 +10,7 @@ JCGM 100:2008, "GUM", section 6).
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import subprocess
 import tempfile
@@ -206,6 +207,20 @@ def _results(cal) -> str:
             f"U = {K_COVERAGE:g} u (about 95 % coverage).</p>")
 
 
+def _words(name) -> str:
+    """A check's name as words ("face_label" -> "face label"): a certificate is read, not parsed."""
+    return str(name or "").replace("_", " ")
+
+
+def _subject(subject) -> str:
+    """"cases[3]" -> "case 4" (counted from 1, as the procedure's steps are); other subjects as they are."""
+    m = re.fullmatch(r"([A-Za-z_]+)\[(\d+)\]", str(subject or ""))
+    if m:
+        word = m.group(1)[:-1] if m.group(1).endswith("s") else m.group(1)
+        return f"{_words(word)} {int(m.group(2)) + 1}"
+    return _words(subject or "")
+
+
 def _checks(cal) -> str:
     if not cal.checks:
         return '<p class="muted">No automatic checks were recorded.</p>'
@@ -214,7 +229,7 @@ def _checks(cal) -> str:
         ok = c.get("passed", True)
         sev = c.get("severity", "error")
         state = "pass" if ok else ("warning" if sev == "warning" else "FAIL")
-        rows.append(f"<tr><td>{_e(c.get('name'))}</td><td>{_e(c.get('subject') or '')}</td><td>{_e(state)}</td>"
+        rows.append(f"<tr><td>{_e(_words(c.get('name')))}</td><td>{_e(_subject(c.get('subject')))}</td><td>{_e(state)}</td>"
                     f"<td>{_e(c.get('detail'))}</td></tr>")
     return ("<table><thead><tr><th>Check</th><th>Subject</th><th>Result</th><th>Detail</th></tr></thead><tbody>"
             + "".join(rows) + "</tbody></table>")
@@ -315,6 +330,7 @@ def render_html(ctx: dict) -> str:
     return f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8">
 <meta name="viewport" content="width=device-width, initial-scale=1">
+<link rel="icon" href="data:,">
 <title>Calibration certificate {_e(number)}</title>
 <style>{CSS}</style></head>
 <body>
@@ -381,7 +397,7 @@ def render_html(ctx: dict) -> str:
 <table><thead><tr><th>Capture</th><th>Samples</th><th>Rate (Hz)</th><th>Units</th><th>SHA-256 of the raw samples</th></tr>
 </thead><tbody>{cap_rows}</tbody></table>
 <p>Inputs SHA-256: <span class="mono">{_e(cal.inputs_sha256)}</span><br>
-The signed reference file (GET /api/calibrations/{cal.id}/export?format=json) is the authoritative machine-readable
+The signed reference file (the JSON export of calibration {cal.id}) is the authoritative machine-readable
 record; check it with <span class="mono">imulab verify FILE</span> against signing key
 <span class="mono">{_e(ctx.get("key_id"))}</span>.<br>
 Issued {_e(_time(ctx["issued_at"]))} by {_e(ctx["issued_by"])}.</p>

@@ -1,0 +1,204 @@
+"""The technician's day in one browser journey (issue 15), against ``imulab serve --simulate`` with
+the four-eyes rule on (the product's default):
+
+first start (the first admin is created in the browser) -> users and lab branding on the Admin
+page -> the technician signs in, registers the unit, runs the six-face procedure by clicking and
+accepts it -> a supervisor (the second person) approves -> the certificate names the lab and says
+SIMULATED DATA.
+
+It fails on any console error, any failed request or HTTP error answer, and on any API jargon
+(a route, a file name, a field path, JSON) in the visible text of a page it passes through.
+"""
+
+from __future__ import annotations
+
+import re
+import uuid
+
+import httpx
+import pytest
+
+from tests.conftest import _test_database
+from tests.e2e.conftest import migrated_with_token, running_server
+from tests.e2e.test_procedures import STEP_TIMEOUT_MS, _next, _state
+
+pytestmark = pytest.mark.e2e
+
+SEED = 515
+PASSWORDS = {"ada": "first light at dawn 1", "tina": "turns the tables 2", "sam": "signs it off 3"}
+#: The page's own list (frontend/js/plain.js JARGON): what a technician must never read.
+JARGON = [
+    re.compile(r"\b(GET|POST|PUT|PATCH|DELETE)\s+/\S*"),
+    re.compile(r"/api/\S*"),
+    re.compile(r"\b[\w-]+\.(md|py|js|json|yaml|yml|toml|ts)\b", re.I),
+    re.compile(r"\b[a-z][a-z0-9]*(?:_[a-z0-9]+)+\b"),
+    re.compile(r"\b[a-z][a-z0-9_]+\.[a-z_+\-][a-z0-9_]*(?:\[\d+\])?"),
+    re.compile(r"\b[a-z_]+\[\d+\]"),
+    re.compile(r'[{}]|"\w+"\s*:'),
+]
+
+
+@pytest.fixture(scope="module")
+def day_server(tmp_path_factory):
+    from sqlalchemy.engine import make_url
+
+    import sqlalchemy as sa
+
+    tmp = tmp_path_factory.mktemp("technician-day")
+    target = _test_database()
+    admin = name = None
+    if target == "sqlite":
+        url = f"sqlite:///{tmp / 'day.db'}"
+    else:
+        name = f"imulab_d_{uuid.uuid4().hex[:10]}"
+        admin = sa.create_engine(make_url(target).set(database="postgres"), isolation_level="AUTOCOMMIT")
+        with admin.connect() as c:
+            c.exec_driver_sql(f'CREATE DATABASE "{name}"')
+        url = make_url(target).set(database=name).render_as_string(hide_password=False)
+    token = migrated_with_token(url, name="day-check")  # the test's own look at the API; no user exists
+    env = {"IMULAB_SIMULATE_SEED": str(SEED), "IMULAB_APPROVAL_FOUR_EYES": "1"}
+    try:
+        with running_server(url, token, tmp, simulate=True, env=env) as server:
+            yield server
+    finally:
+        if admin is not None:
+            with admin.connect() as c:
+                c.exec_driver_sql(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+            admin.dispose()
+
+
+class Journey:
+    """One browser context with the day's strict watch."""
+
+    def __init__(self, browser, server):
+        self.server = server
+        self.ctx = browser.new_context(viewport={"width": 1280, "height": 900})
+        self.problems: list[str] = []
+        self.ctx.on("page", self._watch)
+        self.page = self.ctx.new_page()
+
+    def _watch(self, page):
+        page.on("console", lambda m: self.problems.append(f"console {m.type} on {page.url}: {m.text}")
+                if m.type == "error" else None)
+        page.on("pageerror", lambda e: self.problems.append(f"uncaught error on {page.url}: {e}"))
+        # ERR_ABORTED: the page cancelled the request itself (a page left behind aborts its fetches).
+        page.on("requestfailed", lambda r: self.problems.append(f"request failed: {r.method} {r.url} {r.failure}")
+                if "ERR_ABORTED" not in (r.failure or "") else None)
+        page.on("response", lambda r: self.problems.append(f"HTTP {r.status}: {r.request.method} {r.url}")
+                if r.status >= 400 else None)
+
+    def check(self, where: str, page=None):
+        """No problem so far, and no jargon in what the page shows."""
+        page = page or self.page
+        page.wait_for_load_state("networkidle")
+        text = page.inner_text("body")
+        jargon = [f"{rx.pattern!r} matches {m.group(0)!r} in ...{text[max(0, m.start() - 60):m.end() + 60]!r}..."
+                  for rx in JARGON for m in [rx.search(text)] if m]
+        assert not jargon, f"{where}: API jargon in the visible text:\n" + "\n".join(jargon)
+        assert not self.problems, f"{where}:\n" + "\n".join(self.problems)
+
+    def sign_in(self, username):
+        p = self.page
+        p.wait_for_selector("#login-form:not([hidden])")
+        p.fill("#signin-username", username)
+        p.fill("#signin-password", PASSWORDS[username])
+        p.click("#login-submit")
+        p.wait_for_function("(name) => document.getElementById('session-state').innerText.includes(name)",
+                            arg=username)
+
+    def sign_out(self):
+        self.page.click("#signout")
+        self.page.wait_for_selector("#login-form:not([hidden])")
+
+
+def test_the_technicians_day(browser, day_server):
+    server = day_server
+    with httpx.Client(base_url=server.base_url, headers=server.headers(), timeout=30) as api:
+        imu = next(d for d in api.get("/api/devices").json() if d["kind"] == "imu")
+    serial = imu["serial"]  # the technician scans the label of the unit on the fixture
+    j = Journey(browser, server)
+    p = j.page
+
+    # First start: no admin yet, so the page offers to create one (no token from the server's log).
+    p.goto(server.base_url + "/")
+    p.wait_for_selector("#setup-form:not([hidden])")
+    j.check("first start")
+    p.fill("#setup-username", "ada")
+    p.fill("#setup-name", "Ada Admin")
+    p.fill("#setup-password", PASSWORDS["ada"])
+    p.fill("#setup-password2", PASSWORDS["ada"])
+    p.click("#setup-submit")
+    p.wait_for_function("() => document.getElementById('session-state').innerText.includes('ada')")
+
+    # Admin: two people (four eyes), and the lab's name on certificates.
+    p.goto(server.base_url + "/#/admin")
+    p.wait_for_selector("[data-testid=lab-form]")
+    for username, role in (("tina", "technician"), ("sam", "supervisor")):
+        p.fill("#user-username", username)
+        p.fill("#user-display", username.title())
+        p.select_option("#user-role", role)
+        p.fill("#user-password", PASSWORDS[username])
+        p.click("[data-testid=user-create]")
+        p.wait_for_selector(f"[data-testid=user-created]:has-text('{username}')")
+    p.fill("#lab-lab_name", "Acme Inertial Lab")
+    p.fill("#lab-accreditation", "DAkkS D-K-12345-01-00")
+    p.fill("#lab-signatory", "Dr. Sam Supervisor")
+    assert p.is_checked("#lab-four-eyes")
+    p.click("[data-testid=lab-save]")
+    p.wait_for_selector("[data-testid=lab-saved]")
+    j.check("admin page")
+    j.sign_out()
+
+    # The technician: register the unit, calibrate it from its page.
+    j.sign_in("tina")
+    p.goto(server.base_url + "/#/units")
+    p.fill("#unit-serial", serial)
+    p.click("form.register button[type=submit]")
+    p.click(f"[role=status] a:has-text('{serial}')")
+    p.wait_for_selector("[data-testid=calibrate-unit]")
+    j.check("unit page")
+    p.click("[data-testid=calibrate-unit]")
+    p.wait_for_selector("[data-testid=start]:not([disabled])", timeout=STEP_TIMEOUT_MS)
+    p.locator("[data-kind=six-face]").click()
+    p.fill("#proc-capture", "1")
+    p.locator("details.proc-advanced summary").click()
+    p.fill("#proc-settle", "0.25")
+    assert p.input_value("#proc-unit") == serial
+    j.check("calibrate page")
+    p.click("[data-testid=start]")
+    _state(p, "awaiting_operator")
+    j.check("procedure, first step")
+    p.click("[data-testid=action-ready]")
+    _state(p, "reviewing")
+    for k in range(1, 7):
+        _next(p, k, 6)
+    j.check("procedure result")
+    p.click("[data-testid=action-accept]")
+    _state(p, "done")
+    cal_id = int(re.search(r"#(\d+)", p.locator("[data-testid=verdict]").inner_text()).group(1))
+    p.goto(f"{server.base_url}/#/calibrations/{cal_id}")
+    p.wait_for_selector("[data-testid=approval-pending]")
+    j.check("calibration page (technician)")
+    j.sign_out()
+
+    # The supervisor, a second person, approves; the certificate names the lab.
+    j.sign_in("sam")
+    p.goto(f"{server.base_url}/#/calibrations/{cal_id}")
+    p.click("[data-testid=approve]")
+    p.wait_for_selector("[data-testid=status]:has-text('approved')")
+    j.check("calibration page (approved)")
+    with j.ctx.expect_page() as new:
+        p.click("[data-testid=certificate-html]")
+    cert = new.value
+    cert.wait_for_load_state()
+    text = cert.inner_text("body")
+    for want in ("Acme Inertial Lab", "DAkkS D-K-12345-01-00", "Dr. Sam Supervisor", "SIMULATED DATA", "APPROVED",
+                 serial):
+        assert want in text, want
+    j.check("certificate", cert)
+    with httpx.Client(base_url=server.base_url, headers=server.headers(), timeout=30) as api:
+        cal = api.get(f"/api/calibrations/{cal_id}").json()
+    assert cal["status"] == "approved" and cal["created_by"] == "tina" and cal["approved_by"] == "sam"
+    j.sign_out()
+    j.check("signed out")
+    j.ctx.close()
