@@ -230,6 +230,14 @@ def test_ardupilot_gyro(client, auth, gyro):
     assert np.allclose([p[f"INS_GYROFFS_{a}"] for a in "XYZ"], cal["bias"], rtol=1e-7, atol=1e-12)
 
 
+def test_ardupilot_gyro_warns_that_ins_gyro_cal_rezeroes_the_offsets(client, auth, gyro, accel):
+    text = export(client, auth, gyro[0]["id"], "ardupilot").decode()
+    warning = [line for line in text.splitlines() if "INS_GYRO_CAL" in line]
+    assert warning and all(line.startswith("#") for line in warning), warning  # a comment, not a parameter
+    assert "every boot" in " ".join(warning) and "INS_GYRO_CAL = 0" in " ".join(warning)
+    assert "INS_GYRO_CAL" not in export(client, auth, accel[0]["id"], "ardupilot").decode()
+
+
 # --------------------------------------------------------------------------- C header
 C_MAIN_ACCEL = r"""
 #include <stdio.h>
@@ -753,3 +761,25 @@ def test_signing_key_encrypted_with_a_passphrase(monkeypatch, session_factory):
         with pytest.raises(signing.SigningKeyUnavailable, match="PASSPHRASE"):
             signing.get_signer(s)
         s.rollback()
+
+
+def test_kalibr_update_rate_is_the_nominal_rate(client, auth, accel):
+    """A 200 Hz stream measured at 199.681 Hz (a clock 0.16 % off) is exported as update_rate 200, the
+    measured rate kept in a comment; a rate far from a whole Hz stays as measured."""
+    cal, model = accel
+    fs = 199.681
+    a, g = sim.static_capture(model, np.eye(3), fs, 6000 / fs, np.random.default_rng(5))
+    r = client.post(f"/api/units/{cal['unit']}/noise-analyses",
+                    json={"rate_hz": fs, "accel_units": "m/s^2", "gyro_units": "rad/s",
+                          "samples": np.hstack([a, g]).tolist()}, headers=auth("fixture"))
+    assert r.status_code == 201, r.text
+    text = export(client, auth, cal["id"], "kalibr").decode()
+    assert yaml.safe_load(text)["update_rate"] == 200 and "measured 199.681 Hz" in text
+    ref = client.get(f"/api/noise-analyses/{r.json()['id']}/export", params={"format": "kalibr"}, headers=auth())
+    assert ref.status_code == 200 and yaml.safe_load(ref.text)["update_rate"] == 200
+
+
+def test_kalibr_without_a_noise_analysis_says_any_static_record_will_do(client, auth, accel):
+    cal, _ = accel
+    r = client.get(f"/api/calibrations/{cal['id']}/export", params={"format": "kalibr"}, headers=auth())
+    assert r.status_code == 422 and "Any static record gives the file" in r.text, r.text

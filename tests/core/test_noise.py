@@ -206,3 +206,10 @@ def test_bad_input(samples, fs, field, words):
     with pytest.raises(InputError) as e:
         analyze(samples, fs)
     assert e.value.field == field and words in e.value.message
+
+
+def test_nominal_rate_is_the_whole_hz_behind_a_clock_error():
+    from imulab.core.noise import nominal_rate_hz
+
+    assert nominal_rate_hz(199.681) == 200.0 and nominal_rate_hz(100.0) == 100.0 and nominal_rate_hz(99.6) == 100.0
+    assert nominal_rate_hz(12.5) == 12.5 and nominal_rate_hz(0.3) == 0.3  # far from a whole Hz: as measured

@@ -620,7 +620,8 @@ class NoiseAnalysis:
                 res[f"{key}_{suffix}"] = float(max(vals)) if vals else None
                 if any(p.value is None for p in ps):
                     notes.append(f"{key}_{suffix}: upper bound (the record does not resolve it)")
-        res["update_rate"] = float(self.fs)
+        res["update_rate"] = nominal_rate_hz(self.fs)
+        res["measured_rate_hz"] = float(self.fs)
         res["notes"] = notes
         return res
 
@@ -649,6 +650,24 @@ class NoiseAnalysis:
             "flags": [c.to_dict() for c in self.flags],
             "notes": list(self.notes),
         }
+
+
+#: A measured rate within this fraction of a whole number of Hz is that nominal rate: 199.681 Hz is a
+#: 200 Hz stream timed by a clock 0.16 % off, not a different configured rate.
+NOMINAL_RATE_TOL = 0.005
+
+
+def nominal_rate_hz(fs: float) -> float:
+    """The configured sample rate behind a measured one (Hz): the nearest whole Hz when within
+    :data:`NOMINAL_RATE_TOL` of it, else ``fs`` as measured.
+
+    Examples
+    --------
+    >>> nominal_rate_hz(199.681), nominal_rate_hz(12.5)
+    (200.0, 12.5)
+    """
+    whole = round(float(fs))
+    return float(whole) if whole > 0 and abs(fs - whole) <= NOMINAL_RATE_TOL * whole else float(fs)
 
 
 def _default_taus(n, fs, per_decade):

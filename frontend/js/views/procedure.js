@@ -455,8 +455,9 @@ export const procedureRun = {
 
     function nextStepHint(p) {
       const nxt = p.plan.find((s) => s.index !== p.step.index && p.steps[s.index].status !== "accepted");
-      if (!nxt) return h("p", { class: "muted" }, "This was the last step: Ready shows the result.");
-      const who = p.step.positioner === "operator" ? "" : ` (the ${p.step.positioner} moves it when you press Ready)`;
+      // Named after the button under it ("Next step"), not the API's action name.
+      if (!nxt) return h("p", { class: "muted" }, "This was the last step: \u201cSee the result\u201d shows the result.");
+      const who = p.step.positioner === "operator" ? "" : ` (the ${p.step.positioner} moves it when you press \u201cNext step\u201d)`;
       return h("p", { class: `proc-next${nxt.remount ? " proc-remount" : ""}`, "data-testid": "next-step" },
         nxt.remount ? "Next: re-mount the unit, " : "Next: ",
         h("strong", {}, `${nxt.index + 1}. ${nxt.heading || nxt.label}`), nxt.title ? ` \u2013 ${nxt.title}` : "", who);

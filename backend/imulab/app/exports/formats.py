@@ -58,6 +58,7 @@ import numpy as np
 
 from ... import __version__
 from ...core.errors import InputError
+from ...core.noise import nominal_rate_hz
 
 SCHEMA_VERSION = 1
 SCHEMA_ID = "imulab-calibration/1"
@@ -394,6 +395,9 @@ def render_ardupilot(rec: ExportRecord) -> bytes:
         params += [(f"INS_ACCSCAL_{a}", s) for a, s in zip("XYZ", ap_scale)]
     else:
         notes += ["ArduPilot subtracts INS_GYROFFS_x (rad/s) per axis (first IMU; INS_GYR2OFFS_ for the second).",
+                  "WARNING: with INS_GYRO_CAL = 1 (the default) ArduPilot measures the gyro offsets again at every "
+                  "boot and overwrites these; set INS_GYRO_CAL = 0 to keep them (the offsets then no longer follow "
+                  "temperature or ageing: keep this calibration current).",
                   f"NOT CARRIED: the gyro scale factors (scale = {', '.join(f'{s:.6g}' for s in scale)}), "
                   + _offdiag_text(rec) + (" and the g-sensitivity" if rec.g_sensitivity else "") + "."]
         params += [(f"INS_GYROFFS_{a}", b) for a, b in zip("XYZ", bias)]
@@ -437,8 +441,10 @@ def render_kalibr(rec: ExportRecord) -> bytes:
     if not noise or not noise.get("result"):
         raise InputError("format", f"format 'kalibr' needs a finished noise analysis of unit {rec.unit} "
                                    f"(Kalibr's imu.yaml holds noise densities and random walks, which a calibration "
-                                   f"does not measure); run POST /api/units/{rec.unit}/noise-analyses on a static "
-                                   "record of an hour or more first")
+                                   f"does not measure); analyse a static record of the unit first (POST "
+                                   f"/api/units/{rec.unit}/noise-analyses). Any static record "
+                                   "gives the file; an hour or more resolves the random walks, a shorter one gives "
+                                   "upper bounds, and the file says so")
     res = noise["result"]
     fields = {
         "accelerometer_noise_density": _noise_value(res, "accel", ("vrw", "white", "noise_density")),
@@ -458,7 +464,8 @@ def render_kalibr(rec: ExportRecord) -> bytes:
         raise InputError("format", f"noise analysis {noise.get('id')} of unit {rec.unit} gives no "
                                    f"{', '.join(missing)} (the Allan curve did not reach that slope); record a longer "
                                    "static capture and analyse it again")
-    rate = noise.get("rate_hz") or rec.conditions.get("rate_hz")
+    measured = noise.get("rate_hz") or rec.conditions.get("rate_hz")
+    rate = nominal_rate_hz(float(measured))  # Kalibr wants the configured rate, not the clock's error
     units = {"accelerometer_noise_density": "m/s^2/sqrt(Hz)  (= VRW in m/s/sqrt(s))",
              "accelerometer_random_walk": "m/s^3/sqrt(Hz)  (= accel bias random walk in m/s^2/sqrt(s))",
              "gyroscope_noise_density": "rad/s/sqrt(Hz)  (= ARW in rad/sqrt(s))",
@@ -472,6 +479,8 @@ def render_kalibr(rec: ExportRecord) -> bytes:
               "unmodelled effects; that choice is yours, not the workbench's.",
               "NOT CARRIED: the calibration parameters themselves (Kalibr's imu.yaml has no fields for them).",
               "Set rostopic to your IMU topic."]
+    if rate != float(measured):
+        texts.append(f"update_rate: the nominal rate; the record measured {float(measured):.6g} Hz.")
     texts += [f"note: {n}" for n in notes]
     lines = _comments(escape_kalibr, "#", texts)
     lines.append("rostopic: /imu0")

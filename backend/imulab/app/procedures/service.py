@@ -398,7 +398,8 @@ def captured(factory, engine, procedure_id: int, key: tuple, samples: np.ndarray
         last = _next_step_after(s, proc) is None
         if ok:
             nxt = "see the result" if last else f"go on to step {_next_step_after(s, proc) + 1}"
-            msg = f"{_where(proc)} captured; all checks passed. Press Ready to {nxt}, or Retake."
+            # No button name: the page's button reads "Next step" or "See the result", a fixture sends ready.
+            msg = f"{_where(proc)} captured; all checks passed. Now {nxt}, or retake it."
         else:
             failed = [c["detail"] for c in checks if not c["passed"] and c.get("severity") != "warning"]
             msg = f"{_where(proc)} failed: {'; '.join(failed)}. Retake it."
