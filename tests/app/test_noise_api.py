@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import time
 
+from datetime import datetime
+
 import numpy as np
 import pytest
 
@@ -36,6 +38,7 @@ def test_inline_analysis_recovers_white_noise(client, auth, unit):
     assert len(res["predicted_drift_m"]) == 5
     got = client.get(f"/api/noise-analyses/{res['id']}", headers=auth()).json()
     assert got["gyro"] == res["gyro"]
+    assert datetime.fromisoformat(got["finished_at"]) >= datetime.fromisoformat(got["created_at"])  # issue 15
 
 
 def test_units_converted(client, auth, unit):

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import io
 
+from datetime import datetime
+
 import numpy as np
 import pytest
 
@@ -41,6 +43,7 @@ def test_replay_returns_both_solutions(client, auth, drive):
     assert {"raw", "denoised"} <= set(res["variants"])
     got = client.get(f"/api/replays/{res['id']}", params={"max_points": 200}, headers=auth()).json()
     assert len(got["solutions"]["ins"]["t"]) <= 200
+    assert datetime.fromisoformat(got["finished_at"]) >= datetime.fromisoformat(got["created_at"])  # issue 15
     assert any(x["id"] == res["id"] for x in client.get("/api/replays", headers=auth()).json())
 
 

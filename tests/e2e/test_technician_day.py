@@ -70,8 +70,9 @@ def day_server(tmp_path_factory):
 class Journey:
     """One browser context with the day's strict watch."""
 
-    def __init__(self, browser, server):
+    def __init__(self, browser, server, *, allow_status=()):
         self.server = server
+        self.allow_status = set(allow_status)  # answers a test causes on purpose
         self.ctx = browser.new_context(viewport={"width": 1280, "height": 900})
         self.problems: list[str] = []
         self.ctx.on("page", self._watch)
@@ -79,13 +80,13 @@ class Journey:
 
     def _watch(self, page):
         page.on("console", lambda m: self.problems.append(f"console {m.type} on {page.url}: {m.text}")
-                if m.type == "error" else None)
+                if m.type == "error" and not any(f"status of {c}" in m.text for c in self.allow_status) else None)
         page.on("pageerror", lambda e: self.problems.append(f"uncaught error on {page.url}: {e}"))
         # ERR_ABORTED: the page cancelled the request itself (a page left behind aborts its fetches).
         page.on("requestfailed", lambda r: self.problems.append(f"request failed: {r.method} {r.url} {r.failure}")
                 if "ERR_ABORTED" not in (r.failure or "") else None)
         page.on("response", lambda r: self.problems.append(f"HTTP {r.status}: {r.request.method} {r.url}")
-                if r.status >= 400 else None)
+                if r.status >= 400 and r.status not in self.allow_status else None)
 
     def check(self, where: str, page=None):
         """No problem so far, and no jargon in what the page shows."""
@@ -154,7 +155,13 @@ def test_the_technicians_day(browser, day_server):
     p.goto(server.base_url + "/#/units")
     p.fill("#unit-serial", serial)
     p.click("form.register button[type=submit]")
-    p.click(f"[role=status] a:has-text('{serial}')")
+    # Never approved: it is on the due list, and in the batch's printable work order.
+    p.wait_for_selector(f"[data-testid=due-table] tr[data-serial='{serial}'][data-state=never]")
+    p.click("[data-testid=work-order-link]")
+    p.wait_for_selector(f"[data-testid=work-order] tr[data-serial='{serial}']")
+    j.check("work order")
+    p.go_back()
+    p.click(f"[data-testid=units-table] a:has-text('{serial}')")
     p.wait_for_selector("[data-testid=calibrate-unit]")
     j.check("unit page")
     p.click("[data-testid=calibrate-unit]")
@@ -202,3 +209,47 @@ def test_the_technicians_day(browser, day_server):
     j.sign_out()
     j.check("signed out")
     j.ctx.close()
+
+
+def test_the_calibrate_page_says_it_before_the_start(browser, day_server):
+    """Latitude from the GPS, a rate-table capture shorter than one revolution warned before the start,
+    and a refused start in words with the technical text behind Details."""
+    import json
+
+    server = day_server
+    with httpx.Client(base_url=server.base_url, headers=server.headers(), timeout=30) as api:
+        devices = api.get("/api/devices").json()
+        imu = next(d for d in devices if d["kind"] == "imu")
+        gps = next(d for d in devices if d["kind"] == "gps" and d.get("last_fix"))
+        api.post("/api/units", json={"serial": imu["serial"], "model": "3DM-GX3-25"})  # 409 if the day registered it
+        busy = api.post(f"/api/units/{imu['serial']}/procedures",
+                        json={"kind": "six-face", "imu": imu["id"], "capture_s": 1})
+        assert busy.status_code == 201, busy.text
+    j = Journey(browser, server, allow_status={409})
+    p = j.page
+    j.ctx.add_init_script(f"window.localStorage.setItem('imulab.token', {json.dumps(server.token)})")
+    try:
+        p.goto(f"{server.base_url}/#/calibrate/{imu['serial']}")
+        p.wait_for_selector("[data-testid=start]:not([disabled])", timeout=STEP_TIMEOUT_MS)
+        p.locator("details.proc-advanced summary").click()
+        assert float(p.input_value("#proc-lat")) == pytest.approx(gps["last_fix"]["lat_deg"], abs=1e-6)
+        assert f"From the GPS {gps['id']}" in p.inner_text("[data-testid=lat-from-gps]")
+
+        p.locator("[data-kind=rate-table]").click()
+        assert not p.is_visible("[data-testid=capture-short]")  # 60 s: a whole turn at 1 rpm
+        p.fill("#proc-capture", "20")
+        assert "less than one revolution at 1 rpm" in p.inner_text("[data-testid=capture-short]")
+        p.locator("[data-kind=six-face]").click()
+        assert not p.is_visible("[data-testid=capture-short]")
+
+        p.click("[data-testid=start]")  # the IMU is busy with the procedure started above
+        notice = p.locator("[data-testid=error]")
+        notice.wait_for()
+        assert f"in use by procedure {busy.json()['id']}" in notice.inner_text()
+        j.check("refused start")  # no route in the visible words ...
+        p.click(".tech-details summary")
+        assert "/api/procedures/" in p.inner_text(".tech-details pre")  # ... the details keep it
+    finally:
+        with httpx.Client(base_url=server.base_url, headers=server.headers(), timeout=30) as api:
+            api.post(f"/api/procedures/{busy.json()['id']}/actions", json={"action": "abort"})
+        j.ctx.close()

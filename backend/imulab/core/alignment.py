@@ -438,7 +438,8 @@ def align(accel, gyro, fs, *, lat_deg, alt_m=0.0, heading="given", yaw_deg=None,
     lev = level(accel, fs, gyro=gyro, lat_deg=lat_deg, alt_m=alt_m)
     if heading == "given":
         if yaw_deg is None:
-            raise InputError("initial.yaw_deg", "heading 'given' needs initial.yaw_deg (degrees from true north)")
+            raise InputError("initial.yaw_deg", "no heading to start from: with no GPS course and no magnetometer, "
+                                                "enter the initial heading in degrees from true north (yaw_deg)")
         hd = Heading(transform.wrap_deg(float(yaw_deg)), "given")
     elif heading == "gyrocompass":
         hd = gyrocompass(gyro, fs, lev.roll_deg, lev.pitch_deg, lat_deg=lat_deg, gyro_bias_sd=gyro_bias_sd,

@@ -32,6 +32,8 @@ const KIND_TEXT = {
     about: "The 24 cases: 1, 6, 12, 18 rpm, both senses, level / rolled 85\u00b0 / pitched 85\u00b0. About 25 minutes with 60 s captures." },
 };
 const DEFAULT_CAPTURE = { "six-face": 10, "rate-table": 60 };
+/** The slowest of the study's standard table rates (1, 6, 12, 18 rpm; core/ratetable STANDARD_RPM). */
+const SLOWEST_RPM = 1;
 const STATE_TEXT = {
   awaiting_operator: ["Your turn", "approved"],
   positioning: ["Waiting for the unit", "warn"],
@@ -180,7 +182,26 @@ async function renderStart(outlet, params, ctx) {
   const capture = h("input", { id: "proc-capture", type: "number", min: 1, max: 600, step: "any", value: DEFAULT_CAPTURE[kind] });
   const settle = h("input", { id: "proc-settle", type: "number", min: 0.25, max: 10, step: "any", value: 1 });
   const latitude = h("input", { id: "proc-lat", type: "number", min: -90, max: 90, step: "any", placeholder: "optional" });
+  // The latitude from a connected GPS with a valid fix (the technician may still change it).
+  const gpsFix = devList.filter((d) => d.kind === "gps").map((d) => [d, d.last_fix]).find(([, f]) => f && f.valid && Number.isFinite(f.lat_deg));
+  const latHint = h("p", { class: "muted small", "data-testid": "lat-from-gps", hidden: !gpsFix },
+    gpsFix ? `From the GPS ${gpsFix[0].id}${gpsFix[0].simulated ? " (simulated)" : ""}.` : "");
+  if (gpsFix) latitude.value = gpsFix[1].lat_deg.toFixed(6);
+  latitude.addEventListener("input", () => { latHint.hidden = true; });
   const captureHint = h("p", { class: "muted small" });
+  // One revolution of the slowest standard rate (1 rpm: 60 s): shorter captures leave Earth's horizontal
+  // rate and the table's once-per-turn wobble in the case means. Said before the start, not at the end.
+  const slowestTurnS = 60 / SLOWEST_RPM;
+  const captureWarn = h("p", { class: "notice notice-warn", "data-testid": "capture-short", hidden: true });
+  function syncCapture() {
+    const c = Number(capture.value);
+    const short = kind === "rate-table" && Number.isFinite(c) && c > 0 && c < slowestTurnS;
+    captureWarn.hidden = !short;
+    if (short) captureWarn.textContent = `${c} s is less than one revolution at ${SLOWEST_RPM} rpm (${slowestTurnS} s): `
+      + "the slow cases will not average out Earth's rate and the table's wobble, and their checks will warn. "
+      + `Capture at least ${slowestTurnS} s per case.`;
+  }
+  capture.addEventListener("input", syncCapture);
   function syncKind() {
     kindButtons.forEach((b) => b.setAttribute("aria-pressed", b.dataset.kind === kind ? "true" : "false"));
     tableRow.hidden = kind !== "rate-table";
@@ -188,6 +209,7 @@ async function renderStart(outlet, params, ctx) {
     captureHint.textContent = kind === "rate-table"
       ? "Each case is rounded up to whole revolutions when it lasts at least one (60 s is whole turns at every rate)."
       : "At least 1 s; 10 s averages the noise well below the unit's bias stability.";
+    syncCapture();
   }
   syncKind();
   syncUnit();
@@ -203,11 +225,11 @@ async function renderStart(outlet, params, ctx) {
       h("div", { class: "inline-field" }, h("label", { for: "proc-imu" }, "IMU"), imuSelect),
       mismatchRow,
       tableRow,
-      h("div", { class: "inline-field" }, h("label", { for: "proc-capture" }, "Capture per step (s)"), capture, captureHint),
+      h("div", { class: "inline-field" }, h("label", { for: "proc-capture" }, "Capture per step (s)"), capture, captureHint, captureWarn),
       h("details", { class: "proc-advanced" }, h("summary", {}, "More settings"),
         h("div", { class: "proc-form-grid" },
           h("div", { class: "inline-field" }, h("label", { for: "proc-settle" }, "Still / steady for (s) before capturing"), settle),
-          h("div", { class: "inline-field" }, h("label", { for: "proc-lat" }, "Latitude (deg): local gravity, Earth rate"), latitude)))),
+          h("div", { class: "inline-field" }, h("label", { for: "proc-lat" }, "Latitude (deg): local gravity, Earth rate"), latitude, latHint)))),
     status,
     h("div", { class: "form-actions" }, submit));
   if (!imus.length) {

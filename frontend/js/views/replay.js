@@ -295,7 +295,8 @@ function attitudeCard(r, ctx) {
 
 function uncertaintyCard(r, ctx) {
   const n = r.uncertainty?.t?.length || 0;
-  if (!n) {
+  const fixes = (r.gps || []).length; // what the note counts: fixes, not covariance samples
+  if (!n || !fixes) {
     return card("Filter uncertainty", h("p", { class: "empty" }, "The filter had no GPS update, so it reports no covariance."), { testid: "uncertainty" });
   }
   const fig = figure(ctx, {
@@ -305,7 +306,7 @@ function uncertaintyCard(r, ctx) {
     build: () => uncertaintyFigure(r),
   });
   return card("Filter uncertainty (1\u03c3)", [fig, h("p", { class: "figure-note" },
-    `The error-state filter's standard deviations after each of its ${n} GPS updates. `,
+    `The error-state filter's standard deviations, updated with ${fixes} GPS fix${fixes === 1 ? "" : "es"}. `,
     r.truth ? "Thin grey: the INS/GPS's actual error against the truth, which should mostly stay within about twice the 1\u03c3 line." : "")],
   { hint: "from the covariance", testid: "uncertainty" });
 }

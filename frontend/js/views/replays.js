@@ -10,6 +10,7 @@ import { h, replace, table, loading } from "../dom.js";
 import { dateTime, fixed, num } from "../format.js";
 import { href } from "../router.js";
 import { card, errorNotice, pageHead } from "../ui.js";
+import { plainText } from "../plain.js";
 import { M_DECIMALS, hasTruthDrift, isPending, progressBar, replayStatus, solutionLabel } from "./replay.js";
 
 const POLL_MS = 1500;
@@ -216,7 +217,8 @@ function uploadForm(ctx) {
       if (err.name === "AbortError" || !ctx.isCurrent() || (err instanceof ApiError && err.status === 401)) return;
       const mapped = err instanceof ApiError ? err.fieldErrors.filter((e) => fieldOf(e.field)) : [];
       if (mapped.length) {
-        mapped.forEach((e) => setError(fieldOf(e.field), e.field.includes(".") || e.field.includes("[") ? `${e.field}: ${e.msg}` : e.msg));
+        // Under its own field: the message in words, without the API's field path (plain.js).
+        mapped.forEach((e) => setError(fieldOf(e.field), plainText(e.msg) || "not accepted; check this field"));
         replace(status);
         const first = Object.values(f).find((x) => x.input.getAttribute("aria-invalid"));
         if (first) first.input.focus();

@@ -119,12 +119,13 @@ export default {
       if (ctx.isCurrent()) draw();
     }
 
+    const dueBox = h("div", { class: "section" }, dueCard(ctx)); // a new unit joins the list as never approved
     replace(outlet,
       pageHead({ title: "Units", meta: "Inertial measurement units registered on this workbench, newest first." }),
       card("Registered units", [h("div", { class: "toolbar" }, search, countHint), listBox], { testid: "units" }),
-      h("div", { class: "section" }, dueCard(ctx)),
+      dueBox,
       h("div", { class: "section" },
-        card("Register a unit", registerForm(() => load()),
+        card("Register a unit", registerForm(() => { load(); replace(dueBox, dueCard(ctx)); }),
           { hint: "Fixtures on the production line register units by themselves" })));
     await load();
   },

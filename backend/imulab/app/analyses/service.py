@@ -162,7 +162,8 @@ def create(session: Session, serial: str, body: NoiseAnalysisCreate, principal, 
     row = repository.add(session, unit_id=unit.id, capture_id=cap.id, status="done" if inline else "queued",
                          progress=1.0 if inline else 0.0, rate_hz=fs, n_samples=len(raw),
                          params={"per_decade": body.per_decade, "accel_units": a_units, "gyro_units": g_units},
-                         result=result, created_by=principal.name, finished_at=utcnow() if inline else None)
+                         result=result, created_by=principal.name, created_at=(t := utcnow()),
+                         finished_at=t if inline else None)  # one time: finished never before created
     record(session, principal, "noise-analysis.create", "noise_analysis", row.id, unit_serial=unit.serial,
            inputs_sha256=cap.sha256, detail={"n_samples": len(raw), "rate_hz": fs, "inline": inline})
     session.flush()

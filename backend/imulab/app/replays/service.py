@@ -189,7 +189,8 @@ def create(session: Session, body: dict, principal, runner, idem: Idempotency | 
     row = Replay(name=str(body.get("name") or f"replay of {len(samples)} samples"), unit_id=unit_id,
                  imu_capture_id=cap.id, status="done" if inline else "queued", progress=1.0 if inline else 0.0,
                  params=params, nmea=[[float(t), str(s)] for t, s in nmea], result=result,
-                 created_by=principal.name, finished_at=utcnow() if inline else None)
+                 created_by=principal.name, created_at=(t := utcnow()),
+                 finished_at=t if inline else None)  # one time: finished never before created
     session.add(row)
     session.flush()
     record(session, principal, "replay.create", "replay", row.id, unit_serial=body.get("unit"), inputs_sha256=cap.sha256,
