@@ -117,6 +117,18 @@ function recordForm(getDevice, ctx) {
     replace(units, list.map((u) => h("option", { value: u.serial })));
   }).catch(() => {});
 
+  // Recording -> noise analysis in one step: the server analyses the stored recording itself.
+  async function analyse(rec) {
+    try {
+      const a = await request(`/api/units/${enc(rec.unit || serial.value.trim())}/noise-analyses`, { method: "POST",
+        body: { recording_id: rec.id } });
+      location.hash = `#/noise/${encodeURIComponent(a.id)}`;
+    } catch (err) {
+      if (err instanceof ApiError && err.status === 401) return;
+      status.append(errorNotice(err, { context: "Analysing the noise" }));
+    }
+  }
+
   function show(rec) {
     const done = rec.status !== "recording";
     const kind = rec.status === "complete" ? "ok" : rec.status === "interrupted" ? "error" : "info";
@@ -136,7 +148,9 @@ function recordForm(getDevice, ctx) {
       rec.end_reason ? h("div", { class: "small" }, rec.end_reason) : null,
       h("div", { class: "form-actions" },
         done ? null : h("button", { type: "button", class: "button", onClick: stop }, "Stop"),
-        rec.samples ? h("button", { type: "button", class: "button", onClick: () => download("csv") }, "Download CSV") : null)));
+        rec.samples ? h("button", { type: "button", class: "button", onClick: () => download("csv") }, "Download CSV") : null,
+        done && rec.samples ? h("button", { type: "button", class: "button button-primary", "data-testid": "analyse-noise",
+          onClick: () => analyse(rec) }, "Analyse noise") : null)));
     if (!done && ctx.isCurrent()) {
       timer = setTimeout(async () => {
         try { show(await request(`/api/recordings/${rec.id}`, { signal: ctx.signal })); } catch { /* page left */ }

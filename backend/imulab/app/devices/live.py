@@ -52,6 +52,10 @@ from starlette.concurrency import run_in_threadpool
 from ..auth.service import authenticate
 from .service import with_links
 
+#: The measured rate is the record count over this many seconds of host time, shown once it spans RATE_MIN_SPAN_S.
+RATE_WINDOW_S = 5.0
+RATE_MIN_SPAN_S = 2.0
+
 log = logging.getLogger("imulab.devices.live")
 
 MAX_MESSAGES_HZ = 50.0
@@ -122,7 +126,8 @@ class LiveFeed:
         self.dropped = 0
         self._carry = None  # < k samples not yet averaged
         self._subs = []
-        self._last_count = None
+        #: (host time, records received) over the last RATE_WINDOW_S, for the measured rate.
+        self._counts: collections.deque = collections.deque()
 
     # ---------------------------------------------------------------- threads -> loop
     def _post(self, fn, *args):
@@ -217,18 +222,29 @@ class LiveFeed:
                 "timer_first": int(timer[0]), "timer_last": int(timer[n - 1]),
                 "host_time": float(max(b.host_time for b in blocks)), "sent_at": time.time()}
 
+    def measured_rate(self, count: int, now: float) -> float | None:
+        """Records per second over the last :data:`RATE_WINDOW_S` (None until it spans
+        :data:`RATE_MIN_SPAN_S`): one stats interval alone reads 0 or far too much when the
+        serial reads come in bursts (the issue's 0.0 / 210.7 Hz)."""
+        self._counts.append((now, count))
+        while len(self._counts) > 2 and now - self._counts[1][0] >= RATE_WINDOW_S:
+            self._counts.popleft()
+        (t0, c0), (t1, c1) = self._counts[0], self._counts[-1]
+        if t1 - t0 < RATE_MIN_SPAN_S or c1 < c0:  # too short a window, or the driver restarted its count
+            if c1 < c0:
+                self._counts.clear()
+                self._counts.append((now, count))
+            return None
+        return (c1 - c0) / (t1 - t0)
+
     def stats(self, dt: float) -> dict:
         d = self.device()
         msg = {"type": "stats", "status": d["status"] if d else "stopped", "dropped": self.dropped, "t": time.time()}
         if d is None:
             return msg
         if self.kind == "imu":
-            count = d["stats"]["records"]
-            measured = None
-            if self._last_count is not None and dt > 0:
-                measured = max(0.0, (count - self._last_count) / dt)
-            self._last_count = count
-            msg.update(stats=d["stats"], rate_hz=d.get("rate_hz"), measured_hz=measured)
+            msg.update(stats=d["stats"], rate_hz=d.get("rate_hz"),
+                       measured_hz=self.measured_rate(d["stats"]["records"], time.monotonic()))
         elif self.kind == "gps":
             msg.update(stats=d.get("stats"), counts=d.get("counts"), last_fix=d.get("last_fix"))
         else:
