@@ -131,6 +131,9 @@ function uploadForm(ctx) {
   };
   const name = h("input", { id: "replay-name", name: "name", type: "text", autocomplete: "off", maxlength: 120, placeholder: "the CSV's file name" });
   const compare = h("input", { id: "replay-compare", name: "compare", type: "checkbox", checked: true });
+  // Raw data: correct it with the unit's approved calibration (the server freezes which one into the replay).
+  const unitSerial = h("input", { id: "replay-unit", name: "unit", type: "text", autocomplete: "off", spellcheck: "false", maxlength: 64, placeholder: "serial (optional)" });
+  const applyCal = h("input", { id: "replay-apply-cal", name: "apply_calibration", type: "checkbox" });
   const status = h("div", { "aria-live": "polite", "data-testid": "upload-status" });
   const submit = h("button", { type: "submit", class: "button button-primary", "data-testid": "upload-submit" }, "Upload and replay");
 
@@ -192,6 +195,15 @@ function uploadForm(ctx) {
     form.append("static_s", String(rest.value));
     form.append("compare", compare.checked ? "true" : "false");
     if (name.value.trim()) form.append("name", name.value.trim());
+    if (unitSerial.value.trim()) form.append("unit", unitSerial.value.trim());
+    if (applyCal.checked) {
+      if (!unitSerial.value.trim()) {
+        replace(status, h("p", { class: "field-error" }, "Enter the unit's serial to apply its calibration."));
+        unitSerial.focus();
+        return;
+      }
+      form.append("apply_calibration", "true");
+    }
 
     submit.disabled = true;
     const sizeMb = (imuFile.size + (nmeaFile ? nmeaFile.size : 0)) / 1e6;
@@ -242,6 +254,13 @@ function uploadForm(ctx) {
         h("label", { class: "checkbox", for: "replay-compare" }, compare,
           h("span", {}, "Also replay the study's sequence")),
         h("div", { class: "field-hint" }, "raw INS and denoised (Butterworth order 2, 10 Hz) next to the solution: three runs instead of one"))),
+    h("div", { class: "form-grid form-grid-2 form-last" },
+      h("div", { class: "field" }, h("label", { for: "replay-unit" }, "Unit"), unitSerial,
+        h("div", { class: "field-hint" }, "the IMU that recorded the drive")),
+      h("div", { class: "field check-field" },
+        h("label", { class: "checkbox", for: "replay-apply-cal" }, applyCal,
+          h("span", {}, "Apply the unit's approved calibration")),
+        h("div", { class: "field-hint" }, "for raw data: bias and matrix of its approved accelerometer and gyroscope calibrations"))),
     h("div", { class: "form-actions" }, submit,
       h("span", { class: "muted small" }, "Drives longer than about 8 minutes at 200 Hz replay in the background.")),
     status);

@@ -27,7 +27,9 @@ EXAMPLE = {"imu": {"rate_hz": 200.0, "samples": [[0.0, 0.0, 0.0, -9.81, 0.0, 0.0
                          "`denoise` {method, order, cutoff_hz, zero_phase}, `mounting` {roll_deg, pitch_deg, "
                          "yaw_deg} or {run_start_s, run_end_s} to estimate it, `lever_arm` [x, y, z] m, `heading` "
                          "(auto | given | magnetometer | gyrocompass | gps_course), `compare` (true: also the "
-                         "study's raw / denoised / denoised + mounting INS variants), `name`, `unit`, `truth` (a "
+                         "study's raw / denoised / denoised + mounting INS variants), `name`, `unit`, `apply_calibration` "
+                         "(true: raw samples corrected by the unit's approved accel and gyro calibrations, frozen into "
+                         "the replay), `truth` (a "
                          "trajectory, for error plots of simulated drives). Returns `solutions` {ins, ins_gps}, "
                          "each {t, lat_deg, lon_deg, alt_m, velocity_ned, rph_deg}.")
 def create_replay(request: Request, session: SessionDep, principal: Writer, idem: Idem,
@@ -38,15 +40,20 @@ def create_replay(request: Request, session: SessionDep, principal: Writer, idem
 @router.post("/api/replays/upload", status_code=201, summary="Replay from files: a capture CSV and an NMEA log",
              description="`imu`: CSV as `imulab capture` writes it (header t,ax,ay,az,gx,gy,gz; s, m/s^2, rad/s). "
                          "`nmea`: lines `t,sentence` (or `t sentence`) with t the receive time on the IMU clock. "
-                         "Form fields: lat_deg, lon_deg, alt_m, yaw_deg (optional), static_s, compare, name.")
+                         "Form fields: lat_deg, lon_deg, alt_m, yaw_deg (optional), static_s, compare, name, unit, "
+                         "apply_calibration (true: correct the raw samples with the unit's approved calibrations).")
 async def upload_replay(request: Request, session: SessionDep, principal: Writer,
                         imu: UploadFile = File(...), nmea: UploadFile | None = File(None),
                         lat_deg: float = Form(...), lon_deg: float = Form(...), alt_m: float = Form(0.0),
                         yaw_deg: float | None = Form(None), static_s: float = Form(...),
-                        compare: bool = Form(False), name: str | None = Form(None)):
+                        compare: bool = Form(False), name: str | None = Form(None),
+                        unit: str | None = Form(None), apply_calibration: bool = Form(False)):
     body = uploads.body_from_files(await imu.read(), await nmea.read() if nmea is not None else b"",
                                    lat_deg=lat_deg, lon_deg=lon_deg, alt_m=alt_m, yaw_deg=yaw_deg, static_s=static_s,
                                    compare=compare, name=name or imu.filename)
+    if unit:
+        body["unit"] = unit
+    body["apply_calibration"] = apply_calibration
     return service.create(session, body, principal, request.app.state.jobs)
 
 

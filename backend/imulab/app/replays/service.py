@@ -99,6 +99,9 @@ def _drift(sol: dict, truth: dict | None, gps: list) -> dict:
 def run(samples: np.ndarray, nmea: list, params: dict, progress=None) -> dict:
     """The stored result of a replay: solutions, study variants, drift table."""
     opts = {k: params[k] for k in OPTION_KEYS if params.get(k) is not None}
+    from .calibration import apply as apply_calibration
+
+    samples = apply_calibration(samples, params.get("calibration"))  # raw as stored, corrected for the run
     gps = gps_input.from_nmea(nmea, samples[:, 0])  # the one NMEA parser (devices.nmea), once for all runs
     main = fusion.replay(samples[:, 0], samples[:, 4:7], samples[:, 1:4], gps.fixes, initial=params["initial"],
                          static_s=params["static_s"], rate_hz=params.get("rate_hz"), **opts)
@@ -169,6 +172,10 @@ def create(session: Session, body: dict, principal, runner, idem: Idempotency | 
         unit_id = unit.id
     params = {k: body.get(k) for k in (*OPTION_KEYS, "initial", "static_s", "compare", "truth")}
     params["rate_hz"] = imu.get("rate_hz")
+    if body.get("apply_calibration"):  # the unit's approved calibration, frozen into the replay
+        from .calibration import stored_calibration
+
+        params["calibration"] = stored_calibration(session, unit_id, body.get("unit"))
     if params["initial"] is None:
         raise InputError("initial", "give the start position {lat_deg, lon_deg, alt_m} (and yaw_deg if known)")
     if params["static_s"] is None:
