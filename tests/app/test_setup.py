@@ -16,8 +16,8 @@ def local(app):
 
 
 def test_first_admin_from_localhost_is_signed_in(local, client):
-    assert local.get("/api/setup").json() == {"needed": True, "local": True}
-    assert client.get("/api/setup").json() == {"needed": True, "local": False}
+    assert local.get("/api/setup").json() == {"needed": True, "local": True, "has_users": False}
+    assert client.get("/api/setup").json() == {"needed": True, "local": False, "has_users": False}
     r = local.post("/api/setup", json={"username": "ada", "password": "short"})
     assert r.status_code == 422 and r.json()["detail"][0]["field"] == "password"
     r = local.post("/api/setup", json={"username": "ada", "display_name": "Ada L.", "password": PASSWORD})
@@ -48,3 +48,9 @@ def test_cross_site_setup_is_refused(local):
     r = local.post("/api/setup", json={"username": "ada", "password": PASSWORD},
                    headers={"Origin": "https://evil.example"})
     assert r.status_code == 403 and local.get("/api/setup").json()["needed"] is True
+
+
+def test_users_without_an_admin_keep_the_sign_in_first(local, client, auth):
+    assert client.post("/api/users", json={"username": "tech", "role": "technician", "password": PASSWORD},
+                       headers=auth("admin")).status_code == 201
+    assert local.get("/api/setup").json() == {"needed": True, "local": True, "has_users": True}

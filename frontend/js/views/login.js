@@ -175,14 +175,24 @@ function mountFirstStart(signin, loginForm, { onSignedIn }) {
     }
   });
 
+  // Users but no admin yet: the sign-in stays first, the first admin is a second choice.
+  const offer = h("p", { class: "muted small", id: "setup-offer", hidden: true }, "No administrator yet? ",
+    h("button", { type: "button", class: "link-button", onClick: () => { form.hidden = false; loginForm.hidden = true; user.focus(); } },
+      "Create the first administrator"));
+  loginForm.append(offer);
+  form.append(h("p", { class: "muted small" }, h("button", { type: "button", class: "link-button", id: "setup-cancel",
+    onClick: () => { form.hidden = true; loginForm.hidden = false; } }, "Sign in instead")));
+
   return {
     async check() {
       try {
         const state = await api.setupState();
-        form.hidden = !state.needed;
-        loginForm.hidden = state.needed;
+        const first = state.needed && !state.has_users;
+        form.hidden = !first;
+        loginForm.hidden = first;
+        offer.hidden = !(state.needed && state.has_users);
         tokenPart.hidden = state.local;
-        if (state.needed) user.focus();
+        if (first) user.focus();
       } catch { form.hidden = true; loginForm.hidden = false; } // an older server: the usual sign-in
     },
   };

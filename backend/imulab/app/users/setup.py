@@ -34,6 +34,8 @@ SETUP_LOCK = 0x1AB5E7
 class SetupState(BaseModel):
     needed: bool = Field(description="no admin user exists yet: the first start")
     local: bool = Field(description="the caller is on the server's own machine (no bootstrap token needed)")
+    has_users: bool = Field(description="browser users exist (without an admin): the page keeps the sign-in "
+                                        "form first and offers the first admin as a second choice")
 
 
 class FirstAdmin(BaseModel):
@@ -63,7 +65,9 @@ def admin_exists(session: Session) -> bool:
             description="No authentication. `needed`: no admin user exists yet, and the sign-in page offers to "
                         "create the first one.")
 def setup_state(request: Request, session: SessionDep) -> SetupState:
-    state = SetupState(needed=not admin_exists(session), local=_is_local(request))
+    needed = not admin_exists(session)
+    has_users = needed and session.scalar(sa.select(sa.func.count()).select_from(User)) > 0
+    state = SetupState(needed=needed, local=_is_local(request), has_users=has_users)
     session.rollback()  # a read: end it
     return state
 
