@@ -20,6 +20,7 @@ import { AXES, dateTime, decimalsForValue, fixed, humanize, num, qty } from "../
 import { href } from "../router.js";
 import { allanFigure, PANEL } from "../plots/allan.js";
 import { badge, breadcrumbs, card, errorNotice, pageHead } from "../ui.js";
+import { fieldLabel, plainWithDetails } from "../plain.js";
 import { figure, propsCard, summaryItem } from "./calibration-parts.js";
 
 const POLL_MS = 500;
@@ -607,7 +608,7 @@ function flagsCard(res) {
       ? h("details", { class: "flags", "data-testid": "flags" },
         h("summary", {}, h("span", { class: "badge badge-warn" }, `${flags.length}`),
           ` term${flags.length === 1 ? "" : "s"} the record does not resolve`, h("span", { class: "muted" }, " \u00b7 show")),
-        h("ul", { class: "flag-list" }, flags.map((f) => h("li", {}, h("code", {}, f.subject || f.name), " ", f.detail))))
+        h("ul", { class: "flag-list" }, flags.map((f) => h("li", {}, h("code", {}, humanize(f.subject || f.name)), " ", f.detail))))
       : h("p", { class: "notice notice-ok small" }, "The record resolves every term the analysis looks for."),
     notes.length ? h("ul", { class: "nz-list small" }, notes.map((n) => h("li", {}, n))) : null,
   ], { testid: "notes" });
@@ -688,7 +689,8 @@ function renderFailed(body, res) {
       meta: ["Unit ", h("a", { href: href("/units", res.unit), class: "mono" }, res.unit)] }),
     h("div", { class: "notice notice-error", role: "alert", "data-testid": "error" },
       h("strong", {}, "The analysis failed"),
-      h("div", {}, e.field ? [h("span", { class: "field" }, e.field), ": "] : null, e.message || "no reason was recorded"),
+      h("div", {}, e.field ? [h("span", { class: "field" }, fieldLabel(e.field)), ": "] : null,
+        e.message ? plainWithDetails(e.message) : "no reason was recorded"),
       h("div", { class: "form-actions" }, h("a", { class: "button", href: "#/noise" }, "Run another analysis"))));
 }
 

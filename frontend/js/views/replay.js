@@ -18,6 +18,7 @@ import { request } from "../api.js";
 import { h, replace, table, loading } from "../dom.js";
 import { AXES, dateTime, fixed, humanize, num, qty } from "../format.js";
 import { badge, breadcrumbs, card, errorNotice, pageHead } from "../ui.js";
+import { fieldLabel, plainWithDetails } from "../plain.js";
 import { checksCard, figure, propsCard, summaryItem } from "./calibration-parts.js";
 import {
   SOLUTIONS, attitudeFigure, errorFigure, hasVariants, trajectoryFigure, uncertaintyFigure,
@@ -394,7 +395,8 @@ function drawFailed(body, r) {
     head(r),
     h("div", { class: "notice notice-error", role: "alert", "data-testid": "error" },
       h("strong", {}, "The replay failed"),
-      h("div", {}, e.field ? [h("span", { class: "field" }, e.field), ": "] : null, e.message || "no reason was recorded"),
+      h("div", {}, e.field ? [h("span", { class: "field" }, fieldLabel(e.field)), ": "] : null,
+        e.message ? plainWithDetails(e.message) : "no reason was recorded"),
       h("div", { class: "small" }, "Fix the input and upload it again from the ", h("a", { href: "#/replays" }, "replays list"), ".")));
 }
 

@@ -27,7 +27,7 @@ function metres(value, title) {
 function replayRows(list) {
   if (!list.length) {
     return [h("tr", {}, h("td", { colspan: 8, class: "empty" },
-      "No replays yet. Upload a recorded drive below, or post one to POST /api/replays."))];
+      "No replays yet. Upload a recorded drive below (fixtures and scripts can send one too)."))];
   }
   return list.map((r) => {
     const d = r.drift || {};
