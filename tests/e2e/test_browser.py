@@ -82,7 +82,7 @@ def test_technician_finds_the_calibration_the_api_created(live_server, browser):
 
     # Units list -> unit -> calibration, by clicking.
     page.goto(f"{live_server.base_url}/")
-    page.get_by_role("link", name=SERIAL).click()
+    page.get_by_test_id("units-table").get_by_role("link", name=SERIAL).click()  # the due list links it too
     page.wait_for_selector('[data-testid="calibrations-table"]')
     assert page.locator('[data-testid="unit-serial"]').inner_text() == SERIAL
     # The row says what the calibration page says: failures and warnings apart, never "Pass, 1 not passed".

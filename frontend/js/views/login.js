@@ -99,7 +99,7 @@ export function mountSignIn(els, { onSignedIn }) {
   return {
     /** Ready the box for a new sign-in; `token` opens the token form (a token was just refused). */
     reset({ token = false } = {}) {
-      firstStart.check();
+      firstStart.check({ token });
       loginError.hidden = true;
       password.value = "";
       for (const input of [username, password]) input.removeAttribute("aria-invalid");
@@ -184,13 +184,14 @@ function mountFirstStart(signin, loginForm, { onSignedIn }) {
     onClick: () => { form.hidden = true; loginForm.hidden = false; } }, "Sign in instead")));
 
   return {
-    async check() {
+    async check({ token = false } = {}) {
       try {
         const state = await api.setupState();
-        const first = state.needed && !state.has_users;
+        // A refused token brings the token form back, never the first-start form over it.
+        const first = state.needed && !state.has_users && !token;
         form.hidden = !first;
         loginForm.hidden = first;
-        offer.hidden = !(state.needed && state.has_users);
+        offer.hidden = !(state.needed && (state.has_users || token));
         tokenPart.hidden = state.local;
         if (first) user.focus();
       } catch { form.hidden = true; loginForm.hidden = false; } // an older server: the usual sign-in
