@@ -253,3 +253,29 @@ def test_the_calibrate_page_says_it_before_the_start(browser, day_server):
         with httpx.Client(base_url=server.base_url, headers=server.headers(), timeout=30) as api:
             api.post(f"/api/procedures/{busy.json()['id']}/actions", json={"action": "abort"})
         j.ctx.close()
+
+
+def test_a_recording_goes_to_the_noise_analysis_in_one_step(browser, day_server):
+    """Devices -> Record -> Analyse noise: no CSV download and upload in between."""
+    import json
+
+    server = day_server
+    with httpx.Client(base_url=server.base_url, headers=server.headers(), timeout=30) as api:
+        imu = next(d for d in api.get("/api/devices").json() if d["kind"] == "imu")
+        api.post("/api/units", json={"serial": imu["serial"], "model": "3DM-GX3-25"})  # 409 if registered already
+    j = Journey(browser, server)
+    j.ctx.add_init_script(f"window.localStorage.setItem('imulab.token', {json.dumps(server.token)})")
+    p = j.page
+    p.goto(f"{server.base_url}/#/live")
+    p.fill("#rec-unit", imu["serial"])
+    p.fill("#rec-seconds", "2")
+    p.click("form[aria-label='Record the IMU'] button[type=submit]")
+    p.click("[data-testid=analyse-noise]", timeout=STEP_TIMEOUT_MS)
+    p.wait_for_url(re.compile(r".*#/noise/\d+$"))
+    p.wait_for_selector("[data-testid=parameters]", timeout=STEP_TIMEOUT_MS)
+    analysis = int(p.url.rsplit("/", 1)[1])
+    with httpx.Client(base_url=server.base_url, headers=server.headers(), timeout=30) as api:
+        a = api.get(f"/api/noise-analyses/{analysis}").json()
+    assert a["status"] == "done" and a["unit"] == imu["serial"] and a["n_samples"] >= 300
+    j.check("noise analysis of a recording")
+    j.ctx.close()

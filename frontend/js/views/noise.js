@@ -431,7 +431,7 @@ function jobBox(res) {
 
 function kalibrButton(res, ctx) {
   const button = h("button", { type: "button", class: "button button-primary", "data-testid": "export-kalibr",
-    title: "Continuous-time noise densities of the worst axis, as Kalibr's imu.yaml expects" }, "Export Kalibr imu.yaml");
+    title: "Continuous-time noise densities of the worst axis, as Kalibr's imu.yaml expects" }, "Export the noise file for Kalibr");
   const status = h("div", { class: "export-status small", "aria-live": "polite" });
   button.addEventListener("click", async () => {
     button.disabled = true;
