@@ -22,11 +22,13 @@ import replay from "./views/replay.js";
 import live from "./views/live.js";
 import procedure, { procedureForUnit, procedureRun } from "./views/procedure.js";
 import vehicles from "./views/vehicles.js";
+import { workOrder } from "./views/due.js";
 
 const VIEWS = [units, unit, calibration, live, replays, replay, noise, noiseAnalysis, denoise, procedure, procedureForUnit, procedureRun];
 
 VIEWS.push(fleet, fleetModel, verify, admin); // records pages (issue 8)
 VIEWS.push(vehicles); // flight controllers (issue 18)
+VIEWS.push(workOrder); // a batch's printable work order (issue 15)
 
 const $ = (id) => document.getElementById(id);
 const els = {

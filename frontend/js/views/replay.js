@@ -18,6 +18,7 @@ import { request } from "../api.js";
 import { h, replace, table, loading } from "../dom.js";
 import { AXES, dateTime, fixed, humanize, num, qty } from "../format.js";
 import { badge, breadcrumbs, card, errorNotice, pageHead } from "../ui.js";
+import { fieldLabel, plainWithDetails } from "../plain.js";
 import { checksCard, figure, propsCard, summaryItem } from "./calibration-parts.js";
 import {
   SOLUTIONS, attitudeFigure, errorFigure, hasVariants, trajectoryFigure, uncertaintyFigure,
@@ -295,7 +296,8 @@ function attitudeCard(r, ctx) {
 
 function uncertaintyCard(r, ctx) {
   const n = r.uncertainty?.t?.length || 0;
-  if (!n) {
+  const fixes = (r.gps || []).length; // what the note counts: fixes, not covariance samples
+  if (!n || !fixes) {
     return card("Filter uncertainty", h("p", { class: "empty" }, "The filter had no GPS update, so it reports no covariance."), { testid: "uncertainty" });
   }
   const fig = figure(ctx, {
@@ -305,7 +307,7 @@ function uncertaintyCard(r, ctx) {
     build: () => uncertaintyFigure(r),
   });
   return card("Filter uncertainty (1\u03c3)", [fig, h("p", { class: "figure-note" },
-    `The error-state filter's standard deviations after each of its ${n} GPS updates. `,
+    `The error-state filter's standard deviations, updated with ${fixes} GPS fix${fixes === 1 ? "" : "es"}. `,
     r.truth ? "Thin grey: the INS/GPS's actual error against the truth, which should mostly stay within about twice the 1\u03c3 line." : "")],
   { hint: "from the covariance", testid: "uncertainty" });
 }
@@ -393,7 +395,8 @@ function drawFailed(body, r) {
     head(r),
     h("div", { class: "notice notice-error", role: "alert", "data-testid": "error" },
       h("strong", {}, "The replay failed"),
-      h("div", {}, e.field ? [h("span", { class: "field" }, e.field), ": "] : null, e.message || "no reason was recorded"),
+      h("div", {}, e.field ? [h("span", { class: "field" }, fieldLabel(e.field)), ": "] : null,
+        e.message ? plainWithDetails(e.message) : "no reason was recorded"),
       h("div", { class: "small" }, "Fix the input and upload it again from the ", h("a", { href: "#/replays" }, "replays list"), ".")));
 }
 

@@ -10,6 +10,7 @@ import { h, replace, table, loading } from "../dom.js";
 import { dateTime, fixed, num } from "../format.js";
 import { href } from "../router.js";
 import { card, errorNotice, pageHead } from "../ui.js";
+import { plainText } from "../plain.js";
 import { M_DECIMALS, hasTruthDrift, isPending, progressBar, replayStatus, solutionLabel } from "./replay.js";
 
 const POLL_MS = 1500;
@@ -26,7 +27,7 @@ function metres(value, title) {
 function replayRows(list) {
   if (!list.length) {
     return [h("tr", {}, h("td", { colspan: 8, class: "empty" },
-      "No replays yet. Upload a recorded drive below, or post one to POST /api/replays."))];
+      "No replays yet. Upload a recorded drive below (fixtures and scripts can send one too)."))];
   }
   return list.map((r) => {
     const d = r.drift || {};
@@ -130,6 +131,9 @@ function uploadForm(ctx) {
   };
   const name = h("input", { id: "replay-name", name: "name", type: "text", autocomplete: "off", maxlength: 120, placeholder: "the CSV's file name" });
   const compare = h("input", { id: "replay-compare", name: "compare", type: "checkbox", checked: true });
+  // Raw data: correct it with the unit's approved calibration (the server freezes which one into the replay).
+  const unitSerial = h("input", { id: "replay-unit", name: "unit", type: "text", autocomplete: "off", spellcheck: "false", maxlength: 64, placeholder: "serial (optional)" });
+  const applyCal = h("input", { id: "replay-apply-cal", name: "apply_calibration", type: "checkbox" });
   const status = h("div", { "aria-live": "polite", "data-testid": "upload-status" });
   const submit = h("button", { type: "submit", class: "button button-primary", "data-testid": "upload-submit" }, "Upload and replay");
 
@@ -191,6 +195,15 @@ function uploadForm(ctx) {
     form.append("static_s", String(rest.value));
     form.append("compare", compare.checked ? "true" : "false");
     if (name.value.trim()) form.append("name", name.value.trim());
+    if (unitSerial.value.trim()) form.append("unit", unitSerial.value.trim());
+    if (applyCal.checked) {
+      if (!unitSerial.value.trim()) {
+        replace(status, h("p", { class: "field-error" }, "Enter the unit's serial to apply its calibration."));
+        unitSerial.focus();
+        return;
+      }
+      form.append("apply_calibration", "true");
+    }
 
     submit.disabled = true;
     const sizeMb = (imuFile.size + (nmeaFile ? nmeaFile.size : 0)) / 1e6;
@@ -216,7 +229,8 @@ function uploadForm(ctx) {
       if (err.name === "AbortError" || !ctx.isCurrent() || (err instanceof ApiError && err.status === 401)) return;
       const mapped = err instanceof ApiError ? err.fieldErrors.filter((e) => fieldOf(e.field)) : [];
       if (mapped.length) {
-        mapped.forEach((e) => setError(fieldOf(e.field), e.field.includes(".") || e.field.includes("[") ? `${e.field}: ${e.msg}` : e.msg));
+        // Under its own field: the message in words, without the API's field path (plain.js).
+        mapped.forEach((e) => setError(fieldOf(e.field), plainText(e.msg) || "not accepted; check this field"));
         replace(status);
         const first = Object.values(f).find((x) => x.input.getAttribute("aria-invalid"));
         if (first) first.input.focus();
@@ -240,6 +254,13 @@ function uploadForm(ctx) {
         h("label", { class: "checkbox", for: "replay-compare" }, compare,
           h("span", {}, "Also replay the study's sequence")),
         h("div", { class: "field-hint" }, "raw INS and denoised (Butterworth order 2, 10 Hz) next to the solution: three runs instead of one"))),
+    h("div", { class: "form-grid form-grid-2 form-last" },
+      h("div", { class: "field" }, h("label", { for: "replay-unit" }, "Unit"), unitSerial,
+        h("div", { class: "field-hint" }, "the IMU that recorded the drive")),
+      h("div", { class: "field check-field" },
+        h("label", { class: "checkbox", for: "replay-apply-cal" }, applyCal,
+          h("span", {}, "Apply the unit's approved calibration")),
+        h("div", { class: "field-hint" }, "for raw data: bias and matrix of its approved accelerometer and gyroscope calibrations"))),
     h("div", { class: "form-actions" }, submit,
       h("span", { class: "muted small" }, "Drives longer than about 8 minutes at 200 Hz replay in the background.")),
     status);

@@ -5,6 +5,7 @@ import { h, replace, table, loading } from "../dom.js";
 import { dateTime } from "../format.js";
 import { href } from "../router.js";
 import { card, errorNotice, pageHead } from "../ui.js";
+import { dueCard } from "./due.js";
 
 // Same rule as the API (app/text.py), checked here first so the message is plain.
 const SERIAL_PATTERN = /^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$/;
@@ -118,12 +119,14 @@ export default {
       if (ctx.isCurrent()) draw();
     }
 
+    const dueBox = h("div", { class: "section" }, dueCard(ctx)); // a new unit joins the list as never approved
     replace(outlet,
       pageHead({ title: "Units", meta: "Inertial measurement units registered on this workbench, newest first." }),
       card("Registered units", [h("div", { class: "toolbar" }, search, countHint), listBox], { testid: "units" }),
+      dueBox,
       h("div", { class: "section" },
-        card("Register a unit", registerForm(() => load()),
-          { hint: "Fixtures register units through POST /api/units as well" })));
+        card("Register a unit", registerForm(() => { load(); replace(dueBox, dueCard(ctx)); }),
+          { hint: "Fixtures on the production line register units by themselves" })));
     await load();
   },
 };

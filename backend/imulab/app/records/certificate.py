@@ -10,6 +10,7 @@ JCGM 100:2008, "GUM", section 6).
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import subprocess
 import tempfile
@@ -73,6 +74,8 @@ dt { color: var(--muted); } dd { margin: 0; }
 ul { margin: 2px 0 2px 18px; padding: 0; }
 .sign { display: grid; grid-template-columns: 1fr 1fr; gap: 10mm; margin-top: 10px; }
 .sign div { border-top: 1px solid var(--ink); padding-top: 3px; min-height: 14mm; }
+.logo { max-height: 18mm; max-width: 60mm; display: block; margin-bottom: 2mm; }
+.lab { font-weight: bold; font-size: 12pt; }
 .simulated { border: 3px solid #b00020; background: #fde7ea; color: #7a0015; padding: 3mm 4mm; margin: 0 0 4mm; font-size: 11pt; }
 .watermark { position: absolute; top: 95mm; left: 0; right: 0; text-align: center; font-size: 54pt; font-weight: 800;
              color: rgba(164, 22, 26, .13); transform: rotate(-28deg); pointer-events: none; }
@@ -203,6 +206,20 @@ def _results(cal) -> str:
             f"U = {K_COVERAGE:g} u (about 95 % coverage).</p>")
 
 
+def _words(name) -> str:
+    """A check's name as words ("face_label" -> "face label"): a certificate is read, not parsed."""
+    return str(name or "").replace("_", " ")
+
+
+def _subject(subject) -> str:
+    """"cases[3]" -> "case 4" (counted from 1, as the procedure's steps are); other subjects as they are."""
+    m = re.fullmatch(r"([A-Za-z_]+)\[(\d+)\]", str(subject or ""))
+    if m:
+        word = m.group(1)[:-1] if m.group(1).endswith("s") else m.group(1)
+        return f"{_words(word)} {int(m.group(2)) + 1}"
+    return _words(subject or "")
+
+
 def _checks(cal) -> str:
     if not cal.checks:
         return '<p class="muted">No automatic checks were recorded.</p>'
@@ -211,7 +228,7 @@ def _checks(cal) -> str:
         ok = c.get("passed", True)
         sev = c.get("severity", "error")
         state = "pass" if ok else ("warning" if sev == "warning" else "FAIL")
-        rows.append(f"<tr><td>{_e(c.get('name'))}</td><td>{_e(c.get('subject') or '')}</td><td>{_e(state)}</td>"
+        rows.append(f"<tr><td>{_e(_words(c.get('name')))}</td><td>{_e(_subject(c.get('subject')))}</td><td>{_e(state)}</td>"
                     f"<td>{_e(c.get('detail'))}</td></tr>")
     return ("<table><thead><tr><th>Check</th><th>Subject</th><th>Result</th><th>Detail</th></tr></thead><tbody>"
             + "".join(rows) + "</tbody></table>")
@@ -244,6 +261,21 @@ def _verdict(v: dict | None) -> str:
 #: The certificate's one script (no inline handler: the CSP blocks those); the HTML response allows exactly
 #: this text by its hash (security.csp_allowing), and a saved copy of the file runs it as it is.
 PRINT_SCRIPT = 'document.getElementById("print").addEventListener("click", () => window.print());'
+
+
+def _lab_header(lab: dict) -> str:
+    """The lab's logo, name, address and accreditation (set by an admin; every value escaped, the logo
+    only as the PNG/JPEG data URL the lab settings built from checked bytes)."""
+    logo = lab.get("logo_data_uri")
+    parts = [f'<img class="logo" src="{_e(logo)}" alt="">' if logo else "",
+             f'<div class="lab">{_e(lab["lab_name"])}</div>' if lab.get("lab_name") else "",
+             f'<div class="small">{_e(lab["address"])}</div>' if lab.get("address") else "",
+             f'<div class="small">Accreditation: {_e(lab["accreditation"])}</div>' if lab.get("accreditation") else ""]
+    return "".join(parts)
+
+
+def _signatory(lab: dict) -> str:
+    return f'<div>Authorised signatory: {_e(lab["signatory"])}</div>' if lab.get("signatory") else ""
 
 
 def render_html(ctx: dict) -> str:
@@ -297,6 +329,7 @@ def render_html(ctx: dict) -> str:
     return f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8">
 <meta name="viewport" content="width=device-width, initial-scale=1">
+<link rel="icon" href="data:,">
 <title>Calibration certificate {_e(number)}</title>
 <style>{CSS}</style></head>
 <body>
@@ -306,7 +339,7 @@ def render_html(ctx: dict) -> str:
 {watermark}
 {simulated}
 <header>
-  <div><h1>Calibration certificate</h1><div class="muted">{_e(sensor)} &middot; imulab calibration workbench</div></div>
+  <div>{_lab_header(ctx.get("lab") or {})}<h1>Calibration certificate</h1><div class="muted">{_e(sensor)} &middot; imulab calibration workbench</div></div>
   <div class="certno">Certificate <strong>{_e(number)}</strong><br>calibration id {cal.id}<br>{status_badge}</div>
 </header>
 
@@ -355,7 +388,7 @@ def render_html(ctx: dict) -> str:
 <h2>8. Approval</h2>
 {approval}
 <div class="sign"><div>Calibrated by: {_e(cal.created_by)}</div><div>Approved by: {_e((appr or {}).get("display_name")
-    or (appr or {}).get("approved_by") or "")}</div></div>
+    or (appr or {}).get("approved_by") or "")}</div>{_signatory(ctx.get("lab") or {})}</div>
 {f'<p class="small">Notes: {_e(cond.get("notes"))}</p>' if cond.get("notes") else ""}
 
 <footer class="small">
@@ -363,7 +396,7 @@ def render_html(ctx: dict) -> str:
 <table><thead><tr><th>Capture</th><th>Samples</th><th>Rate (Hz)</th><th>Units</th><th>SHA-256 of the raw samples</th></tr>
 </thead><tbody>{cap_rows}</tbody></table>
 <p>Inputs SHA-256: <span class="mono">{_e(cal.inputs_sha256)}</span><br>
-The signed reference file (GET /api/calibrations/{cal.id}/export?format=json) is the authoritative machine-readable
+The signed reference file (the JSON export of calibration {cal.id}) is the authoritative machine-readable
 record; check it with <span class="mono">imulab verify FILE</span> against signing key
 <span class="mono">{_e(ctx.get("key_id"))}</span>.<br>
 Issued {_e(_time(ctx["issued_at"]))} by {_e(ctx["issued_by"])}.</p>

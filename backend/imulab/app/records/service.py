@@ -26,6 +26,7 @@ from ..captures.repository import for_calibration
 from ..db import utcnow
 from ..errors import Conflict, NotFound
 from ..exports.signing import signer_or_503
+from ..lab.service import branding, check_four_eyes
 from ..units import repository as units_repo
 from ..units.models import Unit
 from ..units.service import get as get_unit
@@ -72,6 +73,7 @@ def approve(session: Session, calibration_id: int, body: ApproveRequest | None, 
     session.refresh(cal)
     if cal.status != "draft":
         raise Conflict(_locked_message(cal, "approved again"))
+    check_four_eyes(session, cal, principal)  # the lab's approval policy (four-eyes by default)
     current = repository.approved_of(session, cal.unit_id, cal.kind)
     newer = [c for c in current if c.revision > cal.revision]
     if newer:
@@ -289,8 +291,8 @@ def certificate_context(session: Session, calibration_id: int, principal) -> dic
     """Everything the certificate prints: the calibration's read model rendered once, the key, the issue."""
     view = readmodel.load(session, calibration_id)
     signer = signer_or_503(session)
-    return {"cal": view.public(), "unit": view.unit, "view": view, "key_id": signer.key_id, "issued_at": utcnow().replace(microsecond=0),
-            "issued_by": principal.name}
+    return {"cal": view.public(), "unit": view.unit, "view": view, "key_id": signer.key_id,
+            "issued_at": utcnow().replace(microsecond=0), "issued_by": principal.name, "lab": branding(session)}
 
 
 def audit_certificate(session: Session, public, principal, fmt: str, sha256: str) -> None:
