@@ -2,16 +2,16 @@
 
 Written by hand; names follow imulab.app.db.NAMING_CONVENTION. Adds a table only.
 
-Revision ID: 0010_techday
-Revises: 0009_login_throttle
+Revision ID: 0013_techday
+Revises: 0012_multiproc
 Create Date: 2026-12-17
 """
 import sqlalchemy as sa
 from alembic import op
 from sqlalchemy.dialects.postgresql import JSONB
 
-revision = "0010_techday"
-down_revision = "0009_login_throttle"
+revision = "0013_techday"
+down_revision = "0012_multiproc"
 branch_labels = None
 depends_on = None
 
