@@ -368,12 +368,16 @@ class ThermalModel:
         return p @ np.asarray(self.accel_scale_poly).T, p @ np.asarray(self.gyro_scale_poly).T
 
     def bias_poly(self, model: "ImuModel") -> dict:
-        """docs/contract.md's ``truth.thermal`` (§2.4): total bias polynomials c_0..c_3 about ``reference_c``."""
+        """docs/contract.md's ``truth.thermal`` (§2.4): total bias polynomials c_0..c_3 about ``reference_c``,
+        and the relative scale-change polynomials (``accel_scale_poly``, ``gyro_scale_poly``; c_0 = 0)."""
         a = np.array(self.accel_poly, dtype=float)
         w = np.array(self.gyro_poly, dtype=float)
         a[:, 0] += model.accel.bias
         w[:, 0] += model.gyro.bias
-        return {"reference_c": float(self.reference_c), "accel_bias_poly": a.tolist(), "gyro_bias_poly": w.tolist()}
+        # The relative scale changes too (c_0 = 0): what a face's reading adds, ``s(T) g u``.
+        return {"reference_c": float(self.reference_c), "accel_bias_poly": a.tolist(), "gyro_bias_poly": w.tolist(),
+                "accel_scale_poly": np.asarray(self.accel_scale_poly, dtype=float).tolist(),
+                "gyro_scale_poly": np.asarray(self.gyro_scale_poly, dtype=float).tolist()}
 
     def apparent_accel_bias(self, model: "ImuModel", temperature_c, up, gravity=earth.G0) -> np.ndarray:
         """What a fit with nominal gravity removed sees on one face: ``b(T) + (M(T) - I) g u``."""

@@ -322,18 +322,27 @@ class ProcedureEngine:
             if runner is not None:
                 runner.stop(timeout=0 if threading.current_thread() is runner.thread else 2.0)
             return
-        ph = self.phase(proc, place)
+        if proc.kind == "thermal":  # its own live side: chamber, soak, temperatures (thermal_runner.py)
+            from .thermal_runner import ThermalRunner, thermal_phase
+
+            ph, make = thermal_phase(self, proc, place), ThermalRunner
+        else:
+            ph, make = self.phase(proc, place), Runner
         with self._mu:
             if self.closed:
                 return
             runner = self._runners.get(proc.id)
             if runner is None or not runner.thread.is_alive():
-                runner = self._runners[proc.id] = Runner(self, proc.id, ph).start()
+                runner = self._runners[proc.id] = make(self, proc.id, ph).start()
                 return
         runner.set_phase(ph)
 
     def release(self, proc) -> None:
-        """A procedure ended: stop its rate table (if it has a driver)."""
+        """A procedure ended: stop its rate table (if it has a driver); a chamber goes to the end temperature."""
+        if proc.kind == "thermal":
+            from .thermal_runner import release
+
+            release(self, proc)
         if proc.table_device and self.devices is not None:
             try:
                 self.devices.rate_table(proc.table_device).stop()

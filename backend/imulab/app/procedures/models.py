@@ -9,7 +9,7 @@ from sqlalchemy.orm import Mapped, mapped_column
 
 from ..db import Base, JSONType, UTCDateTime, utcnow
 
-KINDS = ("six-face", "rate-table")
+KINDS = ("six-face", "rate-table", "thermal")
 #: The state machine (see service.py). "awaiting_acceptance": every step is
 #: captured and the result computed but not stored; "done": stored as a draft
 #: calibration (``calibration_id``).
@@ -20,7 +20,7 @@ CAPTURE_STATUSES = ("pending", "accepted", "retaken")
 
 
 class Procedure(Base):
-    """A guided calibration (six-face or rate table) of one unit with one connected IMU.
+    """A guided calibration (six-face, rate table or thermal) of one unit with one connected IMU.
 
     ``plan`` is the list of steps fixed at creation (label, instruction, the
     face or rate-table case, the capture length); ``step_index`` / ``attempt``
@@ -44,6 +44,8 @@ class Procedure(Base):
     imu_model: Mapped[str] = mapped_column(sa.String(64))
     simulated: Mapped[bool] = mapped_column(sa.Boolean, default=False)
     table_device: Mapped[str | None] = mapped_column(sa.String(64), nullable=True)
+    #: thermal: the temperature chamber's device id (migration 0010).
+    chamber_device: Mapped[str | None] = mapped_column(sa.String(64), nullable=True)
     capture_s: Mapped[float] = mapped_column(sa.Float)
     settle_s: Mapped[float] = mapped_column(sa.Float)
     rate_hz: Mapped[float] = mapped_column(sa.Float)

@@ -77,7 +77,8 @@ def active_ids(session: Session) -> list[int]:
 
 def active_on_device(session: Session, device_id: str, *, exclude: int | None = None) -> Procedure | None:
     q = sa.select(Procedure).where(Procedure.state.in_(ACTIVE_STATES),
-                                   sa.or_(Procedure.imu_device == device_id, Procedure.table_device == device_id))
+                                   sa.or_(Procedure.imu_device == device_id, Procedure.table_device == device_id,
+                                          Procedure.chamber_device == device_id))
     if exclude is not None:
         q = q.where(Procedure.id != exclude)
     return session.scalar(q.order_by(Procedure.id).limit(1))

@@ -13,16 +13,18 @@ class ProcedureCreate(BaseModel):
 
     model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
         {"kind": "six-face", "imu": "imu-1", "capture_s": 10},
-        {"kind": "rate-table", "imu": "imu-1", "table": "rate-table-1", "capture_s": 60}]})
+        {"kind": "rate-table", "imu": "imu-1", "table": "rate-table-1", "capture_s": 60},
+        {"kind": "thermal", "imu": "imu-1", "chamber": "chamber-1", "setpoints_c": [-10, 5, 20, 35, 50],
+         "capture_s": 300}]})
 
-    kind: Literal["six-face", "rate-table"]
+    kind: Literal["six-face", "rate-table", "thermal"]
     imu: str = Field(min_length=1, max_length=64, description="Device id of the IMU (GET /api/devices)")
     table: str | None = Field(None, max_length=64, description="rate-table only: device id of a rate table with a "
                                                                "driver; leave out to set the table by hand")
     capture_s: float | None = Field(None, ge=1.0, le=600.0,
-                                    description="Seconds captured per step (default 10 six-face, 60 rate-table; "
-                                                "rate-table captures are rounded up to whole revolutions when "
-                                                "at least one revolution long)")
+                                    description="Seconds captured per step (default 10 six-face, 60 rate-table, "
+                                                "300 thermal; rate-table captures are rounded up to whole "
+                                                "revolutions when at least one revolution long)")
     settle_s: float = Field(1.0, ge=0.25, le=10.0,
                             description="The unit must be in place and still (or at the table rate) for this "
                                         "long before a capture starts")
@@ -30,6 +32,34 @@ class ProcedureCreate(BaseModel):
                                                                      "latitude/altitude, else 9.80665)")
     latitude_deg: float | None = Field(None, ge=-90, le=90)
     altitude_m: float | None = Field(None, ge=-500, le=10_000)
+    # ---- thermal only (docs/contract.md: thermal procedures)
+    chamber: str | None = Field(None, min_length=1, max_length=64,
+                                description="thermal: device id of the temperature chamber (GET /api/devices)")
+    setpoints_c: list[float] | None = Field(None, min_length=2, max_length=40,
+                                            description="thermal: chamber setpoints in order, C (mode setpoints: "
+                                                        "soak at each, then capture; mode ramp: the ramp's turning "
+                                                        "points, the first one soaked)")
+    mode: Literal["setpoints", "ramp"] | None = Field(None, description="thermal: soak at each setpoint "
+                                                      "(default) or capture along a continuous ramp")
+    ramp_c_min: float | None = Field(None, gt=0, le=20, description="thermal: chamber ramp rate, C/min "
+                                                                    "(default 1; ramp mode: at most 1)")
+    ramp_step_c: float | None = Field(None, ge=1, le=50, description="thermal ramp mode: a capture every this "
+                                                                      "many C along the ramp (default 5)")
+    faces: list[Literal["+x", "-x", "+y", "-y", "+z", "-z"]] | None = Field(
+        None, min_length=1, max_length=6, description="thermal: faces captured at each setpoint (default "
+                                                      "[\"-z\"]; opposite faces also give the accelerometer scale "
+                                                      "against temperature; more than one needs a fixture that "
+                                                      "turns the unit inside the chamber: simulated units only)")
+    soak_window_s: float | None = Field(None, ge=10, le=7200, description="thermal: the unit is soaked when its "
+                                        "temperature changed less than soak_rate_c_min over this window, s "
+                                        "(chamber time; default 600)")
+    soak_rate_c_min: float | None = Field(None, gt=0, le=1, description="thermal: largest temperature rate of a "
+                                          "soaked unit, C/min (default 0.05)")
+    max_soak_s: float | None = Field(None, ge=60, le=86_400, description="thermal: capture anyway after soaking "
+                                     "this long, s (chamber time; the step's soak check then fails; default "
+                                     "10800)")
+    end_c: float | None = Field(None, ge=-100, le=200, description="thermal: chamber setpoint when the procedure "
+                                "ends or is aborted (default 25)")
 
 
 class ProcedureAction(BaseModel):

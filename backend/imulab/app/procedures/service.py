@@ -55,14 +55,18 @@ from ..db import utcnow
 from ..errors import Conflict, NotFound
 from ..units import repository as units_repo
 from ..units.models import Unit
-from . import detect, plans, repository
+from . import detect, plans, repository, thermal_service
 from .models import ACTIVE_STATES, Procedure
 from .schemas import ProcedureAction, ProcedureCreate, ProcedurePublic, ProcedureSummary, StepPublic, StepRecord
 
 log = logging.getLogger("imulab.procedures")
 
 SYSTEM = "imulab"
-TITLES = {"six-face": "six-face accelerometer calibration", "rate-table": "rate-table gyro calibration"}
+TITLES = {"six-face": "six-face accelerometer calibration", "rate-table": "rate-table gyro calibration",
+          "thermal": "thermal calibration (bias against temperature)"}
+#: Fields only a thermal procedure takes (thermal_service.py).
+THERMAL_FIELDS = ("chamber", "setpoints_c", "mode", "ramp_c_min", "ramp_step_c", "faces", "soak_window_s",
+                  "soak_rate_c_min", "max_soak_s", "end_c")
 ACTIONS_BY_STATE = {
     "awaiting_operator": ["ready", "abort"],
     "positioning": ["ready", "retake", "abort"],
@@ -76,6 +80,8 @@ ACTIONS_BY_STATE = {
 
 # ---------------------------------------------------------------- helpers
 def positioner(proc: Procedure) -> str:
+    if proc.kind == "thermal":
+        return thermal_service.positioner(proc)
     if proc.kind == "six-face":
         return "simulated fixture" if proc.simulated else "operator"
     if proc.table_device:
@@ -110,11 +116,15 @@ def _place_hint(proc: Procedure, step: dict) -> str:
 
 
 def _awaiting_message(proc: Procedure, prefix: str = "") -> str:
+    if proc.kind == "thermal":
+        return thermal_service.awaiting_message(proc, prefix)
     step = _step(proc)
     return f"{prefix}{_where(proc)}: {step['instruction']} {_place_hint(proc, step)}"
 
 
 def _positioning_message(proc: Procedure) -> str:
+    if proc.kind == "thermal":
+        return thermal_service.positioning_message(proc)
     step = _step(proc)
     if proc.kind == "six-face":
         return (f"{_where(proc)}: waiting for the unit to rest {step['face']} up and still "
@@ -196,6 +206,11 @@ def _equipment(imu: dict, table: dict | None) -> list[str]:
 
 def create(session: Session, engine, serial: str, body: ProcedureCreate, principal, idem: Idempotency | None = None):
     """Start a procedure: the rendered 201 answer (a Response)."""
+    if body.kind == "thermal":
+        return thermal_service.create(session, engine, serial, body, principal, idem)
+    for name in THERMAL_FIELDS:
+        if getattr(body, name) is not None:
+            raise InputError(name, f"only a thermal procedure takes {name}; leave it out")
     idem = idem or Idempotency()
     idem.lookup(session)
     repository.begin_write(session)
@@ -588,6 +603,8 @@ def _truth_comparison(proc: Procedure, truth: dict | None) -> dict | None:
     """Simulated unit: (estimate - truth) / sigma of bias and matrix (the simulator's true parameters)."""
     if truth is None or proc.result is None:
         return None
+    if proc.kind == "thermal":
+        return thermal_service.truth_comparison(proc, truth)
     r = proc.result
     key = "accel" if proc.kind == "six-face" else "gyro"
     t = truth.get(key) or {}
@@ -666,6 +683,12 @@ def to_public(session: Session, engine, proc: Procedure, unit: Unit | None = Non
                              attempt=proc.attempt, positioner=positioner(proc), mount=step.get("mount"),
                              heading=step.get("heading") or step["label"],
                              remount=step.get("remount"), reverse=step.get("reverse"))
+    extra = {}
+    if proc.kind == "thermal":
+        extra["thermal"] = thermal_service.public_extra(session, engine, proc, live)
+        extra["chamber"] = proc.chamber_device
+        if extra["thermal"]["eta_s"] is not None:
+            remaining = extra["thermal"]["eta_s"]
     return ProcedurePublic(
         id=proc.id, unit=unit.serial, kind=proc.kind, title=TITLES[proc.kind], state=proc.state, step=public_step,
         progress={"steps_done": int(done), "total": _n(proc), "fraction": done / _n(proc)},
@@ -676,4 +699,5 @@ def to_public(session: Session, engine, proc: Procedure, unit: Unit | None = Non
         rate_hz=proc.rate_hz, conditions=proc.conditions, created_by=proc.created_by, operator=proc.operator,
         created_at=proc.created_at, updated_at=proc.updated_at, finished_at=proc.finished_at,
         plan=[{k: s.get(k) for k in ("index", "label", "heading", "title", "face", "case", "capture_s", "revolutions",
-                                     "mount", "remount")} for s in proc.plan])
+                                     "mount", "remount", "setpoint_c", "soak", "trigger_c") if k in s or k not in
+               ("setpoint_c", "soak", "trigger_c")} for s in proc.plan], **extra)

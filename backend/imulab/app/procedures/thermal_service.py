@@ -1,0 +1,527 @@
+"""The thermal procedure's transitions, result and words (the state machine of service.py, thermal kind).
+
+States are the other procedures' (service.py): ``awaiting_operator`` (put the
+unit in the chamber, press Ready) -> ``positioning`` (the chamber goes to
+the step's setpoint and the unit soaks; :mod:`.thermal_runner` decides when
+it may capture) -> ``capturing`` -> the next step's ``positioning``, with no
+operator in between: an overnight run goes on by itself.
+
+* A capture that fails its checks is taken again automatically, up to
+  :data:`.thermal_plan.MAX_ATTEMPTS` attempts; then the run goes on without
+  that step (it shows as failed, and the fit uses the others).
+* After the last step the fit (:func:`imulab.core.thermal.fit_thermal`) is
+  computed and stored at once as a draft thermal calibration through the same
+  code as ``POST /api/units/{serial}/thermal-calibrations``
+  (:func:`imulab.app.calibrations.service.store`, same raw captures, same
+  ``inputs_sha256``), so the verdict and its checks wait for the morning.
+  If the fit cannot be computed the run stops in ``awaiting_acceptance`` with
+  the reason; the operator retakes setpoints or aborts.
+* The end (stored or aborted) sends the chamber to ``end_c``.
+* A restart: ``positioning``/``capturing`` go back to ``positioning`` of the
+  same step (service.resume_on_start), i.e. the current setpoint soaks again.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from datetime import datetime, timedelta, timezone
+
+import numpy as np
+from sqlalchemy.orm import Session
+
+from ...core import earth
+from ...core import thermal as core_thermal
+from ...core.checks import Check
+from ...core.errors import InputError
+from ..audit.repository import record
+from ..calibrations.service import RawCapture, store
+from ..db import utcnow
+from ..errors import Conflict, NotFound
+from ..idempotency import Idempotency
+from ..units import repository as units_repo
+from . import detect, repository
+from . import thermal_plan as tp
+
+log = logging.getLogger("imulab.procedures")
+
+SYSTEM = "imulab"
+TITLE = "thermal calibration (bias against temperature)"
+STAGE_TEXT = {
+    "ramping": "the chamber is moving to the setpoint",
+    "soaking": "the unit is soaking at the setpoint",
+    "settling": "waiting for the unit to be still",
+    "capturing": "capturing",
+    "waiting": "waiting",
+}
+
+
+def _where(proc, index: int | None = None) -> str:
+    i = proc.step_index if index is None else index
+    return f"Step {i + 1} of {len(proc.plan)} ({proc.plan[i]['label']})"
+
+
+def positioner(proc) -> str:
+    return "simulated chamber" if proc.simulated else "temperature chamber"
+
+
+def awaiting_message(proc, prefix: str = "") -> str:
+    th = proc.conditions["thermal"]
+    first = proc.plan[0]
+    return (f"{prefix}Put the unit in the chamber {first['title'].lower()} ({first['face']} up), connect its "
+            f"cable, close the door and press Ready. The chamber then visits {len(th['setpoints_c'])} "
+            f"temperatures ({', '.join(f'{v:g}' for v in th['setpoints_c'])} C) by itself; the result is stored "
+            "at the end.")
+
+
+def positioning_message(proc) -> str:
+    step = proc.plan[proc.step_index]
+    if step.get("trigger_c") is not None:
+        return (f"{_where(proc)}: the chamber ramps towards {step['chamber_c']:g} C; the capture starts when the "
+                f"unit reaches {step['trigger_c']:g} C.")
+    if step.get("soak"):
+        return (f"{_where(proc)}: the chamber goes to {step['chamber_c']:g} C; the capture starts once the unit "
+                "has soaked (its temperature steady).")
+    return f"{_where(proc)}: the fixture turns the unit {step['face']} up; the capture starts once it is still."
+
+
+# ---------------------------------------------------------------- create
+def _thermal_settings(body, chamber: dict, dev: dict) -> dict:
+    mode = body.mode or "setpoints"
+    faces = list(body.faces or ["-z"])
+    if len(set(faces)) != len(faces):
+        raise InputError("faces", "a face is listed twice; give each face once")
+    pts = [float(v) for v in body.setpoints_c]
+    if any(not math.isfinite(v) for v in pts):
+        raise InputError("setpoints_c", "every setpoint must be a finite number of degrees C")
+    lo, hi = chamber.get("min_c"), chamber.get("max_c")
+    for k, v in enumerate(pts):
+        if lo is not None and not (lo <= v <= hi):
+            raise InputError(f"setpoints_c[{k}]", f"{v:g} C is outside the chamber's {lo:g}..{hi:g} C")
+    if max(pts) - min(pts) < core_thermal.MIN_RANGE_C:
+        raise InputError("setpoints_c", f"the setpoints span {max(pts) - min(pts):g} C; the fit needs at least "
+                                        f"{core_thermal.MIN_RANGE_C:g} C (spread them over the unit's operating "
+                                        "range)")
+    if any(abs(a - b) < 1e-9 for a, b in zip(pts[:-1], pts[1:])):
+        raise InputError("setpoints_c", "two consecutive setpoints are equal; give each temperature once")
+    ramp = float(body.ramp_c_min if body.ramp_c_min is not None else tp.DEFAULT_RAMP_C_MIN)
+    max_ramp = chamber.get("max_ramp_c_min")
+    if max_ramp is not None and ramp > max_ramp:
+        raise InputError("ramp_c_min", f"{ramp:g} C/min is faster than this chamber ramps ({max_ramp:g} C/min)")
+    if mode == "ramp":
+        if len(faces) > 1:
+            raise InputError("faces", "a ramp is captured on one face; give one face (or use mode setpoints)")
+        if ramp > tp.MAX_RAMP_CAPTURE_C_MIN:
+            raise InputError("ramp_c_min", f"a ramp captured on the way is at most {tp.MAX_RAMP_CAPTURE_C_MIN:g} "
+                                           "C/min (faster, the sensor lags its temperature reading); give a slower "
+                                           "ramp or use mode setpoints")
+    elif body.ramp_step_c is not None:
+        raise InputError("ramp_step_c", "only a ramp (mode ramp) takes ramp_step_c; leave it out")
+    if len(faces) > 1 and not dev.get("simulated"):
+        raise InputError("faces", "the workbench cannot turn a unit inside a closed chamber; give one face (a "
+                                  "simulated unit's fixture can turn it)")
+    return {"mode": mode, "setpoints_c": pts, "faces": faces, "ramp_c_min": ramp,
+            "ramp_step_c": float(body.ramp_step_c or tp.DEFAULT_RAMP_STEP_C),
+            "soak_window_s": float(body.soak_window_s or tp.DEFAULT_SOAK_WINDOW_S),
+            "soak_rate_c_min": float(body.soak_rate_c_min or tp.DEFAULT_SOAK_RATE_C_MIN),
+            "max_soak_s": float(body.max_soak_s or tp.DEFAULT_MAX_SOAK_S),
+            "end_c": float(body.end_c if body.end_c is not None else tp.DEFAULT_END_C),
+            "chamber": chamber["id"], "chamber_model": chamber.get("model")}
+
+
+def create(session: Session, engine, serial: str, body, principal, idem: Idempotency | None = None):
+    """Start a thermal procedure: the rendered 201 answer."""
+    from .service import _equipment, to_public
+
+    idem = idem or Idempotency()
+    idem.lookup(session)
+    repository.begin_write(session)
+    idem.claim(session)
+    unit = units_repo.get_by_serial(session, serial)
+    if unit is None:
+        raise NotFound(f"unit {serial!r}")
+    if body.table is not None:
+        raise InputError("table", "a thermal procedure uses no rate table; leave table out")
+    dm = engine.devices
+    devices = dm.devices() if dm is not None else []
+    try:
+        dev = dm.get(body.imu) if dm is not None else None
+    except KeyError:
+        dev = None
+    if dev is None:
+        raise InputError("imu", f"no device {body.imu!r} is connected (connected: "
+                                f"{', '.join(d['id'] for d in devices) or 'none'}); GET /api/devices lists them")
+    if dev["kind"] != "imu":
+        raise InputError("imu", f"{body.imu} is a {dev['kind']}, not an IMU; give the IMU's id")
+    if dev.get("status") != "streaming":
+        raise InputError("imu", f"{body.imu} is not streaming ({dev.get('status')}: {dev.get('message') or 'no data'});"
+                                " check its cable and wait until GET /api/devices shows it streaming")
+    chambers = [d["id"] for d in devices if d["kind"] == "chamber"]
+    if body.chamber is None:
+        raise InputError("chamber", f"a thermal procedure needs a temperature chamber; give chamber "
+                                    f"({', '.join(chambers) or 'none connected'})")
+    try:
+        cdev = dm.get(body.chamber)
+    except KeyError:
+        cdev = None
+    if cdev is None or cdev["kind"] != "chamber":
+        what = "is not connected" if cdev is None else f"is a {cdev['kind']}, not a temperature chamber"
+        raise InputError("chamber", f"{body.chamber!r} {what} (chambers: {', '.join(chambers) or 'none'})")
+    if dev.get("simulated") and not cdev.get("simulated"):
+        raise InputError("chamber", f"{body.imu} is simulated: only a simulated chamber heats it; give a simulated "
+                                    "chamber")
+    if body.setpoints_c is None:
+        raise InputError("setpoints_c", "give the chamber setpoints in order, C (e.g. [-10, 5, 20, 35, 50])")
+    drv = dm.chamber(body.chamber)
+    cinfo = {**cdev, "min_c": float(drv.min_c), "max_c": float(drv.max_c),
+             "max_ramp_c_min": float(drv.max_ramp_c_min)}
+    settings = _thermal_settings(body, cinfo, dev)
+    for dev_id, fld in ((body.imu, "imu"), (body.chamber, "chamber")):
+        busy = repository.active_on_device(session, dev_id)
+        if busy is not None:
+            raise Conflict(f"{fld} {dev_id} is in use by procedure {busy.id} ({busy.kind}, {busy.state}, step "
+                           f"{busy.step_index + 1} of {len(busy.plan)}); finish or abort it first")
+    capture_s = float(body.capture_s if body.capture_s is not None else tp.DEFAULT_CAPTURE_S)
+    rate_hz = float(dev.get("rate_hz") or 0.0)
+    if not rate_hz > 0:
+        raise InputError("imu", f"{body.imu} reports no sample rate; reconnect it")
+    # The fit averages blocks of block_s; at least 4 per capture so each setpoint shows its spread.
+    block_s = float(min(10.0, capture_s / 4.0))
+    if capture_s * rate_hz < 40:
+        raise InputError("capture_s", f"{capture_s:g} s at {rate_hz:g} Hz is {capture_s * rate_hz:.0f} samples; "
+                                      f"capture at least {40 / rate_hz:g} s")
+    settings["block_s"] = block_s
+    # Chamber seconds per real second (a simulated chamber's speed-up; the unit's lags run as fast).
+    settings["speed"] = float(getattr(drv, "speed", 1.0) or 1.0)
+    settings["chunk_s"] = float(max(core_thermal_chunk_s(capture_s), 1.0))
+    if settings["mode"] == "ramp":
+        plan = tp.ramp_plan(settings["setpoints_c"], settings["faces"][0], capture_s, settings["ramp_step_c"])
+    else:
+        plan = tp.setpoint_plan(settings["setpoints_c"], settings["faces"], capture_s)
+    gravity, gsource = earth.resolve_gravity(body.gravity, body.latitude_deg, body.altitude_m)
+    equipment = _equipment(dev, None)
+    ce = f"Temperature chamber: {cdev.get('model') or 'chamber'}, device {cdev['id']}"
+    equipment.append(ce + (" (SIMULATED)" if cdev.get("simulated") else ""))
+    conditions = {"gravity": gravity, "gravity_source": gsource, "latitude_deg": body.latitude_deg,
+                  "altitude_m": body.altitude_m, "gravity_given": body.gravity, "equipment": equipment,
+                  "thermal": settings}
+    now = utcnow()
+    proc = repository.add(
+        session, unit_id=unit.id, kind="thermal", state="awaiting_operator", imu_device=body.imu,
+        imu_serial=dev.get("serial"), imu_model=dev.get("model") or "", simulated=bool(dev.get("simulated")),
+        table_device=None, chamber_device=body.chamber, capture_s=capture_s, settle_s=float(body.settle_s),
+        rate_hz=rate_hz, plan=plan, step_index=0, attempt=1, message="", error=None, conditions=conditions,
+        result=None, calibration_id=None, created_by=principal.name, operator=principal.name, created_at=now,
+        updated_at=now, state_changed_at=now)
+    proc.message = awaiting_message(proc)
+    detail = {"kind": "thermal", "imu": body.imu, "imu_serial": proc.imu_serial, "chamber": body.chamber,
+              "capture_s": capture_s, "rate_hz": rate_hz, "mode": settings["mode"],
+              "setpoints_c": settings["setpoints_c"], "faces": settings["faces"]}
+    repository.add_event(session, procedure_id=proc.id, at=now, actor=principal.name, action="create",
+                         from_state=None, to_state=proc.state, step_index=0, attempt=1, detail=detail)
+    record(session, principal, "procedure.create", "procedure", proc.id, unit_serial=unit.serial, detail=detail)
+    session.flush()
+    response = idem.commit(session, to_public(session, engine, proc, unit), 201)
+    try:
+        engine.notify(proc)
+    except Exception:
+        log.exception("procedure %s: notify failed", proc.id)
+    return response
+
+
+def core_thermal_chunk_s(capture_s: float) -> float:
+    """Chunks of the fit: one per capture (a capture is one point of bias(T) with its own wander)."""
+    return float(capture_s) + 1.0
+
+
+# ---------------------------------------------------------------- automatic transitions (runner thread)
+def positioned(factory, engine, procedure_id: int, key: tuple, info: dict) -> bool:
+    from .service import _get, _move
+
+    with engine.lock(procedure_id), factory() as s:
+        proc = _get(s, procedure_id, for_update=True)
+        if (proc.state, proc.step_index, proc.attempt) != key:
+            return False
+        step = proc.plan[proc.step_index]
+        note = " (the soak took longer than allowed; capturing anyway)" if info.get("soak_timeout") else ""
+        _move(s, proc, "capturing", actor=SYSTEM, action="positioned",
+              message=f"{_where(proc)}: capturing {step['capture_s']:g} s at "
+                      f"{_fmt(info.get('imu_c'))} C{note}. Keep the chamber closed.",
+              detail={k: info.get(k) for k in ("soak_s", "soak_timeout", "unit_rate_c_min", "air_c", "imu_c")})
+        s.commit()
+        engine.notify(proc)
+    return True
+
+
+def _fmt(v, nd=1) -> str:
+    return "?" if v is None or not math.isfinite(float(v)) else f"{float(v):.{nd}f}"
+
+
+def capture_checks(proc, step: dict, samples: np.ndarray, missing: int, info: dict, limits) -> tuple[list, dict]:
+    """The six-face rules on the capture (face, stillness, drift, continuity) plus temperature and soak."""
+    accel, gyro, temp = samples[:, 1:4], samples[:, 4:7], samples[:, 7]
+    checks, summary = detect.step_checks("six-face", {"label": step["label"], "face": step["face"]}, accel, gyro,
+                                         missing=missing, expected=int(samples.shape[0] + missing), limits=limits)
+    known = bool(np.all(np.isfinite(temp)))
+    checks.append(Check("temperature", known, "the unit reported its temperature throughout the capture" if known
+                        else "the unit did not report its temperature (0xD1); check the unit and its firmware",
+                        subject=step["label"]).to_dict())
+    if step.get("soak"):
+        timeout = bool(info.get("soak_timeout"))
+        rate = info.get("unit_rate_c_min")
+        th = proc.conditions["thermal"]
+        checks.append(Check(
+            "soak", not timeout,
+            (f"the unit soaked: temperature rate {_fmt(rate, 3)} C/min over {th['soak_window_s'] / 60:g} min "
+             f"(limit {th['soak_rate_c_min']:g})") if not timeout else
+            (f"the unit did not soak within {th['max_soak_s'] / 3600:g} h (rate {_fmt(rate, 3)} C/min, limit "
+             f"{th['soak_rate_c_min']:g}); captured anyway, the point may sit off the curve"),
+            subject=step["label"], value=None if rate is None else float(rate), limit=th["soak_rate_c_min"],
+            severity="warning").to_dict())
+    g = proc.conditions["gravity"]
+    up = np.asarray(core_thermal.FACE_UP[step["face"]])
+    bias = np.concatenate([accel.mean(axis=0) - g * up, gyro.mean(axis=0)])
+    summary["thermal"] = {"temperature_c": float(np.nanmean(temp)) if known else None,
+                          "temperature_range_c": [float(np.nanmin(temp)), float(np.nanmax(temp))] if known else None,
+                          "bias": bias.tolist(), "face": step["face"],
+                          **{k: info.get(k) for k in ("soak_s", "soak_timeout", "unit_rate_c_min", "air_c")}}
+    return checks, summary
+
+
+def _given_up(caps, index: int) -> bool:
+    mine = [c for c in caps if c.step_index == index]
+    if any(c.status == "accepted" for c in mine):
+        return True
+    return bool(mine) and max(c.attempt for c in mine) >= tp.MAX_ATTEMPTS and not mine[-1].passed
+
+
+def _next_index(session, proc) -> int | None:
+    caps = repository.capture_summaries(session, proc.id)
+    for i in range(len(proc.plan)):
+        if not _given_up(caps, i):
+            return i
+    return None
+
+
+def captured(factory, engine, procedure_id: int, key: tuple, samples: np.ndarray, missing: int, started_at,
+             info: dict) -> bool:
+    """A capture ended: store it; go on to the next step, take it again, or finish."""
+    from .service import _get, _go_positioning, _move
+
+    finished = None
+    with engine.lock(procedure_id), factory() as s:
+        proc = _get(s, procedure_id, for_update=True)
+        if (proc.state, proc.step_index, proc.attempt) != ("capturing", key[1], key[2]):
+            return False
+        step = proc.plan[proc.step_index]
+        checks, summary = capture_checks(proc, step, samples, missing, info, engine.limits)
+        ok = detect.passed(checks)
+        cap = repository.add_capture(s, procedure_id=proc.id, step_index=proc.step_index, attempt=proc.attempt,
+                                     label=step["label"], rate_hz=proc.rate_hz, samples=samples, missing=missing,
+                                     summary=summary, checks=checks, passed=ok, started_at=started_at)
+        failed = [c["detail"] for c in checks if not c["passed"] and c.get("severity") != "warning"]
+        if ok:
+            cap.status = "accepted"
+        _move(s, proc, "reviewing", actor=SYSTEM, action="captured",
+              message=f"{_where(proc)} captured." if ok else f"{_where(proc)} failed: {'; '.join(failed)}.",
+              detail={"capture_id": cap.id, "passed": ok, "n_samples": int(samples.shape[0]), "missing": missing})
+        s.flush()
+        if not ok and proc.attempt < tp.MAX_ATTEMPTS:
+            cap.status = "retaken"
+            _go_positioning(s, proc, proc.step_index, actor=SYSTEM, action="retake",
+                            note=f"{_where(proc)} failed ({'; '.join(failed)}); taking it again "
+                                 f"(attempt {proc.attempt + 1} of {tp.MAX_ATTEMPTS}). ")
+        else:
+            note = f"{_where(proc)} captured. " if ok else (
+                f"{_where(proc)} failed {tp.MAX_ATTEMPTS} times ({'; '.join(failed)}); going on without it. ")
+            nxt = _next_index(s, proc)
+            if nxt is None:
+                finished = finish(s, engine, proc, note=note)
+            else:
+                _go_positioning(s, proc, nxt, actor=SYSTEM, action="next", note=note)
+        s.commit()
+        engine.notify(proc, place=False)
+        if proc.state in ("done", "aborted"):
+            engine.release(proc)
+    return finished is not False
+
+
+# ---------------------------------------------------------------- result
+def _segments(session, proc):
+    """Accepted captures in plan order: core segments and the raw captures as the REST endpoint stores them."""
+    caps = {c.step_index: c for c in repository.captures(session, proc.id) if c.status == "accepted"}
+    segs, raw, used = [], [], []
+    for i in range(len(proc.plan)):
+        c = caps.get(i)
+        if c is None:
+            continue
+        x = repository.samples(c)
+        face = proc.plan[i]["face"]
+        segs.append(core_thermal.ThermalSegment(np.ascontiguousarray(x[:, 1:7]), np.ascontiguousarray(x[:, 7]), face))
+        # the same label, columns and units as POST .../thermal-calibrations (calibrations.service.prepare_thermal)
+        raw.append(RawCapture(f"thermal{len(raw)}{face}", np.column_stack([x[:, 7], x[:, 1:7]]), "C,m/s^2,rad/s",
+                              proc.rate_hz))
+        used.append(i)
+    return segs, raw, used
+
+
+def compute(session, proc) -> tuple[dict, list[RawCapture], dict]:
+    th = proc.conditions["thermal"]
+    segs, raw, used = _segments(session, proc)
+    if not segs:
+        raise InputError("segments", "no setpoint was captured successfully")
+    g = proc.conditions["gravity"]
+    # The rate limit is per minute of chamber time: a simulated chamber at speed S moves the
+    # temperature (and the unit's lags) S times faster per sample than the physics it stands for.
+    speed = float(th.get("speed", 1.0))
+    fit = core_thermal.fit_thermal(segs, proc.rate_hz, block_s=th["block_s"], chunk_s=th["chunk_s"], gravity=g,
+                                   max_rate_c_min=1.0 * speed)
+    result = fit.to_dict()
+    result["method"] = "thermal-polynomial"
+    missed = [proc.plan[i]["label"] for i in range(len(proc.plan)) if i not in used]
+    result["checks"].append(Check("setpoints", not missed,
+                                  f"{len(used)} of {len(proc.plan)} steps captured" +
+                                  (f"; missing: {', '.join(missed)}" if missed else ""),
+                                  value=float(len(used)), limit=float(len(proc.plan)),
+                                  severity="warning").to_dict())
+    cond = proc.conditions
+    conditions = {"rate_hz": proc.rate_hz, "accel_units": "m/s^2", "gyro_units": "rad/s", "gravity": g,
+                  "gravity_source": cond["gravity_source"], "latitude_deg": cond.get("latitude_deg"),
+                  "altitude_m": cond.get("altitude_m"), "faces": [s.face for s in segs], "reference_c": None,
+                  "block_s": th["block_s"], "chunk_s": th["chunk_s"], "max_order": core_thermal.MAX_ORDER,
+                  "order": None, "result_units": "SI", "procedure_id": proc.id, "imu_device": proc.imu_device,
+                  "imu_serial": proc.imu_serial, "simulated": proc.simulated, "chamber": proc.chamber_device,
+                  "setpoints_c": th["setpoints_c"], "mode": th["mode"], "capture_s": proc.capture_s,
+                  "procedure": f"guided thermal procedure #{proc.id} (imulab), {th['mode']} "
+                               f"{', '.join(f'{v:g}' for v in th['setpoints_c'])} C, {len(proc.plan)} captures of "
+                               f"{proc.capture_s:g} s, operator {proc.operator}",
+                  "equipment": list(cond.get("equipment") or [])}
+    return result, raw, conditions
+
+
+def finish(session, engine, proc, *, note: str = "") -> bool:
+    """Every step done: fit and store (done), or stop with the reason (awaiting_acceptance). Not committed."""
+    from .service import _move
+
+    proc.step_index = len(proc.plan) - 1
+    try:
+        result, raw, conditions = compute(session, proc)
+    except InputError as e:
+        proc.error = e.to_dict()
+        proc.result = None
+        _move(session, proc, "awaiting_acceptance", actor=SYSTEM, action="finish",
+              message=f"{note}The thermal calibration could not be computed: {e.message}. Retake setpoints or "
+                      "abort.", detail={"error": e.to_dict()})
+        return False
+    unit = repository.unit_of(session, proc, for_update=True)
+    principal = _Actor(proc.created_by)
+    cal = store(session, unit, kind="thermal", result=result, conditions=conditions, raw=raw, principal=principal)
+    session.flush()
+    proc.calibration_id = cal.id
+    proc.result = result
+    proc.error = None
+    failed = [c for c in result["checks"] if not c["passed"] and c.get("severity") != "warning"]
+    warned = [c for c in result["checks"] if not c["passed"] and c.get("severity") == "warning"]
+    verdict = ("All checks passed" if not failed and not warned else
+               f"{len(failed)} check(s) failed" if failed else f"all checks passed, {len(warned)} warning(s)")
+    at = datetime.now(timezone.utc).strftime("%H:%M UTC")
+    _move(session, proc, "done", actor=SYSTEM, action="finish",
+          message=f"{note}Finished at {at}. {verdict}. Stored as thermal calibration #{cal.id} (revision "
+                  f"{cal.revision}, draft); a supervisor approves it on the calibration page.",
+          detail={"calibration_id": cal.id, "passed": not failed})
+    record(session, principal, "procedure.accept", "procedure", proc.id, unit_serial=unit.serial,
+           detail={"calibration_id": cal.id, "kind": "thermal"})
+    return True
+
+
+class _Actor:
+    """Who stored an automatically finished run: the person who started it (``created_by``), acting
+    through the workbench (no token of theirs is involved)."""
+
+    def __init__(self, name: str):
+        self.name = name
+        self.role = SYSTEM
+        self.token_id = None
+        self.user_id = None
+
+
+# ---------------------------------------------------------------- reading
+def public_extra(session, engine, proc, live: dict | None) -> dict:
+    """The ``thermal`` block of GET /api/procedures/{id}: settings, stage, points, ETA."""
+    th = proc.conditions["thermal"]
+    caps = repository.capture_summaries(session, proc.id)
+    points = []
+    for c in caps:
+        t = (c.summary or {}).get("thermal")
+        if c.status in ("accepted", "pending") and t and t.get("temperature_c") is not None:
+            points.append({"step": c.step_index, "label": c.label, "accepted": c.status == "accepted",
+                           "temperature_c": t["temperature_c"], "bias": t["bias"], "face": t.get("face")})
+    measured = [((c.summary or {}).get("thermal") or {}).get("soak_s") for c in caps
+                if c.status == "accepted" and proc.plan[c.step_index].get("soak") and c.step_index > 0]
+    soak_est = tp.soak_estimate_s(measured)
+    live = live or {}
+    speed = float(live.get("speed") or 1.0)
+    eta = None
+    from .models import ACTIVE_STATES
+
+    if proc.state in ACTIVE_STATES and proc.state != "awaiting_acceptance":
+        todo = {i for i in range(len(proc.plan)) if not _given_up(caps, i)}
+        soak = live.get("soak") or {}
+        air = (live.get("chamber") or {}).get("air_c")
+        eta = tp.eta_s(proc.plan, current=proc.step_index, todo=todo, state=proc.state, start_c=air,
+                       ramp_c_min=th["ramp_c_min"], speed=speed, soak_s=soak_est,
+                       elapsed_s=float(soak.get("elapsed_s") or 0.0), captured_s=float(live.get("captured_s") or 0.0))
+    end = (datetime.now(timezone.utc) + timedelta(seconds=eta)).isoformat() if eta is not None else None
+    stage = live.get("stage")
+    return {"mode": th["mode"], "setpoints_c": th["setpoints_c"], "faces": th["faces"],
+            "ramp_c_min": th["ramp_c_min"], "soak_window_s": th["soak_window_s"],
+            "soak_rate_c_min": th["soak_rate_c_min"], "max_soak_s": th["max_soak_s"], "end_c": th["end_c"],
+            "chamber": proc.chamber_device, "stage": stage, "stage_text": STAGE_TEXT.get(stage or "", ""),
+            "eta_s": eta, "estimated_end": end, "soak_estimate_s": soak_est, "speed": speed, "points": points}
+
+
+def truth_comparison(proc, truth: dict | None) -> dict | None:
+    """Simulated unit: the fitted bias(T) against the simulator's, over the calibrated range.
+
+    Compared is the change of bias with temperature, ``b(T) - b(T0)``, per
+    axis: the constant part seen on a face also holds the face's scale and
+    misalignment (accelerometer) and the g-sensitivity and Earth rate (gyro),
+    which a six-face and a rate-table calibration determine. The true
+    accelerometer change adds the scale change on the face's axis
+    (``sa(T) g u``) when the simulator reports it. ``z`` is the error over
+    the stated 1-sigma band of b(T) (conservative for a change).
+    """
+    if truth is None or proc.result is None or "thermal" not in truth:
+        return None
+    r = proc.result
+    th = truth["thermal"]
+    lo, hi = r["range_c"]
+    grid = np.linspace(lo, hi, 21)
+    t0 = float(r["reference_c"])
+    est = core_thermal.poly_eval(np.vstack([r["accel"]["bias_poly"], r["gyro"]["bias_poly"]]), grid - t0)
+    est = est - core_thermal.poly_eval(np.vstack([r["accel"]["bias_poly"], r["gyro"]["bias_poly"]]), [0.0])
+    tr = core_thermal.poly_eval(np.vstack([th["accel_bias_poly"], th["gyro_bias_poly"]]), grid - th["reference_c"])
+    tr = tr - core_thermal.poly_eval(np.vstack([th["accel_bias_poly"], th["gyro_bias_poly"]]),
+                                     [t0 - th["reference_c"]])
+    faces = set(proc.conditions.get("thermal", {}).get("faces") or ["-z"])
+    if th.get("accel_scale_poly") is not None and len(faces) == 1:
+        up = np.asarray(core_thermal.FACE_UP[next(iter(faces))])
+        g = proc.conditions["gravity"]
+        sp = np.asarray(th["accel_scale_poly"], dtype=float)
+        d = core_thermal.poly_eval(sp, grid - th["reference_c"]) - core_thermal.poly_eval(sp, [t0 - th["reference_c"]])
+        tr[:, :3] += d * g * up[None, :]
+    err = est - tr
+    sig = np.asarray(r["curve"]["sigma"], dtype=float)
+    sig = np.array([np.interp(grid, r["curve"]["temperature_c"], sig[:, i]) for i in range(6)]).T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        z = np.where(sig > 0, err / sig, np.nan)
+    span_true = np.ptp(tr, axis=0)
+    resid_ptp = np.ptp(err, axis=0)
+    return {"sensor": "thermal", "channels": list(core_thermal.CHANNELS), "temperature_c": grid.tolist(),
+            "truth_change": tr.tolist(), "error": err.tolist(),
+            "max_abs_error": np.max(np.abs(err), axis=0).tolist(),
+            "true_variation": span_true.tolist(), "residual_variation": resid_ptp.tolist(),
+            "residual_fraction": [float(a / b) if b > 0 else None for a, b in zip(resid_ptp, span_true)],
+            "max_abs_z": float(np.nanmax(np.abs(z))) if np.isfinite(z).any() else None,
+            "max_abs_z_per_channel": [float(np.nanmax(np.abs(z[:, i]))) if np.isfinite(z[:, i]).any() else None
+                                      for i in range(6)]}
