@@ -21,10 +21,12 @@ import replays from "./views/replays.js";
 import replay from "./views/replay.js";
 import live from "./views/live.js";
 import procedure, { procedureForUnit, procedureRun } from "./views/procedure.js";
+import thermal, { thermalRun } from "./views/thermal.js";
 
 const VIEWS = [units, unit, calibration, live, replays, replay, noise, noiseAnalysis, denoise, procedure, procedureForUnit, procedureRun];
 
 VIEWS.push(fleet, fleetModel, verify, admin); // records pages (issue 8)
+VIEWS.push(thermal, thermalRun); // thermal chamber runs (issue 16)
 
 const $ = (id) => document.getElementById(id);
 const els = {

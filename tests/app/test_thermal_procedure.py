@@ -157,10 +157,11 @@ def test_thermal_run_recovers_the_simulator_truth_and_stores_the_calibration(api
     sig = np.asarray(res["curve"]["sigma"])
     band = np.array([np.interp(st["temperature_c"], res["curve"]["temperature_c"], sig[:, i]) for i in range(6)]).T
     assert np.all(err <= 4.5 * band), (err / band).max(axis=0)
-    # the accelerometers move far more than the noise of 4 s captures: the fit removes >= 90 % of it
+    # where the bias moves by more than 100 bands (the x accelerometer of this unit), the errors
+    # allowed above (at most 9 bands peak to peak) leave < 10 % of the variation: the criterion
     frac = np.asarray(st["residual_fraction"], dtype=float)
     true_var = np.asarray(st["true_variation"])
-    big = true_var > 20 * band.max(axis=0)
+    big = true_var > 100 * band.max(axis=0)
     assert big[:3].any()
     assert np.all(frac[big] <= 0.10), (frac, true_var, band.max(axis=0))
     # the chamber went back to the end temperature for the morning

@@ -30,6 +30,8 @@ const KIND_TEXT = {
   "rate-table": { title: "Rate table (gyroscope)", short: "Rate table",
     about: "The 24 cases: 1, 6, 12, 18 rpm, both senses, level / rolled 85\u00b0 / pitched 85\u00b0. About 25 minutes with 60 s captures." },
 };
+// Thermal runs have their own pages (views/thermal.js); listed here only among the unfinished ones.
+const OTHER_KIND_TEXT = { thermal: { short: "Thermal" } };
 const DEFAULT_CAPTURE = { "six-face": 10, "rate-table": 60 };
 const STATE_TEXT = {
   awaiting_operator: ["Your turn", "approved"],
@@ -122,9 +124,9 @@ async function renderStart(outlet, params, ctx) {
   const resume = active.length ? h("section", { class: "card proc-resume", "data-testid": "unfinished" },
     h("h2", {}, "Unfinished procedures"),
     h("ul", { class: "proc-resume-list" }, active.map((p) => h("li", {},
-      h("a", { class: "button button-primary", href: `#/procedures/${p.id}`, "data-procedure": p.id },
+      h("a", { class: "button button-primary", href: p.kind === "thermal" ? `#/thermal/${p.id}` : `#/procedures/${p.id}`, "data-procedure": p.id },
         `Resume #${p.id}`),
-      h("span", {}, h("strong", {}, `${KIND_TEXT[p.kind].short}`), ` of unit ${p.unit}: step ${p.step_index + 1} of ${p.total} (${p.label}), ${humanize(p.state).toLowerCase()}`),
+      h("span", {}, h("strong", {}, `${(KIND_TEXT[p.kind] || OTHER_KIND_TEXT[p.kind] || { short: p.kind }).short}`), ` of unit ${p.unit}: step ${p.step_index + 1} of ${p.total} (${p.label}), ${humanize(p.state).toLowerCase()}`),
       h("span", { class: "muted small" }, ` \u00b7 by ${p.operator}`))))) : null;
 
   // The form: unit, procedure, devices, capture length. A serial typed (or
@@ -654,6 +656,7 @@ export const procedureRun = {
         const p = await request(`/api/procedures/${enc(id)}${q}`, { signal: ctx.signal });
         lastRoundTrip = performance.now() - asked;
         if (!ctx.isCurrent()) return;
+        if (p.kind === "thermal") { location.replace(`#/thermal/${p.id}`); return; } // its own page (views/thermal.js)
         if (lastError && lastError.status === 0) { lastError = null; replace(notices); }
         // An answer older than what an action already showed is dropped.
         if (!proc || p.updated_at >= proc.updated_at || p.state === proc.state) show(p);
