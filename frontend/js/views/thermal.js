@@ -332,7 +332,8 @@ export const thermalRun = {
         h("ul", { class: "checks" }, r.checks.map((c) => h("li", { class: `check ${c.passed ? "pass" : c.severity === "warning" ? "warn" : "fail"}` },
           h("span", { class: "mark", "aria-hidden": "true" }, c.passed ? "\u2713" : c.severity === "warning" ? "!" : "\u2717"),
           h("span", { class: "title" }, CHECK_TEXT[c.name] || c.name),
-          h("span", { class: "detail" }, c.detail)))));
+          // the measured figures behind a disclosure, open for a check that did not pass
+          h("details", { class: "detail", open: !c.passed }, h("summary", {}, "figures"), c.detail)))));
     }
 
     function drawSteps(p) {

@@ -150,12 +150,12 @@ def create(session: Session, engine, serial: str, body, principal, idem: Idempot
         dev = None
     if dev is None:
         raise InputError("imu", f"no device {body.imu!r} is connected (connected: "
-                                f"{', '.join(d['id'] for d in devices) or 'none'}); GET /api/devices lists them")
+                                f"{', '.join(d['id'] for d in devices) or 'none'}); connect it first")
     if dev["kind"] != "imu":
         raise InputError("imu", f"{body.imu} is a {dev['kind']}, not an IMU; give the IMU's id")
     if dev.get("status") != "streaming":
         raise InputError("imu", f"{body.imu} is not streaming ({dev.get('status')}: {dev.get('message') or 'no data'});"
-                                " check its cable and wait until GET /api/devices shows it streaming")
+                                " check its cable and wait until it streams")
     chambers = [d["id"] for d in devices if d["kind"] == "chamber"]
     if body.chamber is None:
         raise InputError("chamber", f"a thermal procedure needs a temperature chamber; give chamber "
@@ -378,6 +378,9 @@ def compute(session, proc) -> tuple[dict, list[RawCapture], dict]:
                                    max_rate_c_min=1.0 * speed)
     result = fit.to_dict()
     result["method"] = "thermal-polynomial"
+    if speed != 1.0:
+        result["checks"] = [_in_chamber_time(c, speed) if c["name"] == "temperature_rate" else c
+                            for c in result["checks"]]
     missed = [proc.plan[i]["label"] for i in range(len(proc.plan)) if i not in used]
     result["checks"].append(Check("setpoints", not missed,
                                   f"{len(used)} of {len(proc.plan)} steps captured" +
@@ -397,6 +400,16 @@ def compute(session, proc) -> tuple[dict, list[RawCapture], dict]:
                                f"{proc.capture_s:g} s, operator {proc.operator}",
                   "equipment": list(cond.get("equipment") or [])}
     return result, raw, conditions
+
+
+def _in_chamber_time(check: dict, speed: float) -> dict:
+    """The temperature-rate check of a sped-up simulated chamber, stated per minute of chamber time."""
+    rate = float(check["value"]) / speed
+    limit = float(check["limit"]) / speed
+    return {**check, "value": rate, "limit": limit,
+            "detail": f"fastest temperature change {rate:.3f} C/min of chamber time (limit {limit:g} C/min; the "
+                      f"simulated chamber runs {speed:g} times faster than real time); faster ramps let the sensor "
+                      "lag its temperature sensor"}
 
 
 def finish(session, engine, proc, *, note: str = "") -> bool:
