@@ -1,4 +1,4 @@
-"""Guided calibrations: six-face and rate-table procedures as persisted state machines.
+"""Guided calibrations: six-face, rate-table and thermal procedures as persisted state machines.
 
 * ``service.py``: the state machine (every transition committed) and the
   result, stored through the same code as the calibration REST endpoints;
@@ -6,7 +6,11 @@
   the IMU's samples (``app.state.devices``), resumed after a restart;
 * ``detect.py``: "is the unit in place and still / is the table at the rate",
   and the checks of one capture;
-* ``plans.py``: the steps, their order, instructions and capture lengths.
+* ``plans.py``: the steps, their order, instructions and capture lengths;
+* thermal (docs/method.md §7): ``thermal_plan.py`` (setpoints or a ramp, the
+  estimated end), ``thermal_runner.py`` (chamber, soak, temperatures; its own
+  runner thread), ``thermal_service.py`` (its transitions, the fit stored on
+  finish).
 
 REST (docs/contract.md §2.4): ``POST /api/units/{serial}/procedures``,
 ``GET /api/procedures/{id}``, ``POST /api/procedures/{id}/actions``; also

@@ -1,6 +1,6 @@
 """The steps of a thermal procedure, their words, and the estimated end.
 
-Two plans (docs/method.md §5, thermal calibration):
+Two plans (docs/method.md §7):
 
 * ``setpoints`` (default): for each chamber setpoint in order, the chamber
   ramps there, the unit soaks (the chamber's air is stable and the unit's own
