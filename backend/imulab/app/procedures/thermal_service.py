@@ -473,7 +473,7 @@ def public_extra(session, engine, proc, live: dict | None) -> dict:
                 if c.status == "accepted" and proc.plan[c.step_index].get("soak") and c.step_index > 0]
     soak_est = tp.soak_estimate_s(measured)
     live = live or {}
-    speed = float(live.get("speed") or 1.0)
+    speed = float(live.get("speed") or th.get("speed") or 1.0)
     eta = None
     from .models import ACTIVE_STATES
 
