@@ -37,7 +37,7 @@ export function statusBadge(status) {
   return badge(status || "unknown", kind, { "data-testid": "status" });
 }
 
-export const KIND_LABEL = { accel: "Accelerometer", gyro: "Gyroscope" };
+export const KIND_LABEL = { accel: "Accelerometer", gyro: "Gyroscope", thermal: "Thermal" };
 
 /**
  * An error notice. A 422 lists each field with its message; other errors show the

@@ -13,6 +13,7 @@ import {
   at, calibrationHead, calibrationTitle, capturesCard, checksCard, figure, matrixTable, propsCard, summaryItem,
 } from "./calibration-parts.js";
 import { renderGyro } from "./gyro.js";
+import { renderThermalCalibration } from "./thermal.js";
 
 /**
  * Units the numbers are shown in. Accelerometer results are SI (m/s^2) unless the
@@ -189,6 +190,7 @@ export default {
     if (!ctx.isCurrent()) return;
     replace(crumbs, breadcrumbs([["Units", "#/units"], [cal.unit, href("/units", cal.unit)], [calibrationTitle(cal)]]));
     if (cal.kind === "gyro") renderGyro(body, cal, ctx);
+    else if (cal.kind === "thermal") renderThermalCalibration(body, cal, ctx);
     else renderAccel(body, cal, ctx);
   },
 };

@@ -11,6 +11,7 @@ import { ApiError, describeDetail, request } from "../api.js";
 import { h, loading, replace } from "../dom.js";
 import { plot, purge, AXIS_COLORS } from "../plots/plotly.js";
 import { badge, breadcrumbs, errorNotice, pageHead } from "../ui.js";
+import { calibrationHead, capturesCard, checksCard, propsCard } from "./calibration-parts.js";
 
 const enc = encodeURIComponent;
 const POLL_MS = 1000;
@@ -211,6 +212,46 @@ function biasFigure(el, sensor, points, result) {
   });
   return plot(el, traces, { height: 320, xaxis: { title: { text: "unit temperature, \u00b0C" } },
     yaxis: { title: { text: sensor === "accel" ? "accelerometer bias, mg" : "gyro bias, \u00b0/s" } } });
+}
+
+// ------------------------------------------------------------------ a stored thermal calibration
+/** The page of a thermal calibration (kind "thermal" of #/calibrations/<id>): curves, coefficients, checks. */
+export function renderThermalCalibration(body, cal, ctx) {
+  const d = cal.details || {};
+  const blocks = d.blocks || { temperature_c: [], bias: [] };
+  const points = blocks.temperature_c.map((t, k) => ({ temperature_c: t, bias: blocks.bias[k] }));
+  const fit = { curve: d.curve };
+  const accelBox = h("div", { class: "th-figure", "data-testid": "accel-plot" });
+  const gyroBox = h("div", { class: "th-figure", "data-testid": "gyro-plot" });
+  ctx.onCleanup(() => { purge(accelBox); purge(gyroBox); });
+  const poly = (sensor, scale, unit) => h("div", { class: "table-wrap" }, h("table", { "data-testid": `${sensor}-poly` },
+    h("thead", {}, h("tr", {}, h("th", {}, "axis"), (cal[sensor].bias_poly[0] || []).map((_, k) => h("th", {}, k ? `per \u00b0C${k > 1 ? `^${k}` : ""}` : "at the reference")))),
+    h("tbody", {}, AXES.map((ax, i) => h("tr", {}, h("td", {}, ax),
+      cal[sensor].bias_poly[i].map((c) => h("td", { class: "num" }, `${(c * scale).toPrecision(4)} ${unit}`)))))));
+  const cond = cal.conditions || {};
+  replace(body,
+    calibrationHead(cal, ctx),
+    h("div", { class: "th-grid section" },
+      h("section", { class: "card" }, h("h2", {}, "Accelerometer bias against temperature"), accelBox),
+      h("section", { class: "card" }, h("h2", {}, "Gyro bias against temperature"), gyroBox)),
+    h("div", { class: "grid grid-main section" },
+      h("section", { class: "card", "data-testid": "parameters" },
+        h("h2", {}, `Curves of order ${cal.order} about ${Number(cal.reference_c).toFixed(1)} \u00b0C`),
+        h("p", { class: "muted small" }, `Calibrated from ${cal.range_c[0].toFixed(1)} to ${cal.range_c[1].toFixed(1)} \u00b0C; outside that range the firmware holds the end value.`),
+        h("h3", {}, "Accelerometer (mg)"), poly("accel", 1000 / G0, "mg"),
+        h("h3", {}, "Gyro (\u00b0/s)"), poly("gyro", R2D, "\u00b0/s")),
+      h("div", { class: "stack" },
+        checksCard(cal, { labels: CHECK_TEXT }),
+        propsCard("Conditions", [
+          cond.procedure ? ["Procedure", cond.procedure] : null,
+          cond.setpoints_c ? ["Temperatures", `${cond.setpoints_c.join(", ")} \u00b0C`] : null,
+          cond.faces ? ["Resting faces", [...new Set(cond.faces)].join(", ")] : null,
+          cond.rate_hz ? ["Sample rate", `${cond.rate_hz} Hz`] : null,
+          ...(cond.equipment || []).map((e) => ["Equipment", e]),
+        ]),
+        capturesCard(cal, { collapseOver: 8 }))));
+  biasFigure(accelBox, "accel", points, fit);
+  biasFigure(gyroBox, "gyro", points, fit);
 }
 
 // ------------------------------------------------------------------ run page
