@@ -39,6 +39,16 @@ def test_a_thermal_run_in_the_browser(browser, fast_server):
     r = httpx.post(f"{fast_server.base_url}/api/units", json={"serial": serial, "model": "3DM-GX3-25"},
                    headers=fast_server.headers(), timeout=30)
     assert r.status_code == 201, r.text
+    # a loaded machine: the simulated unit may still be reconnecting
+    import time
+
+    deadline = time.monotonic() + 120
+    while True:
+        d = httpx.get(f"{fast_server.base_url}/api/devices/imu-1", headers=fast_server.headers(), timeout=30).json()
+        if d.get("status") == "streaming":
+            break
+        assert time.monotonic() < deadline, f"the simulated IMU does not stream: {d.get('status')} {d.get('message')}"
+        time.sleep(0.5)
     ctx = browser.new_context(viewport={"width": 1280, "height": 900})
     ctx.add_init_script(f"window.localStorage.setItem('imulab.token', {json.dumps(fast_server.token)})")
     page = ctx.new_page()
