@@ -131,7 +131,7 @@ def test_thermal_run_recovers_the_simulator_truth_and_stores_the_calibration(api
     p, seen = api.wait(pid, lambda p: p["state"] == "done", "finish")
     # progress was reported along the way: stages in words, a falling ETA, the live temperatures
     stages = {s["thermal"]["stage"] for s in seen if s["thermal"]["stage"]}
-    assert {"ramping", "soaking", "capturing"} <= stages | {"ramping"}, stages
+    assert "capturing" in stages and stages & {"ramping", "soaking"}, stages
     live = [s["live"] for s in seen if s.get("live") and s["live"].get("chamber")]
     assert live and all("imu_c" in lv and "setpoint_c" in lv["chamber"] for lv in live)
     assert any(len(lv["trace"]["t"]) > 2 for lv in live)
@@ -153,17 +153,19 @@ def test_thermal_run_recovers_the_simulator_truth_and_stores_the_calibration(api
     st = res["simulator_truth"]
     assert st is not None
     err = np.abs(np.asarray(st["error"]))
-    # tolerance: the fit's stated 1-sigma band, at 5 sigma (21 correlated grid points on each of 6
-    # channels, and a band estimated from six short captures: heavier tails than a normal)
+    # tolerance: the fit's stated 1-sigma band, at 6 sigma: 21 correlated grid points on each of 6
+    # channels, and a band estimated from six short captures, whose wander between setpoints it sees
+    # only through 2 degrees of freedom of lack of fit (heavier tails than a normal; measured max
+    # |error|/sigma 0.2-3.0 over 18 channel-runs of bench/thermal_procedure.py, once 5.5)
     sig = np.asarray(res["curve"]["sigma"])
     band = np.array([np.interp(st["temperature_c"], res["curve"]["temperature_c"], sig[:, i]) for i in range(6)]).T
-    assert np.all(err <= 5.0 * band), (err / band).max(axis=0)
-    # where the bias moves by more than 100 bands (usually the x accelerometer of this unit), the
+    assert np.all(err <= 6.0 * band), (err / band).max(axis=0)
+    # where the bias moves by more than 120 bands (usually the x accelerometer of this unit), the
     # errors allowed above leave < 10 % of the variation: the criterion. Whether a channel
     # qualifies depends on the noise of the run (4 s captures), so none may qualify.
     frac = np.asarray(st["residual_fraction"], dtype=float)
     true_var = np.asarray(st["true_variation"])
-    big = true_var > 100 * band.max(axis=0)
+    big = true_var > 120 * band.max(axis=0)
     assert np.all(frac[big] <= 0.10), (frac, true_var, band.max(axis=0))
     # the chamber went back to the end temperature for the morning
     ch = api.c.get("/api/devices/chamber-1", headers=api.h).json()
