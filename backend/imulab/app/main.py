@@ -22,6 +22,8 @@ from .devices import service as devices
 from .db import ROOT, make_engine, make_sessionmaker
 from .jobs import make_runner
 from .limits import BodySizeLimit, ReadOnlyGets
+from .replays import demo
+from .requestlog import RequestLog
 
 FRONTEND = ROOT / "frontend"
 #: Domain routers, in the order their routes are matched ("<folder>.router").
@@ -56,8 +58,10 @@ class NoCacheStatic(StaticFiles):
 
 
 def _warm_kernels() -> None:
-    try:  # imported here: these imports (numba's) are part of what the thread takes off the start
+    try:
+        # imported here, in the warm-up thread: loading numba and its kernels is what it takes off the start
         from ..core import allan, nav
+        # (gx3's decoder is a numba kernel too)
         from ..devices import gx3
 
         allan.warm_up()
@@ -79,8 +83,6 @@ def create_app(settings: Settings | None = None, *, session_factory: sessionmake
         threading.Thread(target=_warm_kernels, name="kernel-warm-up", daemon=True).start()
         app.state.jobs.resume()  # jobs a killed server left queued or running
         if settings.seed_demos:
-            from .replays import demo
-
             demo.seed(app.state.sessionmaker, app.state.jobs)  # the study's two drives, once
         devices.startup(app)  # recordings a killed server left; --simulate's devices
         procedures.startup(app)  # procedures a stopped server left active (after the devices)
@@ -135,8 +137,6 @@ def create_app(settings: Settings | None = None, *, session_factory: sessionmake
     # Security headers on every response, the offline /docs (FastAPI's own docs pages use a CDN and
     # inline script, hence docs_url=None above), token redaction in the logs: see security.py.
     security.install(app, FRONTEND)
-    from .requestlog import RequestLog
-
     build = app.build_middleware_stack  # outermost, so a 500 is logged with its id too
     app.build_middleware_stack = lambda: RequestLog(build())
     return app

@@ -31,6 +31,7 @@ import time
 from typing import Callable
 
 import orjson
+from sqlalchemy.engine import make_url
 
 log = logging.getLogger("imulab.pubsub")
 
@@ -94,10 +95,8 @@ class LocalBus:
         pass
 
 
-def _dsn(url: str) -> str:
+def libpq_dsn(url: str) -> str:
     """A libpq connection string from a SQLAlchemy URL (``postgresql+psycopg://`` -> ``postgresql://``)."""
-    from sqlalchemy.engine import make_url
-
     return make_url(url).set(drivername="postgresql").render_as_string(hide_password=False)
 
 
@@ -120,7 +119,7 @@ class PgBus:
     kind = "postgresql"
 
     def __init__(self, url: str, channels=CHANNELS, *, retry_s: float = 1.0):
-        self.dsn = _dsn(url)
+        self.dsn = libpq_dsn(url)
         self.channels = tuple(channels)
         self.retry_s = float(retry_s)
         self._subs = _Subscribers()
@@ -154,6 +153,7 @@ class PgBus:
         if len(payload.encode()) > MAX_PAYLOAD:
             log.error("message on %s of %d bytes is over the NOTIFY limit; not sent", channel, len(payload))
             return False
+        # psycopg (~0.2 s to load) only once a bus talks to PostgreSQL: a SQLite workbench never loads it
         import psycopg
 
         with self._send_lock:
@@ -181,6 +181,7 @@ class PgBus:
         self._send_conn = None
 
     def _listen(self):
+        # psycopg only on PostgreSQL (see publish)
         import psycopg
 
         while not self._stop.is_set():
@@ -231,8 +232,6 @@ class PgBus:
 
 def make_bus(url: str):
     """:class:`PgBus` for a PostgreSQL URL, :class:`LocalBus` otherwise (not started)."""
-    from sqlalchemy.engine import make_url
-
     if make_url(url).get_backend_name() == "postgresql":
         return PgBus(url)
     return LocalBus()

@@ -19,11 +19,22 @@ devices (the database holds every finished step; see procedures/engine.py).
 
 from __future__ import annotations
 
+import copy
 import os
+import socket
 import subprocess
 import sys
 
+import sqlalchemy as sa
+import uvicorn
+from sqlalchemy.engine import make_url
+from uvicorn.config import LOGGING_CONFIG
+
+from .auth.repository import count_tokens
+from .auth.service import create_token
 from .config import Settings
+from .db import make_engine, make_sessionmaker, upgrade
+from .main import create_app
 
 #: Seconds uvicorn lets requests in flight finish after SIGTERM.
 GRACEFUL_S = 30.0
@@ -34,12 +45,6 @@ class Refused(Exception):
 
 
 def _bootstrap_token(url: str) -> None:
-    import sqlalchemy as sa
-
-    from .auth.repository import count_tokens
-    from .auth.service import create_token
-    from .db import make_engine, make_sessionmaker
-
     engine = make_engine(url)
     try:
         with make_sessionmaker(engine)() as s:
@@ -60,10 +65,6 @@ def _log_config() -> dict:
 
     uvicorn's access log is replaced by imulab's (requestlog.py: one line per request, with its id).
     """
-    import copy
-
-    from uvicorn.config import LOGGING_CONFIG
-
     config = copy.deepcopy(LOGGING_CONFIG)
     config.setdefault("filters", {})["redact"] = {"()": "imulab.app.security.RedactSecrets"}
     for handler in config["handlers"].values():
@@ -78,8 +79,6 @@ def _log_config() -> dict:
 
 def check_options(*, database: str, workers: int, relay: bool, simulate: bool) -> None:
     """Raise :class:`Refused` for what cannot run (N > 1 on SQLite, relay on SQLite)."""
-    from sqlalchemy.engine import make_url
-
     backend = make_url(database).get_backend_name()
     if workers < 1:
         raise Refused(f"--workers {workers}: give 1 or more server processes")
@@ -92,26 +91,18 @@ def check_options(*, database: str, workers: int, relay: bool, simulate: bool) -
 
 def app_from_environment():
     """The app of one uvicorn worker process (``--workers N``): settings from the parent's environment."""
-    from .main import create_app
-
     return create_app(Settings(database_url=os.environ["IMULAB_DATABASE_URL"], relay=True,
                                seed_demos=os.environ.get("IMULAB_DEMOS", "1") != "0"))
 
 
 def _start_station(database: str) -> subprocess.Popen:
     """``imulab station --simulate`` beside the workers of ``serve --workers N --simulate``."""
-    import socket
-
     cmd = [sys.executable, "-m", "imulab.cli", "station", "--simulate", "--database", database,
            "--name", f"{socket.gethostname()}-serve-{os.getpid()}"]
     return subprocess.Popen(cmd, env=os.environ.copy())
 
 
 def serve(*, host: str, port: int, database: str, simulate: bool, workers: int = 1, relay: bool = False) -> int:
-    import uvicorn
-
-    from .db import upgrade
-
     try:
         check_options(database=database, workers=workers, relay=relay, simulate=simulate)
     except Refused as e:
@@ -123,8 +114,6 @@ def serve(*, host: str, port: int, database: str, simulate: bool, workers: int =
     common = dict(host=host, port=port, log_level="info", log_config=_log_config(), access_log=False,
                   timeout_graceful_shutdown=GRACEFUL_S)
     if workers == 1:
-        from .main import create_app
-
         station = _start_station(database) if relay and simulate else None
         app = create_app(Settings(database_url=database, simulate=simulate and not relay, seed_demos=demos,
                                   relay=relay))

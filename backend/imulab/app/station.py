@@ -45,6 +45,23 @@ import threading
 import time
 from types import SimpleNamespace
 
+from sqlalchemy.engine import make_url
+
+from ..core.errors import InputError
+from ..devices.errors import DeviceError
+from ..devices.manager import DeviceManager
+from .config import Settings
+from .db import current_revision, head_revision, make_engine, make_sessionmaker
+from .devices import wire
+from .devices.registry import OwnedElsewhere, StationRegistry
+from .devices.service import check_port
+from .procedures import repository, service
+from .procedures.engine import ProcedureEngine
+from .procedures.models import ACTIVE_STATES
+from .procedures.transitions import SYSTEM, load, move
+from .pubsub import PgBus
+from .recordings.recorder import Recorder
+
 log = logging.getLogger("imulab.station")
 
 #: Seconds between the station's comparisons of its runners with the procedure rows.
@@ -69,13 +86,6 @@ class Station:
     """
 
     def __init__(self, database: str, *, name: str, id_prefix: str = ""):
-        from ..devices.manager import DeviceManager
-        from .db import make_engine, make_sessionmaker
-        from .devices.registry import StationRegistry
-        from .procedures.engine import ProcedureEngine
-        from .pubsub import PgBus
-        from .recordings.recorder import Recorder
-
         self.database = database
         self.name = name
         self.engine = make_engine(database)
@@ -101,8 +111,6 @@ class Station:
         return self.devices.connect_simulated(seed=seed, rate_hz=200.0, chamber_speed=chamber_speed)
 
     def connect(self, port: str, kind: str, **kw) -> dict:
-        from .devices.service import check_port
-
         check_port(port)
         return self.devices.connect(port, kind=kind, **kw)
 
@@ -114,8 +122,6 @@ class Station:
 
     def _publish_streams(self) -> None:
         """One publisher thread per IMU / GPS: its blocks from a bounded queue onto ``imulab_live``."""
-        from .devices import wire
-
         for d in self.devices.devices():
             if d["kind"] not in ("imu", "gps"):
                 continue
@@ -161,9 +167,6 @@ class Station:
 
     def sync(self, pid: int, place: bool = False) -> None:
         """Bring the runner of procedure ``pid`` in line with its row (if this station owns its IMU)."""
-        from .procedures import repository
-        from .procedures.models import ACTIVE_STATES
-
         with self.procedures.lock(pid), self.factory() as s:
             proc = repository.get(s, pid)
             if proc is None or not self._owns(proc):
@@ -180,8 +183,6 @@ class Station:
                 self.procedures.release(proc)
 
     def _resume(self) -> None:
-        from .procedures import repository, service
-
         with self.factory() as s:
             ids = [p.id for p in repository.listing(s, active=True, limit=10_000) if self._owns(p)]
         for pid in ids:
@@ -193,8 +194,6 @@ class Station:
             log.info("resumed %d procedure(s): %s", len(ids), ", ".join(map(str, ids)))
 
     def _reconcile_loop(self) -> None:
-        from .procedures import repository
-
         while not self._stop.wait(RECONCILE_S):
             try:
                 with self.factory() as s:
@@ -224,8 +223,6 @@ class Station:
         if op == "procedure":
             self.sync(int(msg["id"]), bool(msg.get("place")))
         elif op == "release":
-            from .procedures import repository
-
             with self.factory() as s:
                 proc = repository.get(s, int(msg["id"]))
             if proc is not None and proc.table_device in self.registry.owned:
@@ -235,8 +232,6 @@ class Station:
             threading.Thread(target=self._reply, args=(msg,), name="station-call", daemon=True).start()
 
     def _reply(self, msg: dict) -> None:
-        from ..devices.errors import DeviceError
-
         name, did, args = msg.get("name"), msg["device"], msg.get("args") or {}
         out = {"type": "reply", "request": msg.get("request"), "ok": True, "result": {}}
         try:
@@ -308,16 +303,14 @@ class Station:
         self.engine.dispose()
 
     def _hand_back(self, ids) -> None:
-        from .procedures import service
-
         for pid in ids:
             try:
                 with self.procedures.lock(pid), self.factory() as s:
-                    proc = service._get(s, pid, for_update=True)
+                    proc = load(s, pid, for_update=True)
                     if proc.state == "capturing":
-                        service._move(s, proc, "positioning", actor=service.SYSTEM, action="station-stop",
-                                      message=f"The station {self.name} stopped during the capture; it starts "
-                                              "again when the station is back.", detail={"was": "capturing"})
+                        move(s, proc, "positioning", actor=SYSTEM, action="station-stop",
+                             message=f"The station {self.name} stopped during the capture; it starts "
+                                     "again when the station is back.", detail={"was": "capturing"})
                         s.commit()
                         self.bus.publish("imulab_progress", {"type": "key", "id": pid,
                                                              "key": [proc.state, proc.step_index, proc.attempt]})
@@ -328,12 +321,6 @@ class Station:
 def run_station(*, database: str, name: str | None, simulate: bool, imus: list[str], gps: list[str],
                 seed: int | None, chamber_speed: float | None, id_prefix: str | None) -> int:
     """``imulab station`` (the CLI); runs until SIGTERM / SIGINT. Exit 2 on a refusal (with the reason)."""
-    from sqlalchemy.engine import make_url
-
-    from ..core.errors import InputError
-    from ..devices.errors import DeviceError
-    from .devices.registry import OwnedElsewhere
-
     if make_url(database).get_backend_name() != "postgresql":
         print("imulab station needs PostgreSQL (--database postgresql+psycopg://...): it shares the devices with "
               "the API servers through the database's LISTEN/NOTIFY, which SQLite does not have. With SQLite, "
@@ -342,8 +329,6 @@ def run_station(*, database: str, name: str | None, simulate: bool, imus: list[s
     if not (simulate or imus or gps):
         print("nothing to own: give --simulate, --imu PORT or --gps PORT", file=sys.stderr)
         return 2
-    from .db import current_revision, head_revision, make_engine
-
     probe = make_engine(database)
     try:
         current, head = current_revision(probe), head_revision()
@@ -357,8 +342,6 @@ def run_station(*, database: str, name: str | None, simulate: bool, imus: list[s
               "'imulab db upgrade' (or start an API server, which applies the migrations) first", file=sys.stderr)
         return 2
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(process)d %(levelname)s %(name)s: %(message)s")
-    from .config import Settings
-
     defaults = Settings(database_url=database)
     seed = defaults.simulate_seed if seed is None else seed
     chamber_speed = defaults.simulate_chamber_speed if chamber_speed is None else chamber_speed

@@ -50,6 +50,7 @@ from fastapi import WebSocket
 from starlette.concurrency import run_in_threadpool
 
 from ..auth.service import authenticate
+from ..users import service as users
 from .service import with_links
 
 #: The measured rate is the record count over this many seconds of host time, shown once it spans RATE_MIN_SPAN_S.
@@ -90,8 +91,6 @@ def _authenticate(app, websocket: WebSocket):
         if token:
             p = authenticate(s, token.strip())
             return (p, None) if p is not None else (None, "invalid or revoked token")
-        from ..users import service as users
-
         cookie = websocket.cookies.get(users.COOKIE)
         if not cookie:
             return None, ("missing credentials: send 'Authorization: Bearer <token>' or the subprotocol "

@@ -23,6 +23,7 @@ import sqlalchemy as sa
 from sqlalchemy.dialects.postgresql import insert as pg_insert
 from sqlalchemy.orm import Session
 
+from ..pubsub import libpq_dsn
 from .models import StationDevice
 
 log = logging.getLogger("imulab.stations")
@@ -60,9 +61,7 @@ class StationRegistry:
     """
 
     def __init__(self, url: str, factory, station: str):
-        from ..pubsub import _dsn
-
-        self.dsn = _dsn(url)
+        self.dsn = libpq_dsn(url)
         self.factory = factory
         self.station = station
         self._lock = threading.Lock()
@@ -70,6 +69,7 @@ class StationRegistry:
         self.owned: set[str] = set()
 
     def _lock_conn(self):
+        # psycopg only on PostgreSQL (a station's lock connection): a SQLite workbench never loads it
         import psycopg
 
         if self._conn is None or self._conn.closed:

@@ -28,6 +28,7 @@ from typing import Callable
 
 from ...devices.errors import DeviceError
 from ...devices.manager import Subscription, _Hub
+from ..recordings import repository
 from . import registry, wire
 
 log = logging.getLogger("imulab.devices.relay")
@@ -249,8 +250,6 @@ class RelayRecorder:
         return _RemoteWorker()
 
     def stop(self, recording_id: int, reason: str, status: str = "complete", timeout: float = 10.0) -> bool:
-        from ..recordings import repository
-
         with self.factory() as s:
             rec = repository.get(s, recording_id)
             device = rec.device_id if rec is not None else None

@@ -10,8 +10,13 @@ import stat
 from fastapi import HTTPException
 
 from ...core.errors import InputError
+from ...devices import mavlink
 from ...devices.errors import BaudMismatch, DeviceError, DeviceMismatch, DeviceTimeout, PortNotFound
+from ...devices.manager import DeviceManager
 from ..errors import NotFound, field_to_loc
+from ..pubsub import LocalBus, make_bus
+from ..recordings.recorder import Recorder
+from .relay import RelayRecorder, RemoteDevices
 
 log = logging.getLogger("imulab.devices")
 
@@ -85,8 +90,6 @@ def connect(devices, *, port: str, kind: str, baud: int | None, rate_hz: float |
         check_port(port)
     try:
         if kind == "vehicle":
-            from ...devices import mavlink
-
             if rate_hz is not None and not 1 <= rate_hz <= 400:
                 raise InputError("rate_hz", "a vehicle streams its IMUs at 1 to 400 Hz; 100 Hz if omitted")
             return with_links(mavlink.connect(devices, port, baud=baud or 57600,
@@ -134,18 +137,11 @@ def create_state(app, settings, session_factory) -> None:
     In relay mode (``settings.relay``) the devices are the stations' (:mod:`.relay`) and the bus is
     PostgreSQL's LISTEN/NOTIFY (:mod:`imulab.app.pubsub`); otherwise everything stays in this process.
     """
-    from ..pubsub import LocalBus, make_bus
-
     if getattr(settings, "relay", False):
-        from .relay import RelayRecorder, RemoteDevices
-
         app.state.bus = make_bus(settings.database_url)
         app.state.devices = RemoteDevices(session_factory, app.state.bus)
         app.state.recorder = RelayRecorder(session_factory, app.state.devices)
         return
-    from ...devices.manager import DeviceManager
-    from ..recordings.recorder import Recorder
-
     app.state.bus = LocalBus()
     app.state.devices = DeviceManager()
     app.state.recorder = Recorder(session_factory, app.state.devices)
@@ -167,8 +163,6 @@ def startup(app) -> None:
 
 def connect_simulated_vehicle(dm, seed) -> None:
     """``--simulate``'s flight controller (docs/vehicles.md): PX4; IMULAB_SIMULATE_AUTOPILOT=ardupilot or none."""
-    from ...devices import mavlink
-
     autopilot = os.environ.get("IMULAB_SIMULATE_AUTOPILOT", "px4")
     if autopilot == "none":  # the bench without a vehicle
         return

@@ -58,10 +58,10 @@ from ..units.models import Unit
 from . import detect, plans, repository, thermal_service
 from .models import ACTIVE_STATES, Procedure
 from .schemas import ProcedureAction, ProcedureCreate, ProcedurePublic, ProcedureSummary, StepPublic, StepRecord
+from .transitions import SYSTEM, equipment, go_positioning, load, move
 
 log = logging.getLogger("imulab.procedures")
 
-SYSTEM = "imulab"
 TITLES = {"six-face": "six-face accelerometer calibration", "rate-table": "rate-table gyro calibration",
           "thermal": "thermal calibration (bias against temperature)"}
 #: Fields only a thermal procedure takes (thermal_service.py).
@@ -134,28 +134,6 @@ def _positioning_message(proc: Procedure) -> str:
             f"with the unit {step.get('mount', '')}. {step['instruction']}")
 
 
-def _move(session: Session, proc: Procedure, to_state: str, *, actor: str, action: str, message: str,
-          detail: dict | None = None) -> None:
-    """Change the state (and log it); the caller commits."""
-    now = utcnow()
-    repository.add_event(session, procedure_id=proc.id, at=now, actor=actor, action=action, from_state=proc.state,
-                         to_state=to_state, step_index=proc.step_index, attempt=proc.attempt, detail=detail or {})
-    if to_state != proc.state:
-        proc.state_changed_at = now
-    proc.state = to_state
-    proc.updated_at = now
-    proc.message = message[:1000]
-    if actor != SYSTEM:
-        proc.operator = actor
-    if to_state in ("done", "aborted"):
-        proc.finished_at = now
-
-
-def _next_attempt(session: Session, proc: Procedure, index: int) -> int:
-    cap = repository.latest_capture(session, proc.id, index)
-    return 1 if cap is None else cap.attempt + 1
-
-
 def _accepted(session: Session, proc: Procedure) -> dict[int, object]:
     return {c.step_index: c for c in repository.captures(session, proc.id) if c.status == "accepted"}
 
@@ -169,45 +147,15 @@ def _next_step(session: Session, proc: Procedure) -> int | None:
 
 
 def _go_positioning(session, proc, index, *, actor, action, note="", detail=None):
-    proc.step_index = index
-    proc.attempt = _next_attempt(session, proc, index)
-    proc.error = None
-    _move(session, proc, "positioning", actor=actor, action=action, message=note + _positioning_message(proc),
-          detail=detail)
-
-
-def _get(session: Session, procedure_id: int, *, for_update: bool = False) -> Procedure:
-    if for_update:
-        repository.begin_write(session)
-    proc = repository.get(session, procedure_id, for_update=for_update)
-    if proc is None:
-        raise NotFound(f"procedure {procedure_id}")
-    return proc
+    go_positioning(session, proc, index, _positioning_message, actor=actor, action=action, note=note,
+                   detail=detail)
 
 
 # ---------------------------------------------------------------- create
-def _equipment(imu: dict, table: dict | None) -> list[str]:
-    """The devices of a procedure in words: model, serial, firmware, and whether simulated."""
-    def one(role: str, d: dict) -> str:
-        bits = [f"{role}: {d.get('model') or d.get('kind')}"]
-        if d.get("serial"):
-            bits.append(f"serial {d['serial']}")
-        if d.get("firmware"):
-            bits.append(f"firmware {d['firmware']}")
-        bits.append(f"device {d['id']}")
-        text = ", ".join(bits)
-        return f"{text} (SIMULATED)" if d.get("simulated") else text
-
-    out = [one("IMU", imu)]
-    if table is not None:
-        out.append(one("Rate table", table))
-    return out
-
-
 def create(session: Session, engine, serial: str, body: ProcedureCreate, principal, idem: Idempotency | None = None):
     """Start a procedure: the rendered 201 answer (a Response)."""
     if body.kind == "thermal":
-        return thermal_service.create(session, engine, serial, body, principal, idem)
+        return thermal_service.create(session, engine, serial, body, principal, idem, render=to_public)
     for name in THERMAL_FIELDS:
         if getattr(body, name) is not None:
             raise InputError(name, f"only a thermal procedure takes {name}; leave it out")
@@ -269,7 +217,7 @@ def create(session: Session, engine, serial: str, body: ProcedureCreate, princip
                   "altitude_m": body.altitude_m, "gravity_given": body.gravity,
                   # What the certificate names (ISO/IEC 17025 7.8.2: the equipment used), kept
                   # at the start so a device unplugged later does not lose it.
-                  "equipment": _equipment(dev, tdev if body.kind == "rate-table" and table is not None else None)}
+                  "equipment": equipment(dev, tdev if body.kind == "rate-table" and table is not None else None)}
     plan = plans.build(body.kind, capture_s)
     now = utcnow()
     proc = repository.add(
@@ -298,7 +246,7 @@ def create(session: Session, engine, serial: str, body: ProcedureCreate, princip
 # ---------------------------------------------------------------- operator actions
 def act(session: Session, engine, procedure_id: int, body: ProcedureAction, principal) -> ProcedurePublic:
     with engine.lock(procedure_id):
-        proc = _get(session, procedure_id, for_update=True)
+        proc = load(session, procedure_id, for_update=True)
         place = _act(session, engine, proc, body, principal)
         session.commit()
         engine.notify(proc, place=place)
@@ -316,8 +264,8 @@ def _act(session, engine, proc: Procedure, body: ProcedureAction, principal) -> 
     if body.step is not None and not (0 <= body.step < _n(proc)):
         raise InputError("step", f"step {body.step} does not exist; steps are 0..{_n(proc) - 1}")
     if a == "abort":
-        _move(session, proc, "aborted", actor=who, action="abort",
-              message=f"Aborted by {who} at {_where(proc).lower()}. The captures so far are kept with the procedure.")
+        move(session, proc, "aborted", actor=who, action="abort",
+             message=f"Aborted by {who} at {_where(proc).lower()}. The captures so far are kept with the procedure.")
         record(session, principal, "procedure.abort", "procedure", proc.id,
                unit_serial=repository.unit_of(session, proc).serial, detail={"step": proc.step_index})
         return False
@@ -332,7 +280,7 @@ def _act(session, engine, proc: Procedure, body: ProcedureAction, principal) -> 
             _go_positioning(session, proc, proc.step_index, actor=who, action="ready")
             return True
         if state == "positioning":
-            _move(session, proc, "positioning", actor=who, action="ready", message=_positioning_message(proc))
+            move(session, proc, "positioning", actor=who, action="ready", message=_positioning_message(proc))
             return True
         if state == "capturing":
             raise Conflict(f"a capture is running ({_where(proc).lower()}); wait for it to end, or retake to start "
@@ -383,14 +331,14 @@ def _act(session, engine, proc: Procedure, body: ProcedureAction, principal) -> 
 def positioned(factory, engine, procedure_id: int, key: tuple, detection: dict) -> bool:
     """The unit is in place: start capturing (if nothing changed meanwhile)."""
     with engine.lock(procedure_id), factory() as s:
-        proc = _get(s, procedure_id, for_update=True)
+        proc = load(s, procedure_id, for_update=True)
         if (proc.state, proc.step_index, proc.attempt) != key:
             return False
         step = _step(proc)
-        _move(s, proc, "capturing", actor=SYSTEM, action="positioned",
-              message=f"{_where(proc)}: capturing {step['capture_s']:g} s. Do not touch the unit.",
-              detail={"detection": {k: detection.get(k) for k in ("message", "face", "tilt_deg", "rpm", "direction")
-                                    if k in detection}})
+        move(s, proc, "capturing", actor=SYSTEM, action="positioned",
+             message=f"{_where(proc)}: capturing {step['capture_s']:g} s. Do not touch the unit.",
+             detail={"detection": {k: detection.get(k) for k in ("message", "face", "tilt_deg", "rpm", "direction")
+                                   if k in detection}})
         s.commit()
         engine.notify(proc)
     return True
@@ -399,7 +347,7 @@ def positioned(factory, engine, procedure_id: int, key: tuple, detection: dict) 
 def captured(factory, engine, procedure_id: int, key: tuple, samples: np.ndarray, missing: int, started_at) -> bool:
     """A capture ended: store it with its checks and show them for review."""
     with engine.lock(procedure_id), factory() as s:
-        proc = _get(s, procedure_id, for_update=True)
+        proc = load(s, procedure_id, for_update=True)
         if (proc.state, proc.step_index, proc.attempt) != ("capturing", key[1], key[2]):
             return False
         step = _step(proc)
@@ -418,8 +366,8 @@ def captured(factory, engine, procedure_id: int, key: tuple, samples: np.ndarray
         else:
             failed = [c["detail"] for c in checks if not c["passed"] and c.get("severity") != "warning"]
             msg = f"{_where(proc)} failed: {'; '.join(failed)}. Retake it."
-        _move(s, proc, "reviewing", actor=SYSTEM, action="captured", message=msg,
-              detail={"capture_id": cap.id, "passed": ok, "n_samples": int(samples.shape[0]), "missing": missing})
+        move(s, proc, "reviewing", actor=SYSTEM, action="captured", message=msg,
+             detail={"capture_id": cap.id, "passed": ok, "n_samples": int(samples.shape[0]), "missing": missing})
         s.commit()
         engine.notify(proc)
     return True
@@ -438,14 +386,14 @@ def _next_step_after(session, proc) -> int | None:
 def resume_on_start(factory, engine, procedure_id: int) -> bool:
     """After a server start: positioning/capturing go back to positioning of the same step. Returns place?"""
     with engine.lock(procedure_id), factory() as s:
-        proc = _get(s, procedure_id, for_update=True)
+        proc = load(s, procedure_id, for_update=True)
         place = False
         if proc.state in ("positioning", "capturing"):
             was = proc.state
             note = ("The server restarted during the capture; it starts again. " if was == "capturing"
                     else "The server restarted. ")
-            _move(s, proc, "positioning", actor=SYSTEM, action="resume", message=note + _positioning_message(proc),
-                  detail={"was": was})
+            move(s, proc, "positioning", actor=SYSTEM, action="resume", message=note + _positioning_message(proc),
+                 detail={"was": was})
             s.commit()
             place = True
         engine.notify(proc, place=place)
@@ -512,9 +460,9 @@ def _finish(session: Session, proc: Procedure, *, actor: str) -> None:
         if i is None:
             proc.error = e.to_dict()
             proc.result = None
-            _move(session, proc, "awaiting_acceptance", actor=actor, action="ready",
-                  message=f"The calibration could not be computed: {e.message}. Retake a step or abort.",
-                  detail={"error": e.to_dict()})
+            move(session, proc, "awaiting_acceptance", actor=actor, action="ready",
+                 message=f"The calibration could not be computed: {e.message}. Retake a step or abort.",
+                 detail={"error": e.to_dict()})
             return
         cap = caps[i]
         cap.status = "pending"
@@ -523,19 +471,19 @@ def _finish(session: Session, proc: Procedure, *, actor: str) -> None:
                                     "value": None, "limit": None, "severity": "error"}]
         proc.step_index, proc.attempt = i, cap.attempt
         proc.error = e.to_dict()
-        _move(session, proc, "reviewing", actor=actor, action="ready",
-              message=f"{_where(proc)} was refused by the calibration: {e.message}. Retake it.",
-              detail={"error": e.to_dict()})
+        move(session, proc, "reviewing", actor=actor, action="ready",
+             message=f"{_where(proc)} was refused by the calibration: {e.message}. Retake it.",
+             detail={"error": e.to_dict()})
         return
     proc.result = result
     proc.error = None
     proc.step_index = _n(proc) - 1
     passed = all(c["passed"] or c.get("severity") == "warning" for c in result["checks"])
-    _move(session, proc, "awaiting_acceptance", actor=actor, action="ready",
-          message=("All steps captured. Review the result and press Accept to store it"
-                   + ("" if passed else " (some checks failed: retake the steps they name, or store it as failed)")
-                   + ", or retake a step."),
-          detail={"passed": passed})
+    move(session, proc, "awaiting_acceptance", actor=actor, action="ready",
+         message=("All steps captured. Review the result and press Accept to store it"
+                  + ("" if passed else " (some checks failed: retake the steps they name, or store it as failed)")
+                  + ", or retake a step."),
+         detail={"passed": passed})
 
 
 def _accept(session: Session, proc: Procedure, principal, *, action: str) -> None:
@@ -550,10 +498,10 @@ def _accept(session: Session, proc: Procedure, principal, *, action: str) -> Non
     session.flush()
     proc.calibration_id = cal.id
     proc.result = result
-    _move(session, proc, "done", actor=principal.name, action=action,
-          message=f"Stored as {('accelerometer' if proc.kind == 'six-face' else 'gyroscope')} calibration "
-                  f"#{cal.id} (revision {cal.revision}, draft). A supervisor approves it on the calibration page.",
-          detail={"calibration_id": cal.id})
+    move(session, proc, "done", actor=principal.name, action=action,
+         message=f"Stored as {('accelerometer' if proc.kind == 'six-face' else 'gyroscope')} calibration "
+                 f"#{cal.id} (revision {cal.revision}, draft). A supervisor approves it on the calibration page.",
+         detail={"calibration_id": cal.id})
     record(session, principal, "procedure.accept", "procedure", proc.id, unit_serial=unit.serial,
            detail={"calibration_id": cal.id, "kind": proc.kind})
 
@@ -572,7 +520,7 @@ def get(session: Session, engine, procedure_id: int, *, known: str | None = None
         # Give the connection back while waiting; the read below starts a fresh snapshot.
         session.rollback()
         engine.wait_change(procedure_id, key, min(float(wait_s), 5.0))
-    return to_public(session, engine, _get(session, procedure_id))
+    return to_public(session, engine, load(session, procedure_id))
 
 
 def for_unit(session: Session, serial: str) -> list[ProcedureSummary]:
@@ -596,7 +544,7 @@ def summary(p: Procedure, serial: str) -> ProcedureSummary:
 
 
 def events(session: Session, procedure_id: int):
-    _get(session, procedure_id)
+    load(session, procedure_id)
     return repository.events(session, procedure_id)
 
 

@@ -40,12 +40,13 @@ from ..db import utcnow
 from ..errors import Conflict, NotFound
 from ..idempotency import Idempotency
 from ..units import repository as units_repo
-from . import detect, repository
+from . import detect, repository, transitions
 from . import thermal_plan as tp
+from .models import ACTIVE_STATES
+from .transitions import SYSTEM, load, move
 
 log = logging.getLogger("imulab.procedures")
 
-SYSTEM = "imulab"
 TITLE = "thermal calibration (bias against temperature)"
 STAGE_TEXT = {
     "ramping": "the chamber is moving to the setpoint",
@@ -129,10 +130,12 @@ def _thermal_settings(body, chamber: dict, dev: dict) -> dict:
             "chamber": chamber["id"], "chamber_model": chamber.get("model")}
 
 
-def create(session: Session, engine, serial: str, body, principal, idem: Idempotency | None = None):
-    """Start a thermal procedure: the rendered 201 answer."""
-    from .service import _equipment, to_public
+def create(session: Session, engine, serial: str, body, principal, idem: Idempotency | None = None, *, render):
+    """Start a thermal procedure: the rendered 201 answer.
 
+    ``render(session, engine, proc, unit)`` is the procedure's public view
+    (:func:`.service.to_public`, handed in: service builds on this module).
+    """
     idem = idem or Idempotency()
     idem.lookup(session)
     repository.begin_write(session)
@@ -199,7 +202,7 @@ def create(session: Session, engine, serial: str, body, principal, idem: Idempot
     else:
         plan = tp.setpoint_plan(settings["setpoints_c"], settings["faces"], capture_s)
     gravity, gsource = earth.resolve_gravity(body.gravity, body.latitude_deg, body.altitude_m)
-    equipment = _equipment(dev, None)
+    equipment = transitions.equipment(dev, None)
     ce = f"Temperature chamber: {cdev.get('model') or 'chamber'}, device {cdev['id']}"
     equipment.append(ce + (" (SIMULATED)" if cdev.get("simulated") else ""))
     conditions = {"gravity": gravity, "gravity_source": gsource, "latitude_deg": body.latitude_deg,
@@ -221,7 +224,7 @@ def create(session: Session, engine, serial: str, body, principal, idem: Idempot
                          from_state=None, to_state=proc.state, step_index=0, attempt=1, detail=detail)
     record(session, principal, "procedure.create", "procedure", proc.id, unit_serial=unit.serial, detail=detail)
     session.flush()
-    response = idem.commit(session, to_public(session, engine, proc, unit), 201)
+    response = idem.commit(session, render(session, engine, proc, unit), 201)
     try:
         engine.notify(proc)
     except Exception:
@@ -236,18 +239,16 @@ def core_thermal_chunk_s(capture_s: float) -> float:
 
 # ---------------------------------------------------------------- automatic transitions (runner thread)
 def positioned(factory, engine, procedure_id: int, key: tuple, info: dict) -> bool:
-    from .service import _get, _move
-
     with engine.lock(procedure_id), factory() as s:
-        proc = _get(s, procedure_id, for_update=True)
+        proc = load(s, procedure_id, for_update=True)
         if (proc.state, proc.step_index, proc.attempt) != key:
             return False
         step = proc.plan[proc.step_index]
         note = " (the soak took longer than allowed; capturing anyway)" if info.get("soak_timeout") else ""
-        _move(s, proc, "capturing", actor=SYSTEM, action="positioned",
-              message=f"{_where(proc)}: capturing {step['capture_s']:g} s at "
-                      f"{_fmt(info.get('imu_c'))} C{note}. Keep the chamber closed.",
-              detail={k: info.get(k) for k in ("soak_s", "soak_timeout", "unit_rate_c_min", "air_c", "imu_c")})
+        move(s, proc, "capturing", actor=SYSTEM, action="positioned",
+             message=f"{_where(proc)}: capturing {step['capture_s']:g} s at "
+                     f"{_fmt(info.get('imu_c'))} C{note}. Keep the chamber closed.",
+             detail={k: info.get(k) for k in ("soak_s", "soak_timeout", "unit_rate_c_min", "air_c", "imu_c")})
         s.commit()
         engine.notify(proc)
     return True
@@ -306,11 +307,9 @@ def _next_index(session, proc) -> int | None:
 def captured(factory, engine, procedure_id: int, key: tuple, samples: np.ndarray, missing: int, started_at,
              info: dict) -> bool:
     """A capture ended: store it; go on to the next step, take it again, or finish."""
-    from .service import _get, _go_positioning, _move
-
     finished = None
     with engine.lock(procedure_id), factory() as s:
-        proc = _get(s, procedure_id, for_update=True)
+        proc = load(s, procedure_id, for_update=True)
         if (proc.state, proc.step_index, proc.attempt) != ("capturing", key[1], key[2]):
             return False
         step = proc.plan[proc.step_index]
@@ -322,15 +321,15 @@ def captured(factory, engine, procedure_id: int, key: tuple, samples: np.ndarray
         failed = [c["detail"] for c in checks if not c["passed"] and c.get("severity") != "warning"]
         if ok:
             cap.status = "accepted"
-        _move(s, proc, "reviewing", actor=SYSTEM, action="captured",
-              message=f"{_where(proc)} captured." if ok else f"{_where(proc)} failed: {'; '.join(failed)}.",
-              detail={"capture_id": cap.id, "passed": ok, "n_samples": int(samples.shape[0]), "missing": missing})
+        move(s, proc, "reviewing", actor=SYSTEM, action="captured",
+             message=f"{_where(proc)} captured." if ok else f"{_where(proc)} failed: {'; '.join(failed)}.",
+             detail={"capture_id": cap.id, "passed": ok, "n_samples": int(samples.shape[0]), "missing": missing})
         s.flush()
         if not ok and proc.attempt < tp.MAX_ATTEMPTS:
             cap.status = "retaken"
-            _go_positioning(s, proc, proc.step_index, actor=SYSTEM, action="retake",
-                            note=f"{_where(proc)} failed ({'; '.join(failed)}); taking it again "
-                                 f"(attempt {proc.attempt + 1} of {tp.MAX_ATTEMPTS}). ")
+            transitions.go_positioning(s, proc, proc.step_index, positioning_message, actor=SYSTEM, action="retake",
+                                       note=f"{_where(proc)} failed ({'; '.join(failed)}); taking it again "
+                                            f"(attempt {proc.attempt + 1} of {tp.MAX_ATTEMPTS}). ")
         else:
             note = f"{_where(proc)} captured. " if ok else (
                 f"{_where(proc)} failed {tp.MAX_ATTEMPTS} times ({'; '.join(failed)}); going on without it. ")
@@ -338,7 +337,7 @@ def captured(factory, engine, procedure_id: int, key: tuple, samples: np.ndarray
             if nxt is None:
                 finished = finish(s, engine, proc, note=note)
             else:
-                _go_positioning(s, proc, nxt, actor=SYSTEM, action="next", note=note)
+                transitions.go_positioning(s, proc, nxt, positioning_message, actor=SYSTEM, action="next", note=note)
         s.commit()
         engine.notify(proc, place=False)
         if proc.state in ("done", "aborted"):
@@ -414,17 +413,15 @@ def _in_chamber_time(check: dict, speed: float) -> dict:
 
 def finish(session, engine, proc, *, note: str = "") -> bool:
     """Every step done: fit and store (done), or stop with the reason (awaiting_acceptance). Not committed."""
-    from .service import _move
-
     proc.step_index = len(proc.plan) - 1
     try:
         result, raw, conditions = compute(session, proc)
     except InputError as e:
         proc.error = e.to_dict()
         proc.result = None
-        _move(session, proc, "awaiting_acceptance", actor=SYSTEM, action="finish",
-              message=f"{note}The thermal calibration could not be computed: {e.message}. Retake setpoints or "
-                      "abort.", detail={"error": e.to_dict()})
+        move(session, proc, "awaiting_acceptance", actor=SYSTEM, action="finish",
+             message=f"{note}The thermal calibration could not be computed: {e.message}. Retake setpoints or "
+                     "abort.", detail={"error": e.to_dict()})
         return False
     unit = repository.unit_of(session, proc, for_update=True)
     principal = _Actor(proc.created_by)
@@ -438,10 +435,10 @@ def finish(session, engine, proc, *, note: str = "") -> bool:
     verdict = ("All checks passed" if not failed and not warned else
                f"{len(failed)} check(s) failed" if failed else f"all checks passed, {len(warned)} warning(s)")
     at = datetime.now(timezone.utc).strftime("%H:%M UTC")
-    _move(session, proc, "done", actor=SYSTEM, action="finish",
-          message=f"{note}Finished at {at}. {verdict}. Stored as thermal calibration #{cal.id} (revision "
-                  f"{cal.revision}, draft); a supervisor approves it on the calibration page.",
-          detail={"calibration_id": cal.id, "passed": not failed})
+    move(session, proc, "done", actor=SYSTEM, action="finish",
+         message=f"{note}Finished at {at}. {verdict}. Stored as thermal calibration #{cal.id} (revision "
+                 f"{cal.revision}, draft); a supervisor approves it on the calibration page.",
+         detail={"calibration_id": cal.id, "passed": not failed})
     record(session, principal, "procedure.accept", "procedure", proc.id, unit_serial=unit.serial,
            detail={"calibration_id": cal.id, "kind": "thermal"})
     return True
@@ -475,8 +472,6 @@ def public_extra(session, engine, proc, live: dict | None) -> dict:
     live = live or {}
     speed = float(live.get("speed") or th.get("speed") or 1.0)
     eta = None
-    from .models import ACTIVE_STATES
-
     if proc.state in ACTIVE_STATES and proc.state != "awaiting_acceptance":
         todo = {i for i in range(len(proc.plan)) if not _given_up(caps, i)}
         soak = live.get("soak") or {}
