@@ -17,11 +17,12 @@ from sqlalchemy.orm import sessionmaker
 from .. import __version__
 from . import errors
 from .config import Settings
-from . import procedures, security
+from . import security
 from .devices import service as devices
 from .db import ROOT, make_engine, make_sessionmaker
 from .jobs import make_runner
 from .limits import BodySizeLimit, ReadOnlyGets
+from .procedures import runtime as procedures
 from .replays import demo
 from .requestlog import RequestLog
 

@@ -4,6 +4,9 @@
   result, stored through the same code as the calibration REST endpoints;
 * ``engine.py``: the live side, one runner thread per active procedure fed by
   the IMU's samples (``app.state.devices``), resumed after a restart;
+  ``relay.py`` the same for an API process whose devices a station owns;
+  ``runtime.py`` picks one for the app (``app.state.procedures``);
+* ``transitions.py``: what the kinds' state machines share (load, move, positioning);
 * ``detect.py``: "is the unit in place and still / is the table at the rate",
   and the checks of one capture;
 * ``plans.py``: the steps, their order, instructions and capture lengths;
@@ -17,27 +20,3 @@ REST (docs/contract.md §2.4): ``POST /api/units/{serial}/procedures``,
 ``GET /api/units/{serial}/procedures``, ``GET /api/procedures?active=true``,
 ``GET /api/procedures/{id}/events``.
 """
-
-from __future__ import annotations
-
-
-def create_state(app, session_factory) -> None:
-    """``app.state.procedures``: the engine (no runner starts before :func:`startup`)."""
-    if getattr(app.state.settings, "relay", False):  # a station runs them (relay.py)
-        from .relay import RelayEngine
-
-        app.state.procedures = RelayEngine(app, session_factory, app.state.bus)
-        return
-    from .engine import ProcedureEngine
-
-    app.state.procedures = ProcedureEngine(app, session_factory)
-
-
-def startup(app) -> None:
-    """Resume the procedures a stopped server left active (after the devices are connected)."""
-    app.state.procedures.startup()
-
-
-def shutdown(app) -> None:
-    """Stop the runners (before the devices stop); the database already holds every finished step."""
-    app.state.procedures.shutdown()

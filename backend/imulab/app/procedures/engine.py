@@ -34,7 +34,8 @@ from datetime import datetime, timezone
 
 import numpy as np
 
-from . import detect
+from . import detect, repository, service, thermal_runner
+from .models import ACTIVE_STATES
 
 log = logging.getLogger("imulab.procedures")
 
@@ -243,8 +244,6 @@ class Runner:
                                   f"({a.shape[0] / phase.rate_hz:.1f} s so far).")
             self._set_live(detection=det)
             if st.ok and full:
-                from . import service
-
                 service.positioned(self.engine.factory, self.engine, self.pid, phase.key, det)
                 # The service's notify() sets the next phase; the loop picks it up.
         elif self._blocks % 4 == 1:  # hints only (awaiting the operator, reviewing)
@@ -271,8 +270,6 @@ class Runner:
             self._set_live(detection=detect.status(phase.kind, phase.step, tail[:, 1:4], tail[:, 4:7],
                                                    self.engine.limits).to_dict())
         if self._cap_n >= phase.capture_n:
-            from . import service
-
             samples = np.vstack(self._cap)
             started, missing = self._started_at, int(self._missing)
             self._cap, self._cap_n, self._missing, self._started_at = [], 0, 0, None
@@ -323,8 +320,6 @@ class ProcedureEngine:
 
     def notify(self, proc, place: bool = False) -> None:
         """The procedure's row changed (committed): update or start / stop its runner."""
-        from .models import ACTIVE_STATES
-
         with self._changed:
             self._keys[proc.id] = (proc.state, proc.step_index, proc.attempt)
             self._changed.notify_all()
@@ -337,9 +332,7 @@ class ProcedureEngine:
                 runner.stop(timeout=0 if threading.current_thread() is runner.thread else 2.0)
             return
         if proc.kind == "thermal":  # its own live side: chamber, soak, temperatures (thermal_runner.py)
-            from .thermal_runner import ThermalRunner, thermal_phase
-
-            ph, make = thermal_phase(self, proc, place), ThermalRunner
+            ph, make = thermal_runner.thermal_phase(self, proc, place), thermal_runner.ThermalRunner
         else:
             ph, make = self.phase(proc, place), Runner
         with self._mu:
@@ -354,9 +347,7 @@ class ProcedureEngine:
     def release(self, proc) -> None:
         """A procedure ended: stop its rate table (if it has a driver); a chamber goes to the end temperature."""
         if proc.kind == "thermal":
-            from .thermal_runner import release
-
-            release(self, proc)
+            thermal_runner.release(self, proc)
         if proc.table_device and self.devices is not None:
             try:
                 self.devices.rate_table(proc.table_device).stop()
@@ -424,8 +415,6 @@ class ProcedureEngine:
     # ------------------------------------------------------------ lifecycle
     def startup(self) -> int:
         """Resume every active procedure (after a server start). Returns how many."""
-        from . import repository, service
-
         with self.factory() as s:
             ids = repository.active_ids(s)
         for pid in ids:

@@ -26,7 +26,7 @@ from __future__ import annotations
 import logging
 import threading
 
-from . import detect
+from . import detect, repository
 from .engine import ProcedureEngine
 
 log = logging.getLogger("imulab.procedures.relay")
@@ -92,8 +92,6 @@ class RelayEngine:
         with self._changed:
             followed = procedure_id in self._keys
         if not followed:
-            from . import repository
-
             with self.factory() as s:
                 proc = repository.get(s, procedure_id)
                 if proc is None:

@@ -36,7 +36,7 @@ from datetime import datetime, timezone
 import numpy as np
 
 from ...devices.chamber import SoakMonitor
-from . import detect
+from . import detect, thermal_service
 
 log = logging.getLogger("imulab.procedures")
 
@@ -379,8 +379,6 @@ class ThermalRunner:
             go = still
         self._set_live(**live, stage=stage, detection=None if det is None else det.to_dict())
         if go:
-            from . import thermal_service
-
             self._soak_info = {"soak_s": soak["positioning_s"], "soak_timeout": bool(timeout),
                                "unit_rate_c_min": soak["rate_c_min"], "air_c": cs.get("air_c"),
                                "air_stable": bool(cs.get("stable")), "imu_c": self._imu_c}
@@ -418,8 +416,6 @@ class ThermalRunner:
         started, missing = self._started_at, int(self._missing)
         self._cap, self._cap_mono, self._cap_n, self._missing, self._started_at = [], [], 0, 0, None
         temps = self._temperatures(phase, mono)
-        from . import thermal_service
-
         try:
             thermal_service.captured(self.engine.factory, self.engine, self.pid, phase.key,
                                      np.column_stack([samples, temps]), missing, started, dict(self._soak_info))
