@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib
 import logging
 import threading
 from contextlib import asynccontextmanager
@@ -22,23 +21,36 @@ from .devices import service as devices
 from .db import ROOT, make_engine, make_sessionmaker
 from .jobs import JobRunner
 from .limits import BodySizeLimit, ReadOnlyGets
+from .analyses import denoise as denoise_router
+from .analyses import router as analyses_router
+from .audit import router as audit_router
+from .auth import router as auth_router
+from .calibrations import router as calibrations_router
+from .devices import router as devices_router
+from .exports import router as exports_router
+from .procedures import router as procedures_router
+from .recordings import router as recordings_router
+from .records import router as records_router
+from .replays import router as replays_router
+from .units import router as units_router
+from .users import router as users_router
 
 FRONTEND = ROOT / "frontend"
-#: Domain routers, in the order their routes are matched ("<folder>.router").
+#: Domain routers, in the order their routes are matched.
 ROUTERS = [
-    "auth.router",
-    "units.router",
-    "calibrations.router",
-    "audit.router",
-    "analyses.router",
-    "analyses.denoise",
-    "replays.router",
-    "records.router",
-    "users.router",
-    "exports.router",
-    "devices.router",
-    "recordings.router",
-    "procedures.router",
+    auth_router.router,
+    units_router.router,
+    calibrations_router.router,
+    audit_router.router,
+    analyses_router.router,
+    denoise_router.router,
+    replays_router.router,
+    records_router.router,
+    users_router.router,
+    exports_router.router,
+    devices_router.router,
+    recordings_router.router,
+    procedures_router.router,
 ]
 PLOTLY_JS = Path(plotly.__file__).parent / "package_data" / "plotly.min.js"
 
@@ -108,8 +120,8 @@ def create_app(settings: Settings | None = None, *, session_factory: sessionmake
     def health() -> dict:
         return {"status": "ok", "version": __version__}
 
-    for module in ROUTERS:
-        app.include_router(importlib.import_module(f"{__package__}.{module}").router)
+    for router in ROUTERS:
+        app.include_router(router)
 
     @app.get("/vendor/plotly.min.js", include_in_schema=False)
     def plotly_bundle():
