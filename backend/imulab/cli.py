@@ -8,15 +8,14 @@ asked to.
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 
-DEFAULT_DATABASE_URL = "sqlite:///var/imulab.db"
+from .app.config import DEFAULT_DATABASE_URL, get_settings  # noqa: F401  (pydantic only, no web stack)
 
 
 def database_url(arg: str | None) -> str:
     """``--database``, else ``IMULAB_DATABASE_URL``, else the embedded SQLite file."""
-    return arg or os.environ.get("IMULAB_DATABASE_URL") or DEFAULT_DATABASE_URL
+    return arg or get_settings().database_url
 
 
 def _cmd_serve(args) -> int:

@@ -11,14 +11,12 @@ than reporting a server fault.
 
 from __future__ import annotations
 
-import os
-
 import sqlalchemy as sa
 from fastapi import FastAPI, Request
 from fastapi.responses import JSONResponse
 
-#: Longest wait for a lock or a connection, s.
-DEFAULT_BUSY_TIMEOUT_S = 10.0
+from .config import DEFAULT_BUSY_TIMEOUT_S, get_settings  # noqa: F401  (the default, re-exported)
+
 #: Seconds a client is asked to wait before it retries.
 RETRY_AFTER_S = 2
 
@@ -30,7 +28,7 @@ _PG_BUSY = {"55P03", "40001", "40P01", "53300", "57P03"}
 
 
 def busy_timeout_s() -> float:
-    return float(os.environ.get("IMULAB_DB_BUSY_TIMEOUT_S", DEFAULT_BUSY_TIMEOUT_S))
+    return get_settings().db_busy_timeout_s
 
 
 class Busy(Exception):

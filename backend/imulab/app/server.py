@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
-import os
 import sys
 
-from .config import Settings
+from .config import Settings, get_settings
 
 
 def _bootstrap_token(url: str) -> None:
@@ -47,7 +46,7 @@ def serve(*, host: str, port: int, database: str, simulate: bool) -> int:
 
     upgrade(database)  # idempotent; the embedded default needs no separate step
     _bootstrap_token(database)
-    app = create_app(Settings(database_url=database, simulate=simulate, seed_demos=os.environ.get("IMULAB_DEMOS", "1") != "0"))
+    app = create_app(Settings(database_url=database, simulate=simulate, seed_demos=get_settings().demos))
     print(f"imulab workbench on http://{host}:{port}/  (API docs: /docs, database: {database})", file=sys.stderr)
     uvicorn.run(app, host=host, port=port, log_level="info", log_config=_log_config())
     return 0

@@ -31,7 +31,6 @@ import base64
 import hashlib
 import json
 import math
-import os
 import re
 from dataclasses import dataclass
 from decimal import Decimal
@@ -41,9 +40,11 @@ from cryptography.exceptions import InvalidSignature
 from cryptography.hazmat.primitives import serialization
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey, Ed25519PublicKey
 
+from ..config import get_settings
+
 ALGORITHM = "Ed25519"
 CANONICALIZATION = "RFC 8785 (JCS) of the document without its top-level \"signature\" member, UTF-8"
-PASSPHRASE_ENV = "IMULAB_SIGNING_KEY_PASSPHRASE"
+PASSPHRASE_ENV = "IMULAB_SIGNING_KEY_PASSPHRASE"  # Settings.signing_key_passphrase (app/config.py)
 SIGNATURE_MARK = "imulab-signature:"
 _SIG_LINE = re.compile(r"^(?:#|//|;)\s*imulab-signature:\s*Ed25519\s+key_id=(?P<key_id>\S+)\s+value=(?P<value>[A-Za-z0-9+/=_-]+)\s*$")
 
@@ -175,7 +176,7 @@ class SigningKeyUnavailable(Exception):
 
 
 def _passphrase() -> bytes | None:
-    p = os.environ.get(PASSPHRASE_ENV)
+    p = get_settings().signing_key_passphrase
     return p.encode() if p else None
 
 

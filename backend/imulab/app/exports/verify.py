@@ -9,10 +9,10 @@ no key at all). Every failure prints why on stderr.
 
 from __future__ import annotations
 
-import os
 import sys
 from pathlib import Path
 
+from ..config import get_settings
 from . import signing
 from .standing import UNKNOWN, standing, standing_from_document
 
@@ -93,4 +93,4 @@ def run_verify(file, database: str | None = None, key: str | None = None) -> int
 
 
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(run_verify(sys.argv[1], key=os.environ.get("IMULAB_VERIFY_KEY")))
+    sys.exit(run_verify(sys.argv[1], key=get_settings().verify_key))

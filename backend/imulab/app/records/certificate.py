@@ -380,7 +380,9 @@ class PdfUnavailable(Exception):
 
 
 def chromium_path() -> str | None:
-    p = os.environ.get(CHROMIUM_ENV) or CHROMIUM_DEFAULT
+    from ..config import get_settings
+
+    p = get_settings().chromium
     if os.path.isfile(p) and os.access(p, os.X_OK):
         return p
     return shutil.which("chromium") or shutil.which("chromium-browser")
