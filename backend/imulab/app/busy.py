@@ -12,10 +12,9 @@ than reporting a server fault.
 from __future__ import annotations
 
 import sqlalchemy as sa
-from fastapi import FastAPI, Request
-from fastapi.responses import JSONResponse
 
 from .config import DEFAULT_BUSY_TIMEOUT_S, get_settings  # noqa: F401  (the default, re-exported)
+from .errors import Unavailable
 
 #: Seconds a client is asked to wait before it retries.
 RETRY_AFTER_S = 2
@@ -31,12 +30,13 @@ def busy_timeout_s() -> float:
     return get_settings().db_busy_timeout_s
 
 
-class Busy(Exception):
-    """The database stayed busy past the bound; answered 503 with Retry-After."""
+class Busy(Unavailable):
+    """The database stayed busy past the bound: 503 with Retry-After (``message`` says which wait, for the log)."""
 
     def __init__(self, message: str = "the database is busy", retry_after: int = RETRY_AFTER_S):
-        super().__init__(message)
-        self.message, self.retry_after = message, retry_after
+        super().__init__("the database is busy (other requests are being stored); nothing was stored: retry in "
+                         f"{retry_after} s, with the same Idempotency-Key", headers={"Retry-After": str(retry_after)})
+        self.log_message, self.retry_after = message, retry_after
 
 
 def is_busy(exc: BaseException) -> bool:
@@ -50,25 +50,3 @@ def is_busy(exc: BaseException) -> bool:
             return True
         return any(m in str(orig).lower() for m in _SQLITE_BUSY)
     return False
-
-
-def response(exc: BaseException) -> JSONResponse:
-    retry = exc.retry_after if isinstance(exc, Busy) else RETRY_AFTER_S
-    return JSONResponse(status_code=503, headers={"Retry-After": str(retry)}, content={
-        "detail": "the database is busy (other requests are being stored); nothing was stored: retry in "
-                  f"{retry} s, with the same Idempotency-Key"})
-
-
-def install(app: FastAPI) -> None:
-    """Map busy-database errors to 503 + Retry-After; any other database error keeps its normal path."""
-
-    @app.exception_handler(Busy)
-    @app.exception_handler(sa.exc.TimeoutError)
-    async def _busy(request: Request, exc: Exception):
-        return response(exc)
-
-    @app.exception_handler(sa.exc.DBAPIError)
-    async def _dbapi(request: Request, exc: sa.exc.DBAPIError):
-        if is_busy(exc):
-            return response(exc)
-        raise exc

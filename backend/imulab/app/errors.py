@@ -1,8 +1,27 @@
-"""One error shape for every 4xx: ``{"detail": ...}`` naming the field and the fix.
+"""The app's errors: one hierarchy, mapped to HTTP answers here and nowhere else.
 
-Validation problems (pydantic's and the core's :class:`InputError`) come as a
-list of ``{"loc": [...], "field": "faces.+y", "msg": "...", "type": "..."}``,
-the shape FastAPI already uses, with ``field`` added as a dotted path.
+Every 4xx/5xx body is ``{"detail": ...}`` naming the field and the fix.
+Validation problems (pydantic's, the core's :class:`~imulab.core.errors.InputError`
+and :class:`FieldError`) come as a list of ``{"loc": [...], "field": "faces.+y",
+"msg": "...", "type": "..."}``, the shape FastAPI already uses, with ``field``
+added as a dotted path; the others carry one sentence.
+
+Services and routers raise these (never ``HTTPException``)::
+
+    ImulabError                  base: status_code, detail, headers
+    +-- FieldError      422      a field and its fix (a list detail); KeyReused and BadKey of idempotency.py
+    +-- BadRequest      400      the request cannot apply to this caller
+    +-- Unauthorized    401      no, a wrong or an expired credential (WWW-Authenticate: Bearer)
+    +-- Forbidden       403      the caller's role or origin may not do this
+    +-- NotFound        404      "<what> not found"
+    +-- Conflict        409      the state of a record refuses the change
+    +-- Refused         any      a refusal with its own status (a refused login: 401, 429 with Retry-After)
+    +-- Unavailable     503      a resource the server lacks (the signing key locked, no Chromium for a PDF)
+        +-- Busy        503      the database stayed busy: Retry-After (busy.py)
+
+plus the core's ``InputError`` (422, as a :class:`FieldError`), the device layer's
+``DeviceError`` (:func:`device_error` in ``app/devices/service.py`` turns it into
+one of the above) and idempotency's ``Replay`` (the stored answer, not an error).
 """
 
 from __future__ import annotations
@@ -10,6 +29,7 @@ from __future__ import annotations
 import logging
 import uuid
 
+import sqlalchemy as sa
 from fastapi import FastAPI, Request
 from fastapi.exception_handlers import http_exception_handler
 from fastapi.exceptions import RequestValidationError
@@ -18,17 +38,86 @@ from fastapi.responses import JSONResponse
 
 from ..core.errors import InputError
 
+__all__ = ["ImulabError", "FieldError", "BadRequest", "Unauthorized", "Forbidden", "NotFound", "Conflict",
+           "Refused", "Unavailable", "InputError", "install", "error", "document", "field_to_loc"]
+
 log = logging.getLogger("imulab.errors")
 
 
-class NotFound(Exception):
-    def __init__(self, what: str):
+class ImulabError(Exception):
+    """An error with its HTTP answer: ``status_code``, ``detail`` (the body's), ``headers``."""
+
+    status_code = 500
+
+    def __init__(self, detail, *, headers: dict[str, str] | None = None):
+        super().__init__(detail)
+        self.detail = detail
+        self.headers = dict(headers or {})
+
+    @property
+    def message(self) -> str:
+        """The detail as one sentence (a list detail: its messages)."""
+        return self.detail if isinstance(self.detail, str) else "; ".join(d["msg"] for d in self.detail)
+
+    def __str__(self) -> str:
+        if isinstance(self.detail, list):
+            return "; ".join(f"{d['field']}: {d['msg']}" for d in self.detail)
+        return self.message
+
+
+class FieldError(ImulabError):
+    """Bad input in ``field`` (dotted path); ``message`` says what to do. ``loc`` defaults to the body's."""
+
+    status_code = 422
+
+    def __init__(self, field: str, message: str, *, type: str = "input_error", loc: list | None = None,
+                 status_code: int | None = None):
+        super().__init__([{"loc": loc if loc is not None else field_to_loc(field), "field": field, "msg": message,
+                           "type": type}])
+        self.field = field
+        if status_code is not None:
+            self.status_code = status_code
+
+
+class BadRequest(ImulabError):
+    status_code = 400
+
+
+class Unauthorized(ImulabError):
+    status_code = 401
+
+    def __init__(self, detail: str):
+        super().__init__(detail, headers={"WWW-Authenticate": "Bearer"})
+
+
+class Forbidden(ImulabError):
+    status_code = 403
+
+
+class NotFound(ImulabError):
+    """``what`` (e.g. ``"unit 'X1'"``) was not found: 404 ``"<what> not found"``."""
+
+    status_code = 404
+
+    def __init__(self, what: str, *, detail: str | None = None):
+        super().__init__(detail or f"{what} not found")
         self.what = what
 
 
-class Conflict(Exception):
-    def __init__(self, message: str):
-        self.message = message
+class Conflict(ImulabError):
+    status_code = 409
+
+
+class Refused(ImulabError):
+    """A refusal whose status depends on the case (``status_code`` given), with an optional Retry-After."""
+
+    def __init__(self, status_code: int, detail: str, *, retry_after: int | None = None):
+        super().__init__(detail, headers={"Retry-After": str(retry_after)} if retry_after else None)
+        self.status_code, self.retry_after = status_code, retry_after
+
+
+class Unavailable(ImulabError):
+    status_code = 503
 
 
 def _loc_to_field(loc) -> str:
@@ -48,19 +137,38 @@ def field_to_loc(field: str) -> list:
 
 
 def input_error_response(exc: InputError) -> JSONResponse:
-    return JSONResponse(status_code=422, content={"detail": [
-        {"loc": field_to_loc(exc.field), "field": exc.field, "msg": exc.message, "type": "input_error"}]})
+    return response(FieldError(exc.field, exc.message))
+
+
+def response(exc: ImulabError) -> JSONResponse:
+    """The one mapping of an error to its answer."""
+    return JSONResponse(status_code=exc.status_code, content={"detail": exc.detail}, headers=exc.headers or None)
 
 
 def install(app: FastAPI) -> None:
     from . import busy, idempotency
 
-    busy.install(app)  # a busy database: 503 + Retry-After
-    idempotency.install(app)  # stored answers, reused keys
+    @app.exception_handler(ImulabError)
+    async def _imulab(request: Request, exc: ImulabError):
+        return response(exc)
 
     @app.exception_handler(InputError)
     async def _input(request: Request, exc: InputError):
         return input_error_response(exc)
+
+    @app.exception_handler(sa.exc.TimeoutError)  # no free pooled connection in time
+    async def _pool_timeout(request: Request, exc: Exception):
+        return response(busy.Busy())
+
+    @app.exception_handler(sa.exc.DBAPIError)
+    async def _dbapi(request: Request, exc: sa.exc.DBAPIError):
+        if busy.is_busy(exc):  # a lock not granted in time: retry; any other database error is a bug
+            return response(busy.Busy())
+        raise exc
+
+    @app.exception_handler(idempotency.Replay)
+    async def _replay(request: Request, exc: idempotency.Replay):  # the stored answer of the same request
+        return idempotency.replay_response(exc)
 
     @app.exception_handler(RequestValidationError)
     async def _validation(request: Request, exc: RequestValidationError):
@@ -74,15 +182,7 @@ def install(app: FastAPI) -> None:
             out.append(item)
         return JSONResponse(status_code=422, content={"detail": out})
 
-    @app.exception_handler(NotFound)
-    async def _nf(request: Request, exc: NotFound):
-        return JSONResponse(status_code=404, content={"detail": f"{exc.what} not found"})
-
-    @app.exception_handler(Conflict)
-    async def _conflict(request: Request, exc: Conflict):
-        return JSONResponse(status_code=409, content={"detail": exc.message})
-
-    @app.exception_handler(StarletteHTTPException)
+    @app.exception_handler(StarletteHTTPException)  # routing's own 404/405 (the app raises ImulabError)
     async def _http(request: Request, exc: StarletteHTTPException):
         headers = dict(exc.headers or {})
         if exc.status_code == 405:

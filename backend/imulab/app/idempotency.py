@@ -34,14 +34,15 @@ from datetime import datetime, timedelta
 from typing import Annotated, Any
 
 import sqlalchemy as sa
-from fastapi import Depends, FastAPI, Header, Request
-from fastapi.responses import JSONResponse, Response
+from fastapi import Depends, Header, Request
+from fastapi.responses import Response
 from pydantic import BaseModel
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Mapped, Session, mapped_column
 
 from .auth.deps import CurrentPrincipal, SessionDep
 from .db import Base, UTCDateTime, read_only, utcnow
+from .errors import FieldError
 
 HEADER = "Idempotency-Key"
 #: How long a key is remembered (a retrying fixture gives up within minutes).
@@ -65,8 +66,13 @@ class IdempotencyKey(Base):
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow, index=True)
 
 
-class KeyReused(Exception):
+class KeyReused(FieldError):
     """The key was used for a different request (422)."""
+
+    def __init__(self):
+        super().__init__(HEADER, f"this {HEADER} was already used for a different request (another body or path) "
+                                 f"within the last {RETENTION.total_seconds() / 3600:g} h; send a new key for a new "
+                                 "request", type="idempotency_key", loc=["header", HEADER])
 
 
 class Replay(Exception):
@@ -159,14 +165,9 @@ class Idempotency:
         return Response(content=body, status_code=status_code, media_type="application/json")
 
 
-def _key_error(msg: str) -> JSONResponse:
-    return JSONResponse(status_code=422, content={"detail": [
-        {"loc": ["header", HEADER], "field": HEADER, "msg": msg, "type": "idempotency_key"}]})
-
-
-class _BadKey(Exception):
+class BadKey(FieldError):
     def __init__(self, msg: str):
-        self.msg = msg
+        super().__init__(HEADER, msg, type="idempotency_key", loc=["header", HEADER])
 
 
 async def idempotency(request: Request, principal: CurrentPrincipal,
@@ -177,7 +178,7 @@ async def idempotency(request: Request, principal: CurrentPrincipal,
     if key is None:
         return Idempotency()
     if not 1 <= len(key) <= MAX_KEY or not all(33 <= ord(c) <= 126 for c in key):
-        raise _BadKey(f"{HEADER} must be 1-{MAX_KEY} visible ASCII characters without spaces (a UUID, say); "
+        raise BadKey(f"{HEADER} must be 1-{MAX_KEY} visible ASCII characters without spaces (a UUID, say); "
                       f"got {len(key)} characters")
     h = hashlib.sha256(f"{request.method} {request.url.path}?{request.url.query}\n".encode())
     h.update(await request.body())
@@ -187,17 +188,7 @@ async def idempotency(request: Request, principal: CurrentPrincipal,
 Idem = Annotated[Idempotency, Depends(idempotency)]
 
 
-def install(app: FastAPI) -> None:
-    @app.exception_handler(Replay)
-    async def _replay(request: Request, exc: Replay):
-        return Response(content=exc.body, status_code=exc.status_code, media_type="application/json",
-                        headers={"Idempotent-Replayed": "true"})
-
-    @app.exception_handler(KeyReused)
-    async def _reused(request: Request, exc: KeyReused):
-        return _key_error(f"this {HEADER} was already used for a different request (another body or path) "
-                          f"within the last {RETENTION.total_seconds() / 3600:g} h; send a new key for a new request")
-
-    @app.exception_handler(_BadKey)
-    async def _bad(request: Request, exc: _BadKey):
-        return _key_error(exc.msg)
+def replay_response(exc: Replay) -> Response:
+    """The stored answer of the first request with this key (errors.py answers :class:`Replay` with it)."""
+    return Response(content=exc.body, status_code=exc.status_code, media_type="application/json",
+                    headers={"Idempotent-Replayed": "true"})

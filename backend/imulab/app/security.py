@@ -193,9 +193,9 @@ def add_docs(app: FastAPI, frontend: Path) -> None:
     @app.get("/vendor/swagger/{name}", include_in_schema=False)
     def swagger_file(name: str):
         if name not in files:
-            from fastapi import HTTPException
+            from .errors import NotFound
 
-            raise HTTPException(404, detail=f"no file {name!r}; the docs use {', '.join(sorted(files))}")
+            raise NotFound(f"file {name!r}", detail=f"no file {name!r}; the docs use {', '.join(sorted(files))}")
         return FileResponse(static / name, media_type=files[name], headers={"Cache-Control": "public, max-age=86400"})
 
 

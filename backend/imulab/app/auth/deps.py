@@ -4,10 +4,11 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import Depends, HTTPException, Request
+from fastapi import Depends, Request
 from sqlalchemy.orm import Session
 
 from ..db import read_only
+from ..errors import Forbidden, Unauthorized
 from .service import Principal, authenticate
 
 ALL_ROLES = ("fixture", "technician", "supervisor", "admin")
@@ -54,24 +55,21 @@ def _principal(request: Request, session: Session) -> Principal:
         if cookie:
             found = users.authenticate_session(session, cookie)
             if found is None:
-                raise HTTPException(401, detail="session expired or ended; log in again (POST /api/session)",
-                                    headers={"WWW-Authenticate": "Bearer"})
+                raise Unauthorized("session expired or ended; log in again (POST /api/session)")
             principal, row = found
             if request.method in users.UNSAFE_METHODS and not users.csrf_ok(cookie, request.headers.get(users.CSRF_HEADER)):
-                raise HTTPException(403, detail=f"missing or wrong {users.CSRF_HEADER} header: a request authenticated "
-                                                "by the session cookie must send the csrf_token that POST/GET "
-                                                "/api/session returned")
+                raise Forbidden(f"missing or wrong {users.CSRF_HEADER} header: a request authenticated by the "
+                                "session cookie must send the csrf_token that POST/GET /api/session returned")
             session.info.update(principal=principal, csrf_token=users.csrf_for(cookie),
                                 session_expires_at=row.expires_at)
             return principal
     scheme, _, token = header.partition(" ")
     if scheme.lower() != "bearer" or not token.strip():
-        raise HTTPException(401, detail="missing bearer token: send 'Authorization: Bearer <token>' "
-                                        "(create one with 'imulab token create --role ROLE')",
-                            headers={"WWW-Authenticate": "Bearer"})
+        raise Unauthorized("missing bearer token: send 'Authorization: Bearer <token>' "
+                           "(create one with 'imulab token create --role ROLE')")
     principal = authenticate(session, token.strip())
     if principal is None:
-        raise HTTPException(401, detail="invalid or revoked token", headers={"WWW-Authenticate": "Bearer"})
+        raise Unauthorized("invalid or revoked token")
     session.info["principal"] = principal
     return principal
 
@@ -84,7 +82,7 @@ def require(*roles: str):
 
     def check(principal: CurrentPrincipal) -> Principal:
         if principal.role not in roles:
-            raise HTTPException(403, detail=f"role {principal.role!r} may not do this; it needs one of: {', '.join(roles)}")
+            raise Forbidden(f"role {principal.role!r} may not do this; it needs one of: {', '.join(roles)}")
         return principal
 
     check.roles = roles  # read by the role x route test and the docs

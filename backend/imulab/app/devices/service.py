@@ -6,11 +6,9 @@ import logging
 import os
 import stat
 
-from fastapi import HTTPException
-
 from ...core.errors import InputError
 from ...devices.errors import BaudMismatch, DeviceError, DeviceMismatch, DeviceTimeout, PortNotFound
-from ..errors import NotFound, field_to_loc
+from ..errors import Conflict, FieldError, ImulabError, NotFound
 
 log = logging.getLogger("imulab.devices")
 
@@ -23,17 +21,16 @@ _ERRORS = [
 ]
 
 
-def device_error(exc: DeviceError) -> HTTPException:
+def device_error(exc: DeviceError) -> ImulabError:
     """A 4xx whose detail is the driver's message (it names the port, the problem and the fix)."""
     if "already connected" in exc.message:
-        return HTTPException(409, detail=exc.message)
+        return Conflict(exc.message)
     for cls, status, field, kind in _ERRORS:
         if isinstance(exc, cls):
             break
     else:
         status, field, kind = 422, "port", "device_error"
-    return HTTPException(status, detail=[{"loc": field_to_loc(field), "field": field, "msg": exc.message,
-                                          "type": kind}])
+    return FieldError(field, exc.message, type=kind, status_code=status)
 
 
 def with_links(d: dict) -> dict:

@@ -2,11 +2,10 @@ from __future__ import annotations
 
 from urllib.parse import urlsplit
 
-from fastapi import APIRouter, HTTPException, Request, Response
-from fastapi.responses import JSONResponse
+from fastapi import APIRouter, Request, Response
 
 from ..strict_json import StrictJSONRoute
-from ..errors import error
+from ..errors import BadRequest, Forbidden, error
 from ..params import IdPath
 from ..auth.deps import Admin, AnyRole, SessionDep
 from . import service
@@ -50,13 +49,9 @@ def _session_public(principal, session) -> SessionPublic:
                         429: {"description": "too many failed logins from this address"}})
 def login(body: LoginRequest, request: Request, response: Response, session: SessionDep):
     if not _same_origin(request):
-        raise HTTPException(403, detail="cross-site login refused: the Origin header names another site")
+        raise Forbidden("cross-site login refused: the Origin header names another site")
     client = request.client.host if request.client else None
-    try:
-        user, value, expires = service.login(session, body.username, body.password, client=client)
-    except service.LoginRefused as exc:
-        headers = {"Retry-After": str(exc.retry_after)} if exc.retry_after else None
-        return JSONResponse(status_code=exc.status, content={"detail": exc.detail}, headers=headers)
+    user, value, expires = service.login(session, body.username, body.password, client=client)  # or LoginRefused
     response.set_cookie(service.COOKIE, value, max_age=int(service.SESSION_LIFETIME.total_seconds()), path="/",
                         httponly=True, samesite="strict", secure=request.url.scheme == "https")
     return SessionPublic(authenticated_by="session", name=user.username, role=user.role, user=service.to_public(user),
@@ -76,8 +71,8 @@ def whoami(session: SessionDep, principal: AnyRole) -> SessionPublic:
                            "session; an admin revokes tokens with DELETE /api/tokens/{id}).")
 def logout(session: SessionDep, principal: AnyRole):
     if not isinstance(principal, service.UserPrincipal):
-        raise HTTPException(400, detail="this request is authenticated by an API token, which has no session to end; "
-                                        "an admin revokes tokens with DELETE /api/tokens/{id}")
+        raise BadRequest("this request is authenticated by an API token, which has no session to end; "
+                         "an admin revokes tokens with DELETE /api/tokens/{id}")
     service.logout(session, principal)
     resp = Response(status_code=204)
     resp.delete_cookie(service.COOKIE, path="/", httponly=True, samesite="strict")
@@ -89,7 +84,7 @@ def logout(session: SessionDep, principal: AnyRole):
             description="Needs the current password; ends the user's other sessions.")
 def change_password(body: PasswordChange, session: SessionDep, principal: AnyRole):
     if not isinstance(principal, service.UserPrincipal):
-        raise HTTPException(400, detail="API tokens have no password; log in as a user to change yours")
+        raise BadRequest("API tokens have no password; log in as a user to change yours")
     service.change_password(session, principal, body.current_password, body.new_password)
     return Response(status_code=204)
 

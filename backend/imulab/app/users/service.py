@@ -59,7 +59,7 @@ from ...core.errors import InputError
 from ..audit.repository import record
 from ..auth.service import Principal, create_token
 from ..db import utcnow
-from ..errors import Conflict, NotFound
+from ..errors import Conflict, NotFound, Refused
 from . import repository
 from .models import User, UserSession
 from .schemas import TokenCreate, TokenCreated, TokenPublic, UserCreate, UserPublic, UserUpdate
@@ -94,13 +94,8 @@ class UserPrincipal(Principal):
     session_id: int | None = None
 
 
-class LoginRefused(Exception):
-    """A refused login, after its failure count and audit entry are committed."""
-
-    def __init__(self, status: int, detail: str, retry_after: int | None = None):
-        self.status = status
-        self.detail = detail
-        self.retry_after = retry_after
+class LoginRefused(Refused):
+    """A refused login (401, 403, 429 with Retry-After), after its failure count and audit entry are committed."""
 
 
 def hash_password(password: str) -> str:
