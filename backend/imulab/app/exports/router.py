@@ -3,9 +3,8 @@ from __future__ import annotations
 from typing import Literal
 
 from fastapi import APIRouter, Query, Request, Response
-from fastapi.responses import JSONResponse
 
-from ..errors import error
+from ..errors import FieldError, error
 from ..auth.deps import AnyRole, SessionDep
 from . import signing
 from .service import signer_or_503
@@ -49,9 +48,8 @@ def signing_key(session: SessionDep, principal: AnyRole,
 async def verify_upload(request: Request, session: SessionDep, principal: AnyRole) -> dict:
     data = await request.body()
     if not data:
-        return JSONResponse(status_code=422, content={"detail": [
-            {"loc": ["body"], "field": "body", "msg": "send the exported file's bytes as the request body; it was "
-                                                    "empty", "type": "missing"}]})
+        raise FieldError("body", "send the exported file's bytes as the request body; it was empty", type="missing",
+                         loc=["body"])
     result = signing.verify_bytes(data, signing.public_keys(session))
     out = result.to_dict()
     # Intact is not enough to load it into a vehicle: say where the revision stands.

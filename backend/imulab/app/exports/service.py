@@ -15,13 +15,9 @@ from .formats import ExportRecord, get_format, render_record
 
 
 def signer_or_503(session: Session) -> signing.Signer:
-    """The workbench key, or a 503 that says how to unlock it."""
-    from fastapi import HTTPException
-
-    try:
-        return signing.get_signer(session)
-    except signing.SigningKeyUnavailable as exc:
-        raise HTTPException(503, detail=exc.message) from None
+    """The workbench key, or :class:`~imulab.app.exports.signing.SigningKeyUnavailable` (503 saying how to
+    unlock it)."""
+    return signing.get_signer(session)
 
 
 def latest_noise(session: Session, unit_id: int) -> dict | None:

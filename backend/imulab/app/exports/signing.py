@@ -41,6 +41,7 @@ from cryptography.hazmat.primitives import serialization
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey, Ed25519PublicKey
 
 from ..config import get_settings
+from ..errors import Unavailable
 
 ALGORITHM = "Ed25519"
 CANONICALIZATION = "RFC 8785 (JCS) of the document without its top-level \"signature\" member, UTF-8"
@@ -170,9 +171,8 @@ class Signer:
         return self._private.sign(data)
 
 
-class SigningKeyUnavailable(Exception):
-    def __init__(self, message: str):
-        self.message = message
+class SigningKeyUnavailable(Unavailable):
+    """The signing key is locked (no or a wrong passphrase): 503, the message says how to unlock it."""
 
 
 def _passphrase() -> bytes | None:

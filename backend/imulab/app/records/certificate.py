@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from ... import __version__
+from ..errors import Unavailable
 
 K_COVERAGE = 2.0
 AXES = "xyz"
@@ -374,9 +375,8 @@ Issued {_e(_time(ctx["issued_at"]))} by {_e(ctx["issued_by"])}.</p>
 """
 
 
-class PdfUnavailable(Exception):
-    def __init__(self, message: str):
-        self.message = message
+class PdfUnavailable(Unavailable):
+    """No Chromium to print the PDF (503; the message says what to install)."""
 
 
 def chromium_path() -> str | None:

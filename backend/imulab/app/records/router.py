@@ -3,7 +3,7 @@ from __future__ import annotations
 import hashlib
 from typing import Literal
 
-from fastapi import APIRouter, Body, HTTPException, Query
+from fastapi import APIRouter, Body, Query
 from fastapi.responses import HTMLResponse, Response
 
 from ..strict_json import StrictJSONRoute
@@ -53,10 +53,7 @@ def get_certificate(calibration_id: IdPath, session: SessionDep, principal: AnyR
     cal = ctx["cal"]
     name = certificate.certificate_number(cal)
     if format == "pdf":
-        try:
-            pdf = certificate.html_to_pdf(html)
-        except certificate.PdfUnavailable as exc:
-            raise HTTPException(503, detail=exc.message) from None
+        pdf = certificate.html_to_pdf(html)  # or PdfUnavailable: 503 saying what to install
         service.audit_certificate(session, cal, principal, "pdf", hashlib.sha256(pdf).hexdigest())
         return Response(pdf, media_type="application/pdf",
                         headers={"Content-Disposition": f'inline; filename="{_safe(name)}.pdf"'})
