@@ -18,15 +18,14 @@ import sys
 import threading
 import time
 
-import numpy as np
 
+from ..core import capture_csv
 from .errors import DeviceError
 from .manager import ImuStream
 
 __all__ = ["run_capture", "HEADER"]
 
-HEADER = "t,ax,ay,az,gx,gy,gz"
-_FMT = ["%.6f"] + ["%.9g"] * 6
+HEADER = capture_csv.HEADER
 
 
 def run_capture(port: str, seconds: float, baud: int = 115200, output: str = "capture.csv", *,
@@ -67,7 +66,7 @@ def run_capture(port: str, seconds: float, baud: int = 115200, output: str = "ca
         stream.stop()
         say(f"cannot write {output}: {e.strerror}; choose another --output path")
         return 2
-    fh.write(HEADER + "\n")
+    capture_csv.write(fh)  # the header
 
     def on_block(block):
         if done.is_set():
@@ -82,7 +81,7 @@ def run_capture(port: str, seconds: float, baud: int = 115200, output: str = "ca
                     state["gaps"].append(g)
                     say(f"gap: {g.missing} record(s) missing between t={g.t_before:.4f} s and t={g.t_after:.4f} s")
             if n:
-                np.savetxt(fh, block.samples()[:n], fmt=_FMT, delimiter=",")
+                capture_csv.write(fh, block.samples()[:n], header=False)
                 fh.flush()
                 state["rows"] += n
         if n < len(block):

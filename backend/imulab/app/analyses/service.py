@@ -13,7 +13,7 @@ import re
 import numpy as np
 from sqlalchemy.orm import Session
 
-from ...core import noise, units as core_units
+from ...core import capture_csv, noise, units as core_units
 from ...core.errors import InputError
 from ..audit.repository import record
 from ..calibrations.service import as_samples
@@ -67,39 +67,19 @@ def _work(session: Session, row: NoiseAnalysis, progress) -> dict:
 
 
 def parse_csv(data: bytes, rate_hz: float | None) -> tuple[np.ndarray, float]:
-    """A static record from CSV: ``t,ax,ay,az,gx,gy,gz`` or ``ax,ay,az,gx,gy,gz`` (header required)."""
-    import io
-
-    text = data.decode("utf-8", errors="replace")
-    header = [h.strip().lower() for h in text.split("\n", 1)[0].split(",")]
-    with_t = header == ["t", "ax", "ay", "az", "gx", "gy", "gz"]
-    if not with_t and header != ["ax", "ay", "az", "gx", "gy", "gz"]:
-        raise InputError("file", "the first line must be the header t,ax,ay,az,gx,gy,gz (as `imulab capture` "
-                                 f"writes) or ax,ay,az,gx,gy,gz; got {','.join(header)[:60]!r}")
-    try:
-        rows = np.loadtxt(io.StringIO(text), delimiter=",", skiprows=1, ndmin=2)
-    except ValueError as exc:
-        raise InputError("file", f"could not read the CSV: {exc}") from None
-    if rows.shape[1] != len(header):
-        raise InputError("file", f"expected {len(header)} columns, got {rows.shape[1]}")
-    bad = np.argwhere(~np.isfinite(rows))
-    if len(bad):
-        r, c = (int(v) for v in bad[0])
-        raise InputError("file", f"line {r + 2}, column {header[c]}: {rows[r, c]} is not a finite number; "
-                                 "drop or interpolate such rows first")
-    if with_t:
-        dt = np.diff(rows[:, 0])
-        if len(dt) == 0 or np.any(dt <= 0):
+    """A static record from CSV (:mod:`imulab.core.capture_csv`): ``t,ax,ay,az,gx,gy,gz`` or ``ax,ay,az,gx,gy,gz``."""
+    table = capture_csv.read(data, field="file", allow_no_t=True)
+    if table.t is not None:
+        if len(table.t) < 2:
             raise InputError("file", "column t must increase strictly (duplicated or out-of-order rows)")
         if not rate_hz:
-            rate_hz = float(1.0 / np.median(dt))
+            rate_hz = table.rate_hz
             if not 0 < rate_hz <= 100_000:
                 raise InputError("file", f"column t gives a sample rate of {rate_hz:.6g} Hz, outside 0-100000 Hz; "
                                          "check that t is in seconds, or give rate_hz")
-        rows = rows[:, 1:]
     if not rate_hz:
         raise InputError("rate_hz", "give rate_hz (Hz) for a file without a t column")
-    return rows, rate_hz
+    return table.samples, rate_hz
 
 
 def create(session: Session, serial: str, body: NoiseAnalysisCreate, principal, runner,

@@ -8,12 +8,13 @@ import numpy as np
 import sqlalchemy as sa
 from sqlalchemy.orm import Session
 
+from ...core import capture_csv
 from ..captures.blob import pack, unpack
 from ..db import utcnow
 from .models import Recording, RecordingChunk
 
-#: Channels of a chunk, in order (the CSV header of ``imulab capture``).
-COLUMNS = ("t", "ax", "ay", "az", "gx", "gy", "gz")
+#: Channels of a chunk, in order (the capture CSV's columns).
+COLUMNS = capture_csv.COLUMNS
 
 
 def add(session: Session, **fields) -> Recording:

@@ -1,13 +1,12 @@
 from __future__ import annotations
 
-import io
 from typing import Literal
 
-import numpy as np
 import orjson
 from fastapi import APIRouter, Query, Request
 from fastapi.responses import JSONResponse, StreamingResponse
 
+from ...core import capture_csv
 from ..errors import error
 from ..params import IdPath
 from ..auth.deps import AnyRole, SessionDep, Writer
@@ -16,10 +15,6 @@ from . import repository, service
 from .schemas import RecordingCapture, RecordingCreate, RecordingPublic
 
 router = APIRouter(tags=["recordings"], route_class=StrictJSONRoute)
-
-#: CSV number formats, as ``imulab capture`` writes them (t to the us, float32 data exactly).
-_FMT = ["%.6f"] + ["%.9g"] * 6
-
 
 @router.post("/api/units/{serial}/recordings", status_code=201, response_model=RecordingPublic,
              responses={404: error("no such unit or device"), 409: error("the device is not streaming")},
@@ -85,11 +80,9 @@ def recording_data(recording_id: IdPath, request: Request, session: SessionDep, 
 
     if format == "csv":
         def csv():
-            yield (",".join(repository.COLUMNS) + "\n").encode()
+            yield (capture_csv.HEADER + "\n").encode()  # the capture CSV, as `imulab capture` writes it
             for part in chunks():
-                buf = io.StringIO()
-                np.savetxt(buf, part, fmt=_FMT, delimiter=",")
-                yield buf.getvalue().encode()
+                yield capture_csv.format_rows(part).encode()
 
         return StreamingResponse(csv(), media_type="text/csv", headers=headers)
 

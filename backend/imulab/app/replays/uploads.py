@@ -2,28 +2,14 @@
 
 from __future__ import annotations
 
-import io
-
 import numpy as np
 
+from ...core import capture_csv
 from ...core.errors import InputError
 
-CSV_HEADER = ["t", "ax", "ay", "az", "gx", "gy", "gz"]
-
-
 def parse_capture_csv(data: bytes) -> np.ndarray:
-    text = data.decode("utf-8", errors="replace")
-    first = text.split("\n", 1)[0].strip().lower().replace(" ", "")
-    if first.split(",") != CSV_HEADER:
-        raise InputError("imu", f"expected the header {','.join(CSV_HEADER)} (as `imulab capture` writes), "
-                                f"got {first[:60]!r}")
-    try:
-        rows = np.loadtxt(io.StringIO(text), delimiter=",", skiprows=1, ndmin=2)
-    except ValueError as exc:
-        raise InputError("imu", f"could not read the CSV: {exc}") from None
-    if rows.shape[1] != 7:
-        raise InputError("imu", f"expected 7 columns, got {rows.shape[1]}")
-    return rows
+    """``(n, 7)`` rows t, ax..gz of a capture CSV (:mod:`imulab.core.capture_csv`), errors naming ``imu``."""
+    return capture_csv.read(data, field="imu").rows
 
 
 def parse_nmea_log(data: bytes) -> list[list]:
