@@ -10,12 +10,12 @@ They are created as background jobs on the first start of ``imulab serve``.
 
 from __future__ import annotations
 
-import sqlalchemy as sa
 from sqlalchemy.orm import Session, sessionmaker
 
 from ...core import drives
 from ..captures import repository as captures
 from ..jobs import handler
+from . import repository
 from .models import Replay
 from .service import run
 
@@ -31,14 +31,12 @@ def seed(factory: sessionmaker[Session], runner) -> int:
     """Queue the demo replays that the database does not have yet."""
     made = []
     with factory() as s:
-        have = set(s.scalars(sa.select(Replay.name).where(Replay.name.like("Demo:%"))))
+        have = repository.names_like(s, "Demo:%")
         for path, name in DEMOS.items():
             if name in have:
                 continue
-            row = Replay(name=name, status="queued", progress=0.0, params={"demo": path}, nmea=[],
-                         created_by="imulab (demo)")
-            s.add(row)
-            s.flush()
+            row = repository.add(s, name=name, status="queued", progress=0.0, params={"demo": path}, nmea=[],
+                                 created_by="imulab (demo)")
             made.append(row.id)
         s.commit()
     for row_id in made:

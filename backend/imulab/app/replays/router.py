@@ -1,21 +1,15 @@
 from __future__ import annotations
 
-from typing import Any
-
-from fastapi import APIRouter, Body, File, Form, Query, Request, UploadFile
+from fastapi import APIRouter, File, Form, Query, Request, UploadFile
 
 from ..params import IdPath
 from ..auth.deps import AnyRole, SessionDep, Writer
 from ..idempotency import Idem
 from ..strict_json import StrictJSONRoute
 from . import demo, service, uploads  # noqa: F401  (demo registers its job)
+from .schemas import ReplayCreate, ReplayPublic, ReplaySummary
 
 router = APIRouter(tags=["replays"], route_class=StrictJSONRoute)
-
-EXAMPLE = {"imu": {"rate_hz": 200.0, "samples": [[0.0, 0.0, 0.0, -9.81, 0.0, 0.0, 0.0]]},
-           "nmea": [[1.0, "$GPRMC,..."]], "initial": {"lat_deg": 45.07, "lon_deg": 7.69, "alt_m": 240.0},
-           "static_s": 30.0}
-
 
 @router.post("/api/replays", status_code=201,
              responses={202: {"description": "Queued: poll GET /api/replays/{id} until status is done"}},
@@ -30,8 +24,7 @@ EXAMPLE = {"imu": {"rate_hz": 200.0, "samples": [[0.0, 0.0, 0.0, -9.81, 0.0, 0.0
                          "study's raw / denoised / denoised + mounting INS variants), `name`, `unit`, `truth` (a "
                          "trajectory, for error plots of simulated drives). Returns `solutions` {ins, ins_gps}, "
                          "each {t, lat_deg, lon_deg, alt_m, velocity_ned, rph_deg}.")
-def create_replay(request: Request, session: SessionDep, principal: Writer, idem: Idem,
-                  body: dict[str, Any] = Body(..., examples=[EXAMPLE])):
+def create_replay(body: ReplayCreate, request: Request, session: SessionDep, principal: Writer, idem: Idem):
     return service.create(session, body, principal, request.app.state.jobs, idem)
 
 
@@ -44,18 +37,19 @@ async def upload_replay(request: Request, session: SessionDep, principal: Writer
                         lat_deg: float = Form(...), lon_deg: float = Form(...), alt_m: float = Form(0.0),
                         yaw_deg: float | None = Form(None), static_s: float = Form(...),
                         compare: bool = Form(False), name: str | None = Form(None)):
-    body = uploads.body_from_files(await imu.read(), await nmea.read() if nmea is not None else b"",
-                                   lat_deg=lat_deg, lon_deg=lon_deg, alt_m=alt_m, yaw_deg=yaw_deg, static_s=static_s,
-                                   compare=compare, name=name or imu.filename)
-    return service.create(session, body, principal, request.app.state.jobs)
+    body, samples = uploads.body_from_files(await imu.read(), await nmea.read() if nmea is not None else b"",
+                                            lat_deg=lat_deg, lon_deg=lon_deg, alt_m=alt_m, yaw_deg=yaw_deg,
+                                            static_s=static_s, compare=compare,
+                                            name=name or (imu.filename or "")[:120] or None)
+    return service.create(session, body, principal, request.app.state.jobs, samples=samples)
 
 
 @router.get("/api/replays", summary="Replays, newest first (summaries)")
-def list_replays(session: SessionDep, principal: AnyRole) -> list[dict]:
+def list_replays(session: SessionDep, principal: AnyRole) -> list[ReplaySummary]:
     return service.list_replays(session)
 
 
 @router.get("/api/replays/{replay_id:int}", summary="One replay (trajectories decimated to max_points for display)")
 def get_replay(replay_id: IdPath, session: SessionDep, principal: AnyRole,
-               max_points: int | None = Query(None, ge=100, le=200_000)) -> dict:
+               max_points: int | None = Query(None, ge=100, le=200_000)) -> ReplayPublic:
     return service.get(session, replay_id, max_points=max_points)

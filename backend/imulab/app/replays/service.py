@@ -10,7 +10,6 @@ is exact to well under the INS error.
 from __future__ import annotations
 
 import numpy as np
-import sqlalchemy as sa
 from sqlalchemy.orm import Session
 
 from ...core import fusion
@@ -26,7 +25,9 @@ from ..idempotency import Idempotency
 from ..jobs import handler, submit_after_commit
 from ..units import repository as units_repo
 from . import gps as gps_input
+from . import repository
 from .models import Replay
+from .schemas import ReplayCreate, ReplayPublic, ReplaySummary
 
 #: Up to ~8 minutes at 200 Hz is replayed within the request (about a second).
 INLINE_MAX_SAMPLES = 100_000
@@ -152,27 +153,35 @@ def _decimate(traj: dict, max_points: int) -> dict:
     return {key: (v[::k] if isinstance(v, list) and len(v) == n else v) for key, v in traj.items()}
 
 
-def create(session: Session, body: dict, principal, runner, idem: Idempotency | None = None):
-    """Validate, store the inputs, and replay now (201) or in the background (202): the rendered answer."""
+def _params(body: ReplayCreate) -> dict:
+    """What is stored with the replay and given to :func:`run`: the start, the rest period and the options, as
+    posted (unset options are None; nested objects hold only the keys that were sent)."""
+    params = {k: None for k in (*OPTION_KEYS, "initial", "static_s", "compare", "truth")}
+    params.update(body.model_dump(include={*OPTION_KEYS, "initial", "static_s", "compare", "truth"},
+                                  exclude_unset=True))
+    params["compare"] = body.compare
+    params["rate_hz"] = body.imu.rate_hz
+    return params
+
+
+def create(session: Session, body: ReplayCreate, principal, runner, idem: Idempotency | None = None,
+           samples: np.ndarray | None = None):
+    """Validate, store the inputs, and replay now (201) or in the background (202): the rendered answer.
+
+    ``samples`` (n, 7) replaces ``body.imu.samples`` (an uploaded capture, already parsed).
+    """
     idem = idem or Idempotency()
     idem.lookup(session)
-    imu = body.get("imu") or {}
-    samples = as_samples(imu.get("samples"), "imu.samples", width=7)
-    nmea = body.get("nmea") or []
-    if not isinstance(nmea, list) or any(not (isinstance(x, (list, tuple)) and len(x) == 2) for x in nmea):
-        raise InputError("nmea", "give [[t, sentence], ...] with t the receive time on the IMU clock, s")
+    if samples is None:
+        samples = as_samples(body.imu.samples, "imu.samples", width=7)
+    nmea = [[float(t), s] for t, s in body.nmea]
     unit_id = None
-    if body.get("unit"):
-        unit = units_repo.get_by_serial(session, body["unit"])
+    if body.unit:
+        unit = units_repo.get_by_serial(session, body.unit)
         if unit is None:
-            raise NotFound(f"unit {body['unit']!r}")
+            raise NotFound(f"unit {body.unit!r}")
         unit_id = unit.id
-    params = {k: body.get(k) for k in (*OPTION_KEYS, "initial", "static_s", "compare", "truth")}
-    params["rate_hz"] = imu.get("rate_hz")
-    if params["initial"] is None:
-        raise InputError("initial", "give the start position {lat_deg, lon_deg, alt_m} (and yaw_deg if known)")
-    if params["static_s"] is None:
-        raise InputError("static_s", "give the length of the rest period at the start, in seconds")
+    params = _params(body)
     inline = len(samples) <= INLINE_MAX_SAMPLES
     session.rollback()  # end the read (SQLite: the write lock) before the long computation
     if inline:
@@ -183,16 +192,14 @@ def create(session: Session, body: dict, principal, runner, idem: Idempotency | 
     packed = pack(samples)
     # One short write: the inputs, the replay, the audit entry, the key.
     idem.claim(session)
-    cap = captures.add(session, unit_id=unit_id, label="replay-imu", rate_hz=float(imu.get("rate_hz") or 0.0),
+    cap = captures.add(session, unit_id=unit_id, label="replay-imu", rate_hz=float(body.imu.rate_hz or 0.0),
                        units="s|m/s^2|rad/s", samples=samples, packed=packed)
     session.flush()
-    row = Replay(name=str(body.get("name") or f"replay of {len(samples)} samples"), unit_id=unit_id,
-                 imu_capture_id=cap.id, status="done" if inline else "queued", progress=1.0 if inline else 0.0,
-                 params=params, nmea=[[float(t), str(s)] for t, s in nmea], result=result,
-                 created_by=principal.name, finished_at=utcnow() if inline else None)
-    session.add(row)
-    session.flush()
-    record(session, principal, "replay.create", "replay", row.id, unit_serial=body.get("unit"), inputs_sha256=cap.sha256,
+    row = repository.add(session, name=body.name or f"replay of {len(samples)} samples", unit_id=unit_id,
+                         imu_capture_id=cap.id, status="done" if inline else "queued", progress=1.0 if inline else 0.0,
+                         params=params, nmea=nmea, result=result, created_by=principal.name,
+                         finished_at=utcnow() if inline else None)
+    record(session, principal, "replay.create", "replay", row.id, unit_serial=body.unit, inputs_sha256=cap.sha256,
            detail={"n_samples": len(samples), "n_nmea": len(nmea), "inline": inline})
     session.flush()
     response = idem.commit(session, to_public(row), 201 if inline else 202)
@@ -201,32 +208,27 @@ def create(session: Session, body: dict, principal, runner, idem: Idempotency | 
     return response
 
 
-def get(session: Session, replay_id: int, *, max_points: int | None = None) -> dict:
-    row = session.get(Replay, replay_id)
+def get(session: Session, replay_id: int, *, max_points: int | None = None) -> ReplayPublic:
+    row = repository.get(session, replay_id)
     if row is None:
         raise NotFound(f"replay {replay_id}")
     return to_public(row, max_points=max_points)
 
 
-def list_replays(session: Session) -> list[dict]:
-    # Only the drift table of each result: a result holds megabytes of trajectories.
-    cols = (Replay.id, Replay.name, Replay.status, Replay.progress, Replay.created_by, Replay.created_at,
-            Replay.finished_at, Replay.error, Replay.result["drift"].label("drift"))
-    rows = session.execute(sa.select(*cols).order_by(Replay.id.desc()).limit(200))
-    return [summary(r, r.drift) for r in rows]
+def list_replays(session: Session) -> list[ReplaySummary]:
+    return [summary(r, r.drift) for r in repository.summaries(session)]
 
 
-def summary(row, drift=None) -> dict:
+def summary(row, drift=None) -> ReplaySummary:
     if drift is None and isinstance(getattr(row, "result", None), dict):
         drift = row.result.get("drift")
-    return {"id": row.id, "name": row.name, "status": row.status, "progress": row.progress,
-            "created_by": row.created_by, "created_at": row.created_at.isoformat(),
-            "finished_at": row.finished_at.isoformat() if row.finished_at else None,
-            "drift": drift, "error": row.error}
+    return ReplaySummary(id=row.id, name=row.name, status=row.status, progress=row.progress,
+                         created_by=row.created_by, created_at=row.created_at, finished_at=row.finished_at,
+                         drift=drift, error=row.error)
 
 
-def to_public(row: Replay, *, max_points: int | None = None) -> dict:
-    out = summary(row)
+def to_public(row: Replay, *, max_points: int | None = None) -> ReplayPublic:
+    out = summary(row).model_dump()
     out["params"] = {k: v for k, v in row.params.items() if k != "truth"}
     if row.result:
         res = dict(row.result)
@@ -236,4 +238,4 @@ def to_public(row: Replay, *, max_points: int | None = None) -> dict:
             if "truth" in res:
                 res["truth"] = _decimate(res["truth"], max_points)
         out.update(res)
-    return out
+    return ReplayPublic.model_construct(**out)

@@ -4,8 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from fastapi.exceptions import RequestValidationError
+from pydantic import ValidationError
+
 from ...core import capture_csv
 from ...core.errors import InputError
+from .schemas import ReplayCreate
 
 def parse_capture_csv(data: bytes) -> np.ndarray:
     """``(n, 7)`` rows t, ax..gz of a capture CSV (:mod:`imulab.core.capture_csv`), errors naming ``imu``."""
@@ -29,12 +33,19 @@ def parse_nmea_log(data: bytes) -> list[list]:
     return out
 
 
-def body_from_files(imu: bytes, nmea: bytes, *, lat_deg, lon_deg, alt_m, yaw_deg, static_s, compare, name) -> dict:
+def body_from_files(imu: bytes, nmea: bytes, *, lat_deg, lon_deg, alt_m, yaw_deg, static_s, compare,
+                    name) -> tuple[ReplayCreate, np.ndarray]:
+    """The request of an upload (its IMU samples apart, already parsed: (n, 7))."""
     rows = parse_capture_csv(imu)
     dt = np.diff(rows[:, 0])
     rate = float(1.0 / np.median(dt)) if len(dt) else None
     initial = {"lat_deg": lat_deg, "lon_deg": lon_deg, "alt_m": alt_m}
     if yaw_deg is not None:
         initial["yaw_deg"] = yaw_deg
-    return {"imu": {"rate_hz": rate, "samples": rows}, "nmea": parse_nmea_log(nmea), "initial": initial,
-            "static_s": static_s, "compare": compare, "name": name}
+    try:
+        body = ReplayCreate.model_validate({"imu": {"rate_hz": rate, "samples": []}, "nmea": parse_nmea_log(nmea),
+                                            "initial": initial, "static_s": static_s, "compare": compare,
+                                            "name": name})
+    except ValidationError as exc:  # a form field out of range: the same 422 as a bad JSON body
+        raise RequestValidationError(exc.errors(include_url=False)) from None
+    return body, rows
