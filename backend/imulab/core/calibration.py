@@ -549,6 +549,106 @@ def _design(gravity):
     return np.hstack([np.ones((6, 1)), gravity * u]), u
 
 
+def _identify_faces(means: np.ndarray, checks: list) -> dict:
+    """``{label: (identified label, tilt_deg)}`` of the six face means; an InputError for a face that is not up."""
+    idents = {}
+    centre = means.mean(axis=0)  # = the bias estimate for any labelling of six distinct faces
+    for f, m in zip(FACES, means):
+        label, tilt = identify_face(m, centre)
+        if label != f:
+            raise InputError(f"faces.{f}", f"the data show {label} up (tilt {tilt:.1f} deg from that axis); "
+                                           f"turn the unit so {f} points up, or relabel")
+        idents[f] = (label, tilt)
+        checks.append(Check("face_label", True, f"the data show {label} up, {tilt:.2f} deg from the axis",
+                            subject=f, value=tilt))
+    return idents
+
+
+def _face_mean_uncertainty(X, A, u, means, counts, var, tau, matrix, *, beta, g_data):
+    """1-sigma :class:`Uncertainty`, placement variance ``t2`` and the least degrees of freedom of a six-face fit.
+
+    ``theta_i = A mean_i`` per sensor axis i (``A`` (4, 6) from the design ``X``,
+    ``u`` (6, 3) the up vectors), face-mean variances ``V_ik = s_i^2 tau_i / n_k +
+    beta^2 + t^2 P_ik`` with ``t^2`` from the between-face residual, the
+    second-order tilt term on the diagonal, Welch-Satterthwaite degrees of
+    freedom and the Student-t inflation: the derivation is in :func:`six_face`.
+    ``beta`` and ``g_data`` are the bias instability and gravity in the data's
+    units (m/s^2 or counts).
+    """
+    P = 1.0 - np.abs(u)  # (6, 3): face k perpendicular to axis i
+    beta2 = beta**2
+    V0 = var[None, :] * tau[None, :] / counts[:, None] + beta2  # (6, 3)
+    R = np.eye(6) - X @ A
+    resid = R @ means  # (6, 3)
+    d = np.einsum("kj,kj->j", R, R)  # diag(R'R)
+    S = float(np.sum(resid**2))
+    c = float(np.sum(d[:, None] * P))
+    t2 = max(0.0, (S - float(np.sum(d[:, None] * V0))) / c)
+    V = V0 + t2 * P
+    # Second order: a face tilted by d reads g cos|d| ~ g (1 - |d|^2 / 2) on its up
+    # axis, |d|^2 ~ sigma_t^2 chi2_2, so M_ii is low by sigma_t^2 on average with a
+    # spread sigma_t^2 / sqrt(2): mean square 1.5 sigma_t^4 M_ii^2 (sigma_t in rad).
+    sig_t2_rad = t2 / g_data**2
+    second = np.zeros((3, 4))
+    for i in range(3):
+        second[i, 1 + i] = 1.5 * sig_t2_rad**2 * matrix[i, i] ** 2
+
+    # Spread of t2 that the placement itself brings: Var(S) of the Gaussian
+    # quadratic form (2 sum_i tr((R V_i R')^2)) minus its value without placement.
+    def var_s(vv):
+        return sum(2.0 * np.trace(((R * vv[:, i]) @ R.T) @ ((R * vv[:, i]) @ R.T)) for i in range(3))
+
+    var_t2 = (var_s(V) - var_s(V0)) / c**2
+    cov = np.empty((3, 4, 4))
+    dof = np.full((3, 4), np.inf)
+    for i in range(3):
+        Ci = (A * V[:, i]) @ A.T + np.diag(second[i])
+        share = (A**2) @ P[:, i]  # placement share per parameter, per unit t2
+        # Welch-Satterthwaite: nu = var^2 / sum(u_c^4 / nu_c), the placement part
+        # u_c^2 = share t2 (+ second) with Var(u_c^2) = (share + 2 second / t2)^2 Var(t2).
+        with np.errstate(divide="ignore", invalid="ignore"):
+            slope = share + np.where(t2 > 0, 2.0 * second[i] / t2, 0.0)
+            nu = np.diag(Ci) ** 2 / (slope**2 * var_t2 / 2.0)
+        nu = np.where(np.isnan(nu), np.inf, np.maximum(nu, _NU_MIN))
+        infl = np.ones(4)
+        fin = np.isfinite(nu)
+        infl[fin] = np.sqrt(nu[fin] / (nu[fin] - 2.0))  # Student-t standard deviation
+        cov[i] = Ci * np.outer(infl, infl)
+        dof[i] = nu
+    sig_bias = np.sqrt(cov[:, 0, 0])
+    sig_matrix = np.sqrt(np.array([np.diag(cov[i])[1:] for i in range(3)]))
+    sig_scale = np.diag(sig_matrix).copy()
+    sig_mis = np.zeros((3, 3))
+    for i in range(3):
+        for j in range(3):
+            if i == j:
+                continue
+            mii, mij = matrix[i, i], matrix[i, j]
+            g_ = np.array([-mij / mii**2, 1.0 / mii])  # d(M_ij/M_ii)/d(M_ii, M_ij)
+            sub = cov[i][np.ix_([1 + i, 1 + j], [1 + i, 1 + j])]
+            sig_mis[i, j] = math.sqrt(max(float(g_ @ sub @ g_), 0.0))
+    return (Uncertainty(bias=sig_bias, matrix=sig_matrix, scale=sig_scale, misalignment=sig_mis), t2,
+            float(np.min(dof)))
+
+
+def _extra_ellipsoid(extra, means, fs, limits, units, gravity) -> EllipsoidResult:
+    """The :func:`ellipsoid_fit` of the six face means and the ``extra`` positions (errors name ``extra``)."""
+    if isinstance(extra, np.ndarray) and extra.ndim == 2 and extra.shape[1] == 3:
+        extra = list(extra)
+    if not isinstance(extra, Sequence) and not isinstance(extra, np.ndarray):
+        raise InputError("extra", "must be a list of static captures ((n, 3) samples) or means ([ax, ay, az])")
+    ext = [_position_mean(e, f"extra.{n_}", fs, limits) for n_, e in enumerate(extra)]
+    if units is not None:
+        ext = [accel_to_si(e, units) for e in ext]
+    if len(ext) < 3:
+        raise InputError("extra", f"{len(ext)} extra positions + the 6 faces cannot determine the ellipsoid's "
+                                  "9 unknowns; add at least 3 (6 or more for a usable uncertainty), or none")
+    try:
+        return ellipsoid_fit(list(means) + ext, gravity=gravity)
+    except InputError as e:
+        raise InputError("extra", e.message) from None
+
+
 def six_face(faces, fs, *, gravity=earth.G0, limits=StillnessLimits(), extra=None, method="closed-form",
              units=None, bias_instability=GX3_25_ACCEL_BIAS_INSTABILITY, gravity_source=None) -> SixFaceResult:
     """Six-face accelerometer calibration with a stated 1-sigma uncertainty.
@@ -670,17 +770,7 @@ def six_face(faces, fs, *, gravity=earth.G0, limits=StillnessLimits(), extra=Non
     k_units = 1.0 if si_like else norm / gravity
     unit_name = "m/s^2" if si_like else "counts"
 
-    idents = {}
-    centre = means.mean(axis=0)  # = the bias estimate for any labelling of six distinct faces
-    for f, m in zip(FACES, means):
-        label, tilt = identify_face(m, centre)
-        if label != f:
-            raise InputError(f"faces.{f}", f"the data show {label} up (tilt {tilt:.1f} deg from that axis); "
-                                           f"turn the unit so {f} points up, or relabel")
-        idents[f] = (label, tilt)
-        checks.append(Check("face_label", True, f"the data show {label} up, {tilt:.2f} deg from the axis",
-                            subject=f, value=tilt))
-
+    idents = _identify_faces(means, checks)
     per_face, (var, tau), stds = _pooled_noise([data[f] for f in FACES], means)
     noise_ref = np.median([v * t for v, t in per_face], axis=0)
     stats = {}
@@ -704,60 +794,8 @@ def six_face(faces, fs, *, gravity=earth.G0, limits=StillnessLimits(), extra=Non
     scale = np.diag(matrix).copy()
     mis = matrix / scale[:, None]
 
-    # --- uncertainty -------------------------------------------------------
-    P = 1.0 - np.abs(u)  # (6, 3): face k perpendicular to axis i
-    beta2 = (bias_instability * k_units) ** 2
-    V0 = var[None, :] * tau[None, :] / counts[:, None] + beta2  # (6, 3)
-    R = np.eye(6) - X @ A
-    resid = R @ means  # (6, 3)
-    d = np.einsum("kj,kj->j", R, R)  # diag(R'R)
-    S = float(np.sum(resid**2))
-    c = float(np.sum(d[:, None] * P))
-    t2 = max(0.0, (S - float(np.sum(d[:, None] * V0))) / c)
-    V = V0 + t2 * P
-    # Second order: a face tilted by d reads g cos|d| ~ g (1 - |d|^2 / 2) on its up
-    # axis, |d|^2 ~ sigma_t^2 chi2_2, so M_ii is low by sigma_t^2 on average with a
-    # spread sigma_t^2 / sqrt(2): mean square 1.5 sigma_t^4 M_ii^2 (sigma_t in rad).
-    sig_t2_rad = t2 / (k_units * gravity) ** 2
-    second = np.zeros((3, 4))
-    for i in range(3):
-        second[i, 1 + i] = 1.5 * sig_t2_rad**2 * matrix[i, i] ** 2
-
-    # Spread of t2 that the placement itself brings: Var(S) of the Gaussian
-    # quadratic form (2 sum_i tr((R V_i R')^2)) minus its value without placement.
-    def var_s(vv):
-        return sum(2.0 * np.trace(((R * vv[:, i]) @ R.T) @ ((R * vv[:, i]) @ R.T)) for i in range(3))
-
-    var_t2 = (var_s(V) - var_s(V0)) / c**2
-    cov = np.empty((3, 4, 4))
-    dof = np.full((3, 4), np.inf)
-    for i in range(3):
-        Ci = (A * V[:, i]) @ A.T + np.diag(second[i])
-        share = (A**2) @ P[:, i]  # placement share per parameter, per unit t2
-        # Welch-Satterthwaite: nu = var^2 / sum(u_c^4 / nu_c), the placement part
-        # u_c^2 = share t2 (+ second) with Var(u_c^2) = (share + 2 second / t2)^2 Var(t2).
-        with np.errstate(divide="ignore", invalid="ignore"):
-            slope = share + np.where(t2 > 0, 2.0 * second[i] / t2, 0.0)
-            nu = np.diag(Ci) ** 2 / (slope**2 * var_t2 / 2.0)
-        nu = np.where(np.isnan(nu), np.inf, np.maximum(nu, _NU_MIN))
-        infl = np.ones(4)
-        fin = np.isfinite(nu)
-        infl[fin] = np.sqrt(nu[fin] / (nu[fin] - 2.0))  # Student-t standard deviation
-        cov[i] = Ci * np.outer(infl, infl)
-        dof[i] = nu
-    sig_bias = np.sqrt(cov[:, 0, 0])
-    sig_matrix = np.sqrt(np.array([np.diag(cov[i])[1:] for i in range(3)]))
-    sig_scale = np.diag(sig_matrix).copy()
-    sig_mis = np.zeros((3, 3))
-    for i in range(3):
-        for j in range(3):
-            if i == j:
-                continue
-            mii, mij = matrix[i, i], matrix[i, j]
-            g_ = np.array([-mij / mii**2, 1.0 / mii])  # d(M_ij/M_ii)/d(M_ii, M_ij)
-            sub = cov[i][np.ix_([1 + i, 1 + j], [1 + i, 1 + j])]
-            sig_mis[i, j] = math.sqrt(max(float(g_ @ sub @ g_), 0.0))
-
+    unc, t2, dof = _face_mean_uncertainty(X, A, u, means, counts, var, tau, matrix,
+                                          beta=bias_instability * k_units, g_data=k_units * gravity)
     placement_deg = math.degrees(math.sqrt(t2) / (k_units * gravity))
     checks.append(Check(
         "placement", placement_deg <= limits.placement_warning_deg,
@@ -777,29 +815,14 @@ def six_face(faces, fs, *, gravity=earth.G0, limits=StillnessLimits(), extra=Non
                                    tilt_deg=idents[f][1])
     residual_rms = float(np.sqrt(np.mean((means - expected) ** 2)))
 
-    ell = None
-    if extra is not None:
-        if isinstance(extra, np.ndarray) and extra.ndim == 2 and extra.shape[1] == 3:
-            extra = list(extra)
-        if not isinstance(extra, Sequence) and not isinstance(extra, np.ndarray):
-            raise InputError("extra", "must be a list of static captures ((n, 3) samples) or means ([ax, ay, az])")
-        ext = [_position_mean(e, f"extra.{n_}", fs, limits) for n_, e in enumerate(extra)]
-        if units is not None:
-            ext = [accel_to_si(e, units) for e in ext]
-        if len(ext) < 3:
-            raise InputError("extra", f"{len(ext)} extra positions + the 6 faces cannot determine the ellipsoid's "
-                                      "9 unknowns; add at least 3 (6 or more for a usable uncertainty), or none")
-        try:
-            ell = ellipsoid_fit(list(means) + ext, gravity=gravity)
-        except InputError as e:
-            raise InputError("extra", e.message) from None
+    ell = None if extra is None else _extra_ellipsoid(extra, means, fs, limits, units, gravity)
 
     return SixFaceResult(
         method=method, bias=bias, matrix=matrix, scale=scale, misalignment=mis,
-        uncertainty=Uncertainty(bias=sig_bias, matrix=sig_matrix, scale=sig_scale, misalignment=sig_mis),
+        uncertainty=unc,
         checks=tuple(checks), gravity=gravity, gravity_source=gravity_source, faces=summaries,
         residual_rms=residual_rms, placement_deg=placement_deg, correlation_samples=tau,
-        dof=float(np.min(dof)), ellipsoid=ell,
+        dof=dof, ellipsoid=ell,
     )
 
 
