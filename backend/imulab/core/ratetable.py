@@ -570,6 +570,86 @@ def _unobservable_matrix_message(ref):
 
 # --------------------------------------------------------------------------- main
 
+def _checked_inputs(cases, fs, latitude_deg, gravity):
+    """``fs``, ``latitude_deg``, ``gravity`` checked and ``cases`` as :class:`Case` (InputErrors name the field)."""
+    fs = _finite_number(fs, "rate_hz", "rate_hz")
+    if fs <= 0:
+        raise InputError("rate_hz", f"sample rate must be positive, got {fs:g} Hz")
+    if latitude_deg is not None:
+        latitude_deg = _finite_number(latitude_deg, "latitude_deg", "latitude")
+        if abs(latitude_deg) > 90:
+            raise InputError("latitude_deg", f"latitude {latitude_deg:g} deg is outside -90..90")
+    gravity = _finite_number(gravity, "gravity", "gravity")
+    if gravity <= 0:
+        raise InputError("gravity", f"gravity must be positive, got {gravity:g} m/s^2")
+    if isinstance(cases, (str, bytes)) or not isinstance(cases, Sequence) or len(cases) == 0:
+        raise InputError("cases", "no cases; send the 24 standard cases (1, 6, 12, 18 rpm, cw and ccw, level, rolled 85 and pitched 85 deg)")
+    cases = [_as_case(c, i) for i, c in enumerate(cases)]
+    return fs, latitude_deg, gravity, cases
+
+
+def _g_observability(x0, ref, up, gravity):
+    """Whether the cases determine G: ``mode`` "full", "partial" (bias at the mean up) or "none" (G not modelled),
+    the design used, its :func:`_svd_rank`, the note for the result, what is unobservable and the mean up."""
+    ones = x0[:, :1]
+    x_full = np.hstack([ones, ref, gravity * up])
+    uu, ss, vt, colscale, rank = _svd_rank(x_full)
+    u_mean = up.mean(axis=0)
+    unobservable: tuple = ()
+    if rank == 7:
+        mode = "full"
+        g_note = "estimated: the cases put gravity along four or more directions off one plane"
+    else:
+        null = (vt[rank:] / colscale).T  # null space in parameter coordinates (7, d)
+        null = null / np.linalg.norm(null, axis=0)
+        lam_bias = np.concatenate([[1.0], np.zeros(3), gravity * u_mean])
+        m_free = np.abs(null[1:4]).max() < _RANK_TOL  # the matrix is untouched by the null space
+        b_free = np.abs(lam_bias @ null).max() < _RANK_TOL * np.linalg.norm(lam_bias)  # bias at u_mean estimable
+        n_dirs = _distinct_directions(up)
+        if m_free and b_free:
+            mode = "partial"
+            w = _plane_normal(up)
+            wtxt = "" if w is None else " for w = (" + ", ".join(f"{c:.3f}" for c in w) + ")"
+            g_note = (f"not observable: the cases put gravity along only {n_dirs} direction{'s' if n_dirs != 1 else ''}, "
+                      f"all on one plane of up vectors, so each axis' bias is confounded with G @ w{wtxt} "
+                      f"(w . u = 1 on every case); bias is given with 1 g along bias_up, the cases' mean up "
+                      f"direction. Add a case with gravity off that plane (e.g. upside down: roll 180 deg) to estimate G")
+        else:
+            mode = "none"
+            x_full = x0
+            uu, ss, vt, colscale, rank = _svd_rank(x_full)
+            g_note = ("not observable and confounded with the matrix (each mounting at a single rate and sense); "
+                      "G is not modelled and its effect stays in the residuals")
+        unobservable = ("g_sensitivity",)
+    return mode, x_full, (uu, ss, vt, colscale, rank), g_note, unobservable, u_mean
+
+
+def _misalignment_sigma(matrix, scale, m_cov):
+    """1 sigma of ``misalignment_ij = M_ij / M_ii`` by the delta method from each row's covariance ``m_cov[i]``."""
+    mis_sigma = np.zeros((3, 3))
+    for i in range(3):
+        for j in range(3):
+            if i != j:
+                grad = np.zeros(3)
+                grad[j] = 1.0 / scale[i]
+                grad[i] = -matrix[i, j] / scale[i] ** 2
+                mis_sigma[i, j] = math.sqrt(max(0.0, grad @ m_cov[i] @ grad))
+    return mis_sigma
+
+
+def _pair_results(pairs, up, ref, means, var_case, rolls, pitches, rpms) -> tuple:
+    """The study's per-pair figures: gain and bias of each cw/ccw pair on the axis nearest the turning axis."""
+    pair_results = []
+    for icw, iccw in pairs:
+        k = int(np.argmax(np.abs(up[iccw])))
+        dref = ref[iccw, k] - ref[icw, k]  # 2 Omega u_k (the Earth term cancels)
+        gain = (means[iccw, k] - means[icw, k]) / dref
+        pb = 0.5 * (means[icw] + means[iccw]) - 0.5 * (ref[icw] + ref[iccw])
+        g_sig = math.sqrt(var_case[icw, k] + var_case[iccw, k]) / abs(dref)
+        pair_results.append(PairResult(rolls[iccw], pitches[iccw], rpms[iccw], AXES[k], float(gain), pb, icw, iccw, g_sig))
+    return tuple(pair_results)
+
+
 def rate_table(cases, fs, *, latitude_deg=None, gravity=earth.G0, units=None, require_pairs=True,
                steady_limit=0.01, symmetry_limit_ppm=2000.0, nonlinearity_limit_ppm=2000.0,
                residual_limit=4.0) -> RateTableResult:
@@ -656,19 +736,7 @@ def rate_table(cases, fs, *, latitude_deg=None, gravity=earth.G0, units=None, re
         Field named as the API spells it (``cases[3].direction``, ``rate_hz``,
         ``units``, ``cases``).
     """
-    fs = _finite_number(fs, "rate_hz", "rate_hz")
-    if fs <= 0:
-        raise InputError("rate_hz", f"sample rate must be positive, got {fs:g} Hz")
-    if latitude_deg is not None:
-        latitude_deg = _finite_number(latitude_deg, "latitude_deg", "latitude")
-        if abs(latitude_deg) > 90:
-            raise InputError("latitude_deg", f"latitude {latitude_deg:g} deg is outside -90..90")
-    gravity = _finite_number(gravity, "gravity", "gravity")
-    if gravity <= 0:
-        raise InputError("gravity", f"gravity must be positive, got {gravity:g} m/s^2")
-    if isinstance(cases, (str, bytes)) or not isinstance(cases, Sequence) or len(cases) == 0:
-        raise InputError("cases", "no cases; send the 24 standard cases (1, 6, 12, 18 rpm, cw and ccw, level, rolled 85 and pitched 85 deg)")
-    cases = [_as_case(c, i) for i, c in enumerate(cases)]
+    fs, latitude_deg, gravity, cases = _checked_inputs(cases, fs, latitude_deg, gravity)
 
     n_cases = len(cases)
     checked = [_validate_case(c, i) for i, c in enumerate(cases)]
@@ -694,35 +762,8 @@ def rate_table(cases, fs, *, latitude_deg=None, gravity=earth.G0, units=None, re
             raise InputError("cases", _unobservable_matrix_message(ref))
         raise InputError("cases", "bias and matrix are confounded: every mounting turns one way at one rate; "
                                   "add the opposite direction (cw/ccw pairs) or a second rate")
-    x_full = np.hstack([ones, ref, gravity * up])
-    uu, ss, vt, colscale, rank = _svd_rank(x_full)
-    u_mean = up.mean(axis=0)
-    unobservable: tuple = ()
-    if rank == 7:
-        mode = "full"
-        g_note = "estimated: the cases put gravity along four or more directions off one plane"
-    else:
-        null = (vt[rank:] / colscale).T  # null space in parameter coordinates (7, d)
-        null = null / np.linalg.norm(null, axis=0)
-        lam_bias = np.concatenate([[1.0], np.zeros(3), gravity * u_mean])
-        m_free = np.abs(null[1:4]).max() < _RANK_TOL  # the matrix is untouched by the null space
-        b_free = np.abs(lam_bias @ null).max() < _RANK_TOL * np.linalg.norm(lam_bias)  # bias at u_mean estimable
-        n_dirs = _distinct_directions(up)
-        if m_free and b_free:
-            mode = "partial"
-            w = _plane_normal(up)
-            wtxt = "" if w is None else " for w = (" + ", ".join(f"{c:.3f}" for c in w) + ")"
-            g_note = (f"not observable: the cases put gravity along only {n_dirs} direction{'s' if n_dirs != 1 else ''}, "
-                      f"all on one plane of up vectors, so each axis' bias is confounded with G @ w{wtxt} "
-                      f"(w . u = 1 on every case); bias is given with 1 g along bias_up, the cases' mean up "
-                      f"direction. Add a case with gravity off that plane (e.g. upside down: roll 180 deg) to estimate G")
-        else:
-            mode = "none"
-            x_full = x0
-            uu, ss, vt, colscale, rank = _svd_rank(x_full)
-            g_note = ("not observable and confounded with the matrix (each mounting at a single rate and sense); "
-                      "G is not modelled and its effect stays in the residuals")
-        unobservable = ("g_sensitivity",)
+    observed = _g_observability(x0, ref, up, gravity)
+    mode, x_full, (uu, ss, vt, colscale, rank), g_note, unobservable, u_mean = observed
 
     # ---- least squares on the case means, pseudo-inverse of the determined part
     ur, sr, vr = uu[:, :rank], ss[:rank], vt[:rank]
@@ -757,14 +798,7 @@ def rate_table(cases, fs, *, latitude_deg=None, gravity=earth.G0, units=None, re
     matrix_sigma = np.sqrt(np.maximum(0.0, np.einsum("ijj->ij", m_cov)))
     scale = np.diag(matrix).copy()
     misalignment = matrix / scale[:, None]
-    mis_sigma = np.zeros((3, 3))
-    for i in range(3):
-        for j in range(3):
-            if i != j:
-                grad = np.zeros(3)
-                grad[j] = 1.0 / scale[i]
-                grad[i] = -matrix[i, j] / scale[i] ** 2
-                mis_sigma[i, j] = math.sqrt(max(0.0, grad @ m_cov[i] @ grad))
+    mis_sigma = _misalignment_sigma(matrix, scale, m_cov)
     uncertainty = RateTableUncertainty(bias_sigma, matrix_sigma, np.diag(matrix_sigma).copy(), mis_sigma, g_sigma)
 
     # ---- per-case figures
@@ -779,15 +813,7 @@ def rate_table(cases, fs, *, latitude_deg=None, gravity=earth.G0, units=None, re
     )
 
     pairs = _pairs(rolls, pitches, rpms, dirs, require_pairs)
-    pair_results = []
-    for icw, iccw in pairs:
-        k = int(np.argmax(np.abs(up[iccw])))
-        dref = ref[iccw, k] - ref[icw, k]  # 2 Omega u_k (the Earth term cancels)
-        gain = (means[iccw, k] - means[icw, k]) / dref
-        pb = 0.5 * (means[icw] + means[iccw]) - 0.5 * (ref[icw] + ref[iccw])
-        g_sig = math.sqrt(var_case[icw, k] + var_case[iccw, k]) / abs(dref)
-        pair_results.append(PairResult(rolls[iccw], pitches[iccw], rpms[iccw], AXES[k], float(gain), pb, icw, iccw, g_sig))
-    pair_results = tuple(pair_results)
+    pair_results = _pair_results(pairs, up, ref, means, var_case, rolls, pitches, rpms)
     study = _study_report(pair_results) if pair_results else None
 
     checks = _checks(case_results, pair_results, v_within, var_case, lev, omega, wobble, wobble_floor, leak, sigma_case,
