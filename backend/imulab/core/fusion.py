@@ -922,6 +922,123 @@ def _validate_imu(imu_t, gyro, accel, rate_hz):
     return t, fs_times, checks
 
 
+def _checked_initial(initial):
+    """``lat0, lon0, alt0, yaw_given`` (yaw None when not given) of a replay's start; InputErrors name the key."""
+    if not isinstance(initial, dict):
+        raise InputError("initial", "give the start as {lat_deg, lon_deg, alt_m, yaw_deg (optional)}")
+    for key in ("lat_deg", "lon_deg", "alt_m"):
+        if key not in initial or initial[key] is None:
+            raise InputError(f"initial.{key}", "missing: give the start position (WGS-84, height above the ellipsoid)")
+    lat0, lon0, alt0, _, _ = nav.initial_state_checks(initial["lat_deg"], initial["lon_deg"], initial["alt_m"],
+                                                      prefix="initial.")
+    yaw_given = initial.get("yaw_deg")
+    if yaw_given is not None:
+        try:
+            yaw_given = float(yaw_given)
+        except (TypeError, ValueError):
+            raise InputError("initial.yaw_deg", "must be a number of degrees from true north") from None
+        if not np.isfinite(yaw_given):
+            raise InputError("initial.yaw_deg", "must be a finite number of degrees from true north")
+    return lat0, lon0, alt0, yaw_given
+
+
+def _checked_fixes(fixes, t):
+    """The valid fixes as :class:`Fix`, each inside the IMU record ``t`` (InputErrors name ``nmea[i]``)."""
+    fixes = list(fixes or [])
+    if fixes and isinstance(fixes[0], (list, tuple)) and len(fixes[0]) == 2 and isinstance(fixes[0][1], str):
+        raise InputError("nmea", "the core takes parsed fixes, not NMEA text: parse the log with "
+                         "imulab.devices.nmea.parse_log first (or POST it to the replay service)")
+    try:
+        fixes = [f if isinstance(f, Fix) else Fix(*f[:7]) for f in fixes]
+    except TypeError:
+        raise InputError("nmea", "each fix must be (t, lat_deg, lon_deg, alt_m, speed_mps, course_deg, valid)") from None
+    for i, f in enumerate(fixes):
+        if not (t[0] <= f.t <= t[-1]):
+            raise InputError(f"nmea[{i}]", f"fix at t = {f.t:g} s lies outside the IMU record "
+                             f"[{t[0]:g}, {t[-1]:g}] s; NMEA receive times must be on the IMU clock")
+    fixes = [f for f in fixes if f.valid]
+    return fixes
+
+
+def _checked_static(static_s, t) -> float:
+    """The rest period at the start, s: positive, inside the record and long enough to level."""
+    try:
+        static_s = float(static_s)
+    except (TypeError, ValueError):
+        raise InputError("static_s", "give the length of the rest period at the start, in seconds") from None
+    if not np.isfinite(static_s) or static_s <= 0:
+        raise InputError("static_s", f"must be a positive number of seconds, got {static_s}")
+    if static_s > t[-1] - t[0]:
+        raise InputError("static_s", f"{static_s:g} s is longer than the IMU record ({t[-1] - t[0]:g} s)")
+    if static_s < alignment.MIN_LEVEL_S:
+        raise InputError("static_s", f"{static_s:g} s is too short: levelling needs at least "
+                         f"{alignment.MIN_LEVEL_S:g} s at rest at the start of the record")
+    return static_s
+
+
+def _corrected(gyro, accel, t, st, fs, *, denoise, mounting, lever_arm, checks):
+    """The sensor corrections in order: denoise, then mounting (given or estimated from a run), then lever arm.
+
+    Returns the corrected ``gyro``, ``accel`` and the :class:`~imulab.core.mounting.Mounting` removed (or None);
+    the mounting's checks are appended to ``checks``.
+    """
+    if denoise is not None:
+        fn = _butterworth(denoise, fs) if isinstance(denoise, dict) else (lambda x: denoise(x, fs))
+        if isinstance(denoise, dict) and denoise.get("method", "butterworth") != "butterworth":
+            raise InputError("denoise.method", f"unknown method {denoise.get('method')!r} here; pass 'butterworth' "
+                             "or a callable f(x, fs) from imulab.core.denoise")
+        gyro, accel = np.asarray(fn(gyro), dtype=float), np.asarray(fn(accel), dtype=float)
+    mnt = None
+    if mounting is not None:
+        if isinstance(mounting, mounting_mod.Mounting):
+            mnt = mounting
+        elif isinstance(mounting, dict) and ("run_start_s" in mounting or "run_end_s" in mounting):
+            try:
+                t_run = float(mounting["run_start_s"]), float(mounting["run_end_s"])
+            except (KeyError, TypeError, ValueError):
+                raise InputError("mounting", "to estimate the mounting give run_start_s and run_end_s (s), the "
+                                 "window of a straight accelerating run") from None
+            run = (t >= t_run[0]) & (t <= t_run[1])
+            mnt = mounting_mod.estimate_mounting(accel[st], accel[run], run_gyro=gyro[run], fs=fs)
+        elif isinstance(mounting, dict):
+            mnt = mounting_mod.Mounting(float(mounting.get("roll_deg", 0.0)), float(mounting.get("pitch_deg", 0.0)),
+                                        float(mounting.get("yaw_deg", 0.0)))
+        else:
+            raise InputError("mounting", "give a Mounting, {roll_deg, pitch_deg, yaw_deg} or "
+                             "{run_start_s, run_end_s} to estimate it")
+        gyro, accel = mounting_mod.remove_mounting(gyro, accel, mnt)
+        checks += list(mnt.checks)
+    if lever_arm is not None:
+        accel = mounting_mod.remove_lever_arm(gyro, accel, fs, lever_arm)
+    return gyro, accel, mnt
+
+
+def _course_alignment(t, gyro, accel, st, fs, fixes, *, lat0, lon0, alt0, speed_threshold, speed_sd,
+                      remove_static_gyro_bias):
+    """Alignment with the heading from the GPS course: level with yaw 0, integrate the
+    attitude until the first fixes above ``speed_threshold``, and set the start heading so that the heading then
+    matches their course."""
+    al = alignment.align(accel[st], gyro[st], fs, lat_deg=lat0, alt_m=alt0, heading="given", yaw_deg=0.0,
+                         estimate_gyro_bias=remove_static_gyro_bias)
+    # Provisional attitude run with yaw 0 gives the yaw turned since t0; the course
+    # of the first fixes above the threshold then fixes the heading at t0.
+    bg = al.gyro_bias if remove_static_gyro_bias else np.zeros(3)
+    run = alignment.course_run(fixes, speed_threshold=speed_threshold)
+    k_end = int(np.searchsorted(t, run[-1][0] + 1.0)) + 1 if run else t.size
+    tp = t[:k_end]
+    prov = nav.integrate_at(tp, gyro[:k_end] - bg, accel[:k_end], lat_deg=lat0, lon_deg=lon0, alt_m=alt0,
+                            velocity_ned=[0, 0, 0], rph_deg=[al.roll_deg, al.pitch_deg, 0.0])
+    yaw_unwrapped = np.rad2deg(np.unwrap(np.deg2rad(prov.rph_deg[:, 2])))
+    turned = lambda s: float(np.interp(s, tp, yaw_unwrapped))  # noqa: E731
+    hd = alignment.heading_from_course(fixes, speed_threshold=speed_threshold, yaw_turned_deg=turned,
+                                       speed_sd=speed_sd)
+    yaw0 = transform.wrap_deg(hd.yaw_deg - (turned(hd.t) - turned(t[0])))
+    hd = replace(hd, yaw_deg=float(yaw0))
+    al = alignment.align(accel[st], gyro[st], fs, lat_deg=lat0, alt_m=alt0, heading="given", yaw_deg=yaw0,
+                         estimate_gyro_bias=remove_static_gyro_bias)
+    return replace(al, heading=hd)
+
+
 def replay(imu_t, gyro, accel, fixes, *, initial, static_s, rate_hz=None, denoise=None, mounting=None,
            lever_arm=None, heading="auto", mag=None, declination_deg=0.0, settings=None, gyro_bias_sd=None,
            speed_threshold=3.0, remove_static_gyro_bias=True, fuse=True) -> ReplayResult:
@@ -986,80 +1103,18 @@ def replay(imu_t, gyro, accel, fixes, *, initial, static_s, rate_hz=None, denois
     t, fs, checks = _validate_imu(imu_t, gyro, accel, rate_hz)
     gyro = np.array(gyro, dtype=float)
     accel = np.array(accel, dtype=float)
-    if not isinstance(initial, dict):
-        raise InputError("initial", "give the start as {lat_deg, lon_deg, alt_m, yaw_deg (optional)}")
-    for key in ("lat_deg", "lon_deg", "alt_m"):
-        if key not in initial or initial[key] is None:
-            raise InputError(f"initial.{key}", "missing: give the start position (WGS-84, height above the ellipsoid)")
-    lat0, lon0, alt0, _, _ = nav.initial_state_checks(initial["lat_deg"], initial["lon_deg"], initial["alt_m"],
-                                                      prefix="initial.")
-    yaw_given = initial.get("yaw_deg")
-    if yaw_given is not None:
-        try:
-            yaw_given = float(yaw_given)
-        except (TypeError, ValueError):
-            raise InputError("initial.yaw_deg", "must be a number of degrees from true north") from None
-        if not np.isfinite(yaw_given):
-            raise InputError("initial.yaw_deg", "must be a finite number of degrees from true north")
+    lat0, lon0, alt0, yaw_given = _checked_initial(initial)
 
     # GPS input ----------------------------------------------------------------
-    fixes = list(fixes or [])
-    if fixes and isinstance(fixes[0], (list, tuple)) and len(fixes[0]) == 2 and isinstance(fixes[0][1], str):
-        raise InputError("nmea", "the core takes parsed fixes, not NMEA text: parse the log with "
-                         "imulab.devices.nmea.parse_log first (or POST it to the replay service)")
-    try:
-        fixes = [f if isinstance(f, Fix) else Fix(*f[:7]) for f in fixes]
-    except TypeError:
-        raise InputError("nmea", "each fix must be (t, lat_deg, lon_deg, alt_m, speed_mps, course_deg, valid)") from None
-    for i, f in enumerate(fixes):
-        if not (t[0] <= f.t <= t[-1]):
-            raise InputError(f"nmea[{i}]", f"fix at t = {f.t:g} s lies outside the IMU record "
-                             f"[{t[0]:g}, {t[-1]:g}] s; NMEA receive times must be on the IMU clock")
-    fixes = [f for f in fixes if f.valid]
+    fixes = _checked_fixes(fixes, t)
 
     # Static period -------------------------------------------------------------
-    try:
-        static_s = float(static_s)
-    except (TypeError, ValueError):
-        raise InputError("static_s", "give the length of the rest period at the start, in seconds") from None
-    if not np.isfinite(static_s) or static_s <= 0:
-        raise InputError("static_s", f"must be a positive number of seconds, got {static_s}")
-    if static_s > t[-1] - t[0]:
-        raise InputError("static_s", f"{static_s:g} s is longer than the IMU record ({t[-1] - t[0]:g} s)")
-    if static_s < alignment.MIN_LEVEL_S:
-        raise InputError("static_s", f"{static_s:g} s is too short: levelling needs at least "
-                         f"{alignment.MIN_LEVEL_S:g} s at rest at the start of the record")
+    static_s = _checked_static(static_s, t)
     st = t < t[0] + static_s
 
     # Sensor corrections: denoise -> mounting -> lever arm ------------------------
-    if denoise is not None:
-        fn = _butterworth(denoise, fs) if isinstance(denoise, dict) else (lambda x: denoise(x, fs))
-        if isinstance(denoise, dict) and denoise.get("method", "butterworth") != "butterworth":
-            raise InputError("denoise.method", f"unknown method {denoise.get('method')!r} here; pass 'butterworth' "
-                             "or a callable f(x, fs) from imulab.core.denoise")
-        gyro, accel = np.asarray(fn(gyro), dtype=float), np.asarray(fn(accel), dtype=float)
-    mnt = None
-    if mounting is not None:
-        if isinstance(mounting, mounting_mod.Mounting):
-            mnt = mounting
-        elif isinstance(mounting, dict) and ("run_start_s" in mounting or "run_end_s" in mounting):
-            try:
-                t_run = float(mounting["run_start_s"]), float(mounting["run_end_s"])
-            except (KeyError, TypeError, ValueError):
-                raise InputError("mounting", "to estimate the mounting give run_start_s and run_end_s (s), the "
-                                 "window of a straight accelerating run") from None
-            run = (t >= t_run[0]) & (t <= t_run[1])
-            mnt = mounting_mod.estimate_mounting(accel[st], accel[run], run_gyro=gyro[run], fs=fs)
-        elif isinstance(mounting, dict):
-            mnt = mounting_mod.Mounting(float(mounting.get("roll_deg", 0.0)), float(mounting.get("pitch_deg", 0.0)),
-                                        float(mounting.get("yaw_deg", 0.0)))
-        else:
-            raise InputError("mounting", "give a Mounting, {roll_deg, pitch_deg, yaw_deg} or "
-                             "{run_start_s, run_end_s} to estimate it")
-        gyro, accel = mounting_mod.remove_mounting(gyro, accel, mnt)
-        checks += list(mnt.checks)
-    if lever_arm is not None:
-        accel = mounting_mod.remove_lever_arm(gyro, accel, fs, lever_arm)
+    gyro, accel, mnt = _corrected(gyro, accel, t, st, fs, denoise=denoise, mounting=mounting,
+                                  lever_arm=lever_arm, checks=checks)
 
     # Alignment -----------------------------------------------------------------
     if heading == "auto":
@@ -1074,25 +1129,9 @@ def replay(imu_t, gyro, accel, fixes, *, initial, static_s, rate_hz=None, denois
             heading = "gyrocompass" if ok.passed else "gps_course"
             checks.append(replace(ok, severity="warning"))
     if heading == "gps_course":
-        al = alignment.align(accel[st], gyro[st], fs, lat_deg=lat0, alt_m=alt0, heading="given", yaw_deg=0.0,
-                             estimate_gyro_bias=remove_static_gyro_bias)
-        # Provisional attitude run with yaw 0 gives the yaw turned since t0; the course
-        # of the first fixes above the threshold then fixes the heading at t0.
-        bg = al.gyro_bias if remove_static_gyro_bias else np.zeros(3)
-        run = alignment.course_run(fixes, speed_threshold=speed_threshold)
-        k_end = int(np.searchsorted(t, run[-1][0] + 1.0)) + 1 if run else t.size
-        tp = t[:k_end]
-        prov = nav.integrate_at(tp, gyro[:k_end] - bg, accel[:k_end], lat_deg=lat0, lon_deg=lon0, alt_m=alt0,
-                                velocity_ned=[0, 0, 0], rph_deg=[al.roll_deg, al.pitch_deg, 0.0])
-        yaw_unwrapped = np.rad2deg(np.unwrap(np.deg2rad(prov.rph_deg[:, 2])))
-        turned = lambda s: float(np.interp(s, tp, yaw_unwrapped))  # noqa: E731
-        hd = alignment.heading_from_course(fixes, speed_threshold=speed_threshold, yaw_turned_deg=turned,
-                                           speed_sd=settings.velocity_sd)
-        yaw0 = transform.wrap_deg(hd.yaw_deg - (turned(hd.t) - turned(t[0])))
-        hd = replace(hd, yaw_deg=float(yaw0))
-        al = alignment.align(accel[st], gyro[st], fs, lat_deg=lat0, alt_m=alt0, heading="given", yaw_deg=yaw0,
-                             estimate_gyro_bias=remove_static_gyro_bias)
-        al = replace(al, heading=hd)
+        al = _course_alignment(t, gyro, accel, st, fs, fixes, lat0=lat0, lon0=lon0, alt0=alt0,
+                               speed_threshold=speed_threshold, speed_sd=settings.velocity_sd,
+                               remove_static_gyro_bias=remove_static_gyro_bias)
     elif heading == "magnetometer":
         if mag is None:
             raise InputError("mag", "heading 'magnetometer' needs magnetometer samples")
