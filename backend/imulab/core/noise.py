@@ -57,7 +57,9 @@ upper bound would be twice the floor).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 from scipy import optimize
@@ -264,6 +266,131 @@ def _fmt(v):
     return f"{v:.3g}"
 
 
+class _Curve(NamedTuple):
+    """The usable points of one axis' Allan curve: taus ``t``, deviations ``a``, EDFs ``e``."""
+
+    sensor: str
+    axis: str
+    t: np.ndarray
+    a: np.ndarray
+    e: np.ndarray
+
+
+def _parameter(curve: _Curve, kind, *, value=None, sigma_rel=None, upper=None, fit=None, flag=None, needs=None,
+               detail="", tau_read=None, model=None) -> NoiseParameter:
+    """One :class:`NoiseParameter` of ``curve``: a fitted line (``value``, ``fit`` its points) or a bound."""
+    sensor, axis, t, a, e = curve
+    si, disp, factor = _UNITS[(sensor, kind)]
+    slope, tau_nominal = _SPEC[kind]
+    n_pts, rms, chi2, span = 0, None, None, None
+    if fit is not None and value is not None:
+        sel = fit
+        n_pts = int(sel.sum())
+        ref = model if model is not None else _line(kind, value, t[sel])
+        res = np.log(a[sel]) - np.log(ref)
+        rms = float(np.sqrt(np.mean(res**2)))
+        chi2 = float(np.mean(2.0 * e[sel] * res**2))
+        span = (float(t[sel][0]), float(t[sel][-1]))
+    sigma = value * sigma_rel if value is not None and sigma_rel is not None else None
+    return NoiseParameter(
+        name=_public_name(sensor, kind), sensor=sensor, axis=axis, supported=value is not None,
+        value=None if value is None else float(value), sigma=None if sigma is None else float(sigma),
+        upper_bound=None if upper is None else float(upper), unit=si, display_unit=disp,
+        display_value=None if value is None else float(value * factor),
+        display_sigma=None if sigma is None else float(sigma * factor),
+        display_upper_bound=None if upper is None else float(upper * factor),
+        slope=slope, tau_read_s=tau_read if tau_read is not None else tau_nominal, fit_tau_s=span,
+        n_points=n_pts, residual_rms=rms, chi2_per_point=chi2, flag=flag,
+        needs_record_s=None if needs is None else float(needs), detail=detail)
+
+
+def _regions(s, a):
+    """The points of each power-law region of a curve with local slopes ``s`` and deviations ``a``.
+
+    In tau order: quantization is the leading run of slopes steeper than -3/4; white noise the first run of
+    -1/2 slopes; the flat part the first run of |slope| <= 1/4 after the white run starts (``imin`` its minimum,
+    None without one); random walk the first run of +1/2 slopes after the flat part (or after the white run).
+    """
+    last = len(s) - 1
+    pos = np.arange(len(s))
+    steep = s <= -0.75
+    quant_sel = pos < (int(np.argmax(~steep)) if np.any(~steep) else len(steep))
+    if quant_sel.sum() < _MIN_LINE_POINTS:
+        quant_sel[:] = False
+    white_sel = _first_run(np.abs(s + 0.5) <= _SLOPE_TOL, min_len=_MIN_LINE_POINTS)
+    after_white = int(np.argmax(white_sel)) if white_sel.any() else 0
+    flat_sel = _first_run(np.abs(s) <= 0.25, start=after_white)
+    if flat_sel.any() and flat_sel[last] and flat_sel.sum() < _MIN_LINE_POINTS:
+        # A flat run that only touches the end of the curve is taken as the
+        # floor only if it spans three points: one or two last points are
+        # often just the scatter of the few clusters there.
+        flat_sel[:] = False
+    if flat_sel.any():
+        imin = int(np.nonzero(flat_sel)[0][np.argmin(a[flat_sel])])
+        after_flat = int(np.nonzero(flat_sel)[0][-1]) + 1
+    else:
+        imin = None
+        after_flat = (int(np.nonzero(white_sel)[0][-1]) + 1) if white_sel.any() else 0
+    rw_sel = _first_run(np.abs(s - 0.5) <= _SLOPE_TOL, start=after_flat, min_len=_MIN_LINE_POINTS)
+    return quant_sel, white_sel, flat_sel, rw_sel, imin
+
+
+def _joint_fit(t, a, e, regions):
+    """The joint fit of the power-law lines over their ``regions``: ``term(kind)`` -> (value, sigma_rel, region)
+    of a fitted line (or Nones) and the fitted total variance at every tau.
+
+    AVAR = 3 Q^2 / tau^2 + N^2 / tau + K^2 tau / 3, non-negative least squares on relative residuals
+    (var_hat / var ~ chi2_edf / edf has sd sqrt(2 / edf)), so each line is read where it holds with the others
+    accounted for rather than subtracted by hand.
+    """
+    var = a**2
+    basis = {"quantization": 3.0 / t**2, "white": 1.0 / t, "random_walk": t / 3.0}
+    present = [kind for kind, sel in regions.items() if sel.any()]
+    coef = {}
+    total = np.zeros_like(t)
+    if present:
+        union = np.zeros(len(t), bool)
+        for kind in present:
+            union |= regions[kind]
+        w = np.sqrt(e[union] / 2.0)
+        design = np.column_stack([basis[k][union] / var[union] * w for k in present])
+        sol, _ = optimize.nnls(design, w)
+        coef = {k: c for k, c in zip(present, sol) if c > 0}
+        for k, c in coef.items():
+            total = total + c * basis[k]
+
+    def term(kind):
+        """(value, sigma_rel, region) of a fitted line, or Nones."""
+        if kind not in coef:
+            return None, None, None
+        sel = regions[kind]
+        frac = coef[kind] * basis[kind][sel] / total[sel]
+        # per point: d(value)/value = 1 / (frac sqrt(2 edf)); weights edf frac^2
+        wts = e[sel] * frac**2
+        return float(np.sqrt(coef[kind])), _wmean(1.0 / (frac * np.sqrt(2.0 * e[sel])), wts), sel
+
+    return term, total
+
+
+def _floor(t, a, e, imin):
+    """The minimum of the flat part near point ``imin``: (deviation, the curve's model there, its window).
+
+    A parabola in log-log over the points within ``_WINDOW_DEX`` of ``imin`` (weights sqrt(EDF)) gives the
+    floor between the taus, when its vertex lies inside the window; else the lowest point.
+    """
+    lt = np.log10(t)
+    win = np.abs(lt - lt[imin]) <= _WINDOW_DEX + 1e-12
+    amin = float(a[imin])
+    bottom = np.full(int(win.sum()), amin)
+    if win.sum() >= 3:
+        u = lt[win] - lt[imin]
+        c2, c1, c0 = np.polyfit(u, np.log(a[win]), 2, w=np.sqrt(e[win]))
+        if c2 > 0 and abs(-c1 / (2 * c2)) <= _WINDOW_DEX:
+            amin = min(float(np.exp(c0 - c1**2 / (4 * c2))), amin)
+            bottom = np.exp(np.polyval([c2, c1, c0], u))
+    return amin, bottom, win
+
+
 def axis_parameters(taus, adev, edf, adev_hi, *, sensor, axis, fs, duration_s, edf_min=EDF_MIN):
     """Noise terms of one axis from its Allan curve (see the module notes).
 
@@ -294,30 +421,7 @@ def axis_parameters(taus, adev, edf, adev_hi, *, sensor, axis, fs, duration_s, e
     sig_pt = 1.0 / np.sqrt(2.0 * e) if len(e) else e
     out = {}
 
-    def make(kind, *, value=None, sigma_rel=None, upper=None, fit=None, flag=None, needs=None, detail="",
-             tau_read=None, model=None):
-        si, disp, factor = _UNITS[(sensor, kind)]
-        slope, tau_nominal = _SPEC[kind]
-        n_pts, rms, chi2, span = 0, None, None, None
-        if fit is not None and value is not None:
-            sel = fit
-            n_pts = int(sel.sum())
-            ref = model if model is not None else _line(kind, value, t[sel])
-            res = np.log(a[sel]) - np.log(ref)
-            rms = float(np.sqrt(np.mean(res**2)))
-            chi2 = float(np.mean(2.0 * e[sel] * res**2))
-            span = (float(t[sel][0]), float(t[sel][-1]))
-        sigma = value * sigma_rel if value is not None and sigma_rel is not None else None
-        return NoiseParameter(
-            name=_public_name(sensor, kind), sensor=sensor, axis=axis, supported=value is not None,
-            value=None if value is None else float(value), sigma=None if sigma is None else float(sigma),
-            upper_bound=None if upper is None else float(upper), unit=si, display_unit=disp,
-            display_value=None if value is None else float(value * factor),
-            display_sigma=None if sigma is None else float(sigma * factor),
-            display_upper_bound=None if upper is None else float(upper * factor),
-            slope=slope, tau_read_s=tau_read if tau_read is not None else tau_nominal, fit_tau_s=span,
-            n_points=n_pts, residual_rms=rms, chi2_per_point=chi2, flag=flag,
-            needs_record_s=None if needs is None else float(needs), detail=detail)
+    make = functools.partial(_parameter, _Curve(sensor, axis, t, a, e))
 
     label = f"{sensor}.{axis}"
     if len(idx) == 0:
@@ -328,66 +432,13 @@ def axis_parameters(taus, adev, edf, adev_hi, *, sensor, axis, fs, duration_s, e
                                     f"{_fmt(duration_s)} s record; record at least {_fmt(need)} s")
         return out
 
-    s = np.full(len(t), np.nan)
-    s[:] = _local_slopes(t, a, _WINDOW_DEX)
+    s = np.asarray(_local_slopes(t, a, _WINDOW_DEX), dtype=float)  # local log-log slopes, one per tau
     last = len(t) - 1
     t_last = float(t[last])
-    pos = np.arange(len(t))
-    # Regions, in tau order: quantization is the leading run of slopes steeper
-    # than -3/4; white noise the first run of -1/2 slopes; the flat part the
-    # first run of |slope| <= 1/4 after the white run starts; random walk the
-    # first run of +1/2 slopes after the flat part (or after the white run).
-    steep = s <= -0.75
-    quant_sel = pos < (int(np.argmax(~steep)) if np.any(~steep) else len(steep))
-    if quant_sel.sum() < _MIN_LINE_POINTS:
-        quant_sel[:] = False
-    white_sel = _first_run(np.abs(s + 0.5) <= _SLOPE_TOL, min_len=_MIN_LINE_POINTS)
-    after_white = int(np.argmax(white_sel)) if white_sel.any() else 0
-    flat_sel = _first_run(np.abs(s) <= 0.25, start=after_white)
-    if flat_sel.any() and flat_sel[last] and flat_sel.sum() < _MIN_LINE_POINTS:
-        # A flat run that only touches the end of the curve is taken as the
-        # floor only if it spans three points: one or two last points are
-        # often just the scatter of the few clusters there.
-        flat_sel[:] = False
-    if flat_sel.any():
-        imin = int(np.nonzero(flat_sel)[0][np.argmin(a[flat_sel])])
-        after_flat = int(np.nonzero(flat_sel)[0][-1]) + 1
-    else:
-        imin = None
-        after_flat = (int(np.nonzero(white_sel)[0][-1]) + 1) if white_sel.any() else 0
-    rw_sel = _first_run(np.abs(s - 0.5) <= _SLOPE_TOL, start=after_flat, min_len=_MIN_LINE_POINTS)
-
-    # Joint weighted fit of the power-law lines over their regions:
-    # AVAR = 3 Q^2 / tau^2 + N^2 / tau + K^2 tau / 3, non-negative least
-    # squares on relative residuals (var_hat / var ~ chi2_edf / edf has sd
-    # sqrt(2 / edf)), so each line is read where it holds with the others
-    # accounted for rather than subtracted by hand.
-    var = a**2
+    quant_sel, white_sel, flat_sel, rw_sel, imin = _regions(s, a)  # the power-law regions, in tau order
+    # One joint weighted fit of the lines over their regions (each read with the others accounted for).
     regions = {"quantization": quant_sel, "white": white_sel, "random_walk": rw_sel}
-    basis = {"quantization": 3.0 / t**2, "white": 1.0 / t, "random_walk": t / 3.0}
-    present = [kind for kind, sel in regions.items() if sel.any()]
-    coef = {}
-    total = np.zeros_like(t)
-    if present:
-        union = np.zeros(len(t), bool)
-        for kind in present:
-            union |= regions[kind]
-        w = np.sqrt(e[union] / 2.0)
-        design = np.column_stack([basis[k][union] / var[union] * w for k in present])
-        sol, _ = optimize.nnls(design, w)
-        coef = {k: c for k, c in zip(present, sol) if c > 0}
-        for k, c in coef.items():
-            total = total + c * basis[k]
-
-    def term(kind):
-        """(value, sigma_rel, region) of a fitted line, or Nones."""
-        if kind not in coef:
-            return None, None, None
-        sel = regions[kind]
-        frac = coef[kind] * basis[kind][sel] / total[sel]
-        # per point: d(value)/value = 1 / (frac sqrt(2 edf)); weights edf frac^2
-        wts = e[sel] * frac**2
-        return float(np.sqrt(coef[kind])), _wmean(1.0 / (frac * np.sqrt(2.0 * e[sel])), wts), sel
+    term, total = _joint_fit(t, a, e, regions)
 
     q_val, q_sig, q_fit = term("quantization")
     n_val, n_sig, n_fit = term("white")
@@ -418,16 +469,7 @@ def axis_parameters(taus, adev, edf, adev_hi, *, sensor, axis, fs, duration_s, e
 
     # bias instability
     if imin is not None:
-        lt = np.log10(t)
-        win = np.abs(lt - lt[imin]) <= _WINDOW_DEX + 1e-12
-        amin = float(a[imin])
-        bottom = np.full(int(win.sum()), amin)
-        if win.sum() >= 3:
-            u = lt[win] - lt[imin]
-            c2, c1, c0 = np.polyfit(u, np.log(a[win]), 2, w=np.sqrt(e[win]))
-            if c2 > 0 and abs(-c1 / (2 * c2)) <= _WINDOW_DEX:
-                amin = min(float(np.exp(c0 - c1**2 / (4 * c2))), amin)
-                bottom = np.exp(np.polyval([c2, c1, c0], u))
+        amin, bottom, win = _floor(t, a, e, imin)
         b_val = amin / BI_FACTOR
         b_sig = _wmean(sig_pt[win], e[win])
         tau_min = float(t[imin])
