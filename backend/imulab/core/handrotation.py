@@ -142,6 +142,51 @@ def _block_std(s, fs, block_s=0.25):
     return s[: b * length].reshape(b, length, 3).mean(axis=1).std(axis=0, ddof=1)
 
 
+def _checked_inputs(rotations, statics, fs) -> float:
+    """The sample rate, after checking the labels of the turns and the holds (InputErrors name them)."""
+    fs = float(fs)
+    if not math.isfinite(fs) or fs <= 0:
+        raise InputError("rate_hz", f"sample rate must be positive, got {fs!r}")
+    if not isinstance(rotations, Mapping):
+        raise InputError("rotations", "expected {'x': samples, 'y': samples, 'z': samples}")
+    if not isinstance(statics, Mapping) or not statics:
+        raise InputError("statics", "give at least one static hold (e.g. {'+z': samples}) for the bias")
+    for k in rotations:
+        if k not in AXES:
+            raise InputError(f"rotations.{k}", "unknown axis; use x, y, z")
+    for a in AXES:
+        if a not in rotations:
+            raise InputError(f"rotations.{a}", f"missing: the matrix needs a turn about each axis (no turn about {a})")
+    for k in statics:
+        if k not in earth.FACE_UP:
+            raise InputError(f"statics.{k}", f"unknown face label; use one of {', '.join(earth.FACES)} (the axis that points up)")
+    return fs
+
+
+def _turn_checks(a, j, s, b_j, col) -> list:
+    """Warnings of the turn about axis ``a`` (index ``j``; samples ``s``, bias ``b_j``, matrix column ``col``):
+    at rest at both ends, and turned about that axis."""
+    # The segment should start and end at rest, or part of the turn is cut
+    # off; segments are often cut tight, so look at the outermost 3 samples.
+    m = 3
+    peak = float(np.abs(s[:, j] - b_j[j]).max())
+    ends = float(max(np.abs((s[:m] - b_j).mean(axis=0)).max(), np.abs((s[-m:] - b_j).mean(axis=0)).max()))
+    ok = ends <= 0.05 * peak
+    at_rest = Check(
+        "rotation_at_rest_at_ends", bool(ok),
+        (f"turn about {a}: rate at the segment ends {ends / _D2R:.3g} deg/s vs peak {peak / _D2R:.3g} deg/s "
+         f"({'within' if ok else 'above'} 5 %)" + ("" if ok else "; start and end the segment with the unit at rest")),
+        subject=f"rotations.{a}", value=ends, limit=0.05 * peak, severity="warning")
+    off = float(np.hypot(*np.delete(col, j)) / abs(col[j]))
+    ok = off <= 0.05
+    on_axis = Check(
+        "rotation_axis", bool(ok),
+        (f"turn about {a}: {off / _D2R:.2g} deg of the turn off the axis ({'<=' if ok else '>'} "
+         f"{0.05 / _D2R:.2g} deg)" + ("" if ok else "; keep the unit flat against a guide while turning")),
+        subject=f"rotations.{a}", value=off, limit=0.05, severity="warning")
+    return [at_rest, on_axis]
+
+
 def hand_rotation(rotations, statics, fs, *, angle_deg=360.0, direction="cw", angle_sigma_deg=0.0,
                   bias_instability=0.0, still_limit=0.2 * _D2R, units=None) -> HandRotationResult:
     """Gyro matrix from known rotations about each axis (Ferraris eq. 13-15).
@@ -197,22 +242,7 @@ def hand_rotation(rotations, statics, fs, *, angle_deg=360.0, direction="cw", an
     Bias (mean of P half-sums): ``var = max(sum v_half / P^2, s_half^2 / P) +
     bias_instability^2``, ``s_half`` the sample std of the half-sums.
     """
-    fs = float(fs)
-    if not math.isfinite(fs) or fs <= 0:
-        raise InputError("rate_hz", f"sample rate must be positive, got {fs!r}")
-    if not isinstance(rotations, Mapping):
-        raise InputError("rotations", "expected {'x': samples, 'y': samples, 'z': samples}")
-    if not isinstance(statics, Mapping) or not statics:
-        raise InputError("statics", "give at least one static hold (e.g. {'+z': samples}) for the bias")
-    for k in rotations:
-        if k not in AXES:
-            raise InputError(f"rotations.{k}", "unknown axis; use x, y, z")
-    for a in AXES:
-        if a not in rotations:
-            raise InputError(f"rotations.{a}", f"missing: the matrix needs a turn about each axis (no turn about {a})")
-    for k in statics:
-        if k not in earth.FACE_UP:
-            raise InputError(f"statics.{k}", f"unknown face label; use one of {', '.join(earth.FACES)} (the axis that points up)")
+    fs = _checked_inputs(rotations, statics, fs)
 
     st = {k: _samples(v, f"statics.{k}", MIN_STATIC) for k, v in statics.items()}
     rot = {a: _samples(rotations[a], f"rotations.{a}", MIN_ROTATION) for a in AXES}
@@ -290,24 +320,7 @@ def hand_rotation(rotations, statics, fs, *, angle_deg=360.0, direction="cw", an
         msig[:, j] = np.sqrt(var_i / theta**2 + (col * sig_t / abs(theta)) ** 2)
         results.append(RotationResult(a, theta / _D2R, integ, n / fs, b_j, src))
 
-        # The segment should start and end at rest, or part of the turn is cut
-        # off; segments are often cut tight, so look at the outermost 3 samples.
-        m = 3
-        peak = float(np.abs(s[:, j] - b_j[j]).max())
-        ends = float(max(np.abs((s[:m] - b_j).mean(axis=0)).max(), np.abs((s[-m:] - b_j).mean(axis=0)).max()))
-        ok = ends <= 0.05 * peak
-        checks.append(Check(
-            "rotation_at_rest_at_ends", bool(ok),
-            (f"turn about {a}: rate at the segment ends {ends / _D2R:.3g} deg/s vs peak {peak / _D2R:.3g} deg/s "
-             f"({'within' if ok else 'above'} 5 %)" + ("" if ok else "; start and end the segment with the unit at rest")),
-            subject=f"rotations.{a}", value=ends, limit=0.05 * peak, severity="warning"))
-        off = float(np.hypot(*np.delete(col, j)) / abs(col[j]))
-        ok = off <= 0.05
-        checks.append(Check(
-            "rotation_axis", bool(ok),
-            (f"turn about {a}: {off / _D2R:.2g} deg of the turn off the axis ({'<=' if ok else '>'} "
-             f"{0.05 / _D2R:.2g} deg)" + ("" if ok else "; keep the unit flat against a guide while turning")),
-            subject=f"rotations.{a}", value=off, limit=0.05, severity="warning"))
+        checks += _turn_checks(a, j, s, b_j, col)
 
     scale = np.diag(matrix).copy()
     mis = matrix / scale[:, None]
