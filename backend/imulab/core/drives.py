@@ -274,6 +274,53 @@ def gga_sentence(utc_s, lat_deg, lon_deg, alt_m, *, quality=1, sats=9, hdop=0.9,
 # Simulation
 # ---------------------------------------------------------------------------
 
+def _position(v_n, fs, *, lat_deg, lon_deg, alt_m):
+    """Latitude, longitude (rad) and height (m) on the grid from the NED velocity ``v_n`` (n, 3)."""
+    n = v_n.shape[0]
+    # Position: trapezoid on the grid; the radii depend on latitude, so integrate twice
+    # (the second pass uses the first pass's latitude: error ~ (dR/R)^2, negligible).
+    dt = 1.0 / fs
+
+    def cumtrapz(y):
+        out = np.zeros_like(y)
+        out[1:] = np.cumsum(0.5 * (y[1:] + y[:-1])) * dt
+        return out
+
+    h = alt_m + cumtrapz(-v_n[:, 2])
+    lat = np.full(n, lat_deg * D2R)
+    for _ in range(2):
+        rn, re = earth.principal_radii(np.rad2deg(lat))
+        lat = lat_deg * D2R + cumtrapz(v_n[:, 0] / (rn + h))
+    rn, re = earth.principal_radii(np.rad2deg(lat))
+    lon = lon_deg * D2R + cumtrapz(v_n[:, 1] / ((re + h) * np.cos(lat)))
+    return lat, lon, h
+
+
+def _gps(t, fs, mat_nb, v_n, w_nb, lat_d, lon, h, ant_b, rng, *, rate_hz, latency_s, position_sd, altitude_sd,
+         velocity_sd, utc_start_s, gga):
+    """NMEA lines (receive time, sentence) and fixes of a receiver whose antenna sits at ``ant_b`` (body axes, m,
+    from the reference point), with its noise drawn from ``rng``."""
+    nmea, fixes = [], []
+    period = 1.0 / rate_hz
+    epochs = np.arange(0.0, t[-1] - latency_s + 1e-9, period)
+    for te in epochs:
+        k = int(round(te * fs))
+        off_n = mat_nb[k] @ ant_b
+        v_ant = v_n[k] + mat_nb[k] @ np.cross(w_nb[k], ant_b)
+        noise = rng.standard_normal(3) * np.array([position_sd, position_sd, altitude_sd])
+        la, lo, al = transform.ned_to_lla(off_n + noise, (lat_d[k], np.rad2deg(lon[k]), h[k]))
+        vh = v_ant[:2] + rng.standard_normal(2) * velocity_sd
+        spd = float(np.hypot(vh[0], vh[1]))
+        crs = float(np.rad2deg(np.arctan2(vh[1], vh[0])) % 360.0)
+        utc = utc_start_s + te
+        t_rx = te + latency_s
+        nmea.append((float(t_rx), rmc_sentence(utc, float(la), float(lo), spd, crs)))
+        if gga:
+            nmea.append((float(t_rx), gga_sentence(utc, float(la), float(lo), float(al))))
+        fixes.append((float(t_rx), float(la), float(lo), float(al) if gga else None, spd, crs, True))
+    return nmea, fixes
+
+
 def simulate_drive(segments, *, name="custom", fs=200.0, lat_deg=45.07, lon_deg=7.69, alt_m=240.0, yaw_deg=0.0,
                    static_s=None, grade="commercial", model=None, seed=0, mounting_deg=(0.0, 0.0, 0.0),
                    lever_arm=(0.0, 0.0, 0.0), antenna=(0.0, 0.0, 0.0), gps_rate_hz=1.0,
@@ -328,22 +375,7 @@ def simulate_drive(segments, *, name="custom", fs=200.0, lat_deg=45.07, lon_deg=
     du_dth = np.stack([-cy * sp, -sy * sp, -cp], axis=1)
     a_n = acc[:, None] * u + speed[:, None] * (du_dpsi * r[:, None] + du_dth * dth[:, None])
 
-    # Position: trapezoid on the grid; the radii depend on latitude, so integrate twice
-    # (the second pass uses the first pass's latitude: error ~ (dR/R)^2, negligible).
-    dt = 1.0 / fs
-
-    def cumtrapz(y):
-        out = np.zeros_like(y)
-        out[1:] = np.cumsum(0.5 * (y[1:] + y[:-1])) * dt
-        return out
-
-    h = alt_m + cumtrapz(-v_n[:, 2])
-    lat = np.full(n, lat_deg * D2R)
-    for _ in range(2):
-        rn, re = earth.principal_radii(np.rad2deg(lat))
-        lat = lat_deg * D2R + cumtrapz(v_n[:, 0] / (rn + h))
-    rn, re = earth.principal_radii(np.rad2deg(lat))
-    lon = lon_deg * D2R + cumtrapz(v_n[:, 1] / ((re + h) * np.cos(lat)))
+    lat, lon, h = _position(v_n, fs, lat_deg=lat_deg, lon_deg=lon_deg, alt_m=alt_m)
     lat_d = np.rad2deg(lat)
 
     rph = np.stack([ph, th, psi], axis=1)
@@ -387,26 +419,9 @@ def simulate_drive(segments, *, name="custom", fs=200.0, lat_deg=45.07, lon_deg=
     rph_deg[:, 2] = transform.wrap_deg(rph_deg[:, 2])
     truth = Trajectory(t, lat_d, np.rad2deg(lon), h, v_n, rph_deg)
 
-    # GPS: antenna at r_b + antenna from the reference point.
-    ant_b = r_b + np.asarray(antenna, dtype=float)
-    nmea, fixes = [], []
-    period = 1.0 / gps_rate_hz
-    epochs = np.arange(0.0, t[-1] - gps_latency_s + 1e-9, period)
-    for te in epochs:
-        k = int(round(te * fs))
-        off_n = mat_nb[k] @ ant_b
-        v_ant = v_n[k] + mat_nb[k] @ np.cross(w_nb[k], ant_b)
-        noise = rng.standard_normal(3) * np.array([gps_position_sd, gps_position_sd, gps_altitude_sd])
-        la, lo, al = transform.ned_to_lla(off_n + noise, (lat_d[k], np.rad2deg(lon[k]), h[k]))
-        vh = v_ant[:2] + rng.standard_normal(2) * gps_velocity_sd
-        spd = float(np.hypot(vh[0], vh[1]))
-        crs = float(np.rad2deg(np.arctan2(vh[1], vh[0])) % 360.0)
-        utc = utc_start_s + te
-        t_rx = te + gps_latency_s
-        nmea.append((float(t_rx), rmc_sentence(utc, float(la), float(lo), spd, crs)))
-        if gga:
-            nmea.append((float(t_rx), gga_sentence(utc, float(la), float(lo), float(al))))
-        fixes.append((float(t_rx), float(la), float(lo), float(al) if gga else None, spd, crs, True))
+    nmea, fixes = _gps(t, fs, mat_nb, v_n, w_nb, lat_d, lon, h, r_b + np.asarray(antenna, dtype=float), rng,
+                       rate_hz=gps_rate_hz, latency_s=gps_latency_s, position_sd=gps_position_sd,
+                       altitude_sd=gps_altitude_sd, velocity_sd=gps_velocity_sd, utc_start_s=utc_start_s, gga=gga)
 
     if static_s is None:
         static_s = float(durations[0] - ramp_s / 2) if segs[0].accel == 0 and segs[0].yaw_rate_deg_s == 0 else 0.0
