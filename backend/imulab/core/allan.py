@@ -552,6 +552,35 @@ def _interval(adev, edf, confidence):
     return lo, hi
 
 
+def _noise_types(alpha, taus_s, adev):
+    """The power-law noise type of every tau and column, (t, k) ints: read from the curve's local slopes
+    (``alpha="auto"``) or given (one integer, or one per tau)."""
+    n_taus, k = adev.shape
+    if isinstance(alpha, str):
+        if alpha != "auto":
+            raise InputError("alpha", f"unknown noise type {alpha!r}; use 'auto' or an integer -2..2")
+        alph = np.empty((n_taus, k), dtype=int)
+        for j in range(k):
+            a = noise_type_from_slope(_local_slopes(taus_s, adev[:, j]))
+            # White phase noise (quantization) belongs to the shortest taus: a
+            # -1 slope after the curve has left it is scatter of the last,
+            # few-cluster points, and taking it as alpha = +2 would claim a
+            # huge EDF there. Such points are read as white rate noise.
+            lead = int(np.argmax(a != 2)) if np.any(a != 2) else len(a)
+            a[lead:][a[lead:] == 2] = 0
+            alph[:, j] = a
+    else:
+        a_in = np.asarray(alpha, dtype=int)
+        try:
+            alph = np.broadcast_to(a_in.reshape(-1, 1) if a_in.ndim == 1 else a_in, (n_taus, k)).copy()
+        except ValueError:
+            raise InputError("alpha", f"noise types of shape {a_in.shape} do not match {n_taus} taus "
+                                      f"x {k} columns; give one integer or one per tau") from None
+        if np.any((alph < -2) | (alph > 2)):
+            raise InputError("alpha", "noise type alpha must be between -2 and 2")
+    return alph
+
+
 def allan_deviation(x, fs, taus="octave", *, alpha="auto", confidence=ONE_SIGMA) -> AllanResult:
     """Overlapping Allan deviation of rate samples x taken at fs Hz.
 
@@ -648,28 +677,7 @@ def allan_deviation(x, fs, taus="octave", *, alpha="auto", confidence=ONE_SIGMA)
     del phase
 
     taus_s = ms / fs
-    if isinstance(alpha, str):
-        if alpha != "auto":
-            raise InputError("alpha", f"unknown noise type {alpha!r}; use 'auto' or an integer -2..2")
-        alph = np.empty((len(ms), k), dtype=int)
-        for j in range(k):
-            a = noise_type_from_slope(_local_slopes(taus_s, adev[:, j]))
-            # White phase noise (quantization) belongs to the shortest taus: a
-            # -1 slope after the curve has left it is scatter of the last,
-            # few-cluster points, and taking it as alpha = +2 would claim a
-            # huge EDF there. Such points are read as white rate noise.
-            lead = int(np.argmax(a != 2)) if np.any(a != 2) else len(a)
-            a[lead:][a[lead:] == 2] = 0
-            alph[:, j] = a
-    else:
-        a_in = np.asarray(alpha, dtype=int)
-        try:
-            alph = np.broadcast_to(a_in.reshape(-1, 1) if a_in.ndim == 1 else a_in, (len(ms), k)).copy()
-        except ValueError:
-            raise InputError("alpha", f"noise types of shape {a_in.shape} do not match {len(ms)} taus "
-                                      f"x {k} columns; give one integer or one per tau") from None
-        if np.any((alph < -2) | (alph > 2)):
-            raise InputError("alpha", "noise type alpha must be between -2 and 2")
+    alph = _noise_types(alpha, taus_s, adev)
     edf = _edf_array(alph, np.broadcast_to(ms[:, None], alph.shape), n + 1)
     if isinstance(alpha, str):
         # With the noise type read from the curve, never let the EDF rise with
