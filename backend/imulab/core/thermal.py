@@ -311,6 +311,8 @@ def _direction(T, thr=0.1):
 
 
 # --------------------------------------------------------------------------- fit
+# long: the whole fit in one reading order (segments -> blocks -> order selection -> uncertainty -> checks); it is
+# being extended in parallel (gyro scale against temperature, issue 16), so it is split after that lands.
 def fit_thermal(segments, rate_hz: float, *, reference_c: float | None = None, block_s: float = 10.0,
                 chunk_s: float = 1200.0, max_order: int = MAX_ORDER, order: int | None = None, gravity: float = G0,
                 still_accel: float = 0.05, still_gyro: float = 0.02, max_rate_c_min: float = 1.0,

@@ -248,6 +248,8 @@ def _verdict(v: dict | None) -> str:
 PRINT_SCRIPT = 'document.getElementById("print").addEventListener("click", () => window.print());'
 
 
+# long: the certificate's HTML written out section by section, in the order it prints; it is one template,
+# and moves into a template file when the certificates get an HTML template library (issue 12).
 def render_html(ctx: dict) -> str:
     """The certificate of ``ctx["cal"]`` (a CalibrationPublic with its verdict and approval)."""
     cal = ctx["cal"]

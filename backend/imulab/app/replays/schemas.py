@@ -87,8 +87,8 @@ class ReplayCreate(BaseModel):
     static_s: float = Field(gt=0, description="Rest period at the start of the record, s (for the alignment)")
     denoise: ReplayDenoise | None = None
     mounting: ReplayMounting | None = None
-    lever_arm: list[float] | None = Field(None, min_length=3, max_length=3, description="IMU position from the "
-                                                                                       "vehicle reference, body axes, m")
+    lever_arm: list[float] | None = Field(None, min_length=3, max_length=3,
+                                          description="IMU position from the vehicle reference, body axes, m")
     heading: Literal["auto", "given", "magnetometer", "gyrocompass", "gps_course"] | None = Field(None, description=(
         "auto (default): initial.yaw_deg if given, else gyrocompassing if feasible, else the GPS course"))
     declination_deg: float | None = Field(None, ge=-180, le=180)
