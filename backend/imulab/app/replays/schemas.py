@@ -9,9 +9,9 @@ models check the shape and the ranges that need nothing else.
 from __future__ import annotations
 
 from datetime import datetime
-from typing import Literal
+from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field
 
 from ..text import Serial, one_line
 
@@ -61,14 +61,27 @@ class ReplayMounting(BaseModel):
 
 
 class Trajectory(BaseModel):
-    """A reference trajectory (a simulated drive's truth), for the error figures."""
+    """A reference trajectory (a simulated drive's truth, as ``imulab.core.nav`` writes it), for the error figures."""
 
-    model_config = ConfigDict(extra="allow")
+    model_config = ConfigDict(extra="forbid")
 
     t: list[float]
     lat_deg: list[float]
     lon_deg: list[float]
+    alt_m: list[float] | None = None
+    velocity_ned: list[list[float]] | None = None
     rph_deg: list[list[float]]
+
+
+def _no_nul(value: str) -> str:
+    if "\x00" in value:
+        raise ValueError("a NUL character is not allowed in an NMEA sentence; send the line as the receiver wrote it")
+    return value
+
+
+#: One NMEA sentence as received (its checksum and fields are the parser's to judge; no NUL, which no database
+#: column can hold).
+Sentence = Annotated[str, AfterValidator(_no_nul)]
 
 
 class ReplayCreate(BaseModel):
@@ -80,7 +93,7 @@ class ReplayCreate(BaseModel):
         "static_s": 30.0}})
 
     imu: ReplayImu
-    nmea: list[tuple[float, str]] = Field(default_factory=list, description=(
+    nmea: list[tuple[float, Sentence]] = Field(default_factory=list, description=(
         "[[t, sentence], ...] with t the receive time on the IMU clock, s; RMC feeds the filter, GGA altitude "
         "when present"))
     initial: ReplayInitial

@@ -19,7 +19,7 @@ def parse_capture_csv(data: bytes) -> np.ndarray:
 def parse_nmea_log(data: bytes) -> list[list]:
     out = []
     for i, raw in enumerate(data.decode("ascii", errors="replace").splitlines()):
-        line = raw.strip()
+        line = raw.replace("\x00", "").strip()  # NULs are line noise (a receiver powering up), never a sentence
         if not line or line.startswith("#"):
             continue
         sep = line.find(",") if line.find(",") != -1 and line.find(",") < line.find("$") else line.find(" ")
