@@ -29,8 +29,7 @@ PACKAGE = ROOT / "imulab"
 
 #: Cycles still open elsewhere (issue 12 part 3: one error hierarchy mapped to HTTP in one place
 #: untangles errors -> idempotency -> auth.deps -> users.service -> errors). Shrinks, never grows.
-KNOWN_CYCLES = [frozenset({"imulab.app.errors", "imulab.app.idempotency", "imulab.app.auth.deps",
-                           "imulab.app.users.service"})]
+KNOWN_CYCLES: list[frozenset] = []  # none left (the errors hierarchy is a leaf; http_errors maps it)
 #: Domains whose function-level imports must each carry a reason (the rest of app: the budget below).
 STRICT_DOMAINS = ("calibrations", "records", "exports")
 #: Function-level imports without a reason elsewhere in imulab.app (58 when this test was written).
@@ -182,7 +181,8 @@ def test_calibration_record_domains_point_one_way():
     """calibrations <- records (read model, verdict, approval) <- exports; the routers are the HTTP edge.
 
     The workbench key (``exports.signing``, ``exports.models``) is a leaf that
-    records sign approvals with: it imports nothing of the app but ``db``.
+    records sign approvals with: it imports nothing of the app but the leaves
+    ``db``, ``config`` (the passphrase) and ``errors`` (the hierarchy).
     """
     key = {"imulab.app.exports.signing", "imulab.app.exports.models"}
     below = {"calibrations": {"records", "exports"}, "records": {"exports"}}
@@ -194,7 +194,7 @@ def test_calibration_record_domains_point_one_way():
     assert not bad, f"records build on calibrations and exports on records, never back: {bad}"
     for i in imports():
         if i.source in key and i.target.startswith("imulab.app."):
-            assert i.target in key or i.target == "imulab.app.db", i
+            assert i.target in key or i.target in {"imulab.app.db", "imulab.app.config", "imulab.app.errors"}, i
 
 
 def test_function_level_imports_say_why():

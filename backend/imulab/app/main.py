@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib
 import logging
 import threading
 from contextlib import asynccontextmanager
@@ -15,33 +14,51 @@ from fastapi.staticfiles import StaticFiles
 from sqlalchemy.orm import sessionmaker
 
 from .. import __version__
-from . import errors
+from . import http_errors
 from .config import Settings
+from . import health as readiness
 from . import procedures, security
 from .devices import service as devices
 from .db import ROOT, make_engine, make_sessionmaker
 from .jobs import make_runner
 from .limits import BodySizeLimit, ReadOnlyGets
+from .requestlog import RequestLog
+from .analyses import denoise as denoise_router
+from .analyses import router as analyses_router
+from .audit import router as audit_router
+from .auth import router as auth_router
+from .calibrations import router as calibrations_router
+from .devices import router as devices_router
+from .exports import router as exports_router
+from .lab import router as lab_router
+from .procedures import router as procedures_router
+from .recordings import router as recordings_router
+from .records import router as records_router
+from .replays import router as replays_router
+from .units import router as units_router
+from .users import router as users_router
+from .users import setup as setup_router
+from .vehicles import router as vehicles_router
 
 FRONTEND = ROOT / "frontend"
-#: Domain routers, in the order their routes are matched ("<folder>.router").
+#: Domain routers, in the order their routes are matched.
 ROUTERS = [
-    "auth.router",
-    "units.router",
-    "calibrations.router",
-    "audit.router",
-    "analyses.router",
-    "analyses.denoise",
-    "replays.router",
-    "records.router",
-    "lab.router",
-    "users.setup",
-    "users.router",
-    "exports.router",
-    "devices.router",
-    "vehicles.router",
-    "recordings.router",
-    "procedures.router",
+    auth_router.router,
+    units_router.router,
+    calibrations_router.router,
+    audit_router.router,
+    analyses_router.router,
+    denoise_router.router,
+    replays_router.router,
+    records_router.router,
+    lab_router.router,
+    setup_router.router,
+    users_router.router,
+    exports_router.router,
+    devices_router.router,
+    vehicles_router.router,
+    recordings_router.router,
+    procedures_router.router,
 ]
 PLOTLY_JS = Path(plotly.__file__).parent / "package_data" / "plotly.min.js"
 
@@ -102,20 +119,18 @@ def create_app(settings: Settings | None = None, *, session_factory: sessionmake
     app.state.settings = settings
     app.state.engine = engine
     app.state.sessionmaker = session_factory
-    app.state.jobs = make_runner(session_factory, settings.database_url, settings.jobs_mode)  # engine on PostgreSQL
+    app.state.jobs = make_runner(session_factory, settings.database_url, settings.job_runner)  # engine on PostgreSQL
     devices.create_state(app, settings, session_factory)  # app.state.devices, app.state.recorder
     procedures.create_state(app, session_factory)  # app.state.procedures
-    errors.install(app)
+    http_errors.install(app)
 
     @app.get("/api/health", tags=["health"])
     def health() -> dict:
         return {"status": "ok", "version": __version__}
 
-    from . import health  # readiness (GET /api/ready) beside the contract's health above
-
-    app.include_router(health.router)
-    for module in ROUTERS:
-        app.include_router(importlib.import_module(f"{__package__}.{module}").router)
+    app.include_router(readiness.router)  # readiness (GET /api/ready) beside the contract's health above
+    for router in ROUTERS:
+        app.include_router(router)
 
     @app.get("/vendor/plotly.min.js", include_in_schema=False)
     def plotly_bundle():
@@ -129,13 +144,12 @@ def create_app(settings: Settings | None = None, *, session_factory: sessionmake
 
     app.mount("/static", NoCacheStatic(directory=FRONTEND), name="static")
 
-    errors.document(app)  # the 4xx of every operation in the OpenAPI
+    http_errors.document(app)  # the 4xx of every operation in the OpenAPI
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
     app.add_middleware(ReadOnlyGets)
     # Security headers on every response, the offline /docs (FastAPI's own docs pages use a CDN and
     # inline script, hence docs_url=None above), token redaction in the logs: see security.py.
     security.install(app, FRONTEND)
-    from .requestlog import RequestLog
 
     build = app.build_middleware_stack  # outermost, so a 500 is logged with its id too
     app.build_middleware_stack = lambda: RequestLog(build())

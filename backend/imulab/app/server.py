@@ -19,11 +19,11 @@ devices (the database holds every finished step; see procedures/engine.py).
 
 from __future__ import annotations
 
-import os
 import subprocess
 import sys
+from os import getpid
 
-from .config import Settings
+from .config import Settings, get_settings, pass_to_children
 
 #: Seconds uvicorn lets requests in flight finish after SIGTERM.
 GRACEFUL_S = 30.0
@@ -94,8 +94,8 @@ def app_from_environment():
     """The app of one uvicorn worker process (``--workers N``): settings from the parent's environment."""
     from .main import create_app
 
-    return create_app(Settings(database_url=os.environ["IMULAB_DATABASE_URL"], relay=True,
-                               seed_demos=os.environ.get("IMULAB_DEMOS", "1") != "0"))
+    env = get_settings()  # what the parent passed on (pass_to_children)
+    return create_app(Settings(database_url=env.database_url, relay=True, seed_demos=env.demos))
 
 
 def _start_station(database: str) -> subprocess.Popen:
@@ -103,8 +103,8 @@ def _start_station(database: str) -> subprocess.Popen:
     import socket
 
     cmd = [sys.executable, "-m", "imulab.cli", "station", "--simulate", "--database", database,
-           "--name", f"{socket.gethostname()}-serve-{os.getpid()}"]
-    return subprocess.Popen(cmd, env=os.environ.copy())
+           "--name", f"{socket.gethostname()}-serve-{getpid()}"]
+    return subprocess.Popen(cmd)  # inherits this environment
 
 
 def serve(*, host: str, port: int, database: str, simulate: bool, workers: int = 1, relay: bool = False) -> int:
@@ -119,7 +119,7 @@ def serve(*, host: str, port: int, database: str, simulate: bool, workers: int =
         return 2
     upgrade(database)  # idempotent; the embedded default needs no separate step
     _bootstrap_token(database)
-    demos = os.environ.get("IMULAB_DEMOS", "1") != "0"
+    demos = get_settings().demos
     common = dict(host=host, port=port, log_level="info", log_config=_log_config(), access_log=False,
                   timeout_graceful_shutdown=GRACEFUL_S)
     if workers == 1:
@@ -135,7 +135,7 @@ def serve(*, host: str, port: int, database: str, simulate: bool, workers: int =
         finally:
             _stop(station)
         return 0
-    os.environ["IMULAB_DATABASE_URL"] = database  # the workers' settings (app_from_environment)
+    pass_to_children(database_url=database)  # the workers' settings (app_from_environment)
     station = _start_station(database) if simulate else None
     print(f"imulab workbench on http://{host}:{port}/  ({workers} server processes, relay mode; API docs: /docs, "
           f"database: {database})", file=sys.stderr)

@@ -7,11 +7,10 @@ import os
 import re
 import stat
 
-from fastapi import HTTPException
-
+from ..config import get_settings
 from ...core.errors import InputError
 from ...devices.errors import BaudMismatch, DeviceError, DeviceMismatch, DeviceTimeout, PortNotFound
-from ..errors import NotFound, field_to_loc
+from ..errors import Conflict, FieldError, ImulabError, NotFound
 
 log = logging.getLogger("imulab.devices")
 
@@ -24,17 +23,16 @@ _ERRORS = [
 ]
 
 
-def device_error(exc: DeviceError) -> HTTPException:
+def device_error(exc: DeviceError) -> ImulabError:
     """A 4xx whose detail is the driver's message (it names the port, the problem and the fix)."""
     if "already connected" in exc.message:
-        return HTTPException(409, detail=exc.message)
+        return Conflict(exc.message)
     for cls, status, field, kind in _ERRORS:
         if isinstance(exc, cls):
             break
     else:
         status, field, kind = 422, "port", "device_error"
-    return HTTPException(status, detail=[{"loc": field_to_loc(field), "field": field, "msg": exc.message,
-                                          "type": kind}])
+    return FieldError(field, exc.message, type=kind, status_code=status)
 
 
 def with_links(d: dict) -> dict:
@@ -169,7 +167,7 @@ def connect_simulated_vehicle(dm, seed) -> None:
     """``--simulate``'s flight controller (docs/vehicles.md): PX4; IMULAB_SIMULATE_AUTOPILOT=ardupilot or none."""
     from ...devices import mavlink
 
-    autopilot = os.environ.get("IMULAB_SIMULATE_AUTOPILOT", "px4")
+    autopilot = get_settings().simulate_autopilot
     if autopilot == "none":  # the bench without a vehicle
         return
     try:

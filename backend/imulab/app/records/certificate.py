@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from ... import __version__
+from ..errors import Unavailable
 
 K_COVERAGE = 2.0
 AXES = "xyz"
@@ -278,6 +279,8 @@ def _signatory(lab: dict) -> str:
     return f'<div>Authorised signatory: {_e(lab["signatory"])}</div>' if lab.get("signatory") else ""
 
 
+# long: the certificate's HTML written out section by section, in the order it prints; it is one template,
+# and moves into a template file when the certificates get an HTML template library (issue 12).
 def render_html(ctx: dict) -> str:
     """The certificate of ``ctx["cal"]`` (a CalibrationPublic with its verdict and approval)."""
     cal = ctx["cal"]
@@ -406,13 +409,14 @@ Issued {_e(_time(ctx["issued_at"]))} by {_e(ctx["issued_by"])}.</p>
 """
 
 
-class PdfUnavailable(Exception):
-    def __init__(self, message: str):
-        self.message = message
+class PdfUnavailable(Unavailable):
+    """No Chromium to print the PDF (503; the message says what to install)."""
 
 
 def chromium_path() -> str | None:
-    p = os.environ.get(CHROMIUM_ENV) or CHROMIUM_DEFAULT
+    from ..config import get_settings
+
+    p = get_settings().chromium
     if os.path.isfile(p) and os.access(p, os.X_OK):
         return p
     return shutil.which("chromium") or shutil.which("chromium-browser")

@@ -17,6 +17,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from ...core import drives
 from ..captures import repository as captures
+from . import repository
 from .models import Replay
 from .service import run
 
@@ -35,14 +36,12 @@ def seed(factory: sessionmaker[Session], runner) -> int:
         if s.get_bind().dialect.name == "postgresql":
             # Several server processes start at once (serve --workers N): one seeds, the others then find them.
             s.execute(sa.text("SELECT pg_advisory_xact_lock(hashtext('imulab.demo-seed'))"))
-        have = set(s.scalars(sa.select(Replay.name).where(Replay.name.like("Demo:%"))))
+        have = repository.names_like(s, "Demo:%")
         for path, name in DEMOS.items():
             if name in have:
                 continue
-            row = Replay(name=name, status="queued", progress=0.0, params={"demo": path}, nmea=[],
-                         created_by="imulab (demo)")
-            s.add(row)
-            s.flush()
+            row = repository.add(s, name=name, status="queued", progress=0.0, params={"demo": path}, nmea=[],
+                                 created_by="imulab (demo)")
             made.append(row.id)
         s.commit()
     for row_id in made:

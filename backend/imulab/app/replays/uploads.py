@@ -2,34 +2,24 @@
 
 from __future__ import annotations
 
-import io
-
 import numpy as np
 
+from fastapi.exceptions import RequestValidationError
+from pydantic import ValidationError
+
+from ...core import capture_csv
 from ...core.errors import InputError
-
-CSV_HEADER = ["t", "ax", "ay", "az", "gx", "gy", "gz"]
-
+from .schemas import ReplayCreate
 
 def parse_capture_csv(data: bytes) -> np.ndarray:
-    text = data.decode("utf-8", errors="replace")
-    first = text.split("\n", 1)[0].strip().lower().replace(" ", "")
-    if first.split(",") != CSV_HEADER:
-        raise InputError("imu", f"expected the header {','.join(CSV_HEADER)} (as `imulab capture` writes), "
-                                f"got {first[:60]!r}")
-    try:
-        rows = np.loadtxt(io.StringIO(text), delimiter=",", skiprows=1, ndmin=2)
-    except ValueError as exc:
-        raise InputError("imu", f"could not read the CSV: {exc}") from None
-    if rows.shape[1] != 7:
-        raise InputError("imu", f"expected 7 columns, got {rows.shape[1]}")
-    return rows
+    """``(n, 7)`` rows t, ax..gz of a capture CSV (:mod:`imulab.core.capture_csv`), errors naming ``imu``."""
+    return capture_csv.read(data, field="imu").rows
 
 
 def parse_nmea_log(data: bytes) -> list[list]:
     out = []
     for i, raw in enumerate(data.decode("ascii", errors="replace").splitlines()):
-        line = raw.strip()
+        line = raw.replace("\x00", "").strip()  # NULs are line noise (a receiver powering up), never a sentence
         if not line or line.startswith("#"):
             continue
         sep = line.find(",") if line.find(",") != -1 and line.find(",") < line.find("$") else line.find(" ")
@@ -43,12 +33,20 @@ def parse_nmea_log(data: bytes) -> list[list]:
     return out
 
 
-def body_from_files(imu: bytes, nmea: bytes, *, lat_deg, lon_deg, alt_m, yaw_deg, static_s, compare, name) -> dict:
+def body_from_files(imu: bytes, nmea: bytes, *, lat_deg, lon_deg, alt_m, yaw_deg, static_s, compare,
+                    name, unit=None, apply_calibration=False) -> tuple[ReplayCreate, np.ndarray]:
+    """The request of an upload (its IMU samples apart, already parsed: (n, 7))."""
     rows = parse_capture_csv(imu)
     dt = np.diff(rows[:, 0])
     rate = float(1.0 / np.median(dt)) if len(dt) else None
     initial = {"lat_deg": lat_deg, "lon_deg": lon_deg, "alt_m": alt_m}
     if yaw_deg is not None:
         initial["yaw_deg"] = yaw_deg
-    return {"imu": {"rate_hz": rate, "samples": rows}, "nmea": parse_nmea_log(nmea), "initial": initial,
-            "static_s": static_s, "compare": compare, "name": name}
+    try:
+        body = ReplayCreate.model_validate({"imu": {"rate_hz": rate, "samples": []}, "nmea": parse_nmea_log(nmea),
+                                            "initial": initial, "static_s": static_s, "compare": compare,
+                                            "name": name, "unit": unit,
+                                            "apply_calibration": apply_calibration})
+    except ValidationError as exc:  # a form field out of range: the same 422 as a bad JSON body
+        raise RequestValidationError(exc.errors(include_url=False)) from None
+    return body, rows
