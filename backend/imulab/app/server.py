@@ -20,10 +20,10 @@ devices (the database holds every finished step; see procedures/engine.py).
 from __future__ import annotations
 
 import copy
-import os
 import socket
 import subprocess
 import sys
+from os import getpid
 
 import sqlalchemy as sa
 import uvicorn
@@ -32,7 +32,7 @@ from uvicorn.config import LOGGING_CONFIG
 
 from .auth.repository import count_tokens
 from .auth.service import create_token
-from .config import Settings
+from .config import Settings, get_settings, pass_to_children
 from .db import make_engine, make_sessionmaker, upgrade
 from .main import create_app
 
@@ -91,15 +91,15 @@ def check_options(*, database: str, workers: int, relay: bool, simulate: bool) -
 
 def app_from_environment():
     """The app of one uvicorn worker process (``--workers N``): settings from the parent's environment."""
-    return create_app(Settings(database_url=os.environ["IMULAB_DATABASE_URL"], relay=True,
-                               seed_demos=os.environ.get("IMULAB_DEMOS", "1") != "0"))
+    env = get_settings()  # what the parent passed on (pass_to_children)
+    return create_app(Settings(database_url=env.database_url, relay=True, seed_demos=env.demos))
 
 
 def _start_station(database: str) -> subprocess.Popen:
     """``imulab station --simulate`` beside the workers of ``serve --workers N --simulate``."""
     cmd = [sys.executable, "-m", "imulab.cli", "station", "--simulate", "--database", database,
-           "--name", f"{socket.gethostname()}-serve-{os.getpid()}"]
-    return subprocess.Popen(cmd, env=os.environ.copy())
+           "--name", f"{socket.gethostname()}-serve-{getpid()}"]
+    return subprocess.Popen(cmd)  # inherits this environment
 
 
 def serve(*, host: str, port: int, database: str, simulate: bool, workers: int = 1, relay: bool = False) -> int:
@@ -110,7 +110,7 @@ def serve(*, host: str, port: int, database: str, simulate: bool, workers: int =
         return 2
     upgrade(database)  # idempotent; the embedded default needs no separate step
     _bootstrap_token(database)
-    demos = os.environ.get("IMULAB_DEMOS", "1") != "0"
+    demos = get_settings().demos
     common = dict(host=host, port=port, log_level="info", log_config=_log_config(), access_log=False,
                   timeout_graceful_shutdown=GRACEFUL_S)
     if workers == 1:
@@ -124,7 +124,7 @@ def serve(*, host: str, port: int, database: str, simulate: bool, workers: int =
         finally:
             _stop(station)
         return 0
-    os.environ["IMULAB_DATABASE_URL"] = database  # the workers' settings (app_from_environment)
+    pass_to_children(database_url=database)  # the workers' settings (app_from_environment)
     station = _start_station(database) if simulate else None
     print(f"imulab workbench on http://{host}:{port}/  ({workers} server processes, relay mode; API docs: /docs, "
           f"database: {database})", file=sys.stderr)

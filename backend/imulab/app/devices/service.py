@@ -7,13 +7,12 @@ import os
 import re
 import stat
 
-from fastapi import HTTPException
-
+from ..config import get_settings
 from ...core.errors import InputError
 from ...devices import mavlink
 from ...devices.errors import BaudMismatch, DeviceError, DeviceMismatch, DeviceTimeout, PortNotFound
 from ...devices.manager import DeviceManager
-from ..errors import NotFound, field_to_loc
+from ..errors import Conflict, FieldError, ImulabError, NotFound
 from ..pubsub import LocalBus, make_bus
 from ..recordings.recorder import Recorder
 from .relay import RelayRecorder, RemoteDevices
@@ -29,17 +28,16 @@ _ERRORS = [
 ]
 
 
-def device_error(exc: DeviceError) -> HTTPException:
+def device_error(exc: DeviceError) -> ImulabError:
     """A 4xx whose detail is the driver's message (it names the port, the problem and the fix)."""
     if "already connected" in exc.message:
-        return HTTPException(409, detail=exc.message)
+        return Conflict(exc.message)
     for cls, status, field, kind in _ERRORS:
         if isinstance(exc, cls):
             break
     else:
         status, field, kind = 422, "port", "device_error"
-    return HTTPException(status, detail=[{"loc": field_to_loc(field), "field": field, "msg": exc.message,
-                                          "type": kind}])
+    return FieldError(field, exc.message, type=kind, status_code=status)
 
 
 def with_links(d: dict) -> dict:
@@ -163,7 +161,7 @@ def startup(app) -> None:
 
 def connect_simulated_vehicle(dm, seed) -> None:
     """``--simulate``'s flight controller (docs/vehicles.md): PX4; IMULAB_SIMULATE_AUTOPILOT=ardupilot or none."""
-    autopilot = os.environ.get("IMULAB_SIMULATE_AUTOPILOT", "px4")
+    autopilot = get_settings().simulate_autopilot
     if autopilot == "none":  # the bench without a vehicle
         return
     try:

@@ -31,7 +31,6 @@ import base64
 import hashlib
 import json
 import math
-import os
 import re
 from dataclasses import dataclass
 from decimal import Decimal
@@ -39,16 +38,17 @@ from pathlib import Path
 
 import sqlalchemy as sa
 import yaml
-from fastapi import HTTPException
 from cryptography.exceptions import InvalidSignature
 from cryptography.hazmat.primitives import serialization
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey, Ed25519PublicKey
 
+from ..config import get_settings
+from ..errors import Unavailable
 from .models import SigningKey
 
 ALGORITHM = "Ed25519"
 CANONICALIZATION = "RFC 8785 (JCS) of the document without its top-level \"signature\" member, UTF-8"
-PASSPHRASE_ENV = "IMULAB_SIGNING_KEY_PASSPHRASE"
+PASSPHRASE_ENV = "IMULAB_SIGNING_KEY_PASSPHRASE"  # Settings.signing_key_passphrase (app/config.py)
 SIGNATURE_MARK = "imulab-signature:"
 _SIG_LINE = re.compile(r"^(?:#|//|;)\s*imulab-signature:\s*Ed25519\s+key_id=(?P<key_id>\S+)\s+value=(?P<value>[A-Za-z0-9+/=_-]+)\s*$")
 
@@ -174,13 +174,12 @@ class Signer:
         return self._private.sign(data)
 
 
-class SigningKeyUnavailable(Exception):
-    def __init__(self, message: str):
-        self.message = message
+class SigningKeyUnavailable(Unavailable):
+    """The signing key is locked (no or a wrong passphrase): 503, the message says how to unlock it."""
 
 
 def _passphrase() -> bytes | None:
-    p = os.environ.get(PASSPHRASE_ENV)
+    p = get_settings().signing_key_passphrase
     return p.encode() if p else None
 
 
@@ -215,11 +214,8 @@ def get_signer(session) -> Signer:
 
 
 def signer_or_503(session) -> Signer:
-    """The workbench key, or a 503 that says how to unlock it."""
-    try:
-        return get_signer(session)
-    except SigningKeyUnavailable as exc:
-        raise HTTPException(503, detail=exc.message) from None
+    """The workbench key, or :class:`SigningKeyUnavailable` (503 saying how to unlock it)."""
+    return get_signer(session)
 
 
 def public_keys(session) -> dict[str, bytes]:

@@ -9,13 +9,12 @@ no key at all). Every failure prints why on stderr.
 
 from __future__ import annotations
 
-import os
 import sys
 from pathlib import Path
 
 from sqlalchemy.engine import make_url
 
-from ..config import Settings
+from ..config import get_settings
 from ..db import make_engine, make_sessionmaker
 from . import signing
 from .standing import UNKNOWN, standing, standing_from_document
@@ -61,7 +60,7 @@ def run_verify(file, database: str | None = None, key: str | None = None) -> int
             result = signing.verify_bytes(data, keys)
             where = standing_from_document(result.document) if result.valid else None
         else:
-            url = database or Settings().database_url
+            url = database or get_settings().database_url
             source = f"database {url}"
             keys, result, where = _check_with_database(url, data)
     except NoDatabase as exc:
@@ -94,4 +93,4 @@ def run_verify(file, database: str | None = None, key: str | None = None) -> int
 
 
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(run_verify(sys.argv[1], key=os.environ.get("IMULAB_VERIFY_KEY")))
+    sys.exit(run_verify(sys.argv[1], key=get_settings().verify_key))

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import base64
 import binascii
-import os
 from datetime import datetime, timedelta
 
 import sqlalchemy as sa
@@ -12,12 +11,11 @@ from fastapi import HTTPException
 from sqlalchemy.orm import Session
 
 from ..audit.repository import record
+from ..config import get_settings
 from ..db import utcnow
 from .models import LabSettings
 from .schemas import DueCalibration, DueUnit, LabPublic, LabUpdate
 
-#: Environment default of the four-eyes rule while no admin has set it ("0" turns it off).
-FOUR_EYES_ENV = "IMULAB_APPROVAL_FOUR_EYES"
 #: Recalibration interval while the lab has set none: a yearly calibration, the usual interval.
 DEFAULT_RECALIBRATION_DAYS = 365
 #: "Due" this many days before the due date (the overdue list's look-ahead).
@@ -33,7 +31,8 @@ def get_row(session: Session) -> LabSettings | None:
 
 
 def _env_four_eyes() -> bool:
-    return os.environ.get(FOUR_EYES_ENV, "1").strip().lower() not in ("0", "false", "no", "off")
+    """The four-eyes default while no admin has set it (``IMULAB_APPROVAL_FOUR_EYES``, on unless 0)."""
+    return get_settings().approval_four_eyes
 
 
 def four_eyes_required(session: Session) -> bool:

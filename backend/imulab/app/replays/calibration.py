@@ -17,14 +17,13 @@ import sqlalchemy as sa
 from sqlalchemy.orm import Session
 
 from ...core.errors import InputError
+from ..calibrations.models import Calibration
 
 FIELD = "apply_calibration"
 
 
 def stored_calibration(session: Session, unit_id: int | None, serial: str | None) -> dict:
     """``{"accel": {...}, "gyro": {...}}`` of the unit's approved calibrations (either may be missing)."""
-    from ..calibrations.models import Calibration
-
     if unit_id is None:
         raise InputError(FIELD, "name the unit whose calibration to apply (unit), or replay the raw data")
     rows = session.scalars(sa.select(Calibration).where(Calibration.unit_id == unit_id,
