@@ -30,11 +30,6 @@ PACKAGE = ROOT / "imulab"
 #: Cycles still open elsewhere (issue 12 part 3: one error hierarchy mapped to HTTP in one place
 #: untangles errors -> idempotency -> auth.deps -> users.service -> errors). Shrinks, never grows.
 KNOWN_CYCLES: list[frozenset] = []  # none left (the errors hierarchy is a leaf; http_errors maps it)
-#: Domains whose function-level imports must each carry a reason (the rest of app: the budget below).
-STRICT_DOMAINS = ("calibrations", "records", "exports")
-#: Function-level imports without a reason elsewhere in imulab.app (58 when this test was written).
-#: Lower it as they go; a new one needs a reason or a restructuring.
-UNREASONED_BUDGET = 58
 
 
 def _name(path: Path) -> str:
@@ -198,13 +193,12 @@ def test_calibration_record_domains_point_one_way():
 
 
 def test_function_level_imports_say_why():
-    inside = [i for i in imports() if i.in_function and i.source.startswith("imulab.app.")]
-    strict = [i for i in inside if _domain(i.source) in STRICT_DOMAINS]
-    assert not [i for i in strict if not i.reason], "an import inside a function needs a comment saying why"
-    elsewhere = {(i.source, i.line) for i in inside if not i.reason}
-    assert len(elsewhere) <= UNREASONED_BUDGET, (
-        f"{len(elsewhere)} function-level imports without a reason in imulab.app (budget {UNREASONED_BUDGET}): "
-        "import at the top, or say why on the line above")
+    """Every function-level import of imulab.app says why (none was left without one; a new one needs a reason)."""
+    inside = [i for i in imports() if i.in_function
+              and (i.source == "imulab.app" or i.source.startswith("imulab.app."))]
+    bad = sorted({f"{i.source}:{i.line}" for i in inside if not i.reason})
+    assert not bad, ("an import inside a function needs a comment saying why on the line above (a heavy or "
+                     f"optional library, a worker entry); else import at the top of the module: {bad}")
 
 
 def test_routers_are_the_http_edge():

@@ -22,6 +22,9 @@ from sqlalchemy.dialects.postgresql import JSONB
 from sqlalchemy.engine import make_url
 from sqlalchemy.orm import DeclarativeBase, Session, sessionmaker
 
+from .busy import Busy
+from .busy import busy_timeout_s as busy_timeout_s_default
+
 #: Constraint names are spelled out so migrations can drop them by name on every
 #: backend (SQLite has no names of its own for them).
 NAMING_CONVENTION = {
@@ -98,9 +101,7 @@ def make_engine(url: str, *, busy_timeout_s: float | None = None, **kw) -> sa.En
     :class:`~imulab.app.busy.Busy` (or the driver's lock error) says "retry
     later", which the API answers with 503.
     """
-    from .busy import Busy, busy_timeout_s as default_timeout
-
-    bound = default_timeout() if busy_timeout_s is None else float(busy_timeout_s)
+    bound = busy_timeout_s_default() if busy_timeout_s is None else float(busy_timeout_s)
     u = make_url(url)
     if u.get_backend_name() == "sqlite":
         _prepare_sqlite_path(u)
@@ -190,6 +191,7 @@ def session_scope(factory: sessionmaker[Session]) -> Iterator[Session]:
 
 
 def alembic_config(url: str):
+    # alembic (~0.5 s to load) only where a process migrates or reads the revision, not in every user of the engine
     from alembic.config import Config
 
     cfg = Config()
@@ -200,6 +202,7 @@ def alembic_config(url: str):
 
 def upgrade(url: str, revision: str = "head") -> None:
     """Apply the migrations up to ``revision`` (``imulab db upgrade``)."""
+    # alembic loads only to migrate (see alembic_config)
     from alembic import command
 
     u = make_url(url)
@@ -209,12 +212,14 @@ def upgrade(url: str, revision: str = "head") -> None:
 
 
 def downgrade(url: str, revision: str = "base") -> None:
+    # alembic loads only to migrate (see alembic_config)
     from alembic import command
 
     command.downgrade(alembic_config(url), revision)
 
 
 def current_revision(engine: sa.Engine) -> str | None:
+    # alembic loads only to read the revision (see alembic_config)
     from alembic.runtime.migration import MigrationContext
 
     with engine.connect() as conn:
@@ -222,6 +227,7 @@ def current_revision(engine: sa.Engine) -> str | None:
 
 
 def head_revision() -> str:
+    # alembic loads only to read the revision (see alembic_config)
     from alembic.script import ScriptDirectory
 
     return ScriptDirectory.from_config(alembic_config("sqlite://")).get_current_head()

@@ -19,6 +19,8 @@ import sqlalchemy as sa
 from fastapi import APIRouter, Request
 from fastapi.responses import JSONResponse
 
+from .db import head_revision
+
 router = APIRouter(tags=["health"])
 
 _HEAD: list[str] = []
@@ -26,8 +28,6 @@ _HEAD: list[str] = []
 
 def _head() -> str:
     if not _HEAD:
-        from .db import head_revision
-
         _HEAD.append(head_revision())
     return _HEAD[0]
 

@@ -8,6 +8,7 @@ all import :mod:`.errors`, so the hierarchy itself stays a leaf.
 from __future__ import annotations
 
 import logging
+import re
 import uuid
 
 import sqlalchemy as sa
@@ -98,8 +99,6 @@ def _auth_roles(dependant) -> tuple[bool, tuple | None]:
 
 def _allowed_methods(app: FastAPI, path: str) -> list[str]:
     """Every method some route serves at ``path`` (HEAD with GET, as Starlette answers it)."""
-    import re
-
     patterns = getattr(app.state, "_method_patterns", None)
     if patterns is None:
         patterns = []

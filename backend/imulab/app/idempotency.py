@@ -41,6 +41,7 @@ from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Mapped, Session, mapped_column
 
 from .auth.deps import CurrentPrincipal, SessionDep
+from .busy import Busy
 from .db import Base, UTCDateTime, read_only, utcnow
 from .errors import FieldError
 
@@ -151,8 +152,6 @@ class Idempotency:
                 row = self._find(session)
                 session.commit()
             if row is None:  # the other request rolled back and its key with it: let the client retry
-                from .busy import Busy
-
                 raise Busy(f"another request with the same {HEADER} was under way; retry") from None
             self._replay_or_reject(row)
 

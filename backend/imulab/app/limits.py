@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+from .db import READ_ONLY
+
 
 def _mib(n: int) -> str:
     return f"{n / 1048576:.0f} MiB" if n >= 1048576 else f"{n} bytes"
@@ -67,8 +69,6 @@ class ReadOnlyGets:
     async def __call__(self, scope, receive, send):
         if scope["type"] == "http" and scope["method"] in ("GET", "HEAD") \
                 and not scope["path"].endswith(_WRITING_GET):
-            from .db import READ_ONLY
-
             token = READ_ONLY.set(True)
             try:
                 return await self.app(scope, receive, send)

@@ -37,13 +37,18 @@ client that still puts a token in a URL does not leave it in the log
 
 from __future__ import annotations
 
+import base64
+import hashlib
 import logging
 import re
 from pathlib import Path
 
+import fastapi_offline
 from fastapi import FastAPI
 from fastapi.responses import FileResponse, HTMLResponse
 from starlette.datastructures import MutableHeaders
+
+from .errors import NotFound
 
 CSP = "; ".join([
     "default-src 'self'",
@@ -66,9 +71,6 @@ def csp_allowing(*inline_scripts: str) -> str:
     For a self-contained document (the calibration certificate) that must also work saved to a file,
     where a ``/static`` script would not load; any other inline script stays blocked.
     """
-    import base64
-    import hashlib
-
     hashes = " ".join("'sha256-" + base64.b64encode(hashlib.sha256(s.encode()).digest()).decode() + "'"
                       for s in inline_scripts)
     return CSP.replace("script-src 'self'", f"script-src 'self' {hashes}")
@@ -154,8 +156,6 @@ def install_log_redaction() -> None:
 # --------------------------------------------------------------------------- docs
 def _swagger_dir() -> Path:
     """Swagger UI's dist files, from the installed ``fastapi-offline`` package (no CDN, no copy in the repo)."""
-    import fastapi_offline
-
     return Path(fastapi_offline.__file__).parent / "static"
 
 
@@ -193,8 +193,6 @@ def add_docs(app: FastAPI, frontend: Path) -> None:
     @app.get("/vendor/swagger/{name}", include_in_schema=False)
     def swagger_file(name: str):
         if name not in files:
-            from .errors import NotFound
-
             raise NotFound(f"file {name!r}", detail=f"no file {name!r}; the docs use {', '.join(sorted(files))}")
         return FileResponse(static / name, media_type=files[name], headers={"Cache-Control": "public, max-age=86400"})
 

@@ -26,6 +26,7 @@ from fastapi import Request
 from fastapi.routing import APIRoute
 
 from ..core.errors import InputError
+from .errors import input_error_response
 
 _QUOTE, _LBRACE, _RBRACE, _BACKSLASH = 34, 123, 125, 92
 
@@ -142,8 +143,6 @@ class StrictJSONRoute(APIRoute):
             body = await request.body()
             err = duplicate_key_error(body)
             if err is not None:
-                from .errors import input_error_response
-
                 return input_error_response(err)
             if len(body) < BIG_BODY:
                 return await handler(request)

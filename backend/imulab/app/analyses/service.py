@@ -18,12 +18,13 @@ from ...core.errors import InputError
 from ..audit.repository import record
 from ..calibrations.service import as_samples
 from ..captures import repository as captures
+from ..captures.blob import pack
 from ..db import utcnow
 from ..errors import NotFound
-from ..captures.blob import pack
 from ..exports.formats import escape_kalibr
 from ..idempotency import Idempotency
 from ..jobs import handler, submit_after_commit
+from ..recordings.service import make_capture
 from ..units import repository as units_repo
 from ..units.models import Unit
 from . import repository
@@ -97,8 +98,6 @@ def create(session: Session, serial: str, body: NoiseAnalysisCreate, principal, 
         raise InputError("samples", "send exactly one of samples ([[ax, ay, az, gx, gy, gz], ...]), capture_id or "
                                     f"recording_id (got {', '.join(sources) or 'none'})")
     if body.recording_id is not None:
-        from ..recordings.service import make_capture
-
         made, _ = make_capture(session, body.recording_id, principal, recorder)
         if made.unit != unit.serial:
             raise InputError("recording_id", f"recording {body.recording_id} belongs to unit {made.unit!r}, "

@@ -4,6 +4,7 @@ from fastapi import APIRouter, Query
 
 from ..auth.deps import SessionDep, Supervisor
 from .repository import list_events
+from .verify import verify as verify_trail
 
 router = APIRouter(prefix="/api/audit", tags=["audit"])
 
@@ -38,6 +39,4 @@ def audit(session: SessionDep, principal: Supervisor, unit: str | None = Query(N
                         "the chain's last seq and hash (note it elsewhere to anchor the trail); `legacy` lists "
                         "records older than the signed trail.")
 def verify(session: SessionDep, principal: Supervisor) -> dict:
-    from .verify import verify as run
-
-    return run(session)
+    return verify_trail(session)

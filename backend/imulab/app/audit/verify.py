@@ -29,11 +29,19 @@ can read an unencrypted signing key (see :mod:`imulab.app.records.signature`).
 from __future__ import annotations
 
 import hashlib
+import json
 import zlib
 
 import sqlalchemy as sa
 
+from ..calibrations.models import Calibration
+from ..captures.models import Capture
+from ..db import current_revision, make_engine
+from ..exports.models import SigningKey
+from ..records import signature
+from ..records.models import CalibrationApproval
 from . import chain
+from .models import AuditEvent
 
 LOCKED = ("approved", "superseded")
 MAX_LISTED = 100
@@ -46,8 +54,6 @@ def _problem(entity: str, id_, problem: str, **extra) -> dict:
 
 def _walk_chain(conn, out: dict) -> dict:
     """Check the chain; returns what later checks need from it."""
-    from .models import AuditEvent
-
     t = AuditEvent.__table__
     seen = {"approve": set(), "supersede": set(), "start": []}
     expected, prev, n = 1, chain.GENESIS, 0
@@ -89,12 +95,6 @@ def _legacy(starts: list[dict]) -> dict[str, set]:
 
 
 def _check_records(conn, seen: dict, out: list) -> dict:
-    from ..calibrations.models import Calibration
-    from ..captures.models import Capture
-    from ..exports.models import SigningKey
-    from ..records import signature
-    from ..records.models import CalibrationApproval
-
     legacy = _legacy(seen["start"])
     keys = {k: bytes(p) for k, p in conn.execute(sa.select(SigningKey.key_id, SigningKey.public_key))}
     ct, at, pt = Calibration.__table__, CalibrationApproval.__table__, Capture.__table__
@@ -224,10 +224,6 @@ def _ids(ids: list[int]) -> str:
 
 def run_verify_cli(database: str, *, as_json: bool = False) -> int:
     """``imulab audit verify``: 0 intact, 1 broken, 2 when the database cannot be checked."""
-    import json
-
-    from ..db import current_revision, make_engine
-
     engine = make_engine(database)
     try:
         insp = sa.inspect(engine)

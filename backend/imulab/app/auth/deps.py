@@ -9,6 +9,7 @@ from sqlalchemy.orm import Session
 
 from ..db import read_only
 from ..errors import Forbidden, Unauthorized
+from ..users import service as users
 from .service import Principal, authenticate
 
 ALL_ROLES = ("fixture", "technician", "supervisor", "admin")
@@ -49,8 +50,6 @@ def _principal(request: Request, session: Session) -> Principal:
     """
     header = request.headers.get("authorization", "")
     if not header:
-        from ..users import service as users
-
         cookie = request.cookies.get(users.COOKIE)
         if cookie:
             found = users.authenticate_session(session, cookie)

@@ -5,6 +5,7 @@ from fastapi.responses import Response
 
 from ..auth.deps import Admin, AnyRole, SessionDep
 from ..errors import error
+from ..errors import NotFound
 from ..strict_json import StrictJSONRoute
 from . import service
 from .schemas import DueUnit, LabPublic, LabUpdate, LogoSet
@@ -43,8 +44,6 @@ def delete_logo(session: SessionDep, principal: Admin) -> LabPublic:
 def get_logo(session: SessionDep, principal: AnyRole) -> Response:
     row = service.get_row(session)
     if row is None or row.logo is None:
-        from ..errors import NotFound
-
         raise NotFound("logo")
     return Response(row.logo, media_type=row.logo_type, headers={"Content-Disposition": "inline"})
 

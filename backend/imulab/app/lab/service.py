@@ -11,8 +11,11 @@ from fastapi import HTTPException
 from sqlalchemy.orm import Session
 
 from ..audit.repository import record
+from ..calibrations.models import Calibration
 from ..config import get_settings
 from ..db import utcnow
+from ..procedures.models import Procedure, ProcedureEvent
+from ..units.models import Unit
 from .models import LabSettings
 from .schemas import DueCalibration, DueUnit, LabPublic, LabUpdate
 
@@ -121,8 +124,6 @@ def branding(session: Session) -> dict:
 # --------------------------------------------------------------------------- four eyes
 def people_behind(session: Session, cal) -> set[str]:
     """Who recorded ``cal``: its creator, and everyone who acted in the procedure that produced it."""
-    from ..procedures.models import Procedure, ProcedureEvent
-
     names = {cal.created_by}
     procs = session.execute(sa.select(Procedure.id, Procedure.created_by, Procedure.operator)
                             .where(Procedure.calibration_id == cal.id)).all()
@@ -162,9 +163,6 @@ def due_units(session: Session, *, within_days: int | None = DUE_SOON_DAYS, now:
     One query for all units. ``within_days`` keeps the units due within that many days, overdue, or
     never approved; None keeps all. Most urgent first.
     """
-    from ..calibrations.models import Calibration
-    from ..units.models import Unit
-
     now = now or utcnow()
     row = get_row(session)
     rows = session.execute(

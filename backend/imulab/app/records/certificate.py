@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from ... import __version__
+from ..config import get_settings
 from ..errors import Unavailable
 
 K_COVERAGE = 2.0
@@ -414,8 +415,6 @@ class PdfUnavailable(Unavailable):
 
 
 def chromium_path() -> str | None:
-    from ..config import get_settings
-
     p = get_settings().chromium
     if os.path.isfile(p) and os.access(p, os.X_OK):
         return p

@@ -3,8 +3,10 @@ from __future__ import annotations
 import sqlalchemy as sa
 from sqlalchemy.orm import Session
 
+from ..audit.models import AuditEvent
 from ..auth.models import ApiToken
 from .models import User, UserSession
+from .models import LoginFailure
 
 
 def get_user(session: Session, username: str, *, for_update: bool = False) -> User | None:
@@ -76,8 +78,6 @@ def count_active_admin_tokens(session: Session, *, excluding: int | None = None)
 
 def token_creators(session: Session) -> dict[str, str]:
     """``{token id: actor}`` from the audit log's token.create entries."""
-    from ..audit.models import AuditEvent
-
     rows = session.execute(sa.select(AuditEvent.entity_id, AuditEvent.actor)
                            .where(AuditEvent.action == "token.create", AuditEvent.entity == "api_token"))
     return {eid: actor for eid, actor in rows}
@@ -86,8 +86,6 @@ def token_creators(session: Session) -> dict[str, str]:
 # --------------------------------------------------------------------------- login throttle
 def recent_failures(session: Session, client: str, since, limit: int) -> list:
     """The times of ``client``'s failed logins after ``since``, newest first, at most ``limit``."""
-    from .models import LoginFailure
-
     q = (sa.select(LoginFailure.at).where(LoginFailure.client == client, LoginFailure.at > since)
          .order_by(LoginFailure.at.desc()).limit(limit))
     return list(session.scalars(q))
@@ -95,7 +93,5 @@ def recent_failures(session: Session, client: str, since, limit: int) -> list:
 
 def add_failure(session: Session, client: str, at, *, purge_before) -> None:
     """One failed login of ``client``; rows of every client older than ``purge_before`` go (the window passed)."""
-    from .models import LoginFailure
-
     session.execute(sa.delete(LoginFailure).where(LoginFailure.at <= purge_before))
     session.add(LoginFailure(client=client, at=at))

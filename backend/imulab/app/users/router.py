@@ -1,31 +1,21 @@
 from __future__ import annotations
 
-from urllib.parse import urlsplit
-
 from fastapi import APIRouter, Request, Response
 
-from ..strict_json import StrictJSONRoute
+from ..auth.deps import Admin, AnyRole, SessionDep
 from ..errors import BadRequest, Forbidden, error
 from ..params import IdPath
-from ..auth.deps import Admin, AnyRole, SessionDep
+from ..strict_json import StrictJSONRoute
 from . import service
+from .origin import same_origin
+from .repository import get_user_by_id
 from .schemas import (LoginRequest, PasswordChange, SessionPublic, TokenCreate, TokenCreated, TokenPublic, UserCreate,
                       UserPublic, UserUpdate)
 
 router = APIRouter(tags=["users"], route_class=StrictJSONRoute)
 
 
-def _same_origin(request: Request) -> bool:
-    """A browser's Origin header, when present, must name this server (login CSRF)."""
-    origin = request.headers.get("origin")
-    if not origin or origin == "null":
-        return origin is None
-    return urlsplit(origin).netloc.lower() == request.headers.get("host", "").lower()
-
-
 def _session_public(principal, session) -> SessionPublic:
-    from .repository import get_user_by_id
-
     if isinstance(principal, service.UserPrincipal):
         user = get_user_by_id(session, principal.user_id)
         return SessionPublic(authenticated_by="session", name=principal.name, role=principal.role,
@@ -48,7 +38,7 @@ def _session_public(principal, session) -> SessionPublic:
                         403: {"description": "disabled (right password), or a cross-site request"},
                         429: {"description": "too many failed logins from this address"}})
 def login(body: LoginRequest, request: Request, response: Response, session: SessionDep):
-    if not _same_origin(request):
+    if not same_origin(request):
         raise Forbidden("cross-site login refused: the Origin header names another site")
     client = request.client.host if request.client else None
     user, value, expires = service.login(session, body.username, body.password, client=client)  # or LoginRefused

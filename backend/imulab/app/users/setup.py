@@ -24,6 +24,7 @@ from ..strict_json import StrictJSONRoute
 from ..text import ONE_LINE_RULE, one_line
 from . import repository, service
 from .models import User
+from .origin import same_origin
 from .schemas import USERNAME_PATTERN, SessionPublic
 
 router = APIRouter(tags=["users"], route_class=StrictJSONRoute)
@@ -79,9 +80,7 @@ def setup_state(request: Request, session: SessionDep) -> SetupState:
              responses={403: error("not on the server's machine and no valid bootstrap token"),
                         409: error("an admin exists already: sign in")})
 def create_first_admin(body: FirstAdmin, request: Request, response: Response, session: SessionDep):
-    from .router import _same_origin
-
-    if not _same_origin(request):
+    if not same_origin(request):
         raise HTTPException(403, detail="cross-site request refused: the Origin header names another site")
     if session.get_bind().dialect.name == "postgresql":
         session.execute(sa.text("SELECT pg_advisory_xact_lock(:k)"), {"k": SETUP_LOCK})
