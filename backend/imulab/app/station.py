@@ -98,7 +98,15 @@ class Station:
 
     # ---------------------------------------------------------------- devices
     def connect_simulated(self, *, seed: int | None, chamber_speed: float = 1.0) -> list[dict]:
-        return self.devices.connect_simulated(seed=seed, rate_hz=200.0, chamber_speed=chamber_speed)
+        devs = self.devices.connect_simulated(seed=seed, rate_hz=200.0, chamber_speed=chamber_speed)
+        self.connect_simulated_vehicle(seed)
+        return devs
+
+    def connect_simulated_vehicle(self, seed: int | None) -> None:
+        """``serve --simulate``'s flight controller too (IMULAB_SIMULATE_AUTOPILOT: px4, ardupilot or none)."""
+        from .devices.service import connect_simulated_vehicle
+
+        connect_simulated_vehicle(self.devices, seed, device_id=f"{self.devices.id_prefix}vehicle-1")
 
     def connect(self, port: str, kind: str, **kw) -> dict:
         from .devices.service import check_port
@@ -228,8 +236,9 @@ class Station:
 
             with self.factory() as s:
                 proc = repository.get(s, int(msg["id"]))
-            if proc is not None and proc.table_device in self.registry.owned:
-                self.procedures.release(proc)
+            owned = self.registry.owned
+            if proc is not None and (proc.table_device in owned or proc.chamber_device in owned):
+                self.procedures.release(proc)  # a thermal run's chamber goes to its end temperature
         elif op == "call" and msg.get("device") in self.registry.owned:
             # In a thread of its own: stopping a recording waits for its last chunk.
             threading.Thread(target=self._reply, args=(msg,), name="station-call", daemon=True).start()
@@ -252,13 +261,25 @@ class Station:
             elif name == "chamber.setpoint":
                 self.devices.chamber(did).set_setpoint(float(args["setpoint_c"]), args.get("ramp_c_min"))
                 self.registry.refresh(self.devices.devices())
+            elif name == "chamber.limits":  # a thermal procedure created by an API server checks its plan
+                drv = self.devices.chamber(did)
+                out["result"] = {"min_c": float(drv.min_c), "max_c": float(drv.max_c),
+                                 "max_ramp_c_min": float(drv.max_ramp_c_min),
+                                 "speed": float(getattr(drv, "speed", 1.0) or 1.0)}
+            elif name.startswith("vehicle."):  # parameters, apply: the link is here (app/vehicles/relay.py)
+                from .vehicles import relay as vehicles_relay
+
+                out["result"] = vehicles_relay.answer(self.factory, self.devices, name, did, args)
             else:
                 out = {**out, "ok": False, "error": f"the station does not know the request {name!r}"}
         except DeviceError as e:
             out = {**out, "ok": False, "error": e.message}
         except (KeyError, ValueError) as e:
             out = {**out, "ok": False, "error": str(e)}
-        self.bus.publish("imulab_progress", out)
+        from .devices.relay import reply_messages
+
+        for m in reply_messages(out):  # a vehicle's parameter list is longer than one NOTIFY
+            self.bus.publish("imulab_progress", m)
 
     # ---------------------------------------------------------------- lifecycle
     def _spawn(self, target, name: str) -> None:

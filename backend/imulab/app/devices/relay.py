@@ -19,6 +19,7 @@ on the host the cable goes to): ``connect`` says so.
 
 from __future__ import annotations
 
+import json
 import logging
 import queue
 import threading
@@ -56,9 +57,18 @@ class StationClient:
             return
         with self._lock:
             w = self._waiting.get(msg.get("request"))
-        if w is not None:
+        if w is None:
+            return
+        if "part" in msg:  # a long answer (a vehicle's parameters) in parts, see reply_messages
             w[1].append(msg)
-            w[0].set()
+            if len(w[1]) < int(msg["parts"]):
+                return
+            parts = sorted(w[1], key=lambda m: int(m["part"]))
+            whole = json.loads("".join(m["data"] for m in parts))
+            w[1][:] = [whole]
+        else:
+            w[1].append(msg)
+        w[0].set()
 
     def call(self, op: str, device: str, timeout: float = CALL_TIMEOUT_S, **args) -> dict:
         """Ask the owner of ``device`` to do ``op``; its result, or DeviceError with the station's message."""
@@ -85,6 +95,25 @@ class StationClient:
         self._unsub()
 
 
+#: Characters of JSON in one part of a long reply (PostgreSQL's NOTIFY takes at most 8000 bytes).
+REPLY_PART_CHARS = 3000
+
+
+def reply_messages(reply: dict) -> list[dict]:
+    """A station's reply as the messages that carry it: itself, or in parts when it is too long for one NOTIFY.
+
+    A part holds :data:`REPLY_PART_CHARS` characters of the reply's ASCII-only JSON
+    text: quoted again inside the part, at most twice as long, under the payload
+    limit. :meth:`StationClient._on_message` joins them.
+    """
+    text = json.dumps(reply, ensure_ascii=True, separators=(",", ":"))
+    if len(text) <= REPLY_PART_CHARS:
+        return [reply]
+    chunks = [text[i:i + REPLY_PART_CHARS] for i in range(0, len(text), REPLY_PART_CHARS)]
+    return [{"type": "reply", "request": reply.get("request"), "part": i, "parts": len(chunks), "data": c}
+            for i, c in enumerate(chunks)]
+
+
 class RemoteStream:
     """What the live feed reads of a stream: the rate (no settings object crosses processes)."""
 
@@ -100,6 +129,18 @@ class RemoteChamber:
 
     def __init__(self, owner: "RemoteDevices", device_id: str):
         self.owner, self.device_id = owner, device_id
+        self._limits: dict | None = None
+
+    def _limit(self, name: str) -> float:
+        """The driver's range and speed-up (what a thermal plan is checked against), asked of its station once."""
+        if self._limits is None:
+            self._limits = self.owner.client.call("chamber.limits", self.device_id)
+        return float(self._limits[name])
+
+    min_c = property(lambda self: self._limit("min_c"))
+    max_c = property(lambda self: self._limit("max_c"))
+    max_ramp_c_min = property(lambda self: self._limit("max_ramp_c_min"))
+    speed = property(lambda self: self._limit("speed"))
 
     def set_setpoint(self, setpoint_c: float, ramp_c_min: float | None = None):
         self.owner.client.call("chamber.setpoint", self.device_id, setpoint_c=setpoint_c, ramp_c_min=ramp_c_min)

@@ -165,7 +165,7 @@ def startup(app) -> None:
         connect_simulated_vehicle(app.state.devices, settings.simulate_seed)
 
 
-def connect_simulated_vehicle(dm, seed) -> None:
+def connect_simulated_vehicle(dm, seed, device_id: str = "vehicle-1") -> None:
     """``--simulate``'s flight controller (docs/vehicles.md): PX4; IMULAB_SIMULATE_AUTOPILOT=ardupilot or none."""
     from ...devices import mavlink
 
@@ -173,7 +173,7 @@ def connect_simulated_vehicle(dm, seed) -> None:
     if autopilot == "none":  # the bench without a vehicle
         return
     try:
-        devs, _ = mavlink.connect_simulated(dm, seed=seed, autopilot=autopilot, device_id="vehicle-1")
+        devs, _ = mavlink.connect_simulated(dm, seed=seed, autopilot=autopilot, device_id=device_id)
     except (DeviceError, ValueError) as e:  # the bench still serves its other devices
         log.warning("the simulated flight controller did not connect: %s", e)
         return

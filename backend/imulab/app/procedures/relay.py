@@ -11,7 +11,8 @@ server's :class:`RelayEngine`:
   the owner updates its runner (and places a simulated unit). A lost message
   costs at most the station's reconciliation period (it compares its runners
   with the rows every :data:`imulab.app.station.RECONCILE_S`);
-* ``release(proc)``: asks the station to stop the procedure's rate table;
+* ``release(proc)``: asks the station to stop the procedure's rate table (a
+  thermal run's chamber: to its end temperature);
 * ``live(id)``: the last live hint (detection, seconds captured) the station
   published on ``imulab_progress``;
 * ``wait_change``: the long poll of ``GET /api/procedures/{id}?known=&wait_s=``,
@@ -81,7 +82,7 @@ class RelayEngine:
                         "next compares with the database", proc.id)
 
     def release(self, proc) -> None:
-        if proc.table_device:
+        if proc.table_device or getattr(proc, "chamber_device", None):
             self.bus.publish("imulab_station", {"op": "release", "id": proc.id})
 
     def place(self, phase) -> bool:

@@ -48,6 +48,8 @@ READINGS_PER_WINDOW = 8
 MAX_TEMPERATURE_HZ = 10.0
 #: Points of the temperature trace kept (older ones thinned to every other).
 TRACE_POINTS = 400
+#: Points of the trace a station sends with each live hint (a NOTIFY holds < 8000 bytes; ~30 bytes a point).
+CHANNEL_TRACE_POINTS = 100
 
 
 @dataclass(frozen=True)
@@ -124,8 +126,13 @@ class _Trace:
             self.rows = self.rows[::2]
             self.dt *= 2.0
 
-    def to_dict(self) -> dict:
-        cols = list(zip(*self.rows)) if self.rows else [(), (), (), ()]
+    def to_dict(self, points: int | None = None) -> dict:
+        """The four series; with ``points``, every k-th row (and the last) so that at most ``points`` remain."""
+        rows = self.rows
+        if points is not None and len(rows) > points:
+            k = math.ceil(len(rows) / (points - 1))
+            rows = rows[-1::-k][::-1]
+        cols = list(zip(*rows)) if rows else [(), (), (), ()]
         r = lambda v: None if v is None else round(float(v), 3)  # noqa: E731
         return {"t": [round(v, 1) for v in cols[0]], "setpoint_c": [r(v) for v in cols[1]],
                 "air_c": [r(v) for v in cols[2]], "imu_c": [r(v) for v in cols[3]]}
@@ -168,10 +175,20 @@ class ThermalRunner:
         out["trace"] = self._trace.to_dict()
         return out
 
+    @property
+    def key(self) -> tuple:
+        """(state, step, attempt) this runner works on (the engine's Runner interface; a station compares it)."""
+        with self._plock:
+            return self._phase.key
+
     def _set_live(self, **kw):
         with self._plock:
             self._live.update(kw)
             self._live["updated_at"] = datetime.now(timezone.utc).isoformat()
+            live = dict(self._live) if self.engine.on_live is not None else None
+        if live is not None:  # a station publishes it to the API servers (app/station.py): one NOTIFY each
+            live["trace"] = self._trace.to_dict(CHANNEL_TRACE_POINTS)
+            self.engine.on_live(self.pid, live)
 
     # ------------------------------------------------------------ devices
     @property

@@ -6,7 +6,7 @@ from ..auth.deps import AnyRole, SessionDep, Supervisor
 from ..errors import error
 from ..params import IdPath
 from ..strict_json import StrictJSONRoute
-from . import service
+from . import relay, service
 from .schemas import ApplyRequest, ApplyResult
 
 router = APIRouter(tags=["vehicles"], route_class=StrictJSONRoute)
@@ -22,7 +22,10 @@ router = APIRouter(tags=["vehicles"], route_class=StrictJSONRoute)
                         "ArduPilot's cast encodings both decoded) as numbers. Roles: all.")
 def get_parameters(device_id: str, request: Request, principal: AnyRole,
                    refresh: bool = Query(False, description="read the list from the vehicle again")) -> dict:
-    return service.parameters(request.app.state.devices, device_id, refresh)
+    devices = request.app.state.devices
+    if relay.forwarded(devices, device_id):  # relay mode: the station that owns the vehicle reads it
+        return relay.call(devices, "vehicle.parameters", device_id, relay.PARAMETERS_TIMEOUT_S, refresh=refresh)
+    return service.parameters(devices, device_id, refresh)
 
 
 @router.post("/api/calibrations/{calibration_id}/apply", response_model=ApplyResult,
@@ -41,4 +44,8 @@ def get_parameters(device_id: str, request: Request, principal: AnyRole,
                          "reached the vehicle is kept with an audit entry. Roles: supervisor, admin.")
 def apply_calibration(calibration_id: IdPath, body: ApplyRequest, request: Request, session: SessionDep,
                       principal: Supervisor):
-    return service.apply(session, request.app.state.devices, calibration_id, body.device, principal)
+    devices = request.app.state.devices
+    if relay.forwarded(devices, body.device):  # relay mode: the station that owns the vehicle writes it
+        return relay.call(devices, "vehicle.apply", body.device, relay.APPLY_TIMEOUT_S, calibration=calibration_id,
+                          principal=relay.principal_args(principal))
+    return service.apply(session, devices, calibration_id, body.device, principal)
