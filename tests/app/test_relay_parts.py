@@ -132,3 +132,30 @@ def test_relay_mode_refuses_to_open_ports(db_url, session_factory):
         assert r.status_code == 422, r.text
         assert "imulab station" in r.text
         assert c.get("/api/ready").json()["checks"]["pubsub"] == {"ok": True, "kind": "postgresql"}
+
+
+def test_a_long_station_reply_travels_in_parts_below_the_notify_limit():
+    """A vehicle's parameter list (a real PX4: ~1000) is longer than one NOTIFY: parts, joined in order."""
+    from imulab.app.devices.relay import StationClient, reply_messages
+    from imulab.app.pubsub import MAX_PAYLOAD, LocalBus
+
+    import orjson
+
+    params = {f"PARAM_{i:04d}_\"q\\": i * 0.125 for i in range(1200)}
+    reply = {"type": "reply", "request": "r1", "ok": True, "result": {"kind": "value", "value": params}}
+    msgs = reply_messages(reply)
+    assert len(msgs) > 1
+    assert all(len(orjson.dumps(m)) <= MAX_PAYLOAD for m in msgs)
+    assert reply_messages({"type": "reply", "request": "r2", "ok": True, "result": {}}) == [
+        {"type": "reply", "request": "r2", "ok": True, "result": {}}]
+    bus = LocalBus()
+    client = StationClient(bus)
+
+    def station(msg):  # answers in reverse order: the client joins by part number
+        for m in reversed(reply_messages({**reply, "request": msg["request"]})):
+            bus.publish("imulab_progress", m)
+
+    bus.subscribe("imulab_station", station)
+    got = client.call("vehicle.parameters", "vehicle-1", timeout=5)
+    assert got == reply["result"]
+    client.close()
