@@ -54,13 +54,16 @@ from .config import Settings
 from .db import current_revision, head_revision, make_engine, make_sessionmaker
 from .devices import wire
 from .devices.registry import OwnedElsewhere, StationRegistry
+from .devices.relay import reply_messages
 from .devices.service import check_port
+from .devices.service import connect_simulated_vehicle as connect_vehicle
 from .procedures import repository, service
 from .procedures.engine import ProcedureEngine
 from .procedures.models import ACTIVE_STATES
 from .procedures.transitions import SYSTEM, load, move
 from .pubsub import PgBus
 from .recordings.recorder import Recorder
+from .vehicles import relay as vehicles_relay
 
 log = logging.getLogger("imulab.station")
 
@@ -114,9 +117,7 @@ class Station:
 
     def connect_simulated_vehicle(self, seed: int | None) -> None:
         """``serve --simulate``'s flight controller too (IMULAB_SIMULATE_AUTOPILOT: px4, ardupilot or none)."""
-        from .devices.service import connect_simulated_vehicle
-
-        connect_simulated_vehicle(self.devices, seed, device_id=f"{self.devices.id_prefix}vehicle-1")
+        connect_vehicle(self.devices, seed, device_id=f"{self.devices.id_prefix}vehicle-1")
 
     def connect(self, port: str, kind: str, **kw) -> dict:
         check_port(port)
@@ -262,8 +263,6 @@ class Station:
                                  "max_ramp_c_min": float(drv.max_ramp_c_min),
                                  "speed": float(getattr(drv, "speed", 1.0) or 1.0)}
             elif name.startswith("vehicle."):  # parameters, apply: the link is here (app/vehicles/relay.py)
-                from .vehicles import relay as vehicles_relay
-
                 out["result"] = vehicles_relay.answer(self.factory, self.devices, name, did, args)
             else:
                 out = {**out, "ok": False, "error": f"the station does not know the request {name!r}"}
@@ -271,8 +270,6 @@ class Station:
             out = {**out, "ok": False, "error": e.message}
         except (KeyError, ValueError) as e:
             out = {**out, "ok": False, "error": str(e)}
-        from .devices.relay import reply_messages
-
         for m in reply_messages(out):  # a vehicle's parameter list is longer than one NOTIFY
             self.bus.publish("imulab_progress", m)
 
