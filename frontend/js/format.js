@@ -5,8 +5,8 @@
 
 import { h } from "./dom.js";
 
-/** Standard gravity (m/s^2): 1 mg = 1e-3 * G0, by definition of the unit "g". */
-export const G0 = 9.80665;
+// Standard gravity and the axis names are defined in constants.js (re-exported here for the pages).
+export { AXES, G0 } from "./constants.js";
 
 const MAX_DECIMALS = 12;
 
@@ -91,4 +91,3 @@ export function shortHash(hex) {
   return h("code", { title: hex, class: "mono" }, String(hex).slice(0, 12));
 }
 
-export const AXES = ["x", "y", "z"];

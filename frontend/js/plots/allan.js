@@ -17,8 +17,7 @@
 
 import { AXIS_COLORS } from "./plotly.js";
 
-const AXES = ["x", "y", "z"];
-const G0 = 9.80665;
+import { AXES, G0, INK, MUTED } from "../constants.js";
 /** SI -> plotted unit: m/s^2 -> mg, rad/s -> deg/h. */
 export const PANEL = {
   accel: { factor: 1000 / G0, unit: "mg", title: "Accelerometers", white: "VRW" },
@@ -29,8 +28,6 @@ export const BI_FACTOR = Math.sqrt((2 * Math.LN2) / Math.PI);
 /** Least EDF of a point used in a fit (imulab.core.noise.EDF_MIN; not in the response). */
 export const EDF_MIN = 10;
 
-const INK = "#1b2430";
-const MUTED = "#5b6775";
 
 /** Line style per term; `kind` as the core names it. */
 export const TERMS = {

@@ -20,7 +20,7 @@
 import { AXIS_COLORS } from "./plotly.js";
 
 export const FACE_ORDER = ["+x", "-x", "+y", "-y", "+z", "-z"];
-const AXES = ["x", "y", "z"];
+import { AXES, INK, MUTED } from "../constants.js";
 
 /**
  * Plotly traces and layout for `details.faces`.
@@ -55,7 +55,7 @@ export function sixFaceFigure(faces, { factor, unit, correlation = [1, 1, 1] }) 
         type: "scatter", mode: "markers", name: "model: bias + matrix\u00b7g\u00b7u",
         legendgroup: "model", showlegend: i === 0, offsetgroup: axis,
         x: labels, y: labels.map((f) => (faces[f].expected[i] - faces[f].ideal[i]) * factor),
-        marker: { symbol: "diamond", size: 9, color: "#ffffff", line: { color: "#1b2430", width: 1.6 } },
+        marker: { symbol: "diamond", size: 9, color: "#ffffff", line: { color: INK, width: 1.6 } },
         hovertemplate: `face %{x} \u00b7 ${axis} accelerometer<br>model \u2212 ideal: %{y:.3f} ${unit}<extra></extra>`,
         xaxis: "x", yaxis: "y",
       });
@@ -104,6 +104,6 @@ export function sixFaceFigure(faces, { factor, unit, correlation = [1, 1, 1] }) 
 function subplotTitle(text, yref) {
   return {
     text, xref: "paper", yref, x: 0, y: 1, xanchor: "left", yanchor: "bottom", yshift: 4,
-    showarrow: false, font: { size: 12, color: "#5b6775" },
+    showarrow: false, font: { size: 12, color: MUTED },
   };
 }

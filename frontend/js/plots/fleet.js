@@ -9,9 +9,8 @@
 //   Statistical Quality Control, 6.4), points beyond them in red.
 
 import { AXIS_COLORS } from "./plotly.js";
-import { G0 } from "../format.js";
+import { G0, INK, RAD_TO_DEG_H } from "../constants.js";
 
-const RAD_TO_DEG_H = (180 / Math.PI) * 3600;
 
 /**
  * Display conversion of a parameter name ("bias.x", "scale.y", "misalignment.xz")
@@ -69,7 +68,7 @@ export function spreadFigure(stats) {
     traces.push({
       type: "scatter", mode: "markers", xaxis: `x${ax}`, yaxis: `y${ax}`, name: "fleet mean \u00b1 3 std", legendgroup: "fleet",
       showlegend: gi === 0, x: labels, y: series.map((s, i) => (s && s.mean != null ? conv[i].value(s.mean) : null)),
-      marker: { symbol: "line-ew-open", size: 22, color: "#1b2430", line: { width: 2 } },
+      marker: { symbol: "line-ew-open", size: 22, color: INK, line: { width: 2 } },
       error_y: { type: "data", array: series.map((s, i) => (s && s.std != null ? 3 * conv[i].spread(s.std) : 0)), color: "#5b6673", thickness: 1.5, width: 8 },
       hovertemplate: `mean %{y:.4g} ${conv[0].unit}<extra>%{x}</extra>`,
     });

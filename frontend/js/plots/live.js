@@ -9,8 +9,7 @@
 
 import { AXIS_COLORS, CONFIG, loadPlotly, themed } from "./plotly.js";
 
-const RAD_TO_DEG = 180 / Math.PI;
-const AXES = ["x", "y", "z"];
+import { AXES, INK, RAD_TO_DEG } from "../constants.js";
 
 function traces() {
   const out = [];
@@ -25,7 +24,7 @@ function traces() {
     hovertemplate: `gyro ${axis}: %{y:.4f} deg/s<extra></extra>`,
   }));
   out.push({
-    type: "scatter", mode: "lines", name: "|accel|", x: [], y: [], line: { color: "#1b2430", width: 1.4 },
+    type: "scatter", mode: "lines", name: "|accel|", x: [], y: [], line: { color: INK, width: 1.4 },
     xaxis: "x", yaxis: "y3", hovertemplate: "|accel|: %{y:.5f} m/s\u00b2<extra></extra>",
   });
   return out;

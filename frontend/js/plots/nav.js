@@ -19,11 +19,7 @@
 // Every trajectory comes as the API decimated it (GET ?max_points): every k-th
 // sample, so the lines keep their shape at display density.
 
-const D2R = Math.PI / 180;
-const WGS84_A = 6378137.0;
-const WGS84_E2 = 6.69437999014e-3;
-const INK = "#1b2430";
-const MUTED = "#5b6775";
+import { DEG_TO_RAD as D2R, INK, MUTED, WGS84_A, WGS84_E2 } from "../constants.js";
 
 /**
  * Solutions in the study's order, with their colour and line. `from` says where
@@ -37,7 +33,7 @@ export const SOLUTIONS = [
   { key: "ins_gps", from: "solutions", label: "INS/GPS", color: "#1f5f99", width: 2.6 },
 ];
 export const TRUTH_STYLE = { label: "Truth", color: INK, width: 3.2 };
-export const GPS_STYLE = { label: "GPS fixes", color: "#5b6775" };
+export const GPS_STYLE = { label: "GPS fixes", color: MUTED };
 
 /** The solutions a result holds, in order: [{key, label, color, traj, ...}]. */
 export function solutionsOf(result) {

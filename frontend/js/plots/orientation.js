@@ -11,8 +11,7 @@
 // (a right-handed triad on the screen: x cross y = z).
 
 const SVG_NS = "http://www.w3.org/2000/svg";
-const COLORS = { x: "#c2410c", y: "#2f855a", z: "#1f5f99" };
-const D2R = Math.PI / 180;
+import { AXIS_COLORS as COLORS, DEG_TO_RAD as D2R } from "../constants.js";
 
 /** Roll/pitch (deg) that put each six-face label up (core.sim.FACE_RP). */
 export const FACE_ATTITUDE = {

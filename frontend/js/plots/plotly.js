@@ -5,6 +5,8 @@
 // first use, so pages without a figure never pay for it. No CDN, no MathJax,
 // no fonts from the network. Views call plot(el, traces, layout) and purge(el).
 
+import { INK } from "../constants.js";
+
 const SRC = "/vendor/plotly.min.js";
 let loading = null;
 
@@ -29,8 +31,8 @@ export function loadPlotly() {
   return loading;
 }
 
-/** Axis colours, used the same way in every figure: x red, y green, z blue. */
-export const AXIS_COLORS = { x: "#c2410c", y: "#2f855a", z: "#1f5f99" };
+// The axis colours (x red, y green, z blue) are defined in constants.js; figures take them from here too.
+export { AXIS_COLORS } from "../constants.js";
 
 const FONT = 'system-ui, -apple-system, "Segoe UI", Roboto, "Noto Sans", "DejaVu Sans", Arial, sans-serif';
 
@@ -47,7 +49,7 @@ const AXIS_THEME = {
 /** Layout defaults of the workbench: light, quiet grid, legend on top. */
 export function themed(layout = {}) {
   const out = {
-    font: { family: FONT, size: 13, color: "#1b2430" },
+    font: { family: FONT, size: 13, color: INK },
     paper_bgcolor: "#ffffff",
     plot_bgcolor: "#ffffff",
     margin: { l: 64, r: 16, t: 36, b: 44 },

@@ -8,8 +8,7 @@
 
 import { AXIS_COLORS, CONFIG, loadPlotly, themed } from "./plotly.js";
 
-const R2D = 180 / Math.PI;
-const AXES = ["x", "y", "z"];
+import { AXES, INK, RAD_TO_DEG as R2D } from "../constants.js";
 
 function traces() {
   const out = [];
@@ -20,7 +19,7 @@ function traces() {
     x: [], y: [], line: { color: AXIS_COLORS[a], width: 1.5 }, xaxis: "x2", yaxis: "y2",
     hovertemplate: `gyro ${a}: %{y:.3f} deg/s<extra></extra>` }));
   out.push({ type: "scatter", mode: "lines", name: "|accel|", showlegend: false, x: [], y: [],
-    line: { color: "#1b2430", width: 1.5 }, xaxis: "x3", yaxis: "y3",
+    line: { color: INK, width: 1.5 }, xaxis: "x3", yaxis: "y3",
     hovertemplate: "|accel|: %{y:.4f} m/s\u00b2<extra></extra>" });
   out.push({ type: "scatter", mode: "lines", name: "tilt", showlegend: false, x: [], y: [],
     line: { color: "#7c3aed", width: 1.8 }, xaxis: "x4", yaxis: "y4",

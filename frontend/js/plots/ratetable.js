@@ -18,11 +18,8 @@
 
 import { AXIS_COLORS } from "./plotly.js";
 
-const AXES = ["x", "y", "z"];
-const RAD_TO_DEG_H = (180 / Math.PI) * 3600;
+import { AXES, INK, MUTED, RAD_TO_DEG_H } from "../constants.js";
 const PPM = 1e6;
-const INK = "#1b2430";
-const MUTED = "#5b6775";
 
 function g(x) { return Number.isFinite(x) ? String(Number(x.toPrecision(6))) : "\u2013"; }
 

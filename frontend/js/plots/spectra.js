@@ -11,8 +11,7 @@
 //   noise reduction (without) per family, beside the study's published output
 //   SNR at its 3.05 dB input (docs/method.md §1).
 
-const INK = "#1b2430";
-const MUTED = "#5b6775";
+import { INK, MUTED } from "../constants.js";
 const RAW = "#9aa4af";
 const FILTERED = "#1f5f99";
 const CLEAN = "#2f855a";

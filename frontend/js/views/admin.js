@@ -5,27 +5,27 @@
 
 import { api, ApiError, getSession } from "../api.js";
 import { h, replace, table, loading } from "../dom.js";
-import { G0, dateTime, num } from "../format.js";
+import { dateTime, num } from "../format.js";
 import { badge, card, errorNotice, pageHead } from "../ui.js";
 
-const RAD_TO_DEG = 180 / Math.PI;
+import { MS2_TO_MG, MS2_TO_UG, RAD_TO_DEG_H, RAD_TO_DEG_RTH } from "../constants.js";
 const USER_ROLES = ["technician", "supervisor", "admin"];
 const TOKEN_ROLES = ["fixture", "technician", "supervisor", "admin"];
 
 /** Limits shown per kind: [key, label, unit shown, factor from SI to the unit shown]. */
 const LIMIT_FIELDS = {
   accel: [
-    ["bias_max", "Largest |bias|", "mg", 1000 / G0],
+    ["bias_max", "Largest |bias|", "mg", MS2_TO_MG],
     ["scale_error_max", "Largest |scale \u2212 1|", "ppm", 1e6],
     ["misalignment_max", "Largest |misalignment|", "mrad", 1e3],
-    ["noise_max", "Largest noise density (VRW)", "\u00b5g/\u221aHz", 1e6 / G0],
+    ["noise_max", "Largest noise density (VRW)", "\u00b5g/\u221aHz", MS2_TO_UG],
   ],
   gyro: [
-    ["bias_max", "Largest |bias|", "deg/h", RAD_TO_DEG * 3600],
+    ["bias_max", "Largest |bias|", "deg/h", RAD_TO_DEG_H],
     ["scale_error_max", "Largest |scale \u2212 1|", "ppm", 1e6],
     ["misalignment_max", "Largest |misalignment|", "mrad", 1e3],
     // rad/s/sqrt(Hz) = rad/sqrt(s); x 180/pi x 60 = deg/sqrt(h) (ARW).
-    ["noise_max", "Largest noise density (ARW)", "deg/\u221ah", RAD_TO_DEG * 60],
+    ["noise_max", "Largest noise density (ARW)", "deg/\u221ah", RAD_TO_DEG_RTH],
   ],
 };
 

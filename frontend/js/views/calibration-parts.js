@@ -13,7 +13,7 @@ import { plot, purge } from "../plots/plotly.js";
 import { badge, card, errorNotice, KIND_LABEL, pageHead, resultBadge, statusBadge } from "../ui.js";
 
 /** rad/s -> deg/h. */
-export const RAD_TO_DEG_H = (180 / Math.PI) * 3600;
+export { RAD_TO_DEG_H } from "../constants.js";
 
 /** a[i][j]... or undefined when any level is missing. */
 export const at = (a, ...idx) => idx.reduce((v, i) => (v == null ? undefined : v[i]), a);

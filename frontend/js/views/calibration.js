@@ -5,7 +5,8 @@
 
 import { api } from "../api.js";
 import { h, replace, table, loading } from "../dom.js";
-import { AXES, G0, num, qty, shortHash } from "../format.js";
+import { AXES, num, qty, shortHash } from "../format.js";
+import { MS2_TO_MG } from "../constants.js";
 import { href } from "../router.js";
 import { FACE_ORDER, sixFaceFigure } from "../plots/faces.js";
 import { breadcrumbs, card, errorNotice, pageHead } from "../ui.js";
@@ -24,7 +25,7 @@ function displayUnits(cal) {
   if (counts) {
     return { bias: "counts", biasAlt: null, scaleAlt: false, scaleUnit: "counts per m/s\u00b2", figure: { factor: 1, unit: "counts" } };
   }
-  return { bias: "m/s\u00b2", biasAlt: { unit: "mg", factor: 1000 / G0 }, scaleAlt: true, figure: { factor: 1000 / G0, unit: "mg" } };
+  return { bias: "m/s\u00b2", biasAlt: { unit: "mg", factor: MS2_TO_MG }, scaleAlt: true, figure: { factor: MS2_TO_MG, unit: "mg" } };
 }
 
 // ---- parameters ----------------------------------------------------------

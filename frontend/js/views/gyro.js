@@ -20,7 +20,7 @@ import {
 import { caseLabel, gainFigure, mountKey, mountLabel, pairsByAxis, residualFigure, studyScale } from "../plots/ratetable.js";
 
 /** Earth's rotation rate (rad/s), WGS-84 (as imulab.core.earth.RATE). */
-const OMEGA_IE = 7.292115e-5;
+import { OMEGA_IE } from "../constants.js";
 
 const CHECK_LABELS = {
   table_steady: "Table rate steady",

@@ -16,12 +16,9 @@ import { createLivePlot } from "../plots/live.js";
 import { badge, card, errorNotice, pageHead } from "../ui.js";
 
 const enc = encodeURIComponent;
-const DISPLAY_HZ = 50;
-const WINDOW_S = 10;
 const POLL_MS = 2000;
 const RECONNECT_MS = 2000;
-const G0 = 9.80665;
-const RAD_TO_DEG = 180 / Math.PI;
+import { LIVE_DISPLAY_HZ as DISPLAY_HZ, LIVE_WINDOW_S as WINDOW_S, MS2_TO_MG, RAD_TO_DEG_H } from "../constants.js";
 
 const STATUS_KIND = { streaming: "pass", ready: "pass", connecting: "warn", disconnected: "fail", error: "fail" };
 const KIND_LABEL = { imu: "IMU", "rate-table": "Rate table", gps: "GPS" };
@@ -59,10 +56,10 @@ function truthCard(truth) {
   return card("Simulated truth", [
     h("p", { class: "muted small" }, "The simulator's error model, measured = bias + matrix \u00b7 true: what a calibration of this unit should find."),
     h("h3", {}, "Accelerometer"),
-    h("p", { class: "mono small", "data-testid": "truth-accel-bias" }, `bias [${vec(a.bias, 1000 / G0, 3)}] mg`),
+    h("p", { class: "mono small", "data-testid": "truth-accel-bias" }, `bias [${vec(a.bias, MS2_TO_MG, 3)}] mg`),
     matrixTable(a.matrix, "truth-accel-matrix"),
     h("h3", {}, "Gyroscope"),
-    h("p", { class: "mono small", "data-testid": "truth-gyro-bias" }, `bias [${vec(g.bias, RAD_TO_DEG * 3600, 1)}] deg/h`),
+    h("p", { class: "mono small", "data-testid": "truth-gyro-bias" }, `bias [${vec(g.bias, RAD_TO_DEG_H, 1)}] deg/h`),
     matrixTable(g.matrix, "truth-gyro-matrix"),
   ], { testid: "truth" });
 }

@@ -23,8 +23,7 @@ import { badge, breadcrumbs, card, errorNotice, pageHead } from "../ui.js";
 import { figure, propsCard, summaryItem } from "./calibration-parts.js";
 
 const POLL_MS = 500;
-const CHANNELS = ["ax", "ay", "az", "gx", "gy", "gz"];
-const G0 = 9.80665;
+import { CHANNELS, G0 } from "../constants.js";
 
 /** Results the form already holds (the POST's answer), handed to the analysis page so it need not ask again. */
 const handoff = new Map();

@@ -21,8 +21,7 @@ import { badge, breadcrumbs, errorNotice, pageHead } from "../ui.js";
 const enc = encodeURIComponent;
 const POLL_MS = 250; // at least this long between two reads of the state
 const POLL_IDLE_MS = 3000;
-const G0 = 9.80665;
-const R2D = 180 / Math.PI;
+import { LIVE_WINDOW_S, MS2_TO_MG, PROCEDURE_DISPLAY_HZ, RAD_TO_DEG as R2D } from "../constants.js";
 const SOUND_KEY = "imulab.procedure.sound";
 const KIND_TEXT = {
   "six-face": { title: "Six-face (accelerometer)", short: "Six-face",
@@ -289,7 +288,7 @@ function resultTable(p) {
   const u = r.uncertainty || {};
   const rows = ["x", "y", "z"].map((axis, i) => h("tr", {},
     h("th", { scope: "row", class: "axis" }, axis),
-    h("td", { class: "num" }, accel ? qty(r.bias[i], u.bias && u.bias[i], { factor: 1000 / G0, unit: " mg" })
+    h("td", { class: "num" }, accel ? qty(r.bias[i], u.bias && u.bias[i], { factor: MS2_TO_MG, unit: " mg" })
       : qty(r.bias[i], u.bias && u.bias[i], { factor: R2D, unit: " deg/s" })),
     h("td", { class: "num" }, qty(r.scale[i], u.scale && u.scale[i])),
     h("td", { class: "num" }, ["x", "y", "z"].filter((_, j) => j !== i).map((b, k) => {
@@ -687,7 +686,7 @@ export const procedureRun = {
     async function startLive(p) {
       plot = { pending: true, setUp() {}, push() {}, destroy() {} };
       try {
-        plot = await createProcedurePlot(liveBox, { windowS: 10, displayHz: 25 });
+        plot = await createProcedurePlot(liveBox, { windowS: LIVE_WINDOW_S, displayHz: PROCEDURE_DISPLAY_HZ });
       } catch (err) {
         liveNote.textContent = `The live figure could not be drawn: ${err.message}`;
         return;
@@ -700,7 +699,7 @@ export const procedureRun = {
 
     function openSocket(imu) {
       if (!ctx.isCurrent()) return;
-      try { ws = openLiveSocket(imu, 25); } catch (err) { liveNote.textContent = `Live data unavailable: ${err.message}`; return; }
+      try { ws = openLiveSocket(imu, PROCEDURE_DISPLAY_HZ); } catch (err) { liveNote.textContent = `Live data unavailable: ${err.message}`; return; }
       let n = 0;
       ws.onmessage = (ev) => {
         let msg;

@@ -29,7 +29,7 @@ export const MAX_POINTS = 4000;
 const POLL_MS = 1000;
 /** Failed looks in a row (server busy or restarting) before the page stops polling and says so. */
 const MAX_MISSES = 8;
-const RAD_TO_DEG_H = (180 / Math.PI) * 3600;
+import { RAD_TO_DEG_H } from "../constants.js";
 /** The study's filter, what the server uses for the "denoised" variants unless the replay asked for another. */
 const STUDY_FILTER = { method: "butterworth", order: 2, cutoff_hz: 10, zero_phase: false };
 

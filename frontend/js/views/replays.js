@@ -13,8 +13,7 @@ import { card, errorNotice, pageHead } from "../ui.js";
 import { M_DECIMALS, hasTruthDrift, isPending, progressBar, replayStatus, solutionLabel } from "./replay.js";
 
 const POLL_MS = 1500;
-/** The header `imulab capture` writes (uploads.py CSV_HEADER). */
-const CSV_HEADER = "t,ax,ay,az,gx,gy,gz";
+import { CSV_HEADER } from "../constants.js";
 
 // ---- list ------------------------------------------------------------------
 
