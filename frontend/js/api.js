@@ -51,13 +51,27 @@ export function hasRole(...roles) { return !!current && roles.includes(current.r
 
 const UNSAFE = new Set(["POST", "PUT", "PATCH", "DELETE"]);
 
-/** An HTTP failure with the API's `detail` kept whole (string, or a list for 422). */
+/**
+ * An HTTP failure. `message` is the sentence a technician reads; `detail` is the
+ * API's answer kept whole (string, or a list for 422); `technical` (what was asked,
+ * the status, the raw detail) is for the "Technical details" disclosure only.
+ */
 export class ApiError extends Error {
-  constructor(status, detail, message) {
+  constructor(status, detail, message, { method = "", path = "" } = {}) {
     super(message);
     this.name = "ApiError";
     this.status = status;
     this.detail = detail;
+    this.method = method;
+    this.path = path;
+  }
+  /** What was asked and what came back, for a support request (never the headline). */
+  get technical() {
+    const asked = this.path ? `${this.method || "GET"} ${this.path}` : "";
+    const answer = this.status ? `HTTP ${this.status}` : "no answer";
+    const raw = this.detail === null || this.detail === undefined ? ""
+      : typeof this.detail === "string" ? this.detail : JSON.stringify(this.detail);
+    return [asked ? `${asked} \u2192 ${answer}` : answer, raw].filter(Boolean).join("\n");
   }
   /** 422 items `{loc, field, msg}` as `{field, msg}`; [] for other errors. */
   get fieldErrors() {
@@ -102,6 +116,28 @@ export function statusTitle(status) {
   return status >= 500 ? STATUS_TEXT[500] : `The request failed (HTTP ${status})`;
 }
 
+const NO_ANSWER = `${STATUS_TEXT[0]}. Check that it is running (imulab serve) and reload the page.`;
+
+/** The ApiError of an answer that is not 2xx; a 401 also tells the shell (UNAUTHORIZED) unless `quiet`. */
+function failure(status, detail, { method, path, retryAfter = null, quiet = false }) {
+  const err = new ApiError(status, detail,
+    [statusTitle(status), describeDetail(detail)].filter(Boolean).join(": "), { method, path });
+  err.retryAfter = retryAfter;
+  if (status === 401 && !quiet) {
+    window.dispatchEvent(new CustomEvent(UNAUTHORIZED, { detail: { message: describeDetail(detail) || "the token was not accepted" } }));
+  }
+  return err;
+}
+
+/** The credentials of a request: the bearer token, else the session's CSRF header on unsafe methods. */
+function authHeaders(method, auth = true) {
+  const headers = {};
+  const token = getToken();
+  if (auth && token) headers.Authorization = `Bearer ${token}`;
+  else if (auth && UNSAFE.has(method) && current && current.csrf_token) headers["X-CSRF-Token"] = current.csrf_token;
+  return headers;
+}
+
 /**
  * fetch() an /api path with the token (or the session cookie and CSRF header).
  * Returns parsed JSON, or the Response when `raw` is set. `bytes` sends a Blob /
@@ -109,10 +145,7 @@ export function statusTitle(status) {
  * UNAUTHORIZED unless `quiet` is set.
  */
 export async function request(path, { method = "GET", body, bytes, raw = false, signal, auth = true, quiet = false } = {}) {
-  const headers = { Accept: "application/json" };
-  const token = getToken();
-  if (auth && token) headers.Authorization = `Bearer ${token}`;
-  else if (auth && UNSAFE.has(method) && current && current.csrf_token) headers["X-CSRF-Token"] = current.csrf_token;
+  const headers = { Accept: "application/json", ...authHeaders(method, auth) };
   if (body !== undefined) headers["Content-Type"] = "application/json";
   else if (bytes !== undefined) headers["Content-Type"] = "application/octet-stream";
   let response;
@@ -123,7 +156,7 @@ export async function request(path, { method = "GET", body, bytes, raw = false, 
     });
   } catch (err) {
     if (err && err.name === "AbortError") throw err;
-    throw new ApiError(0, null, `${STATUS_TEXT[0]}. Check that it is running (imulab serve) and reload the page.`);
+    throw new ApiError(0, null, NO_ANSWER, { method, path });
   }
   if (response.ok) {
     if (raw) return response;
@@ -138,13 +171,42 @@ export async function request(path, { method = "GET", body, bytes, raw = false, 
   // The page that asked is gone (navigation, or another request's 401 already
   // signed out): report nothing more.
   if (signal && signal.aborted) throw new DOMException("request cancelled", "AbortError");
-  const err = new ApiError(response.status, detail,
-    [statusTitle(response.status), describeDetail(detail)].filter(Boolean).join(": "));
-  err.retryAfter = Number(response.headers.get("Retry-After")) || null;
-  if (response.status === 401 && !quiet) {
-    window.dispatchEvent(new CustomEvent(UNAUTHORIZED, { detail: { message: describeDetail(detail) || "the token was not accepted" } }));
-  }
-  throw err;
+  throw failure(response.status, detail, { method, path, quiet, retryAfter: Number(response.headers.get("Retry-After")) || null });
+}
+
+/**
+ * POST a multipart form (FormData) with the caller's credentials, reporting upload
+ * progress (XMLHttpRequest: fetch reports none). Resolves `{status, body}` (201 done, 202 queued);
+ * throws ApiError as request() does.
+ */
+function upload(path, form, { onProgress, signal } = {}) {
+  const method = "POST";
+  return new Promise((resolve, reject) => {
+    const xhr = new XMLHttpRequest();
+    xhr.open(method, path);
+    xhr.setRequestHeader("Accept", "application/json");
+    // The session cookie goes by itself (same origin); the rest as request() sends it.
+    for (const [k, v] of Object.entries(authHeaders(method))) xhr.setRequestHeader(k, v);
+    if (onProgress) xhr.upload.onprogress = (e) => { if (e.lengthComputable) onProgress(e.loaded / e.total); };
+    xhr.onload = () => {
+      let body = null;
+      try { body = JSON.parse(xhr.responseText); } catch { /* not JSON */ }
+      if (xhr.status >= 200 && xhr.status < 300) { resolve({ status: xhr.status, body }); return; }
+      const detail = body && typeof body === "object" && "detail" in body ? body.detail : (xhr.responseText || "").slice(0, 300);
+      reject(failure(xhr.status, detail, { method, path }));
+    };
+    xhr.onerror = () => reject(new ApiError(0, null, NO_ANSWER, { method, path }));
+    xhr.onabort = () => reject(new DOMException("upload cancelled", "AbortError"));
+    if (signal) signal.addEventListener("abort", () => xhr.abort(), { once: true });
+    xhr.send(form);
+  });
+}
+
+/** GET a file: `{blob, filename}` (a bearer token cannot ride on a plain link). */
+async function download(path, fallback, opts) {
+  const response = await request(path, { raw: true, ...opts });
+  const blob = await response.blob();
+  return { blob, filename: filenameFrom(response, fallback) };
 }
 
 const enc = encodeURIComponent;
@@ -181,11 +243,9 @@ export const api = {
   signingKey: (opts) => request("/api/signing-key", opts),
   verifyExport: (blob, opts) => request("/api/exports/verify", { method: "POST", bytes: blob, ...opts }),
   /** The certificate (html or pdf) as `{blob, filename}`: with a bearer token a plain link cannot carry the header. */
-  async certificate(id, format, opts) {
-    const response = await request(`/api/calibrations/${enc(id)}/certificate?format=${enc(format)}`, { raw: true, ...opts });
-    const blob = await response.blob();
-    return { blob, filename: filenameFrom(response, `certificate-${id}.${format}`) };
-  },
+  certificate: (id, format, opts) => download(`/api/calibrations/${enc(id)}/certificate${q({ format })}`, `certificate-${id}.${format}`, opts),
+  /** The certificate's address, for a plain link (a session cookie travels by itself). */
+  certificateUrl: (id, format) => `/api/calibrations/${enc(id)}/certificate${q({ format })}`,
   // users and tokens (admin)
   users: (opts) => request("/api/users", opts),
   createUser: (body, opts) => request("/api/users", { method: "POST", body, ...opts }),
@@ -201,11 +261,32 @@ export const api = {
   calibration: (id, opts) => request(`/api/calibrations/${enc(id)}`, opts),
   exportFormats: (opts) => request("/api/export-formats", opts),
   /** The export file as `{blob, filename}` (the header needs the token, so no plain link). */
-  async exportCalibration(id, format, opts) {
-    const response = await request(`/api/calibrations/${enc(id)}/export?format=${enc(format)}`, { raw: true, ...opts });
-    const blob = await response.blob();
-    return { blob, filename: filenameFrom(response, `calibration-${id}.${format}`) };
-  },
+  exportCalibration: (id, format, opts) => download(`/api/calibrations/${enc(id)}/export${q({ format })}`, `calibration-${id}.${format}`, opts),
+  // devices and recordings
+  devices: (opts) => request("/api/devices", opts),
+  connectDevice: (body, opts) => request("/api/devices", { method: "POST", body, ...opts }),
+  disconnectDevice: (id, opts) => request(`/api/devices/${enc(id)}`, { method: "DELETE", ...opts }),
+  startRecording: (serial, body, opts) => request(`/api/units/${enc(serial)}/recordings`, { method: "POST", body, ...opts }),
+  recording: (id, opts) => request(`/api/recordings/${enc(id)}`, opts),
+  stopRecording: (id, opts) => request(`/api/recordings/${enc(id)}/stop`, { method: "POST", ...opts }),
+  recordingData: (id, format, opts) => download(`/api/recordings/${enc(id)}/data${q({ format })}`, `recording-${id}.${format}`, opts),
+  // guided procedures; `known` + `wait_s` make procedure() a long poll (answers on a change or after wait_s)
+  activeProcedures: (opts) => request(`/api/procedures${q({ active: true })}`, opts),
+  startProcedure: (serial, body, opts) => request(`/api/units/${enc(serial)}/procedures`, { method: "POST", body, ...opts }),
+  procedure: (id, { known, wait_s } = {}, opts) => request(`/api/procedures/${enc(id)}${q({ known, wait_s })}`, opts),
+  procedureAction: (id, body, opts) => request(`/api/procedures/${enc(id)}/actions`, { method: "POST", body, ...opts }),
+  // noise analyses and denoising
+  startNoiseAnalysis: (serial, body, opts) => request(`/api/units/${enc(serial)}/noise-analyses`, { method: "POST", body, ...opts }),
+  noiseAnalyses: (serial, opts) => request(`/api/units/${enc(serial)}/noise-analyses`, opts),
+  noiseAnalysis: (id, opts) => request(`/api/noise-analyses/${enc(id)}`, opts),
+  noiseExport: (id, format, fallback, opts) => download(`/api/noise-analyses/${enc(id)}/export${q({ format })}`, fallback, opts),
+  denoise: (body, opts) => request("/api/denoise", { method: "POST", body, ...opts }),
+  compareWavelets: (body, opts) => request("/api/denoise/compare-wavelets", { method: "POST", body, ...opts }),
+  // navigation replays
+  replays: (opts) => request("/api/replays", opts),
+  replay: (id, { max_points } = {}, opts) => request(`/api/replays/${enc(id)}${q({ max_points })}`, opts),
+  /** A drive from files (FormData: capture CSV, NMEA log, start); `onProgress(fraction)` while it uploads. */
+  uploadReplay: (form, opts) => upload("/api/replays/upload", form, opts),
 };
 
 /** Save a Blob as a file through a temporary object URL. */

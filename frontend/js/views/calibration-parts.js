@@ -403,7 +403,7 @@ function annotateCard(cal, ctx) {
 
 /** Links to the printable certificate. A session cookie lets a plain link open it; a bearer token needs a fetch. */
 export function certificateLinks(cal, ctx) {
-  const url = (format) => `/api/calibrations/${encodeURIComponent(cal.id)}/certificate?format=${format}`;
+  const url = (format) => api.certificateUrl(cal.id, format);
   const session = getSession();
   if (session && session.authenticated_by === "session") {
     return h("div", { class: "certificate-links" },

@@ -9,7 +9,7 @@
 // delay the filter adds, the measured noise reduction (or the SNRs with a clean
 // reference), and the comparison of wavelet families beside the study's table.
 
-import { ApiError, request } from "../api.js";
+import { api, ApiError } from "../api.js";
 import { h, replace, table, loading } from "../dom.js";
 import { fixed, humanize, num } from "../format.js";
 import { loadPlotly, plot, purge } from "../plots/plotly.js";
@@ -279,7 +279,7 @@ export default {
       replace(runStatus, h("p", { class: "loading", role: "status" }, `Filtering ${s.y.length.toLocaleString("en-US")} samples\u2026`));
       let res;
       try {
-        res = await request("/api/denoise", { method: "POST", body, signal: ctx.signal });
+        res = await api.denoise(body, { signal: ctx.signal });
       } catch (err) {
         if (err.name === "AbortError" || !ctx.isCurrent() || (err instanceof ApiError && err.status === 401)) return;
         replace(runStatus);
@@ -387,7 +387,7 @@ export default {
       replace(cmpStatus, h("p", { class: "loading", role: "status" }, `Denoising with ${families.length} wavelet${families.length === 1 ? "" : "s"}\u2026`));
       let res;
       try {
-        res = await request("/api/denoise/compare-wavelets", { method: "POST", body, signal: ctx.signal });
+        res = await api.compareWavelets(body, { signal: ctx.signal });
       } catch (err) {
         if (err.name === "AbortError" || !ctx.isCurrent() || (err instanceof ApiError && err.status === 401)) return;
         replace(cmpStatus);

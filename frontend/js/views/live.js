@@ -9,13 +9,12 @@
 // reopened after a pause. Forms connect a port (POST /api/devices) and record the
 // IMU into the database (POST /api/units/{serial}/recordings).
 
-import { ApiError, openLiveSocket, request, saveBlob } from "../api.js";
+import { api, ApiError, openLiveSocket, saveBlob } from "../api.js";
 import { h, loading, replace, table } from "../dom.js";
 import { num } from "../format.js";
 import { createLivePlot } from "../plots/live.js";
 import { badge, card, errorNotice, pageHead } from "../ui.js";
 
-const enc = encodeURIComponent;
 const POLL_MS = 2000;
 const RECONNECT_MS = 2000;
 import { LIVE_DISPLAY_HZ as DISPLAY_HZ, LIVE_WINDOW_S as WINDOW_S, MS2_TO_MG, RAD_TO_DEG_H } from "../constants.js";
@@ -81,7 +80,7 @@ function connectForm(onConnected) {
     submit.disabled = true;
     replace(status, h("p", { class: "muted small", role: "status" }, `Opening ${body.port} and identifying the unit\u2026`));
     try {
-      const d = await request("/api/devices", { method: "POST", body });
+      const d = await api.connectDevice(body);
       replace(status, h("p", { class: "notice notice-ok", role: "status" }, `Connected ${d.model} as ${d.id}.`));
       onConnected(d);
     } catch (err) {
@@ -110,7 +109,7 @@ function recordForm(getDevice, ctx) {
   const submit = h("button", { type: "submit", class: "button button-primary" }, "Record");
   let timer = 0;
   ctx.onCleanup(() => clearTimeout(timer));
-  request("/api/units", { signal: ctx.signal }).then((list) => {
+  api.units({ signal: ctx.signal }).then((list) => {
     replace(units, list.map((u) => h("option", { value: u.serial })));
   }).catch(() => {});
 
@@ -119,12 +118,12 @@ function recordForm(getDevice, ctx) {
     const kind = rec.status === "complete" ? "ok" : rec.status === "interrupted" ? "error" : "info";
     const download = async (format) => {
       try {
-        const r = await request(`/api/recordings/${rec.id}/data?format=${format}`, { raw: true });
-        saveBlob(await r.blob(), `recording-${rec.id}.${format}`);
+        const { blob, filename } = await api.recordingData(rec.id, format);
+        saveBlob(blob, filename);
       } catch (err) { replace(status, errorNotice(err, { context: "Downloading" })); }
     };
     const stop = async () => {
-      try { show(await request(`/api/recordings/${rec.id}/stop`, { method: "POST" })); } catch (err) { replace(status, errorNotice(err)); }
+      try { show(await api.stopRecording(rec.id)); } catch (err) { replace(status, errorNotice(err)); }
     };
     replace(status, h("div", { class: `notice notice-${kind}` },
       h("strong", {}, `Recording ${rec.id} (${rec.label}) \u2014 ${rec.status}`),
@@ -136,7 +135,7 @@ function recordForm(getDevice, ctx) {
         rec.samples ? h("button", { type: "button", class: "button", onClick: () => download("csv") }, "Download CSV") : null)));
     if (!done && ctx.isCurrent()) {
       timer = setTimeout(async () => {
-        try { show(await request(`/api/recordings/${rec.id}`, { signal: ctx.signal })); } catch { /* page left */ }
+        try { show(await api.recording(rec.id, { signal: ctx.signal })); } catch { /* page left */ }
       }, 500);
     }
   }
@@ -148,8 +147,8 @@ function recordForm(getDevice, ctx) {
     if (!serial.value.trim()) { replace(status, h("p", { class: "field-error" }, "Enter the serial of the unit on this IMU.")); serial.focus(); return; }
     submit.disabled = true;
     try {
-      show(await request(`/api/units/${enc(serial.value.trim())}/recordings`, { method: "POST",
-        body: { device: dev.id, seconds: Number(seconds.value), label: label.value.trim() || "recording" } }));
+      show(await api.startRecording(serial.value.trim(),
+        { device: dev.id, seconds: Number(seconds.value), label: label.value.trim() || "recording" }));
     } catch (err) {
       if (err instanceof ApiError && err.status === 401) return;
       replace(status, errorNotice(err, { context: "Starting the recording" }));
@@ -310,7 +309,7 @@ export default {
     async function disconnect(d) {
       if (!window.confirm(`Disconnect ${d.id} (${d.model}${d.port ? ` on ${d.port}` : ""})? Recordings from it end as interrupted.`)) return;
       try {
-        await request(`/api/devices/${enc(d.id)}`, { method: "DELETE" });
+        await api.disconnectDevice(d.id);
         devices = devices.filter((x) => x.id !== d.id);
         if (selected === d.id) { selected = null; closeSocket(); drawHead(); }
         drawList();
@@ -321,7 +320,7 @@ export default {
 
     async function load() {
       try {
-        devices = await request("/api/devices", { signal: ctx.signal });
+        devices = await api.devices({ signal: ctx.signal });
       } catch (err) {
         if (err.name === "AbortError" || !ctx.isCurrent() || err.status === 401) return;
         replace(listBox, errorNotice(err, { retry: load, context: "Loading the devices" }));

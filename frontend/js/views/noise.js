@@ -14,7 +14,7 @@
 // criterion by criterion, the predicted free-inertial drift beside the study's
 // published table, and the Kalibr imu.yaml export.
 
-import { api, ApiError, request, saveBlob } from "../api.js";
+import { api, ApiError, saveBlob } from "../api.js";
 import { h, replace, table, loading } from "../dom.js";
 import { AXES, dateTime, decimalsForValue, fixed, humanize, num, qty } from "../format.js";
 import { href } from "../router.js";
@@ -310,7 +310,7 @@ function runForm(ctx) {
     submit.disabled = true;
     replace(status, h("p", { class: "loading", role: "status" }, `Sending ${record.n.toLocaleString("en-US")} samples\u2026`));
     try {
-      const res = await request(`/api/units/${encodeURIComponent(serial)}/noise-analyses`, { method: "POST", body, signal: ctx.signal });
+      const res = await api.startNoiseAnalysis(serial, body, { signal: ctx.signal });
       handoff.set(String(res.id), res);
       location.hash = href("/noise", String(res.id));
     } catch (err) {
@@ -358,7 +358,7 @@ function pastAnalyses(ctx) {
     replace(out, loading(`Loading the analyses of ${serial}`));
     let rows;
     try {
-      rows = await request(`/api/units/${encodeURIComponent(serial)}/noise-analyses`, { signal: ctx.signal });
+      rows = await api.noiseAnalyses(serial, { signal: ctx.signal });
     } catch (err) {
       if (err.name === "AbortError" || !ctx.isCurrent() || (err instanceof ApiError && err.status === 401)) return;
       replace(out, err instanceof ApiError && err.status === 404
@@ -435,11 +435,7 @@ function kalibrButton(res, ctx) {
     button.disabled = true;
     replace(status, "Preparing\u2026");
     try {
-      const response = await request(`/api/noise-analyses/${encodeURIComponent(res.id)}/export?format=kalibr`, { raw: true, signal: ctx.signal });
-      const blob = await response.blob();
-      const cd = response.headers.get("Content-Disposition") || "";
-      const m = /filename="?([^";]+)"?/i.exec(cd);
-      const name = m ? m[1] : `${res.unit}-imu.yaml`;
+      const { blob, filename: name } = await api.noiseExport(res.id, "kalibr", `${res.unit}-imu.yaml`, { signal: ctx.signal });
       saveBlob(blob, name);
       replace(status, `Saved ${name}`);
     } catch (err) {
@@ -726,7 +722,7 @@ const noiseAnalysis = {
       if (!ctx.isCurrent()) return;
       let res;
       try {
-        res = await request(`/api/noise-analyses/${encodeURIComponent(id)}`, { signal: ctx.signal });
+        res = await api.noiseAnalysis(id, { signal: ctx.signal });
         failures = 0;
       } catch (err) {
         if (err.name === "AbortError" || !ctx.isCurrent() || err.status === 401) return;

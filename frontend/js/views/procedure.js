@@ -11,7 +11,7 @@
 // Esc = Abort (asks first). A chime when a capture ends (two rising notes: passed;
 // one low note: failed), with a visual flash; the sound can be switched off.
 
-import { ApiError, describeDetail, openLiveSocket, request } from "../api.js";
+import { api, ApiError, describeDetail, openLiveSocket } from "../api.js";
 import { h, loading, replace } from "../dom.js";
 import { humanize, num, qty } from "../format.js";
 import { facePicture, tablePicture } from "../plots/orientation.js";
@@ -104,9 +104,9 @@ async function renderStart(outlet, params, ctx) {
   let units, devices, active;
   try {
     [units, devices, active] = await Promise.all([
-      request("/api/units", { signal: ctx.signal }),
-      request("/api/devices", { signal: ctx.signal }).catch((e) => { if (e.name === "AbortError") throw e; return { error: e }; }),
-      request("/api/procedures?active=true", { signal: ctx.signal }),
+      api.units({ signal: ctx.signal }),
+      api.devices({ signal: ctx.signal }).catch((e) => { if (e.name === "AbortError") throw e; return { error: e }; }),
+      api.activeProcedures({ signal: ctx.signal }),
     ]);
   } catch (err) {
     if (err.name === "AbortError" || !ctx.isCurrent() || err.status === 401) return;
@@ -245,9 +245,9 @@ async function renderStart(outlet, params, ctx) {
     unlockAudio();
     try {
       if (!known()) {  // ticked above: the technician asked for it
-        await request("/api/units", { method: "POST", body: { serial, model: modelInput.value.trim() || "3DM-GX3-25" }, signal: ctx.signal });
+        await api.createUnit(serial, modelInput.value.trim() || "3DM-GX3-25", { signal: ctx.signal });
       }
-      const p = await request(`/api/units/${enc(serial)}/procedures`, { method: "POST", body: bodyJson, signal: ctx.signal });
+      const p = await api.startProcedure(serial, bodyJson, { signal: ctx.signal });
       location.hash = `#/procedures/${p.id}`;
     } catch (err) {
       if (err.name === "AbortError" || !ctx.isCurrent()) return;
@@ -356,7 +356,7 @@ export const procedureRun = {
       unlockAudio();
       main.querySelectorAll("button[data-action]").forEach((b) => { b.disabled = true; });
       try {
-        const p = await request(`/api/procedures/${enc(id)}/actions`, { method: "POST", body: { action, ...extra }, signal: ctx.signal });
+        const p = await api.procedureAction(id, { action, ...extra }, { signal: ctx.signal });
         lastError = null;
         show(p);
       } catch (err) {
@@ -648,9 +648,9 @@ export const procedureRun = {
         // A long poll: the server answers when the state changes (end of a capture) or after
         // half a second (fresh detection messages), whichever comes first.
         const live = proc && !["done", "aborted"].includes(proc.state);
-        const q = live ? `?known=${enc(`${proc.state}:${proc.step.index}:${proc.step.attempt}`)}&wait_s=0.5` : "";
+        const q = live ? { known: `${proc.state}:${proc.step.index}:${proc.step.attempt}`, wait_s: 0.5 } : {};
         const asked = performance.now();
-        const p = await request(`/api/procedures/${enc(id)}${q}`, { signal: ctx.signal });
+        const p = await api.procedure(id, q, { signal: ctx.signal });
         lastRoundTrip = performance.now() - asked;
         if (!ctx.isCurrent()) return;
         if (lastError && lastError.status === 0) { lastError = null; replace(notices); }

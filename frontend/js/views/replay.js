@@ -14,7 +14,7 @@
 // sample), which keeps the lines' shape; the drift table is the server's, from
 // every stored sample.
 
-import { request } from "../api.js";
+import { api } from "../api.js";
 import { h, replace, table, loading } from "../dom.js";
 import { AXES, dateTime, fixed, humanize, num, qty } from "../format.js";
 import { badge, breadcrumbs, card, errorNotice, pageHead } from "../ui.js";
@@ -414,7 +414,7 @@ export default {
     async function load() {
       let r;
       try {
-        r = await request(`/api/replays/${encodeURIComponent(id)}?max_points=${MAX_POINTS}`, { signal: ctx.signal });
+        r = await api.replay(id, { max_points: MAX_POINTS }, { signal: ctx.signal });
       } catch (err) {
         if (err.name === "AbortError" || !ctx.isCurrent() || err.status === 401) return;
         // While waiting for a job, a busy or restarting server is no reason to give up:

@@ -5,7 +5,7 @@
 // start position and the rest period). The list polls while a replay is queued
 // or running; an upload goes to its replay page, which shows the progress.
 
-import { ApiError, UNAUTHORIZED, describeDetail, getSession, getToken, request, statusTitle } from "../api.js";
+import { api, ApiError } from "../api.js";
 import { h, replace, table, loading } from "../dom.js";
 import { dateTime, fixed, num } from "../format.js";
 import { href } from "../router.js";
@@ -53,40 +53,6 @@ function replayRows(list) {
 }
 
 // ---- upload --------------------------------------------------------------
-
-/**
- * POST a multipart form with the caller's credentials (XMLHttpRequest: it reports
- * upload progress, fetch does not; api.request sends JSON or raw bytes only).
- * Resolves {status, body}; throws ApiError as api.request does.
- */
-function uploadReplay(form, { onProgress, signal } = {}) {
-  return new Promise((resolve, reject) => {
-    const xhr = new XMLHttpRequest();
-    xhr.open("POST", "/api/replays/upload");
-    xhr.setRequestHeader("Accept", "application/json");
-    // The credentials as api.request sends them: the bearer token, else the session
-    // cookie (same origin, sent by the browser) with its CSRF header.
-    const token = getToken();
-    const session = getSession();
-    if (token) xhr.setRequestHeader("Authorization", `Bearer ${token}`);
-    else if (session && session.csrf_token) xhr.setRequestHeader("X-CSRF-Token", session.csrf_token);
-    if (onProgress) xhr.upload.onprogress = (e) => { if (e.lengthComputable) onProgress(e.loaded / e.total); };
-    xhr.onload = () => {
-      let body = null;
-      try { body = JSON.parse(xhr.responseText); } catch { /* not JSON */ }
-      if (xhr.status >= 200 && xhr.status < 300) { resolve({ status: xhr.status, body }); return; }
-      const detail = body && typeof body === "object" && "detail" in body ? body.detail : (xhr.responseText || "").slice(0, 300);
-      if (xhr.status === 401) {
-        window.dispatchEvent(new CustomEvent(UNAUTHORIZED, { detail: { message: describeDetail(detail) || "the token was not accepted" } }));
-      }
-      reject(new ApiError(xhr.status, detail, [statusTitle(xhr.status), describeDetail(detail)].filter(Boolean).join(": ")));
-    };
-    xhr.onerror = () => reject(new ApiError(0, null, "The workbench server did not answer. Check that it is running (imulab serve) and reload the page."));
-    xhr.onabort = () => reject(new DOMException("upload cancelled", "AbortError"));
-    if (signal) signal.addEventListener("abort", () => xhr.abort(), { once: true });
-    xhr.send(form);
-  });
-}
 
 /** The API field of an error -> the form field it belongs to. */
 function fieldOf(apiField) {
@@ -197,7 +163,7 @@ function uploadForm(ctx) {
     const bar = progressBar(0, { label: "Upload progress", testid: "upload-progress" });
     replace(status, h("div", { class: "upload-progress" }, text, bar));
     try {
-      const { status: code, body } = await uploadReplay(form, {
+      const { status: code, body } = await api.uploadReplay(form, {
         signal: ctx.signal,
         onProgress: (frac) => {
           const pct = Math.round(frac * 100);
@@ -274,7 +240,7 @@ export default {
       clearTimeout(timer);
       let list;
       try {
-        list = await request("/api/replays", { signal: ctx.signal });
+        list = await api.replays({ signal: ctx.signal });
       } catch (err) {
         if (err.name === "AbortError" || !ctx.isCurrent() || err.status === 401) return;
         replace(listBox, errorNotice(err, { retry: load, context: "Loading the replays" }));
