@@ -9,15 +9,15 @@
 // reopened after a pause. Forms connect a port (POST /api/devices) and record the
 // IMU into the database (POST /api/units/{serial}/recordings).
 
-import { api, ApiError, openLiveSocket, saveBlob } from "../api.js";
+import { api, ApiError, saveBlob } from "../api.js";
+import { liveSocket } from "../live-socket.js";
+import { poll, STOP } from "../poll.js";
 import { h, loading, replace, table } from "../dom.js";
 import { num } from "../format.js";
 import { createLivePlot } from "../plots/live.js";
 import { badge, card, errorNotice, pageHead } from "../ui.js";
 
-const POLL_MS = 2000;
-const RECONNECT_MS = 2000;
-import { LIVE_DISPLAY_HZ as DISPLAY_HZ, LIVE_WINDOW_S as WINDOW_S, MS2_TO_MG, RAD_TO_DEG_H } from "../constants.js";
+import { LIVE_DISPLAY_HZ as DISPLAY_HZ, LIVE_WINDOW_S as WINDOW_S, MS2_TO_MG, POLL_MS, RAD_TO_DEG_H } from "../constants.js";
 
 const STATUS_KIND = { streaming: "pass", ready: "pass", connecting: "warn", disconnected: "fail", error: "fail" };
 const KIND_LABEL = { imu: "IMU", "rate-table": "Rate table", gps: "GPS" };
@@ -107,8 +107,7 @@ function recordForm(getDevice, ctx) {
   const label = h("input", { id: "rec-label", type: "text", value: "static", maxlength: 64 });
   const status = h("div", { "aria-live": "polite", "data-testid": "recording" });
   const submit = h("button", { type: "submit", class: "button button-primary" }, "Record");
-  let timer = 0;
-  ctx.onCleanup(() => clearTimeout(timer));
+  let watching = null; // the poller of the recording shown, while it records
   api.units({ signal: ctx.signal }).then((list) => {
     replace(units, list.map((u) => h("option", { value: u.serial })));
   }).catch(() => {});
@@ -133,10 +132,13 @@ function recordForm(getDevice, ctx) {
       h("div", { class: "form-actions" },
         done ? null : h("button", { type: "button", class: "button", onClick: stop }, "Stop"),
         rec.samples ? h("button", { type: "button", class: "button", onClick: () => download("csv") }, "Download CSV") : null)));
-    if (!done && ctx.isCurrent()) {
-      timer = setTimeout(async () => {
-        try { show(await api.recording(rec.id, { signal: ctx.signal })); } catch { /* page left */ }
-      }, 500);
+    if (done && watching) { watching.stop(); watching = null; }
+    if (!done && !watching) {
+      watching = poll(async () => {
+        const r = await api.recording(rec.id, { signal: ctx.signal });
+        show(r);
+        return r.status === "recording" ? undefined : STOP;
+      }, { ctx, intervalMs: POLL_MS.recording, delayMs: POLL_MS.recording, onError: () => { watching = null; } });
     }
   }
 
@@ -175,8 +177,6 @@ export default {
     let selected = null; // device id shown live
     let socket = null;
     let plot = null;
-    let reopen = 0;
-    let pollTimer = 0;
     const msgTimes = [];
 
     const listBox = h("div", {}, loading("Loading devices"));
@@ -249,41 +249,37 @@ export default {
     }
 
     function closeSocket() {
-      clearTimeout(reopen);
-      if (socket) { socket.onclose = null; socket.close(); socket = null; }
+      if (socket) { socket.close(); socket = null; }
     }
 
     function open(id) {
       closeSocket();
-      const ws = openLiveSocket(id, DISPLAY_HZ);
-      socket = ws;
-      ws.onmessage = (event) => {
-        if (socket !== ws || !ctx.isCurrent()) return;
-        const m = JSON.parse(event.data);
-        if (m.type === "data") { msgTimes.push(performance.now()); if (plot) plot.push(m); }
-        else if (m.type === "stats") onStats(m);
-        else if (m.type === "status") {
-          if (m.device) updateDevice(m.device);
-          replace(liveNote, m.status === "disconnected" || m.status === "error"
-            ? h("p", { class: "notice notice-error", role: "status" }, `${m.status}: ${m.message}. The server keeps retrying; data resume when the unit answers again.`)
-            : null);
-        } else if (m.type === "hello") {
-          if (m.device) updateDevice(m.device);
-          if (plot) plot.reset(m.display_hz);
-        } else if (m.type === "error") {
-          replace(liveNote, h("p", { class: "notice notice-error", role: "alert" }, `Live data refused: ${m.detail}`));
-        }
-      };
-      ws.onclose = (event) => {
-        if (socket !== ws || !ctx.isCurrent()) return;
-        socket = null;
-        if (event.code === 4401 || event.code === 4404 || event.code === 4410) {
-          if (event.code === 4410) replace(liveNote, h("p", { class: "notice notice-info" }, `${id} was disconnected from the workbench.`));
-          return;
-        }
-        replace(liveNote, h("p", { class: "notice notice-error", role: "status" }, "The live connection dropped; reconnecting\u2026"));
-        reopen = setTimeout(() => { if (ctx.isCurrent() && selected === id) open(id); }, RECONNECT_MS);
-      };
+      socket = liveSocket(id, DISPLAY_HZ, { ctx, onMessage, onDrop, onEnd: (code) => onEnd(id, code) });
+    }
+
+    function onMessage(m) {
+      if (m.type === "data") { msgTimes.push(performance.now()); if (plot) plot.push(m); }
+      else if (m.type === "stats") onStats(m);
+      else if (m.type === "status") {
+        if (m.device) updateDevice(m.device);
+        replace(liveNote, m.status === "disconnected" || m.status === "error"
+          ? h("p", { class: "notice notice-error", role: "status" }, `${m.status}: ${m.message}. The server keeps retrying; data resume when the unit answers again.`)
+          : null);
+      } else if (m.type === "hello") {
+        if (m.device) updateDevice(m.device);
+        if (plot) plot.reset(m.display_hz);
+      } else if (m.type === "error") {
+        replace(liveNote, h("p", { class: "notice notice-error", role: "alert" }, `Live data refused: ${m.detail}`));
+      }
+    }
+
+    function onDrop() {
+      replace(liveNote, h("p", { class: "notice notice-error", role: "status" }, "The live connection dropped; reconnecting\u2026"));
+    }
+
+    function onEnd(id, code) {
+      socket = null;
+      if (code === 4410) replace(liveNote, h("p", { class: "notice notice-info" }, `${id} was disconnected from the workbench.`));
     }
 
     async function select(id) {
@@ -324,7 +320,7 @@ export default {
       } catch (err) {
         if (err.name === "AbortError" || !ctx.isCurrent() || err.status === 401) return;
         replace(listBox, errorNotice(err, { retry: load, context: "Loading the devices" }));
-        return;
+        return err;
       }
       if (!ctx.isCurrent()) return;
       drawList();
@@ -337,14 +333,7 @@ export default {
       }
     }
 
-    async function poll() {
-      if (!ctx.isCurrent()) return;
-      if (!document.hidden) await load();
-      pollTimer = setTimeout(poll, POLL_MS);
-    }
-
     ctx.onCleanup(() => {
-      clearTimeout(pollTimer);
       closeSocket();
       if (plot) plot.destroy();
     });
@@ -361,6 +350,8 @@ export default {
           card("Connect a device", connectForm((d) => { updateDevice(d); if (d.kind === "imu") select(d.id); }),
             { hint: "technician, supervisor or admin" }))));
     await load();
-    pollTimer = setTimeout(poll, POLL_MS);
+    // The table's status refresh: load() shows its own errors; the looks go on, backing off while they fail.
+    poll(async () => { const err = await load(); if (err) throw err; }, {
+      ctx, intervalMs: POLL_MS.devices, delayMs: POLL_MS.devices, skipHidden: true, retry: () => true, maxMisses: Infinity });
   },
 };

@@ -22,8 +22,8 @@ import { allanFigure, PANEL } from "../plots/allan.js";
 import { badge, breadcrumbs, card, errorNotice, pageHead } from "../ui.js";
 import { figure, propsCard, summaryItem } from "./calibration-parts.js";
 
-const POLL_MS = 500;
-import { CHANNELS, G0 } from "../constants.js";
+import { CHANNELS, G0, POLL_MS } from "../constants.js";
+import { poll, STOP } from "../poll.js";
 
 /** Results the form already holds (the POST's answer), handed to the analysis page so it need not ask again. */
 const handoff = new Map();
@@ -695,10 +695,6 @@ const noiseAnalysis = {
     const crumbs = h("div", {}, breadcrumbs([["Noise", "#/noise"], [`Analysis ${id}`]]));
     const body = h("div", {}, loading(`Loading noise analysis ${id}`));
     replace(outlet, crumbs, body);
-    let timer = null;
-    let failures = 0;
-    ctx.onCleanup(() => clearTimeout(timer));
-
     const show = (res) => {
       replace(crumbs, breadcrumbs([["Units", "#/units"], [res.unit, href("/units", res.unit)], [`Noise analysis #${res.id}`]]));
       if (res.status === "done") { renderResult(body, res, ctx); return true; }
@@ -718,35 +714,27 @@ const noiseAnalysis = {
       return false;
     };
 
-    const poll = async () => {
-      if (!ctx.isCurrent()) return;
-      let res;
-      try {
-        res = await api.noiseAnalysis(id, { signal: ctx.signal });
-        failures = 0;
-      } catch (err) {
-        if (err.name === "AbortError" || !ctx.isCurrent() || err.status === 401) return;
-        if (err.status === 404 || failures >= 5 || !body.querySelector('[data-testid="job-progress"]')) {
-          replace(body, pageHead({ title: `Noise analysis #${id}` }),
-            errorNotice(err, { retry: err.status === 404 ? undefined : ctx.rerender, context: `Loading noise analysis ${id}` }),
-            err.status === 404 ? h("p", {}, h("a", { href: "#/noise" }, "Run a noise analysis")) : null);
-          return;
-        }
-        failures++; // a dropped poll: try again, a little later each time
-        timer = setTimeout(poll, POLL_MS * (1 + failures));
-        return;
-      }
-      if (!ctx.isCurrent()) return;
-      if (!show(res)) timer = setTimeout(poll, POLL_MS);
+    const look = async () => {
+      const res = await api.noiseAnalysis(id, { signal: ctx.signal });
+      if (!ctx.isCurrent()) return STOP;
+      return show(res) ? STOP : undefined;
+    };
+    const options = {
+      ctx, intervalMs: POLL_MS.noise,
+      // A dropped look while the job's progress is shown: try again, a little later each time.
+      retry: (err) => err.status !== 404 && !!body.querySelector('[data-testid="job-progress"]'),
+      onError: (err) => replace(body, pageHead({ title: `Noise analysis #${id}` }),
+        errorNotice(err, { retry: err.status === 404 ? undefined : ctx.rerender, context: `Loading noise analysis ${id}` }),
+        err.status === 404 ? h("p", {}, h("a", { href: "#/noise" }, "Run a noise analysis")) : null),
     };
 
     const given = handoff.get(String(id));
     handoff.delete(String(id));
     if (given) {
-      if (!show(given)) timer = setTimeout(poll, POLL_MS);
+      if (!show(given)) poll(look, { ...options, delayMs: POLL_MS.noise });
       return;
     }
-    await poll();
+    await poll(look, options).ready;
   },
 };
 

@@ -11,7 +11,9 @@
 // Esc = Abort (asks first). A chime when a capture ends (two rising notes: passed;
 // one low note: failed), with a visual flash; the sound can be switched off.
 
-import { api, ApiError, describeDetail, openLiveSocket } from "../api.js";
+import { api, ApiError, describeDetail } from "../api.js";
+import { liveSocket } from "../live-socket.js";
+import { every, poll } from "../poll.js";
 import { h, loading, replace } from "../dom.js";
 import { humanize, num, qty } from "../format.js";
 import { facePicture, tablePicture } from "../plots/orientation.js";
@@ -19,9 +21,10 @@ import { createProcedurePlot } from "../plots/procedure-live.js";
 import { badge, breadcrumbs, errorNotice, pageHead } from "../ui.js";
 
 const enc = encodeURIComponent;
-const POLL_MS = 250; // at least this long between two reads of the state
-const POLL_IDLE_MS = 3000;
-import { LIVE_WINDOW_S, MS2_TO_MG, PROCEDURE_DISPLAY_HZ, RAD_TO_DEG as R2D } from "../constants.js";
+import { LIVE_WINDOW_S, MS2_TO_MG, POLL_MS as POLLS, PROCEDURE_DISPLAY_HZ, RAD_TO_DEG as R2D } from "../constants.js";
+
+const POLL_MS = POLLS.procedure; // at least this long between two reads of the state
+const POLL_IDLE_MS = POLLS.procedureIdle;
 const SOUND_KEY = "imulab.procedure.sound";
 const KIND_TEXT = {
   "six-face": { title: "Six-face (accelerometer)", short: "Six-face",
@@ -321,13 +324,10 @@ export const procedureRun = {
     let proc = null;
     let prevState = null;
     let busy = false;
-    let pollTimer = 0;
+    let poller = null;
     let plot = null;
-    let ws = null;
-    let wsRetry = 0;
     let stepKey = null;
     let lastError = null;
-    let tickTimer = 0;
     let polledAt = 0;
     let lastRoundTrip = 0;
 
@@ -363,7 +363,7 @@ export const procedureRun = {
         if (err.name === "AbortError" || !ctx.isCurrent()) return;
         lastError = err;
         replace(notices, problem(err, humanize(action)));
-        poll(true);
+        if (poller) poller.now();
       } finally {
         busy = false;
         main.querySelectorAll("button[data-action]").forEach((b) => { b.disabled = false; });
@@ -642,45 +642,43 @@ export const procedureRun = {
     }
 
     // ------------------------------------------------------------ polling
-    async function poll(once = false) {
-      clearTimeout(pollTimer);
-      try {
-        // A long poll: the server answers when the state changes (end of a capture) or after
-        // half a second (fresh detection messages), whichever comes first.
-        const live = proc && !["done", "aborted"].includes(proc.state);
-        const q = live ? { known: `${proc.state}:${proc.step.index}:${proc.step.attempt}`, wait_s: 0.5 } : {};
-        const asked = performance.now();
-        const p = await api.procedure(id, q, { signal: ctx.signal });
-        lastRoundTrip = performance.now() - asked;
-        if (!ctx.isCurrent()) return;
-        if (lastError && lastError.status === 0) { lastError = null; replace(notices); }
-        // An answer older than what an action already showed is dropped.
-        if (!proc || p.updated_at >= proc.updated_at || p.state === proc.state) show(p);
-      } catch (err) {
-        if (err.name === "AbortError" || !ctx.isCurrent() || err.status === 401) return;
-        if (!proc) {
-          replace(main, errorNotice(err, { retry: () => poll(), context: `Loading procedure ${id}` }));
-          if (err.status === 404) return;
-        } else {
-          lastError = err;
-          replace(notices, errorNotice(err, { context: "Reading the procedure (retrying)" }));
-        }
-      }
-      if (once || !ctx.isCurrent()) return;
+    async function look() {
+      // A long poll: the server answers when the state changes (end of a capture) or after
+      // half a second (fresh detection messages), whichever comes first.
+      const live = proc && !["done", "aborted"].includes(proc.state);
+      const q = live ? { known: `${proc.state}:${proc.step.index}:${proc.step.attempt}`, wait_s: 0.5 } : {};
+      const asked = performance.now();
+      const p = await api.procedure(id, q, { signal: ctx.signal });
+      lastRoundTrip = performance.now() - asked;
+      if (!ctx.isCurrent()) return undefined;
+      if (lastError && lastError.status === 0) { lastError = null; replace(notices); }
+      // An answer older than what an action already showed is dropped.
+      if (!proc || p.updated_at >= proc.updated_at || p.state === proc.state) show(p);
       const active = proc && !["done", "aborted"].includes(proc.state);
       // Right away after a long poll that waited; a short pause when the server answered at once.
-      const pause = !active ? POLL_IDLE_MS : Math.max(0, POLL_MS - lastRoundTrip);
-      pollTimer = setTimeout(() => poll(), pause);
+      return !active ? POLL_IDLE_MS : Math.max(0, POLL_MS - lastRoundTrip);
     }
-    ctx.onCleanup(() => clearTimeout(pollTimer));
+    function readFailed(err) {
+      if (!proc) {
+        replace(main, errorNotice(err, { retry: () => { poller.stop(); startPolling(); }, context: `Loading procedure ${id}` }));
+      } else {
+        lastError = err;
+        replace(notices, errorNotice(err, { context: "Reading the procedure (retrying)" }));
+      }
+    }
+    function startPolling() {
+      // Looks go on through a restarting server (backing off); only a procedure that does not exist ends them.
+      poller = poll(look, { ctx, intervalMs: POLL_MS, maxMisses: Infinity,
+        retry: (err) => !!proc || err.status !== 404, onMiss: readFailed, onError: readFailed });
+      return poller.ready;
+    }
     // The countdown moves between polls.
-    tickTimer = setInterval(() => {
+    every(ctx, 100, () => {
       if (proc && proc.state === "capturing" && !busy) {
         const box = main.querySelector("[data-testid=capture]");
         if (box) box.replaceWith(captureBar(proc));
       }
-    }, 100);
-    ctx.onCleanup(() => clearInterval(tickTimer));
+    });
 
     // ------------------------------------------------------------ live data
     async function startLive(p) {
@@ -699,11 +697,8 @@ export const procedureRun = {
 
     function openSocket(imu) {
       if (!ctx.isCurrent()) return;
-      try { ws = openLiveSocket(imu, PROCEDURE_DISPLAY_HZ); } catch (err) { liveNote.textContent = `Live data unavailable: ${err.message}`; return; }
       let n = 0;
-      ws.onmessage = (ev) => {
-        let msg;
-        try { msg = JSON.parse(ev.data); } catch { return; }
+      const onMessage = (msg) => {
         if (msg.type === "data") {
           plot.push(msg);
           n += 1;
@@ -714,21 +709,14 @@ export const procedureRun = {
           liveNote.textContent = `The IMU is ${msg.status}: ${msg.message || ""}`;
         }
       };
-      ws.onclose = (ev) => {
-        ws = null;
-        if (!ctx.isCurrent()) return;
-        if (ev.code === 4401 || ev.code === 4404) return; // said why in the error message
-        liveNote.textContent = "The live data connection dropped; reconnecting\u2026";
-        wsRetry = setTimeout(() => openSocket(imu), 2000);
-      };
+      // A final close (not signed in, no such device) said why in its error message.
+      try {
+        liveSocket(imu, PROCEDURE_DISPLAY_HZ, { ctx, onMessage,
+          onDrop: () => { liveNote.textContent = "The live data connection dropped; reconnecting\u2026"; } });
+      } catch (err) { liveNote.textContent = `Live data unavailable: ${err.message}`; }
     }
-    function stopLive() {
-      clearTimeout(wsRetry);
-      if (ws) { ws.onclose = null; ws.close(); ws = null; }
-    }
-    ctx.onCleanup(stopLive);
 
-    await poll();
+    await startPolling();
   },
 };
 

@@ -25,11 +25,8 @@ import {
 
 /** Points per line asked of the API for display (GET ?max_points). */
 export const MAX_POINTS = 4000;
-/** Poll interval while a replay is queued or running (each look is one small GET). */
-const POLL_MS = 1000;
-/** Failed looks in a row (server busy or restarting) before the page stops polling and says so. */
-const MAX_MISSES = 8;
-import { RAD_TO_DEG_H } from "../constants.js";
+import { POLL_MS, RAD_TO_DEG_H } from "../constants.js";
+import { poll, STOP, transient } from "../poll.js";
 /** The study's filter, what the server uses for the "denoised" variants unless the replay asked for another. */
 const STUDY_FILTER = { method: "butterworth", order: 2, cutoff_hz: 10, zero_phase: false };
 
@@ -405,46 +402,38 @@ export default {
     const crumbs = h("div", {}, breadcrumbs([["Replays", "#/replays"], [`Replay ${id}`]]));
     const body = h("div", {}, loading(`Loading replay ${id}`));
     replace(outlet, crumbs, body);
-    let timer = null;
-    ctx.onCleanup(() => clearTimeout(timer));
     let drawnPending = false;
 
-    let misses = 0;
-
-    async function load() {
-      let r;
-      try {
-        r = await api.replay(id, { max_points: MAX_POINTS }, { signal: ctx.signal });
-      } catch (err) {
-        if (err.name === "AbortError" || !ctx.isCurrent() || err.status === 401) return;
-        // While waiting for a job, a busy or restarting server is no reason to give up:
-        // say so and look again, a little later each time.
-        if (drawnPending && (err.status === 0 || err.status >= 500) && misses < MAX_MISSES) {
-          misses += 1;
-          const wait = Math.min(POLL_MS * 2 ** misses, 15_000);
-          const note = body.querySelector('[data-testid="poll-note"]');
-          if (note) note.textContent = `The server did not answer the last look (${err.message}); trying again in ${Math.round(wait / 1000)} s.`;
-          timer = setTimeout(load, wait);
-          return;
-        }
-        replace(body, pageHead({ title: `Replay ${id}` }),
-          errorNotice(err, { retry: err.status === 404 ? undefined : load, context: `Loading replay ${id}` }),
-          err.status === 404 ? h("p", {}, h("a", { href: "#/replays" }, "Back to the replays")) : null);
-        return;
-      }
-      if (!ctx.isCurrent()) return;
+    async function look() {
+      const r = await api.replay(id, { max_points: MAX_POINTS }, { signal: ctx.signal });
+      if (!ctx.isCurrent()) return STOP;
       replace(crumbs, breadcrumbs([["Replays", "#/replays"], [r.name || `Replay ${r.id}`]]));
-      misses = 0;
       if (isPending(r)) {
         drawPending(body, r);
         drawnPending = true;
-        timer = setTimeout(load, POLL_MS);
-      } else if (r.status === "failed") {
+        return undefined;
+      }
+      if (r.status === "failed") {
         drawFailed(body, r);
       } else {
         drawDone(body, r, ctx);
         if (drawnPending) body.querySelector("h1")?.focus({ preventScroll: true });
       }
+      return STOP;
+    }
+    // While waiting for a job, a busy or restarting server is no reason to give up:
+    // say so and look again, a little later each time.
+    function onMiss(err, wait) {
+      const note = body.querySelector('[data-testid="poll-note"]');
+      if (note) note.textContent = `The server did not answer the last look (${err.message}); trying again in ${Math.round(wait / 1000)} s.`;
+    }
+    function onError(err) {
+      replace(body, pageHead({ title: `Replay ${id}` }),
+        errorNotice(err, { retry: err.status === 404 ? undefined : load, context: `Loading replay ${id}` }),
+        err.status === 404 ? h("p", {}, h("a", { href: "#/replays" }, "Back to the replays")) : null);
+    }
+    function load() {
+      return poll(look, { ctx, intervalMs: POLL_MS.replay, retry: (err) => drawnPending && transient(err), onMiss, onError }).ready;
     }
     await load();
   },

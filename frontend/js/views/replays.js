@@ -12,8 +12,8 @@ import { href } from "../router.js";
 import { card, errorNotice, pageHead } from "../ui.js";
 import { M_DECIMALS, hasTruthDrift, isPending, progressBar, replayStatus, solutionLabel } from "./replay.js";
 
-const POLL_MS = 1500;
-import { CSV_HEADER } from "../constants.js";
+import { CSV_HEADER, POLL_MS } from "../constants.js";
+import { poll, STOP } from "../poll.js";
 
 // ---- list ------------------------------------------------------------------
 
@@ -220,8 +220,8 @@ export default {
   async render(outlet, params, ctx) {
     const listBox = h("div", {}, loading("Loading replays"));
     const countHint = h("span", {});
-    let timer = null;
-    ctx.onCleanup(() => clearTimeout(timer));
+    let drawn = false;
+    let poller = null;
 
     function draw(list) {
       countHint.textContent = `${list.length} replay${list.length === 1 ? "" : "s"}`;
@@ -236,19 +236,19 @@ export default {
       }));
     }
 
-    async function load() {
-      clearTimeout(timer);
-      let list;
-      try {
-        list = await api.replays({ signal: ctx.signal });
-      } catch (err) {
-        if (err.name === "AbortError" || !ctx.isCurrent() || err.status === 401) return;
-        replace(listBox, errorNotice(err, { retry: load, context: "Loading the replays" }));
-        return;
-      }
-      if (!ctx.isCurrent()) return;
-      draw(list);
-      if (list.some(isPending)) timer = setTimeout(load, POLL_MS);
+    // The list, looked at again while a replay is queued or running; a busy server
+    // gets more looks (once a list is shown), anything else an error notice.
+    function load() {
+      if (poller) poller.stop();
+      poller = poll(async () => {
+        const list = await api.replays({ signal: ctx.signal });
+        if (!ctx.isCurrent()) return STOP;
+        draw(list);
+        drawn = true;
+        return list.some(isPending) ? undefined : STOP;
+      }, { ctx, intervalMs: POLL_MS.replays, retry: (err) => drawn && err.status !== 404 && (err.status === 0 || err.status >= 500),
+        onError: (err) => replace(listBox, errorNotice(err, { retry: load, context: "Loading the replays" })) });
+      return poller.ready;
     }
 
     replace(outlet,
