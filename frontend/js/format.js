@@ -91,3 +91,10 @@ export function shortHash(hex) {
   return h("code", { title: hex, class: "mono" }, String(hex).slice(0, 12));
 }
 
+/** "45 s", "6.1 min", "2.5 h". */
+export function durationText(s) {
+  if (!Number.isFinite(s)) return "\u2013";
+  if (s < 120) return `${num(Number(s.toPrecision(3)))} s`;
+  if (s < 7200) return `${num(Number((s / 60).toPrecision(3)))} min`;
+  return `${num(Number((s / 3600).toPrecision(3)))} h`;
+}

@@ -6,7 +6,9 @@
 import { api, ApiError, getSession } from "../api.js";
 import { h, replace, table, loading } from "../dom.js";
 import { dateTime, num } from "../format.js";
-import { badge, card, errorNotice, pageHead } from "../ui.js";
+import { badge } from "../widgets/badges.js";
+import { errorNotice } from "../widgets/notice.js";
+import { card, pageHead } from "../widgets/page.js";
 
 import { MS2_TO_MG, MS2_TO_UG, RAD_TO_DEG_H, RAD_TO_DEG_RTH } from "../constants.js";
 const USER_ROLES = ["technician", "supervisor", "admin"];

@@ -1,22 +1,27 @@
 // Building blocks shared by the calibration pages (views/calibration.js for the
 // six-face accelerometer result, views/gyro.js for the rate-table gyroscope one):
-// page head with the export control, matrices with 1-sigma, grouped checks,
-// conditions, raw captures, and a figure box that draws through plots/plotly.js.
+// page head with the export control and raw captures (matrices, checks, figures and
+// the summary strip are widgets/, shared with the other pages).
 // The record block under the head (verdict against the model's limits, approval
 // with its Approve form, annotations of a draft, certificate) is recordBlock().
 
 import { api, ApiError, getSession, hasRole, saveBlob } from "../api.js";
 import { h, replace, table, loading } from "../dom.js";
-import { AXES, dateTime, humanize, num, qty, shortHash } from "../format.js";
+import { dateTime, num, shortHash } from "../format.js";
 import { href } from "../router.js";
-import { plot, purge } from "../plots/plotly.js";
-import { badge, card, errorNotice, KIND_LABEL, pageHead, resultBadge, statusBadge } from "../ui.js";
+import { badge, KIND_LABEL, resultBadge, statusBadge } from "../widgets/badges.js";
+import { errorNotice } from "../widgets/notice.js";
+import { card, pageHead } from "../widgets/page.js";
+import { propsCard } from "../widgets/props.js";
 
 /** rad/s -> deg/h. */
 export { RAD_TO_DEG_H } from "../constants.js";
 
-/** a[i][j]... or undefined when any level is missing. */
-export const at = (a, ...idx) => idx.reduce((v, i) => (v == null ? undefined : v[i]), a);
+// Shared with the other pages (widgets/); re-exported for the pages that import them from here.
+export { at, matrixTable } from "../widgets/matrix.js";
+export { checkState, checksCard } from "../widgets/checks.js";
+export { figure } from "../widgets/figure.js";
+export { propsCard, summaryItem } from "../widgets/props.js";
 
 // ---- head -----------------------------------------------------------------
 
@@ -36,103 +41,11 @@ export function calibrationHead(cal, ctx) {
   }), recordBlock(cal, ctx)];
 }
 
-/** One cell of the summary strip. */
-export function summaryItem(label, value, testid, title) {
-  return h("div", { class: "item", title }, h("span", { class: "label" }, label),
-    h("span", { class: "value", "data-testid": testid }, value));
-}
-
 // ---- matrices ---------------------------------------------------------------
-
-/**
- * A 3x3 table of value +- sigma. `factor`/`unit` scale the main figure (e.g. 1000
- * and "mrad"); `alt` adds a second, muted line in other units; `diagonalUnit`
- * shows the unit diagonal of a misalignment matrix as "1" (or `diagonalText`).
- */
-export function matrixTable(values, sigmas, { testid, diagonalUnit = false, diagonalText = "1", alt, factor = 1, unit } = {}) {
-  const head = [h("th", { scope: "col" }, h("span", { class: "sr-only" }, "sensor")),
-    ...AXES.map((a) => h("th", { scope: "col", class: "num" }, a))];
-  const rows = AXES.map((rowAxis, i) => h("tr", {},
-    h("th", { scope: "row", class: "axis" }, rowAxis),
-    AXES.map((_, j) => {
-      const v = at(values, i, j);
-      const s = at(sigmas, i, j);
-      if (diagonalUnit && i === j) {
-        return h("td", { class: "num diag", title: "1 by definition (unit diagonal)", "data-testid": `${testid}-${i}-${j}` }, diagonalText);
-      }
-      return h("td", { class: "num" },
-        qty(v, s, { testid: `${testid}-${i}-${j}`, factor, unit }),
-        alt ? qty(v, s, { factor: alt.factor, unit: alt.unit, className: "qty qty-alt" }) : null);
-    })));
-  return table({ head, rows, className: "matrix", testid });
-}
 
 // ---- checks ---------------------------------------------------------------
 
-export function checkState(c) {
-  if (c.passed) return "pass";
-  return c.severity === "warning" ? "warn" : "fail";
-}
-const MARK = { pass: "\u2713", fail: "\u2717", warn: "!" };
-const STATE_TEXT = { pass: "passed", fail: "failed", warn: "warning" };
-
-function checkItem(c, subjectText) {
-  const state = checkState(c);
-  const figures = [c.value != null ? `value ${num(c.value, 4)}` : null, c.limit != null ? `limit ${num(c.limit, 4)}` : null]
-    .filter(Boolean).join(", ");
-  const subject = c.subject ? subjectText(c.subject) : null;
-  return h("li", { class: `check ${state}`, "data-testid": "check", "data-name": c.name, "data-passed": String(!!c.passed), title: figures || undefined },
-    h("span", { class: "mark", "aria-hidden": "true" }, MARK[state]),
-    h("div", { class: "title" },
-      h("span", { class: "sr-only" }, `${STATE_TEXT[state]}: `),
-      subject ? h("span", { class: "subject" }, subject) : h("span", {}, "whole result"),
-      c.severity === "warning" ? h("span", { class: "badge badge-neutral" }, "warning only") : null),
-    h("div", { class: "detail" }, c.detail || ""));
-}
-
-/**
- * Checks grouped by name; a group opens by itself when anything in it did not pass.
- * `labels` names the groups (default: the humanized check name), `subject` turns a
- * check's subject ("cases[3]", "x") into text, `order` lists names to show first.
- */
-export function checksCard(cal, { hint = "open a group for its checks", labels = {}, subject = (s) => s, order = [] } = {}) {
-  const checks = cal.checks || [];
-  const groups = new Map();
-  for (const name of order) if (checks.some((c) => c.name === name)) groups.set(name, []);
-  for (const c of checks) {
-    if (!groups.has(c.name)) groups.set(c.name, []);
-    groups.get(c.name).push(c);
-  }
-  const failed = checks.filter((c) => checkState(c) === "fail").length;
-  const warned = checks.filter((c) => checkState(c) === "warn").length;
-  const warnings = warned ? `, ${warned} warning${warned === 1 ? "" : "s"}` : "";
-  const summary = failed
-    ? h("p", { class: "checks-summary fail", "data-testid": "checks-summary" }, `\u2717 ${failed} of ${checks.length} checks failed${warnings}`)
-    : h("p", { class: "checks-summary pass", "data-testid": "checks-summary" },
-      `\u2713 ${checks.length - warned} of ${checks.length} checks passed${warnings}`);
-  const items = [...groups].map(([name, list]) => {
-    const states = list.map(checkState);
-    const worst = states.includes("fail") ? "fail" : states.includes("warn") ? "warn" : "pass";
-    const passedN = states.filter((s) => s === "pass").length;
-    const subjects = list.length > 1 ? `${passedN}/${list.length}` : STATE_TEXT[worst];
-    return h("details", { class: `check-group ${worst}`, open: worst !== "pass", "data-testid": "check-group", "data-name": name },
-      h("summary", {},
-        h("span", { class: "mark", "aria-hidden": "true" }, MARK[worst]),
-        h("span", { class: "group-name" }, labels[name] || humanize(name)),
-        h("span", { class: "group-count" }, subjects)),
-      h("ul", { class: "checks" }, list.map((c) => checkItem(c, subject))));
-  });
-  return card("Checks", [summary, checks.length ? items : h("p", { class: "empty" }, "This result carries no checks.")],
-    { hint, testid: "checks" });
-}
-
 // ---- conditions, captures -------------------------------------------------
-
-/** A definition-list card: rows = [[label, value], ...] (null rows are skipped). */
-export function propsCard(title, rows, { testid = "conditions", hint } = {}) {
-  return card(title, h("dl", { class: "props", "data-testid": testid },
-    rows.filter(Boolean).map(([label, value]) => [h("dt", {}, label), h("dd", {}, value)])), { hint });
-}
 
 /**
  * The raw captures stored with the result. With more than `collapseOver` of them
@@ -194,34 +107,6 @@ export function exportControls(cal, ctx) {
 }
 
 // ---- figures --------------------------------------------------------------
-
-/**
- * A figure element drawn by Plotly once the bundle is loaded, with a "Drawing"
- * placeholder that turns into an error notice if it fails. Returns [status, el].
- * `build(el)` gives {traces, layout}; it runs once the element is in the page, so
- * it may read the element's width.
- */
-export function figure(ctx, { id, testid, label, build, filename, className = "figure" }) {
-  const el = h("div", { class: className, id, "data-testid": testid, role: "img", "aria-label": label });
-  const status = h("div", {}, loading("Drawing the figure"));
-  ctx.onCleanup(() => purge(el));
-  // After the caller has put the element in the page (build may read its width).
-  Promise.resolve().then(() => {
-    if (!ctx.isCurrent()) return;
-    let fig;
-    try {
-      fig = build(el);
-    } catch (err) {
-      console.error(err);
-      replace(status, errorNotice(err, { context: "The figure" }));
-      return;
-    }
-    plot(el, fig.traces, fig.layout, { toImageButtonOptions: { format: "png", scale: 2, filename } })
-      .then(() => status.remove())
-      .catch((err) => { if (ctx.isCurrent()) replace(status, errorNotice(err, { context: "The figure" })); });
-  });
-  return [status, el];
-}
 
 // ---- record: verdict, approval, annotations, certificate --------------------
 

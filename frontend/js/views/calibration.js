@@ -9,9 +9,14 @@ import { AXES, num, qty, shortHash } from "../format.js";
 import { MS2_TO_MG } from "../constants.js";
 import { href } from "../router.js";
 import { FACE_ORDER, sixFaceFigure } from "../plots/faces.js";
-import { breadcrumbs, card, errorNotice, pageHead } from "../ui.js";
+import { checksCard } from "../widgets/checks.js";
+import { figure } from "../widgets/figure.js";
+import { at, matrixTable } from "../widgets/matrix.js";
+import { errorNotice } from "../widgets/notice.js";
+import { breadcrumbs, card, pageHead } from "../widgets/page.js";
+import { propsCard, summaryItem } from "../widgets/props.js";
 import {
-  at, calibrationHead, calibrationTitle, capturesCard, checksCard, figure, matrixTable, propsCard, summaryItem,
+  calibrationHead, calibrationTitle, capturesCard,
 } from "./calibration-parts.js";
 import { renderGyro } from "./gyro.js";
 

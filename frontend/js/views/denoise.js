@@ -11,12 +11,13 @@
 
 import { api, ApiError } from "../api.js";
 import { h, replace, table, loading } from "../dom.js";
-import { fixed, humanize, num } from "../format.js";
+import { durationText, fixed, humanize, num } from "../format.js";
 import { loadPlotly, plot, purge } from "../plots/plotly.js";
 import { attachEnvelope, overlayFigure, spectraFigure, waveletBars } from "../plots/spectra.js";
-import { card, errorNotice, pageHead } from "../ui.js";
-import { propsCard, summaryItem } from "./calibration-parts.js";
-import { FileFormatError, durationText, parseDelimited, readText, roundedRate, timing } from "./noise.js";
+import { errorNotice } from "../widgets/notice.js";
+import { card, pageHead } from "../widgets/page.js";
+import { propsCard, summaryItem } from "../widgets/props.js";
+import { FileFormatError, parseDelimited, readText, roundedRate, timing } from "../record-file.js";
 
 /** The wavelets of the study's comparison plus one of each other family it names (imulab.core.denoise.STUDY_WAVELETS). */
 const STUDY_WAVELETS = ["db1", "db4", "db8", "sym1", "sym4", "sym8", "sym10", "coif3", "bior3.5"];

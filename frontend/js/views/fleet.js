@@ -8,8 +8,10 @@ import { h, replace, table, loading } from "../dom.js";
 import { num } from "../format.js";
 import { href } from "../router.js";
 import { conversion, controlFigure, spreadFigure } from "../plots/fleet.js";
-import { breadcrumbs, card, errorNotice, KIND_LABEL, pageHead } from "../ui.js";
-import { figure } from "./calibration-parts.js";
+import { KIND_LABEL } from "../widgets/badges.js";
+import { figure } from "../widgets/figure.js";
+import { errorNotice } from "../widgets/notice.js";
+import { breadcrumbs, card, pageHead } from "../widgets/page.js";
 
 /** A two- or three-way switch (radio semantics) that calls onPick(value). */
 function segmented(label, options, value, onPick, testid) {

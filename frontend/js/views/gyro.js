@@ -13,9 +13,13 @@
 
 import { h, replace } from "../dom.js";
 import { AXES, G0, fixed, measurement, num, qty, shortHash } from "../format.js";
-import { card } from "../ui.js";
+import { checksCard } from "../widgets/checks.js";
+import { figure } from "../widgets/figure.js";
+import { at, matrixTable } from "../widgets/matrix.js";
+import { card } from "../widgets/page.js";
+import { propsCard, summaryItem } from "../widgets/props.js";
 import {
-  RAD_TO_DEG_H, at, calibrationHead, capturesCard, checksCard, figure, matrixTable, propsCard, summaryItem,
+  RAD_TO_DEG_H, calibrationHead, capturesCard,
 } from "./calibration-parts.js";
 import { caseLabel, gainFigure, mountKey, mountLabel, pairsByAxis, residualFigure, studyScale } from "../plots/ratetable.js";
 

@@ -15,7 +15,9 @@ import { poll, STOP } from "../poll.js";
 import { h, loading, replace, table } from "../dom.js";
 import { num } from "../format.js";
 import { createLivePlot } from "../plots/live.js";
-import { badge, card, errorNotice, pageHead } from "../ui.js";
+import { badge } from "../widgets/badges.js";
+import { errorNotice } from "../widgets/notice.js";
+import { card, pageHead } from "../widgets/page.js";
 
 import { LIVE_DISPLAY_HZ as DISPLAY_HZ, LIVE_WINDOW_S as WINDOW_S, MS2_TO_MG, POLL_MS, RAD_TO_DEG_H } from "../constants.js";
 

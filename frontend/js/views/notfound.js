@@ -1,7 +1,7 @@
 // Any hash no view claims.
 
 import { h, replace } from "../dom.js";
-import { pageHead } from "../ui.js";
+import { pageHead } from "../widgets/page.js";
 
 export default {
   path: "/__notfound__",

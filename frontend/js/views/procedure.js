@@ -18,7 +18,9 @@ import { h, loading, replace } from "../dom.js";
 import { humanize, num, qty } from "../format.js";
 import { facePicture, tablePicture } from "../plots/orientation.js";
 import { createProcedurePlot } from "../plots/procedure-live.js";
-import { badge, breadcrumbs, errorNotice, pageHead } from "../ui.js";
+import { badge } from "../widgets/badges.js";
+import { errorNotice } from "../widgets/notice.js";
+import { breadcrumbs, pageHead } from "../widgets/page.js";
 
 const enc = encodeURIComponent;
 import { LIVE_WINDOW_S, MS2_TO_MG, POLL_MS as POLLS, PROCEDURE_DISPLAY_HZ, RAD_TO_DEG as R2D } from "../constants.js";
@@ -326,6 +328,7 @@ export const procedureRun = {
     let busy = false;
     let poller = null;
     let plot = null;
+    let socket = null;
     let stepKey = null;
     let lastError = null;
     let polledAt = 0;
@@ -711,9 +714,12 @@ export const procedureRun = {
       };
       // A final close (not signed in, no such device) said why in its error message.
       try {
-        liveSocket(imu, PROCEDURE_DISPLAY_HZ, { ctx, onMessage,
+        socket = liveSocket(imu, PROCEDURE_DISPLAY_HZ, { ctx, onMessage,
           onDrop: () => { liveNote.textContent = "The live data connection dropped; reconnecting\u2026"; } });
       } catch (err) { liveNote.textContent = `Live data unavailable: ${err.message}`; }
+    }
+    function stopLive() {
+      if (socket) { socket.close(); socket = null; }
     }
 
     await startPolling();

@@ -17,8 +17,13 @@
 import { api } from "../api.js";
 import { h, replace, table, loading } from "../dom.js";
 import { AXES, dateTime, fixed, humanize, num, qty } from "../format.js";
-import { badge, breadcrumbs, card, errorNotice, pageHead } from "../ui.js";
-import { checksCard, figure, propsCard, summaryItem } from "./calibration-parts.js";
+import { badge } from "../widgets/badges.js";
+import { checksCard } from "../widgets/checks.js";
+import { figure } from "../widgets/figure.js";
+import { errorNotice } from "../widgets/notice.js";
+import { breadcrumbs, card, pageHead } from "../widgets/page.js";
+import { progressBar } from "../widgets/progress.js";
+import { propsCard, summaryItem } from "../widgets/props.js";
 import {
   SOLUTIONS, attitudeFigure, errorFigure, hasVariants, trajectoryFigure, uncertaintyFigure,
 } from "../plots/nav.js";
@@ -36,6 +41,8 @@ export const isPending = (r) => r && (r.status === "queued" || r.status === "run
 
 // ---- shared with the list (views/replays.js) ----------------------------------
 
+export { progressBar } from "../widgets/progress.js";
+
 /** Status badge: done / failed / running n % / queued. */
 export function replayStatus(r, attrs = {}) {
   const pct = Math.round((r.progress || 0) * 100);
@@ -44,18 +51,6 @@ export function replayStatus(r, attrs = {}) {
   if (r.status === "failed") return badge("\u2717 Failed", "fail", a);
   if (r.status === "running") return badge(`Running \u00b7 ${pct} %`, "approved", a);
   return badge("Queued", "neutral", a);
-}
-
-/** A progress bar 0..1 (an indeterminate stripe while nothing is known yet). */
-export function progressBar(fraction, { label = "Replay progress", testid = "replay-progress", indeterminate = false } = {}) {
-  const pct = Math.max(0, Math.min(100, Math.round((fraction || 0) * 100)));
-  const fill = h("div", { class: "progress-fill" });
-  fill.style.width = `${indeterminate ? 100 : pct}%`;
-  return h("div", {
-    class: `progress${indeterminate ? " progress-indeterminate" : ""}`, role: "progressbar", "aria-label": label,
-    "aria-valuemin": "0", "aria-valuemax": "100", "aria-valuenow": indeterminate ? undefined : String(pct),
-    "aria-valuetext": indeterminate ? "waiting" : `${pct} %`, "data-testid": testid,
-  }, fill);
 }
 
 /** Label of a solution key ("raw" -> "Raw INS"). */

@@ -9,8 +9,10 @@ import { api, ApiError } from "../api.js";
 import { h, replace, table, loading } from "../dom.js";
 import { dateTime, fixed, num } from "../format.js";
 import { href } from "../router.js";
-import { card, errorNotice, pageHead } from "../ui.js";
-import { M_DECIMALS, hasTruthDrift, isPending, progressBar, replayStatus, solutionLabel } from "./replay.js";
+import { errorNotice } from "../widgets/notice.js";
+import { card, pageHead } from "../widgets/page.js";
+import { progressBar } from "../widgets/progress.js";
+import { M_DECIMALS, hasTruthDrift, isPending, replayStatus, solutionLabel } from "./replay.js";
 
 import { CSV_HEADER, POLL_MS } from "../constants.js";
 import { poll, STOP } from "../poll.js";

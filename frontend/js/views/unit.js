@@ -6,8 +6,10 @@ import { api, hasRole } from "../api.js";
 import { h, replace, table, loading } from "../dom.js";
 import { dateTime, humanize, shortHash } from "../format.js";
 import { href } from "../router.js";
-import { breadcrumbs, card, errorNotice, KIND_LABEL, pageHead, resultBadge, statusBadge } from "../ui.js";
-import { checkState } from "./calibration-parts.js";
+import { KIND_LABEL, resultBadge, statusBadge } from "../widgets/badges.js";
+import { checkState } from "../widgets/checks.js";
+import { errorNotice } from "../widgets/notice.js";
+import { breadcrumbs, card, pageHead } from "../widgets/page.js";
 
 function calibrationRows(cals) {
   return cals.map((c) => {

@@ -4,7 +4,8 @@ import { api, ApiError } from "../api.js";
 import { h, replace, table, loading } from "../dom.js";
 import { dateTime } from "../format.js";
 import { href } from "../router.js";
-import { card, errorNotice, pageHead } from "../ui.js";
+import { errorNotice } from "../widgets/notice.js";
+import { card, pageHead } from "../widgets/page.js";
 
 // Same rule as the API (app/text.py), checked here first so the message is plain.
 const SERIAL_PATTERN = /^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$/;

@@ -8,7 +8,8 @@
 import { api, ApiError } from "../api.js";
 import { h, replace, loading } from "../dom.js";
 import { href } from "../router.js";
-import { card, errorNotice, pageHead } from "../ui.js";
+import { errorNotice } from "../widgets/notice.js";
+import { card, pageHead } from "../widgets/page.js";
 
 const VERDICT = {
   valid: ["ok", "\u2713 Intact: signed by this workbench and unchanged since"],
