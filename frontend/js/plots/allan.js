@@ -17,11 +17,11 @@
 
 import { AXIS_COLORS } from "./plotly.js";
 
-import { AXES, G0, INK, MUTED } from "../constants.js";
+import { AXES, INK, MS2_TO_MG, MUTED, RAD_TO_DEG_H } from "../constants.js";
 /** SI -> plotted unit: m/s^2 -> mg, rad/s -> deg/h. */
 export const PANEL = {
-  accel: { factor: 1000 / G0, unit: "mg", title: "Accelerometers", white: "VRW" },
-  gyro: { factor: (180 / Math.PI) * 3600, unit: "deg/h", title: "Gyroscopes", white: "ARW" },
+  accel: { factor: MS2_TO_MG, unit: "mg", title: "Accelerometers", white: "VRW" },
+  gyro: { factor: RAD_TO_DEG_H, unit: "deg/h", title: "Gyroscopes", white: "ARW" },
 };
 /** sqrt(2 ln 2 / pi): the flat floor of flicker noise in units of B (imulab.core.noise.BI_FACTOR). */
 export const BI_FACTOR = Math.sqrt((2 * Math.LN2) / Math.PI);

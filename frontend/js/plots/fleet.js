@@ -9,7 +9,7 @@
 //   Statistical Quality Control, 6.4), points beyond them in red.
 
 import { AXIS_COLORS } from "./plotly.js";
-import { G0, INK, RAD_TO_DEG_H } from "../constants.js";
+import { INK, MS2_TO_MG, RAD_TO_DEG_H } from "../constants.js";
 
 
 /**
@@ -21,7 +21,7 @@ import { G0, INK, RAD_TO_DEG_H } from "../constants.js";
 export function conversion(name, kind) {
   const [group, comp] = name.split(".");
   if (group === "bias") {
-    const f = kind === "gyro" ? RAD_TO_DEG_H : 1000 / G0;
+    const f = kind === "gyro" ? RAD_TO_DEG_H : MS2_TO_MG;
     return { group, comp, label: `bias ${comp}`, unit: kind === "gyro" ? "deg/h" : "mg", value: (v) => v * f, spread: (s) => s * f, limit: (l) => l * f };
   }
   if (group === "scale") {

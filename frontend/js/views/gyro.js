@@ -24,7 +24,7 @@ import {
 import { caseLabel, gainFigure, mountKey, mountLabel, pairsByAxis, residualFigure, studyScale } from "../plots/ratetable.js";
 
 /** Earth's rotation rate (rad/s), WGS-84 (as imulab.core.earth.RATE). */
-import { OMEGA_IE } from "../constants.js";
+import { DEG_TO_RAD, OMEGA_IE } from "../constants.js";
 
 const CHECK_LABELS = {
   table_steady: "Table rate steady",
@@ -74,8 +74,8 @@ function crossAxisTerm(cal, p, k) {
 const fmtVec = (v, d = 3) => `(${v.map((x) => fixed(x, d)).join(", ")})`;
 
 function upVector(rollDeg, pitchDeg) {
-  const r = (rollDeg * Math.PI) / 180;
-  const p = (pitchDeg * Math.PI) / 180;
+  const r = rollDeg * DEG_TO_RAD;
+  const p = pitchDeg * DEG_TO_RAD;
   return [Math.sin(p), -Math.sin(r) * Math.cos(p), -Math.cos(r) * Math.cos(p)];
 }
 
@@ -353,7 +353,7 @@ function conditionsCard(cal) {
   const between = d.between_case_sigma;
   const earth = lat != null
     ? [h("span", { "data-testid": "latitude" }, `${num(lat)}\u00b0`),
-      h("span", { class: "muted" }, ` \u00b7 Earth's vertical rate ${fixed(OMEGA_IE * Math.sin((lat * Math.PI) / 180) * RAD_TO_DEG_H, 2)} deg/h in the references`)]
+      h("span", { class: "muted" }, ` \u00b7 Earth's vertical rate ${fixed(OMEGA_IE * Math.sin(lat * DEG_TO_RAD) * RAD_TO_DEG_H, 2)} deg/h in the references`)]
     : [h("span", { "data-testid": "latitude" }, "not given"),
       h("span", { class: "muted" }, ` \u00b7 Earth's vertical rate (up to ${fixed(OMEGA_IE * RAD_TO_DEG_H, 1)} deg/h) stays in the bias`)];
   return propsCard("Conditions", [
