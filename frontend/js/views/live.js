@@ -134,13 +134,14 @@ function recordForm(getDevice, ctx) {
       h("div", { class: "form-actions" },
         done ? null : h("button", { type: "button", class: "button", onClick: stop }, "Stop"),
         rec.samples ? h("button", { type: "button", class: "button", onClick: () => download("csv") }, "Download CSV") : null)));
-    if (done && watching) { watching.stop(); watching = null; }
+    if (watching && (done || watching.id !== rec.id)) { watching.stop(); watching = null; }
     if (!done && !watching) {
       watching = poll(async () => {
         const r = await api.recording(rec.id, { signal: ctx.signal });
         show(r);
         return r.status === "recording" ? undefined : STOP;
       }, { ctx, intervalMs: POLL_MS.recording, delayMs: POLL_MS.recording, onError: () => { watching = null; } });
+      watching.id = rec.id;
     }
   }
 
