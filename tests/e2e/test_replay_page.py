@@ -22,6 +22,7 @@ import pytest
 
 from imulab.core import drives
 
+from .conftest import STARTUP_S
 from .test_browser import _context, _watch
 
 pytestmark = pytest.mark.e2e
@@ -76,7 +77,8 @@ def _post(server, drive) -> dict:
     body = drive.to_request(with_yaw=True)
     body.update(compare=True, truth=drive.truth.to_dict(), name=NAME, mounting={"run_start_s": 20.0, "run_end_s": 30.0})
     with server.client() as c:
-        r = c.post("/api/replays", json=body)
+        # The replay runs inside this request: on a loaded machine it takes longer than the client's 30 s.
+        r = c.post("/api/replays", json=body, timeout=STARTUP_S)
         assert r.status_code == 201, r.text
         return c.get(f"/api/replays/{r.json()['id']}", params={"max_points": MAX_POINTS}).json()
 
