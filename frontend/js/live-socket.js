@@ -37,11 +37,17 @@ export function liveSocket(deviceId, hz, { ctx, onMessage, onDrop = () => {}, on
       if (ws !== sock || closed || !ctx.isCurrent()) return;
       ws = null;
       if (FINAL_CODES.has(event.code)) { onEnd(event.code); return; }
-      const wait = misses === 0 ? RECONNECT_MS : backoffDelay(RECONNECT_MS, misses);
-      misses += 1;
-      onDrop(wait);
-      timer = setTimeout(open, wait);
+      reopen();
     };
+  }
+
+  function reopen() {
+    const wait = misses === 0 ? RECONNECT_MS : backoffDelay(RECONNECT_MS, misses);
+    misses += 1;
+    onDrop(wait);
+    timer = setTimeout(() => {
+      try { open(); } catch { reopen(); } // the page cannot open one now (offline): later
+    }, wait);
   }
 
   function close() {
