@@ -17,20 +17,17 @@
 
 import { AXIS_COLORS } from "./plotly.js";
 
-const AXES = ["x", "y", "z"];
-const G0 = 9.80665;
+import { AXES, INK, MS2_TO_MG, MUTED, RAD_TO_DEG_H } from "../constants.js";
 /** SI -> plotted unit: m/s^2 -> mg, rad/s -> deg/h. */
 export const PANEL = {
-  accel: { factor: 1000 / G0, unit: "mg", title: "Accelerometers", white: "VRW" },
-  gyro: { factor: (180 / Math.PI) * 3600, unit: "deg/h", title: "Gyroscopes", white: "ARW" },
+  accel: { factor: MS2_TO_MG, unit: "mg", title: "Accelerometers", white: "VRW" },
+  gyro: { factor: RAD_TO_DEG_H, unit: "deg/h", title: "Gyroscopes", white: "ARW" },
 };
 /** sqrt(2 ln 2 / pi): the flat floor of flicker noise in units of B (imulab.core.noise.BI_FACTOR). */
 export const BI_FACTOR = Math.sqrt((2 * Math.LN2) / Math.PI);
 /** Least EDF of a point used in a fit (imulab.core.noise.EDF_MIN; not in the response). */
 export const EDF_MIN = 10;
 
-const INK = "#1b2430";
-const MUTED = "#5b6775";
 
 /** Line style per term; `kind` as the core names it. */
 export const TERMS = {

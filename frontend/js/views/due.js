@@ -6,7 +6,9 @@ import { api, ApiError } from "../api.js";
 import { h, replace, table, loading } from "../dom.js";
 import { dateTime } from "../format.js";
 import { href } from "../router.js";
-import { badge, card, errorNotice, pageHead } from "../ui.js";
+import { badge } from "../widgets/badges.js";
+import { errorNotice } from "../widgets/notice.js";
+import { card, pageHead } from "../widgets/page.js";
 
 const LOOK_AHEAD_DAYS = 30;
 const KIND_WORDS = { accel: "accelerometer", gyro: "gyroscope", thermal: "thermal" };

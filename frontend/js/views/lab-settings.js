@@ -5,7 +5,8 @@
 import { api, ApiError } from "../api.js";
 import { h, replace, loading } from "../dom.js";
 import { dateTime } from "../format.js";
-import { card, errorNotice } from "../ui.js";
+import { errorNotice } from "../widgets/notice.js";
+import { card } from "../widgets/page.js";
 
 const TEXT_FIELDS = [
   ["lab_name", "Lab name", 200], ["address", "Address", 400],

@@ -14,23 +14,25 @@
 // sample), which keeps the lines' shape; the drift table is the server's, from
 // every stored sample.
 
-import { request } from "../api.js";
+import { api } from "../api.js";
 import { h, replace, table, loading } from "../dom.js";
 import { AXES, dateTime, fixed, humanize, num, qty } from "../format.js";
-import { badge, breadcrumbs, card, errorNotice, pageHead } from "../ui.js";
-import { fieldLabel, plainWithDetails } from "../plain.js";
-import { checksCard, figure, propsCard, summaryItem } from "./calibration-parts.js";
+import { badge } from "../widgets/badges.js";
+import { checksCard } from "../widgets/checks.js";
+import { figure } from "../widgets/figure.js";
+import { errorNotice, plainWithDetails } from "../widgets/notice.js";
+import { breadcrumbs, card, pageHead } from "../widgets/page.js";
+import { progressBar } from "../widgets/progress.js";
+import { propsCard, summaryItem } from "../widgets/props.js";
+import { fieldLabel } from "../plain.js";
 import {
   SOLUTIONS, attitudeFigure, errorFigure, hasVariants, trajectoryFigure, uncertaintyFigure,
 } from "../plots/nav.js";
 
 /** Points per line asked of the API for display (GET ?max_points). */
 export const MAX_POINTS = 4000;
-/** Poll interval while a replay is queued or running (each look is one small GET). */
-const POLL_MS = 1000;
-/** Failed looks in a row (server busy or restarting) before the page stops polling and says so. */
-const MAX_MISSES = 8;
-const RAD_TO_DEG_H = (180 / Math.PI) * 3600;
+import { POLL_MS, RAD_TO_DEG_H } from "../constants.js";
+import { poll, STOP, transient } from "../poll.js";
 /** The study's filter, what the server uses for the "denoised" variants unless the replay asked for another. */
 const STUDY_FILTER = { method: "butterworth", order: 2, cutoff_hz: 10, zero_phase: false };
 
@@ -40,6 +42,8 @@ export const isPending = (r) => r && (r.status === "queued" || r.status === "run
 
 // ---- shared with the list (views/replays.js) ----------------------------------
 
+export { progressBar } from "../widgets/progress.js";
+
 /** Status badge: done / failed / running n % / queued. */
 export function replayStatus(r, attrs = {}) {
   const pct = Math.round((r.progress || 0) * 100);
@@ -48,18 +52,6 @@ export function replayStatus(r, attrs = {}) {
   if (r.status === "failed") return badge("\u2717 Failed", "fail", a);
   if (r.status === "running") return badge(`Running \u00b7 ${pct} %`, "approved", a);
   return badge("Queued", "neutral", a);
-}
-
-/** A progress bar 0..1 (an indeterminate stripe while nothing is known yet). */
-export function progressBar(fraction, { label = "Replay progress", testid = "replay-progress", indeterminate = false } = {}) {
-  const pct = Math.max(0, Math.min(100, Math.round((fraction || 0) * 100)));
-  const fill = h("div", { class: "progress-fill" });
-  fill.style.width = `${indeterminate ? 100 : pct}%`;
-  return h("div", {
-    class: `progress${indeterminate ? " progress-indeterminate" : ""}`, role: "progressbar", "aria-label": label,
-    "aria-valuemin": "0", "aria-valuemax": "100", "aria-valuenow": indeterminate ? undefined : String(pct),
-    "aria-valuetext": indeterminate ? "waiting" : `${pct} %`, "data-testid": testid,
-  }, fill);
 }
 
 /** Label of a solution key ("raw" -> "Raw INS"). */
@@ -408,46 +400,38 @@ export default {
     const crumbs = h("div", {}, breadcrumbs([["Replays", "#/replays"], [`Replay ${id}`]]));
     const body = h("div", {}, loading(`Loading replay ${id}`));
     replace(outlet, crumbs, body);
-    let timer = null;
-    ctx.onCleanup(() => clearTimeout(timer));
     let drawnPending = false;
 
-    let misses = 0;
-
-    async function load() {
-      let r;
-      try {
-        r = await request(`/api/replays/${encodeURIComponent(id)}?max_points=${MAX_POINTS}`, { signal: ctx.signal });
-      } catch (err) {
-        if (err.name === "AbortError" || !ctx.isCurrent() || err.status === 401) return;
-        // While waiting for a job, a busy or restarting server is no reason to give up:
-        // say so and look again, a little later each time.
-        if (drawnPending && (err.status === 0 || err.status >= 500) && misses < MAX_MISSES) {
-          misses += 1;
-          const wait = Math.min(POLL_MS * 2 ** misses, 15_000);
-          const note = body.querySelector('[data-testid="poll-note"]');
-          if (note) note.textContent = `The server did not answer the last look (${err.message}); trying again in ${Math.round(wait / 1000)} s.`;
-          timer = setTimeout(load, wait);
-          return;
-        }
-        replace(body, pageHead({ title: `Replay ${id}` }),
-          errorNotice(err, { retry: err.status === 404 ? undefined : load, context: `Loading replay ${id}` }),
-          err.status === 404 ? h("p", {}, h("a", { href: "#/replays" }, "Back to the replays")) : null);
-        return;
-      }
-      if (!ctx.isCurrent()) return;
+    async function look() {
+      const r = await api.replay(id, { max_points: MAX_POINTS }, { signal: ctx.signal });
+      if (!ctx.isCurrent()) return STOP;
       replace(crumbs, breadcrumbs([["Replays", "#/replays"], [r.name || `Replay ${r.id}`]]));
-      misses = 0;
       if (isPending(r)) {
         drawPending(body, r);
         drawnPending = true;
-        timer = setTimeout(load, POLL_MS);
-      } else if (r.status === "failed") {
+        return undefined;
+      }
+      if (r.status === "failed") {
         drawFailed(body, r);
       } else {
         drawDone(body, r, ctx);
         if (drawnPending) body.querySelector("h1")?.focus({ preventScroll: true });
       }
+      return STOP;
+    }
+    // While waiting for a job, a busy or restarting server is no reason to give up:
+    // say so and look again, a little later each time.
+    function onMiss(err, wait) {
+      const note = body.querySelector('[data-testid="poll-note"]');
+      if (note) note.textContent = `The server did not answer the last look (${err.message}); trying again in ${Math.round(wait / 1000)} s.`;
+    }
+    function onError(err) {
+      replace(body, pageHead({ title: `Replay ${id}` }),
+        errorNotice(err, { retry: err.status === 404 ? undefined : load, context: `Loading replay ${id}` }),
+        err.status === 404 ? h("p", {}, h("a", { href: "#/replays" }, "Back to the replays")) : null);
+    }
+    function load() {
+      return poll(look, { ctx, intervalMs: POLL_MS.replay, retry: (err) => drawnPending && transient(err), onMiss, onError }).ready;
     }
     await load();
   },

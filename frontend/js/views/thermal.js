@@ -7,17 +7,18 @@
 // every second while it is active, so a reload or a restarted server lands where
 // the run is. Self-contained: its own figures and words; requests through api.js.
 
-import { ApiError, describeDetail, request } from "../api.js";
+import { api, ApiError } from "../api.js";
+import { AXES, MS2_TO_MG, POLL_MS, RAD_TO_DEG } from "../constants.js";
 import { h, loading, replace } from "../dom.js";
+import { plainText } from "../plain.js";
 import { plot, purge, AXIS_COLORS } from "../plots/plotly.js";
-import { badge, breadcrumbs, errorNotice, pageHead } from "../ui.js";
+import { poll, STOP } from "../poll.js";
+import { badge } from "../widgets/badges.js";
+import { apiProblem, errorNotice } from "../widgets/notice.js";
+import { breadcrumbs, pageHead } from "../widgets/page.js";
 import { calibrationHead, capturesCard, checksCard, propsCard } from "./calibration-parts.js";
 
 const enc = encodeURIComponent;
-const POLL_MS = 1000;
-const G0 = 9.80665;
-const R2D = 180 / Math.PI;
-const AXES = ["x", "y", "z"];
 const STATE_TEXT = {
   awaiting_operator: ["Ready to start", "approved"],
   positioning: ["Running", "warn"],
@@ -80,12 +81,12 @@ function problem(err, context) {
       h("strong", {}, `${context}: please check`),
       h("ul", {}, err.fieldErrors.map((e) => {
         const key = (e.field || "").replace(/\[\d+\]$/, "");
-        return h("li", {}, h("strong", {}, FIELD_TEXT[key] || "Setting"), ": ", e.msg);
+        return h("li", {}, h("strong", {}, FIELD_TEXT[key] || "Setting"), ": ", plainText(e.msg) || "not accepted");
       })));
   }
   if (err instanceof ApiError && err.status === 409) {
     return h("div", { class: "notice notice-error", role: "alert", "data-testid": "error" },
-      h("strong", {}, `${context}: not possible now. `), describeDetail(err.detail));
+      h("strong", {}, `${context}: not possible now. `), apiProblem(err));
   }
   return errorNotice(err, { context });
 }
@@ -98,9 +99,9 @@ async function renderStart(outlet, params, ctx) {
   let units, devices, active;
   try {
     [units, devices, active] = await Promise.all([
-      request("/api/units", { signal: ctx.signal }),
-      request("/api/devices", { signal: ctx.signal }),
-      request("/api/procedures?active=true", { signal: ctx.signal }),
+      api.units({ signal: ctx.signal }),
+      api.devices({ signal: ctx.signal }),
+      api.activeProcedures({ signal: ctx.signal }),
     ]);
   } catch (err) {
     if (err.name === "AbortError" || !ctx.isCurrent() || err.status === 401) return;
@@ -165,9 +166,9 @@ async function renderStart(outlet, params, ctx) {
     }
     submit.disabled = true;
     try {
-      const p = await request(`/api/units/${enc(serial)}/procedures`, { method: "POST", signal: ctx.signal, body: {
+      const p = await api.startProcedure(serial, {
         kind: "thermal", imu: imuSelect.value, chamber: chamberSelect.value, setpoints_c: temps, mode: mode.value,
-        capture_s: Number(capture.value), ramp_c_min: Number(ramp.value) } });
+        capture_s: Number(capture.value), ramp_c_min: Number(ramp.value) }, { signal: ctx.signal });
       location.hash = `#/thermal/${p.id}`;
     } catch (err) {
       if (err.name === "AbortError" || !ctx.isCurrent()) return;
@@ -194,7 +195,7 @@ function temperatureFigure(el, trace) {
 /** Bias against temperature per axis: captured points, and the fitted curve with its 1-sigma band. */
 function biasFigure(el, sensor, points, result) {
   const off = sensor === "accel" ? 0 : 3;
-  const scale = sensor === "accel" ? 1000 / G0 : R2D; // mg, deg/s
+  const scale = sensor === "accel" ? MS2_TO_MG : RAD_TO_DEG; // mg, deg/s
   const traces = [];
   AXES.forEach((ax, i) => {
     const color = AXIS_COLORS[ax];
@@ -238,8 +239,8 @@ export function renderThermalCalibration(body, cal, ctx) {
       h("section", { class: "card", "data-testid": "parameters" },
         h("h2", {}, `Curves of order ${cal.order} about ${Number(cal.reference_c).toFixed(1)} \u00b0C`),
         h("p", { class: "muted small" }, `Calibrated from ${cal.range_c[0].toFixed(1)} to ${cal.range_c[1].toFixed(1)} \u00b0C; outside that range the firmware holds the end value.`),
-        h("h3", {}, "Accelerometer (mg)"), poly("accel", 1000 / G0, "mg"),
-        h("h3", {}, "Gyro (\u00b0/s)"), poly("gyro", R2D, "\u00b0/s")),
+        h("h3", {}, "Accelerometer (mg)"), poly("accel", MS2_TO_MG, "mg"),
+        h("h3", {}, "Gyro (\u00b0/s)"), poly("gyro", RAD_TO_DEG, "\u00b0/s")),
       h("div", { class: "stack" },
         checksCard(cal, { labels: CHECK_TEXT }),
         propsCard("Conditions", [
@@ -262,7 +263,6 @@ export const thermalRun = {
   async render(outlet, { id }, ctx) {
     loadCss();
     let proc = null;
-    let timer = 0;
     let busy = false;
     let lastTrace = "";
     let lastPoints = "";
@@ -282,13 +282,13 @@ export const thermalRun = {
         h("section", { class: "card" }, h("h2", {}, "Gyro bias against temperature"), gyroBox)),
       steps, dialog);
     replace(status, loading(`Loading run ${id}`));
-    ctx.onCleanup(() => { clearTimeout(timer); [tempBox, accelBox, gyroBox].forEach(purge); });
+    ctx.onCleanup(() => { [tempBox, accelBox, gyroBox].forEach(purge); });
 
     async function act(action) {
       if (busy) return;
       busy = true;
       try {
-        show(await request(`/api/procedures/${enc(id)}/actions`, { method: "POST", body: { action }, signal: ctx.signal }));
+        show(await api.procedureAction(id, { action }, { signal: ctx.signal }));
         replace(notices);
       } catch (err) {
         if (err.name === "AbortError" || !ctx.isCurrent()) return;
@@ -412,24 +412,23 @@ export const thermalRun = {
       }
     }
 
-    async function poll() {
-      try {
-        const p = await request(`/api/procedures/${enc(id)}`, { signal: ctx.signal });
-        if (!ctx.isCurrent()) return;
-        if (p.kind !== "thermal") { location.hash = `#/procedures/${p.id}`; return; }
-        show(p);
-        replace(notices);
-      } catch (err) {
-        if (err.name === "AbortError" || !ctx.isCurrent() || err.status === 401) return;
-        replace(notices, err.status === 404 ? h("div", { class: "notice notice-error", role: "alert" }, `There is no run #${id}.`)
-          : errorNotice(err, { context: "Reading the run" }));
-        if (err.status === 404) return;
-      }
-      if (!ctx.isCurrent()) return;
+    // One look at the run (poll.js): every POLL_MS.thermal while it runs, rarely once it ended;
+    // a server that does not answer is looked at again with the shared backoff.
+    async function look() {
+      const p = await api.procedure(id, {}, { signal: ctx.signal });
+      if (!ctx.isCurrent()) return STOP;
+      if (p.kind !== "thermal") { location.hash = `#/procedures/${p.id}`; return STOP; }
+      show(p);
+      replace(notices);
       const active = !proc || !["done", "aborted"].includes(proc.state);
-      timer = setTimeout(poll, active ? POLL_MS : 30_000);
+      return active ? POLL_MS.thermal : POLL_MS.thermalIdle;
     }
-    await poll();
+    function readFailed(err) {
+      replace(notices, err.status === 404 ? h("div", { class: "notice notice-error", role: "alert" }, `There is no run #${id}.`)
+        : errorNotice(err, { context: "Reading the run" }));
+    }
+    await poll(look, { ctx, intervalMs: POLL_MS.thermal, maxMisses: Infinity, retry: (err) => err.status !== 404,
+      onMiss: readFailed, onError: readFailed }).ready;
   },
 };
 

@@ -1,14 +1,15 @@
 // #/vehicles: flight controllers (PX4, ArduPilot) connected over MAVLink, their IMUs,
 // their parameters, and "Write calibration": an approved calibration of one of their
 // IMUs written into the vehicle, read back and verified (docs/vehicles.md). Requests go
-// through api.js's request(); words are a technician's, details behind a disclosure.
+// through api.js's methods; words are a technician's, details behind a disclosure.
 
-import { request, hasRole, ApiError } from "../api.js";
+import { api, hasRole, ApiError } from "../api.js";
 import { h, replace, loading, table } from "../dom.js";
 import { href } from "../router.js";
-import { card, errorNotice, pageHead, badge, KIND_LABEL } from "../ui.js";
+import { badge, KIND_LABEL } from "../widgets/badges.js";
+import { errorNotice } from "../widgets/notice.js";
+import { card, pageHead } from "../widgets/page.js";
 
-const enc = encodeURIComponent;
 const KIND_WORD = { ...KIND_LABEL, thermal: "Temperature" };
 const AUTOPILOT = { px4: "PX4", ardupilot: "ArduPilot" };
 
@@ -52,7 +53,7 @@ async function writeSection(imu, vehicle, ctx, onWritten) {
   const box = h("div", { class: "vehicle-write", "data-testid": `write-${imu.id}` });
   let cals;
   try {
-    cals = await request(`/api/units/${enc(imu.serial)}/calibrations`, { signal: ctx.signal });
+    cals = await api.unitCalibrations(imu.serial, { signal: ctx.signal });
   } catch (err) {
     if (err instanceof ApiError && err.status === 404) {
       return replace(box, h("span", { class: "hint" }, "Not registered as a unit yet: register it under its serial to calibrate it. ",
@@ -86,7 +87,7 @@ async function writeSection(imu, vehicle, ctx, onWritten) {
         cancel.disabled = true;
         replace(result, loading("Writing and reading back"));
         try {
-          const out = await request(`/api/calibrations/${enc(c.id)}/apply`, { method: "POST", body: { device: vehicle.id }, signal: ctx.signal });
+          const out = await api.applyCalibration(c.id, { device: vehicle.id }, { signal: ctx.signal });
           replace(result, writeSuccess(out));
           onWritten();
         } catch (err) {
@@ -117,7 +118,7 @@ function parametersSection(vehicle, ctx) {
   filter.addEventListener("input", draw);
   const load = async () => {
     try {
-      params = await request(`/api/devices/${enc(vehicle.id)}/parameters`, { signal: ctx.signal });
+      params = await api.deviceParameters(vehicle.id, { signal: ctx.signal });
       draw();
     } catch (err) {
       if (err && err.name !== "AbortError") replace(body, errorNotice(err, { retry: load }));
@@ -164,7 +165,7 @@ export default {
       loading("Looking for vehicles"));
     let devices;
     try {
-      devices = await request("/api/devices", { signal: ctx.signal });
+      devices = await api.devices({ signal: ctx.signal });
     } catch (err) {
       if (err && err.name === "AbortError") return;
       replace(outlet, pageHead({ title: "Vehicles" }), errorNotice(err, { retry: () => this.render(outlet, _params, ctx) }));
