@@ -5,8 +5,8 @@
 
 import { h } from "./dom.js";
 
-/** Standard gravity (m/s^2): 1 mg = 1e-3 * G0, by definition of the unit "g". */
-export const G0 = 9.80665;
+// Standard gravity and the axis names are defined in constants.js (re-exported here for the pages).
+export { AXES, G0 } from "./constants.js";
 
 const MAX_DECIMALS = 12;
 
@@ -91,4 +91,10 @@ export function shortHash(hex) {
   return h("code", { title: hex, class: "mono" }, String(hex).slice(0, 12));
 }
 
-export const AXES = ["x", "y", "z"];
+/** "45 s", "6.1 min", "2.5 h". */
+export function durationText(s) {
+  if (!Number.isFinite(s)) return "\u2013";
+  if (s < 120) return `${num(Number(s.toPrecision(3)))} s`;
+  if (s < 7200) return `${num(Number((s / 60).toPrecision(3)))} min`;
+  return `${num(Number((s / 3600).toPrecision(3)))} h`;
+}

@@ -1,9 +1,8 @@
 // Words for technicians. The API's messages are written for fixtures and scripts too, so they may
 // name routes ("POST /api/procedures/4/actions"), files ("method.md 2.2"), field paths
 // ("initial.yaw_deg") or JSON ({"action": "abort"}). The page shows the sentences without such
-// jargon, names fields in words, and keeps the whole technical text behind a "Details" disclosure.
-
-import { h } from "./dom.js";
+// jargon and names fields in words. Text only (no DOM): api.js words ApiError.message with it;
+// the whole technical text goes behind the one "Technical details" disclosure of widgets/notice.js.
 
 /** What counts as jargon in visible text (the day's browser journey fails on any of these). */
 export const JARGON = [
@@ -66,21 +65,4 @@ export function plainText(text) {
   }
   const out = kept.join(" ");
   return out.charAt(0).toUpperCase() + out.slice(1);
-}
-
-/** A closed "Details" disclosure with the technical text (for the supervisor, or a bug report). */
-export function detailsDisclosure(technical) {
-  const text = typeof technical === "string" ? technical : JSON.stringify(technical, null, 1);
-  return h("details", { class: "tech-details" },
-    h("summary", {}, "Details"),
-    h("pre", { class: "small mono" }, text));
-}
-
-/** `text` in words, plus the disclosure when words had to be dropped. `fallback` if none are left. */
-export function plainWithDetails(text, fallback = "The workbench refused this; the details say why.") {
-  const plain = plainText(text);
-  const full = String(text || "");
-  const out = [h("span", {}, plain || fallback)];
-  if (plain !== full.replace(/\s+/g, " ").trim()) out.push(detailsDisclosure(full));
-  return out;
 }

@@ -9,14 +9,15 @@
 // delay the filter adds, the measured noise reduction (or the SNRs with a clean
 // reference), and the comparison of wavelet families beside the study's table.
 
-import { ApiError, request } from "../api.js";
+import { api, ApiError } from "../api.js";
 import { h, replace, table, loading } from "../dom.js";
-import { fixed, humanize, num } from "../format.js";
+import { durationText, fixed, humanize, num } from "../format.js";
 import { loadPlotly, plot, purge } from "../plots/plotly.js";
 import { attachEnvelope, overlayFigure, spectraFigure, waveletBars } from "../plots/spectra.js";
-import { card, errorNotice, pageHead } from "../ui.js";
-import { propsCard, summaryItem } from "./calibration-parts.js";
-import { FileFormatError, durationText, parseDelimited, readText, roundedRate, timing } from "./noise.js";
+import { errorNotice } from "../widgets/notice.js";
+import { card, pageHead } from "../widgets/page.js";
+import { propsCard, summaryItem } from "../widgets/props.js";
+import { FileFormatError, parseDelimited, readText, roundedRate, timing } from "../record-file.js";
 
 /** The wavelets of the study's comparison plus one of each other family it names (imulab.core.denoise.STUDY_WAVELETS). */
 const STUDY_WAVELETS = ["db1", "db4", "db8", "sym1", "sym4", "sym8", "sym10", "coif3", "bior3.5"];
@@ -279,7 +280,7 @@ export default {
       replace(runStatus, h("p", { class: "loading", role: "status" }, `Filtering ${s.y.length.toLocaleString("en-US")} samples\u2026`));
       let res;
       try {
-        res = await request("/api/denoise", { method: "POST", body, signal: ctx.signal });
+        res = await api.denoise(body, { signal: ctx.signal });
       } catch (err) {
         if (err.name === "AbortError" || !ctx.isCurrent() || (err instanceof ApiError && err.status === 401)) return;
         replace(runStatus);
@@ -387,7 +388,7 @@ export default {
       replace(cmpStatus, h("p", { class: "loading", role: "status" }, `Denoising with ${families.length} wavelet${families.length === 1 ? "" : "s"}\u2026`));
       let res;
       try {
-        res = await request("/api/denoise/compare-wavelets", { method: "POST", body, signal: ctx.signal });
+        res = await api.compareWavelets(body, { signal: ctx.signal });
       } catch (err) {
         if (err.name === "AbortError" || !ctx.isCurrent() || (err instanceof ApiError && err.status === 401)) return;
         replace(cmpStatus);

@@ -9,19 +9,17 @@
 // reopened after a pause. Forms connect a port (POST /api/devices) and record the
 // IMU into the database (POST /api/units/{serial}/recordings).
 
-import { ApiError, openLiveSocket, request, saveBlob } from "../api.js";
+import { api, ApiError, saveBlob } from "../api.js";
+import { liveSocket } from "../live-socket.js";
+import { poll, STOP } from "../poll.js";
 import { h, loading, replace, table } from "../dom.js";
 import { num } from "../format.js";
 import { createLivePlot } from "../plots/live.js";
-import { badge, card, errorNotice, pageHead } from "../ui.js";
+import { badge } from "../widgets/badges.js";
+import { errorNotice } from "../widgets/notice.js";
+import { card, pageHead } from "../widgets/page.js";
 
-const enc = encodeURIComponent;
-const DISPLAY_HZ = 50;
-const WINDOW_S = 10;
-const POLL_MS = 2000;
-const RECONNECT_MS = 2000;
-const G0 = 9.80665;
-const RAD_TO_DEG = 180 / Math.PI;
+import { LIVE_DISPLAY_HZ as DISPLAY_HZ, LIVE_WINDOW_S as WINDOW_S, MS2_TO_MG, POLL_MS, RAD_TO_DEG_H } from "../constants.js";
 
 const STATUS_KIND = { streaming: "pass", ready: "pass", connecting: "warn", disconnected: "fail", error: "fail" };
 const KIND_LABEL = { imu: "IMU", "rate-table": "Rate table", gps: "GPS" };
@@ -59,10 +57,10 @@ function truthCard(truth) {
   return card("Simulated truth", [
     h("p", { class: "muted small" }, "The simulator's error model, measured = bias + matrix \u00b7 true: what a calibration of this unit should find."),
     h("h3", {}, "Accelerometer"),
-    h("p", { class: "mono small", "data-testid": "truth-accel-bias" }, `bias [${vec(a.bias, 1000 / G0, 3)}] mg`),
+    h("p", { class: "mono small", "data-testid": "truth-accel-bias" }, `bias [${vec(a.bias, MS2_TO_MG, 3)}] mg`),
     matrixTable(a.matrix, "truth-accel-matrix"),
     h("h3", {}, "Gyroscope"),
-    h("p", { class: "mono small", "data-testid": "truth-gyro-bias" }, `bias [${vec(g.bias, RAD_TO_DEG * 3600, 1)}] deg/h`),
+    h("p", { class: "mono small", "data-testid": "truth-gyro-bias" }, `bias [${vec(g.bias, RAD_TO_DEG_H, 1)}] deg/h`),
     matrixTable(g.matrix, "truth-gyro-matrix"),
   ], { testid: "truth" });
 }
@@ -84,7 +82,7 @@ function connectForm(onConnected) {
     submit.disabled = true;
     replace(status, h("p", { class: "muted small", role: "status" }, `Opening ${body.port} and identifying the unit\u2026`));
     try {
-      const d = await request("/api/devices", { method: "POST", body });
+      const d = await api.connectDevice(body);
       replace(status, h("p", { class: "notice notice-ok", role: "status" }, `Connected ${d.model} as ${d.id}.`));
       onConnected(d);
     } catch (err) {
@@ -111,17 +109,15 @@ function recordForm(getDevice, ctx) {
   const label = h("input", { id: "rec-label", type: "text", value: "static", maxlength: 64 });
   const status = h("div", { "aria-live": "polite", "data-testid": "recording" });
   const submit = h("button", { type: "submit", class: "button button-primary" }, "Record");
-  let timer = 0;
-  ctx.onCleanup(() => clearTimeout(timer));
-  request("/api/units", { signal: ctx.signal }).then((list) => {
+  let watching = null; // the poller of the recording shown, while it records
+  api.units({ signal: ctx.signal }).then((list) => {
     replace(units, list.map((u) => h("option", { value: u.serial })));
   }).catch(() => {});
 
   // Recording -> noise analysis in one step: the server analyses the stored recording itself.
   async function analyse(rec) {
     try {
-      const a = await request(`/api/units/${enc(rec.unit || serial.value.trim())}/noise-analyses`, { method: "POST",
-        body: { recording_id: rec.id } });
+      const a = await api.startNoiseAnalysis(rec.unit || serial.value.trim(), { recording_id: rec.id });
       location.hash = `#/noise/${encodeURIComponent(a.id)}`;
     } catch (err) {
       if (err instanceof ApiError && err.status === 401) return;
@@ -134,12 +130,12 @@ function recordForm(getDevice, ctx) {
     const kind = rec.status === "complete" ? "ok" : rec.status === "interrupted" ? "error" : "info";
     const download = async (format) => {
       try {
-        const r = await request(`/api/recordings/${rec.id}/data?format=${format}`, { raw: true });
-        saveBlob(await r.blob(), `recording-${rec.id}.${format}`);
+        const { blob, filename } = await api.recordingData(rec.id, format);
+        saveBlob(blob, filename);
       } catch (err) { replace(status, errorNotice(err, { context: "Downloading" })); }
     };
     const stop = async () => {
-      try { show(await request(`/api/recordings/${rec.id}/stop`, { method: "POST" })); } catch (err) { replace(status, errorNotice(err)); }
+      try { show(await api.stopRecording(rec.id)); } catch (err) { replace(status, errorNotice(err)); }
     };
     replace(status, h("div", { class: `notice notice-${kind}` },
       h("strong", {}, `Recording ${rec.id} (${rec.label}) \u2014 ${rec.status}`),
@@ -151,10 +147,14 @@ function recordForm(getDevice, ctx) {
         rec.samples ? h("button", { type: "button", class: "button", onClick: () => download("csv") }, "Download CSV") : null,
         done && rec.samples ? h("button", { type: "button", class: "button button-primary", "data-testid": "analyse-noise",
           onClick: () => analyse(rec) }, "Analyse noise") : null)));
-    if (!done && ctx.isCurrent()) {
-      timer = setTimeout(async () => {
-        try { show(await request(`/api/recordings/${rec.id}`, { signal: ctx.signal })); } catch { /* page left */ }
-      }, 500);
+    if (watching && (done || watching.id !== rec.id)) { watching.stop(); watching = null; }
+    if (!done && !watching) {
+      watching = poll(async () => {
+        const r = await api.recording(rec.id, { signal: ctx.signal });
+        show(r);
+        return r.status === "recording" ? undefined : STOP;
+      }, { ctx, intervalMs: POLL_MS.recording, delayMs: POLL_MS.recording, onError: () => { watching = null; } });
+      watching.id = rec.id;
     }
   }
 
@@ -165,8 +165,8 @@ function recordForm(getDevice, ctx) {
     if (!serial.value.trim()) { replace(status, h("p", { class: "field-error" }, "Enter the serial of the unit on this IMU.")); serial.focus(); return; }
     submit.disabled = true;
     try {
-      show(await request(`/api/units/${enc(serial.value.trim())}/recordings`, { method: "POST",
-        body: { device: dev.id, seconds: Number(seconds.value), label: label.value.trim() || "recording" } }));
+      show(await api.startRecording(serial.value.trim(),
+        { device: dev.id, seconds: Number(seconds.value), label: label.value.trim() || "recording" }));
     } catch (err) {
       if (err instanceof ApiError && err.status === 401) return;
       replace(status, errorNotice(err, { context: "Starting the recording" }));
@@ -193,8 +193,6 @@ export default {
     let selected = null; // device id shown live
     let socket = null;
     let plot = null;
-    let reopen = 0;
-    let pollTimer = 0;
     const msgTimes = [];
 
     const listBox = h("div", {}, loading("Loading devices"));
@@ -267,41 +265,37 @@ export default {
     }
 
     function closeSocket() {
-      clearTimeout(reopen);
-      if (socket) { socket.onclose = null; socket.close(); socket = null; }
+      if (socket) { socket.close(); socket = null; }
     }
 
     function open(id) {
       closeSocket();
-      const ws = openLiveSocket(id, DISPLAY_HZ);
-      socket = ws;
-      ws.onmessage = (event) => {
-        if (socket !== ws || !ctx.isCurrent()) return;
-        const m = JSON.parse(event.data);
-        if (m.type === "data") { msgTimes.push(performance.now()); if (plot) plot.push(m); }
-        else if (m.type === "stats") onStats(m);
-        else if (m.type === "status") {
-          if (m.device) updateDevice(m.device);
-          replace(liveNote, m.status === "disconnected" || m.status === "error"
-            ? h("p", { class: "notice notice-error", role: "status" }, `${m.status}: ${m.message}. The server keeps retrying; data resume when the unit answers again.`)
-            : null);
-        } else if (m.type === "hello") {
-          if (m.device) updateDevice(m.device);
-          if (plot) plot.reset(m.display_hz);
-        } else if (m.type === "error") {
-          replace(liveNote, h("p", { class: "notice notice-error", role: "alert" }, `Live data refused: ${m.detail}`));
-        }
-      };
-      ws.onclose = (event) => {
-        if (socket !== ws || !ctx.isCurrent()) return;
-        socket = null;
-        if (event.code === 4401 || event.code === 4404 || event.code === 4410) {
-          if (event.code === 4410) replace(liveNote, h("p", { class: "notice notice-info" }, `${id} was disconnected from the workbench.`));
-          return;
-        }
-        replace(liveNote, h("p", { class: "notice notice-error", role: "status" }, "The live connection dropped; reconnecting\u2026"));
-        reopen = setTimeout(() => { if (ctx.isCurrent() && selected === id) open(id); }, RECONNECT_MS);
-      };
+      socket = liveSocket(id, DISPLAY_HZ, { ctx, onMessage, onDrop, onEnd: (code) => onEnd(id, code) });
+    }
+
+    function onMessage(m) {
+      if (m.type === "data") { msgTimes.push(performance.now()); if (plot) plot.push(m); }
+      else if (m.type === "stats") onStats(m);
+      else if (m.type === "status") {
+        if (m.device) updateDevice(m.device);
+        replace(liveNote, m.status === "disconnected" || m.status === "error"
+          ? h("p", { class: "notice notice-error", role: "status" }, `${m.status}: ${m.message}. The server keeps retrying; data resume when the unit answers again.`)
+          : null);
+      } else if (m.type === "hello") {
+        if (m.device) updateDevice(m.device);
+        if (plot) plot.reset(m.display_hz);
+      } else if (m.type === "error") {
+        replace(liveNote, h("p", { class: "notice notice-error", role: "alert" }, `Live data refused: ${m.detail}`));
+      }
+    }
+
+    function onDrop() {
+      replace(liveNote, h("p", { class: "notice notice-error", role: "status" }, "The live connection dropped; reconnecting\u2026"));
+    }
+
+    function onEnd(id, code) {
+      socket = null;
+      if (code === 4410) replace(liveNote, h("p", { class: "notice notice-info" }, `${id} was disconnected from the workbench.`));
     }
 
     async function select(id) {
@@ -327,7 +321,7 @@ export default {
     async function disconnect(d) {
       if (!window.confirm(`Disconnect ${d.id} (${d.model}${d.port ? ` on ${d.port}` : ""})? Recordings from it end as interrupted.`)) return;
       try {
-        await request(`/api/devices/${enc(d.id)}`, { method: "DELETE" });
+        await api.disconnectDevice(d.id);
         devices = devices.filter((x) => x.id !== d.id);
         if (selected === d.id) { selected = null; closeSocket(); drawHead(); }
         drawList();
@@ -338,11 +332,11 @@ export default {
 
     async function load() {
       try {
-        devices = await request("/api/devices", { signal: ctx.signal });
+        devices = await api.devices({ signal: ctx.signal });
       } catch (err) {
         if (err.name === "AbortError" || !ctx.isCurrent() || err.status === 401) return;
         replace(listBox, errorNotice(err, { retry: load, context: "Loading the devices" }));
-        return;
+        return err;
       }
       if (!ctx.isCurrent()) return;
       drawList();
@@ -355,14 +349,7 @@ export default {
       }
     }
 
-    async function poll() {
-      if (!ctx.isCurrent()) return;
-      if (!document.hidden) await load();
-      pollTimer = setTimeout(poll, POLL_MS);
-    }
-
     ctx.onCleanup(() => {
-      clearTimeout(pollTimer);
       closeSocket();
       if (plot) plot.destroy();
     });
@@ -379,6 +366,8 @@ export default {
           card("Connect a device", connectForm((d) => { updateDevice(d); if (d.kind === "imu") select(d.id); }),
             { hint: "technician, supervisor or admin" }))));
     await load();
-    pollTimer = setTimeout(poll, POLL_MS);
+    // The table's status refresh: load() shows its own errors; the looks go on, backing off while they fail.
+    poll(async () => { const err = await load(); if (err) throw err; }, {
+      ctx, intervalMs: POLL_MS.devices, delayMs: POLL_MS.devices, skipHidden: true, retry: () => true, maxMisses: Infinity });
   },
 };
