@@ -688,7 +688,9 @@ class SimulatedGX3:
     def _window(self, hist: "_History", ms: np.ndarray, width: int, mean: bool) -> np.ndarray:
         """Mean (or sum) over the ``width`` internal samples ending at each index in ms."""
         h = hist.data
-        hi = ms - self._hist_start + 1
+        # A host that fell far behind (a loaded machine) can ask for records whose window has left the
+        # history: they get the oldest samples kept instead of a crash of the streaming thread.
+        hi = np.clip(ms - self._hist_start + 1, 1, len(h))
         lo = np.maximum(hi - width, 0)
         base = int(lo.min())  # only the tail that the windows touch
         c = np.empty((int(hi.max()) - base + 1, 3))

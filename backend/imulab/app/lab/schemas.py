@@ -3,11 +3,11 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, StrictBool
 
 from ..text import one_line
 
-Days = Annotated[int, Field(ge=1, le=3650, description="days between calibrations (1-3650)")]
+Days = Annotated[int, Field(ge=1, le=3650, strict=True, description="days between calibrations (1-3650)")]
 ModelName = one_line(64, 1)
 
 
@@ -37,7 +37,7 @@ class LabUpdate(BaseModel):
     accreditation: one_line(200) | None = None
     signatory: one_line(200) | None = None
     address: one_line(400) | None = None
-    four_eyes: bool | None = None
+    four_eyes: StrictBool | None = None  # 0 or "yes" is not a decision
     recalibration_days: Days | None = None
     model_recalibration_days: dict[ModelName, Days] | None = Field(None, max_length=200)
 
