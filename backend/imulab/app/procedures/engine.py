@@ -36,6 +36,7 @@ import numpy as np
 
 from . import detect, repository, service, thermal_runner
 from .models import ACTIVE_STATES
+from .runner_control import RunnerControl
 
 log = logging.getLogger("imulab.procedures")
 
@@ -77,38 +78,8 @@ class Phase:
         return max(3, int(math.ceil(self.settle_s * self.rate_hz - 1e-9)))
 
 
-class Runner:
-    """The live side of one procedure (a daemon thread)."""
-
-    def __init__(self, engine: "ProcedureEngine", procedure_id: int, phase: Phase):
-        self.engine = engine
-        self.pid = procedure_id
-        self._plock = threading.Lock()
-        self._phase = phase
-        self._fresh = True
-        self._stop = threading.Event()
-        self._live: dict = {"detection": None, "device": None, "captured_s": None}
-        self.thread = threading.Thread(target=self._run, name=f"procedure-{procedure_id}", daemon=True)
-
-    # ------------------------------------------------------------ control
-    def start(self):
-        self.thread.start()
-        return self
-
-    def set_phase(self, phase: Phase):
-        with self._plock:
-            self._phase = phase
-            self._fresh = True
-
-    def stop(self, timeout: float = 2.0):
-        self._stop.set()
-        if self.thread.is_alive() and self.thread is not threading.current_thread():
-            self.thread.join(timeout)
-
-    def live(self) -> dict:
-        with self._plock:
-            out = dict(self._live)
-        return out
+class Runner(RunnerControl):
+    """The live side of one procedure (a daemon thread); control in :class:`.runner_control.RunnerControl`."""
 
     def _set_live(self, **kw):
         with self._plock:

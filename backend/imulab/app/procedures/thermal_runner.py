@@ -37,6 +37,7 @@ import numpy as np
 
 from ...devices.chamber import SoakMonitor
 from . import detect, thermal_service
+from .runner_control import RunnerControl
 
 log = logging.getLogger("imulab.procedures")
 
@@ -138,40 +139,18 @@ class _Trace:
                 "air_c": [r(v) for v in cols[2]], "imu_c": [r(v) for v in cols[3]]}
 
 
-class ThermalRunner:
+class ThermalRunner(RunnerControl):
     """The live side of one thermal procedure (a daemon thread)."""
 
     def __init__(self, engine, procedure_id: int, phase: ThermalPhase):
-        self.engine = engine
-        self.pid = procedure_id
-        self._plock = threading.Lock()
-        self._phase = phase
-        self._fresh = True
-        self._stop = threading.Event()
-        self._live: dict = {"detection": None, "device": None, "captured_s": None}
+        super().__init__(engine, procedure_id, phase)
         self._trace = _Trace()
         self._soak_info: dict = {}
         self._restore_hz: tuple | None = None
-        self.thread = threading.Thread(target=self._run, name=f"procedure-{procedure_id}", daemon=True)
 
-    # ------------------------------------------------------------ control (the engine's Runner interface)
-    def start(self):
-        self.thread.start()
-        return self
-
-    def set_phase(self, phase: ThermalPhase):
-        with self._plock:
-            self._phase = phase
-            self._fresh = True
-
-    def stop(self, timeout: float = 2.0):
-        self._stop.set()
-        if self.thread.is_alive() and self.thread is not threading.current_thread():
-            self.thread.join(timeout)
-
+    # ------------------------------------------------------------ control: the engine's Runner interface
     def live(self) -> dict:
-        with self._plock:
-            out = dict(self._live)
+        out = super().live()
         out["trace"] = self._trace.to_dict()
         return out
 
