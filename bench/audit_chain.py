@@ -33,7 +33,7 @@ def main() -> None:
 
     from imulab.app.audit import chain
     from imulab.app.audit.repository import record
-    from imulab.app.audit.verify import verify
+    from imulab.app.tools.audit_verify import verify
     from imulab.app.auth.service import Principal
     from imulab.app.db import make_engine, make_sessionmaker, upgrade
 

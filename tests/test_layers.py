@@ -167,42 +167,137 @@ def test_no_module_import_cycle():
     assert not new, f"import cycles (top-level and function-level imports): {new}"
 
 
+APP = "imulab.app"
+#: The app's entry points and its HTTP edge besides the routers: they may import anything of the app, and
+#: only each other import them.
+ENTRY = {f"{APP}.{m}" for m in ("main", "server", "station", "worker", "http_errors", "security")}
+#: The lower layer every domain calls into: the audit trail and the workbench key.
+LOWER = ("audit", "signing")
+#: The tools layer, above the domains: whole-workbench checks (audit verify, file verify) and ``models``, which
+#: registers every table.
+TOOLS = "tools"
+SCHEMA = f"{APP}.models"
+
+
+def _in(module: str, package: str) -> bool:
+    return module == package or module.startswith(package + ".")
+
+
 def _domain(module: str) -> str | None:
+    """The package of ``imulab.app`` that ``module`` belongs to (``records`` for ``imulab.app.records.service``)."""
     parts = module.split(".")
-    return parts[2] if parts[:2] == ["imulab", "app"] and len(parts) > 3 else None
+    if parts[:2] != ["imulab", "app"] or len(parts) < 3:
+        return None
+    return parts[2] if len(parts) > 3 or modules()[module].name == "__init__.py" else None
+
+
+@cache
+def _builds_a_router(module: str) -> bool:
+    tree = ast.parse(modules()[module].read_text())
+    return any(isinstance(n, ast.Call) and getattr(n.func, "id", None) == "APIRouter" for n in ast.walk(tree))
+
+
+def layer(module: str) -> str:
+    """The layer of a module of ``imulab.app`` (docs/architecture.md §1), top first.
+
+    ``edge``: the entry points, every module that builds an ``APIRouter``, the request dependencies
+    (``*.deps``) and the command-line helpers (``*.cli``); ``tools``; ``domain``: the other modules of the
+    packages; ``lower``: audit and signing; ``foundation``: the other top-level modules (db, config, errors...).
+    """
+    last = module.rsplit(".", 1)[-1]
+    if module in ENTRY or last in ("router", "deps", "cli") or _builds_a_router(module):
+        return "edge"
+    dom = _domain(module)
+    if dom == TOOLS or module == SCHEMA:
+        return "tools"
+    if dom in LOWER:
+        return "lower"
+    return "foundation" if dom is None else "domain"
+
+
+RANK = {"foundation": 0, "lower": 1, "domain": 2, "tools": 3, "edge": 4}
+
+
+def _app_imports() -> list[Import]:
+    return [i for i in imports() if _in(i.source, APP) and _in(i.target, APP) and i.target in modules()
+            and i.target != APP and i.source != APP]
+
+
+def test_every_module_has_a_layer():
+    assert layer(f"{APP}.records.router") == "edge" and layer(f"{APP}.users.setup") == "edge"
+    assert layer(f"{APP}.auth.deps") == "edge" and layer(f"{APP}.tools.audit_verify") == "tools"
+    assert layer(f"{APP}.audit.chain") == "lower" and layer(f"{APP}.signing.service") == "lower"
+    assert layer(f"{APP}.records.service") == "domain" and layer(f"{APP}.db") == "foundation"
+
+
+def test_app_layers_point_down():
+    """edge -> tools -> domains -> lower (audit, signing) -> foundation; an import never points up.
+
+    The routers are the edge: a router may import any service, and no service imports a router (or the
+    request dependencies, or a command-line helper). audit.verify needs every domain's tables: it is a tool.
+    """
+    bad = [i for i in _app_imports() if RANK[layer(i.target)] > RANK[layer(i.source)]]
+    assert not bad, "an import points up the layers (edge -> tools -> domain -> lower -> foundation; see " \
+        "docs/architecture.md §1): " + "; ".join(f"{i!r}: a {layer(i.source)} module imports a " \
+                                                  f"{layer(i.target)} one" for i in bad)
+
+
+def test_the_lower_layer_calls_no_domain():
+    """audit builds on signing (canonical JSON), signing on nothing of the app but the foundation."""
+    bad = [i for i in _app_imports() if layer(i.source) == "lower" and layer(i.target) == "lower"
+           and _domain(i.source) == "signing" and _domain(i.target) == "audit"]
+    assert not bad, f"signing is below audit: {bad}"
+
+
+def domain_graph() -> tuple[dict[str, set[str]], dict[tuple[str, str], list[Import]]]:
+    """Packages of ``imulab.app`` (the domain and lower modules) and which import which."""
+    g: dict[str, set[str]] = {}
+    why: dict[tuple[str, str], list[Import]] = {}
+    for i in _app_imports():
+        if layer(i.source) not in ("domain", "lower") or layer(i.target) not in ("domain", "lower"):
+            continue
+        a, b = _domain(i.source), _domain(i.target)
+        g.setdefault(a, set()), g.setdefault(b, set())
+        if a != b:
+            g[a].add(b)
+            why.setdefault((a, b), []).append(i)
+    return g, why
+
+
+def test_no_domain_import_cycle():
+    """The app's domains (its packages, routers, deps and cli helpers aside) import each other without a loop."""
+    g, why = domain_graph()
+    assert {"records", "calibrations", "audit", "users", "auth"} <= set(g)
+    loops = strongly_connected(g)
+    msg = []
+    for loop in loops:
+        edges = [f"{a} -> {b} ({', '.join(repr(i) for i in why[(a, b)][:3])})"
+                 for a in sorted(loop) for b in sorted(g[a] & loop)]
+        msg.append(f"{' <-> '.join(sorted(loop))}: " + "; ".join(edges))
+    assert not loops, ("the domains import each other round a loop; move the shared piece down (to the lower "
+                       "layer, or the domain below), pass it in, or move the caller up (a router, a tool); see "
+                       "docs/architecture.md §1. " + " | ".join(msg))
 
 
 def test_calibration_record_domains_point_one_way():
-    """calibrations <- records (read model, verdict, approval) <- exports; the routers are the HTTP edge.
-
-    The workbench key (``exports.signing``, ``exports.models``) is a leaf that
-    records sign approvals with: it imports nothing of the app but the leaves
-    ``db``, ``config`` (the passphrase) and ``errors`` (the hierarchy).
-    """
-    key = {"imulab.app.exports.signing", "imulab.app.exports.models"}
+    """calibrations <- records (read model, verdict, approval) <- exports (domain modules; routers may)."""
     below = {"calibrations": {"records", "exports"}, "records": {"exports"}}
-    bad = []
-    for i in imports():
-        src, dst = _domain(i.source), _domain(i.target)
-        if src in below and dst in below[src] and not i.source.endswith(".router") and i.target not in key:
-            bad.append(i)
+    bad = [i for i in _app_imports() if layer(i.source) == "domain"
+           and _domain(i.target) in below.get(_domain(i.source), ())]
     assert not bad, f"records build on calibrations and exports on records, never back: {bad}"
-    for i in imports():
-        if i.source in key and i.target.startswith("imulab.app."):
-            assert i.target in key or i.target in {"imulab.app.db", "imulab.app.config", "imulab.app.errors"}, i
 
 
 def test_function_level_imports_say_why():
-    """Every function-level import of imulab.app says why (none was left without one; a new one needs a reason)."""
-    inside = [i for i in imports() if i.in_function
-              and (i.source == "imulab.app" or i.source.startswith("imulab.app."))]
-    bad = sorted({f"{i.source}:{i.line}" for i in inside if not i.reason})
-    assert not bad, ("an import inside a function needs a comment saying why on the line above (a heavy or "
-                     f"optional library, a worker entry); else import at the top of the module: {bad}")
+    """Every function-level import of the package says why (a new one needs a reason, or goes to the top)."""
+    bad = sorted({f"{i.source}:{i.line}" for i in imports() if i.in_function and not i.reason})
+    assert not bad, ("an import inside a function needs a comment saying why on its line or the line above (a "
+                     f"heavy or optional library, a subcommand's own stack); else import at the top: {bad}")
 
 
-def test_routers_are_the_http_edge():
-    """Only the app factory imports a router (services never reach up into HTTP)."""
-    bad = [i for i in imports() if i.target.rsplit(".", 1)[-1] == "router" and i.target in modules()
-           and i.source != "imulab.app.main"]
-    assert not bad, bad
+def test_sessions_see_every_table():
+    """A module that makes a session factory imports ``imulab.app.models`` (audit_events refers to users by
+    name: without every table registered, the first flush fails)."""
+    makers = {i.source for i in imports() if i.target == f"{APP}.db" or i.target.startswith(f"{APP}.db.")}
+    opens = {m for m in makers if "make_sessionmaker(" in modules()[m].read_text()} - {f"{APP}.db"}
+    registered = {i.source for i in imports() if i.target == f"{APP}.models"}
+    assert opens and not opens - registered, sorted(opens - registered)

@@ -8,6 +8,7 @@ asked to.
 from __future__ import annotations
 
 import argparse
+import getpass
 import sys
 
 from .app.config import DEFAULT_DATABASE_URL, get_settings  # noqa: F401  (pydantic only, no web stack)
@@ -19,6 +20,7 @@ def database_url(arg: str | None) -> str:
 
 
 def _cmd_serve(args) -> int:
+    # lazily: only this subcommand's layer (see the module docstring)
     from .app.server import serve
 
     return serve(host=args.host, port=args.port, database=database_url(args.database), simulate=args.simulate,
@@ -26,6 +28,7 @@ def _cmd_serve(args) -> int:
 
 
 def _cmd_station(args) -> int:
+    # lazily: only this subcommand's layer (see the module docstring)
     from .app.station import run_station
 
     return run_station(database=database_url(args.database), name=args.name, simulate=args.simulate,
@@ -34,6 +37,7 @@ def _cmd_station(args) -> int:
 
 
 def _cmd_db_upgrade(args) -> int:
+    # lazily: only this subcommand's layer (see the module docstring)
     from .app.db import upgrade
 
     url = database_url(args.database)
@@ -43,6 +47,7 @@ def _cmd_db_upgrade(args) -> int:
 
 
 def _cmd_db_downgrade(args) -> int:
+    # lazily: only this subcommand's layer (see the module docstring)
     from .app.db import downgrade
 
     url = database_url(args.database)
@@ -52,7 +57,8 @@ def _cmd_db_downgrade(args) -> int:
 
 
 def _cmd_token_create(args) -> int:
-    from .app.auth import create_token_cli
+    # lazily: only this subcommand's layer (see the module docstring)
+    from .app.auth.cli import create_token_cli
 
     token = create_token_cli(database_url(args.database), role=args.role, name=args.name)
     print(f"created {args.role} token {args.name!r}; it is shown once:")
@@ -61,8 +67,7 @@ def _cmd_token_create(args) -> int:
 
 
 def _cmd_user_create(args) -> int:
-    import getpass
-
+    # lazily: only this subcommand's layer (see the module docstring)
     from .app.users.cli import create_user_cli
 
     if args.password_stdin:
@@ -76,12 +81,14 @@ def _cmd_user_create(args) -> int:
 
 
 def _cmd_simulate_imu(args) -> int:
+    # lazily: only this subcommand's layer (see the module docstring)
     from .devices.simulators import run_imu_simulator
 
     return run_imu_simulator(link=args.link, seed=args.seed)
 
 
 def _cmd_simulate_vehicle(args) -> int:
+    # lazily: only this subcommand's layer (see the module docstring)
     from .devices.sim_fc import run_vehicle_simulator
 
     return run_vehicle_simulator(autopilot=args.autopilot, imus=args.imus, link=args.link, udp_port=args.udp_port,
@@ -89,24 +96,28 @@ def _cmd_simulate_vehicle(args) -> int:
 
 
 def _cmd_capture(args) -> int:
+    # lazily: only this subcommand's layer (see the module docstring)
     from .devices.capture import run_capture
 
     return run_capture(port=args.port, seconds=args.seconds, baud=args.baud, output=args.output)
 
 
 def _cmd_verify(args) -> int:
-    from .app.exports.verify import run_verify
+    # lazily: only this subcommand's layer (see the module docstring)
+    from .app.tools.file_verify import run_verify
 
     return run_verify(args.file, database=database_url(args.database), key=args.key)
 
 
 def _cmd_audit_verify(args) -> int:
-    from .app.audit.verify import run_verify_cli
+    # lazily: only this subcommand's layer (see the module docstring)
+    from .app.tools.audit_verify import run_verify_cli
 
     return run_verify_cli(database_url(args.database), as_json=args.json)
 
 
 def _cmd_worker(args) -> int:
+    # lazily: only this subcommand's layer (see the module docstring)
     from .app.worker import WorkerOptions, run_worker
 
     return run_worker(WorkerOptions(

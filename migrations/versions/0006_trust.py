@@ -171,7 +171,7 @@ def _load_signer(bind):
     """The workbench's active key as a Signer, or (None, why) when it is absent or locked."""
     from cryptography.hazmat.primitives import serialization
 
-    from imulab.app.exports.signing import PASSPHRASE_ENV, Signer
+    from imulab.app.signing.service import PASSPHRASE_ENV, Signer
 
     row = bind.execute(sa.text("SELECT key_id, public_key, private_key_pem, encrypted FROM signing_keys "
                                "WHERE retired_at IS NULL ORDER BY id LIMIT 1")).first()

@@ -420,7 +420,7 @@ def test_issue_c_model_defines_nothing(client, auth, session_factory, tmp_path):
 
 @pytest.mark.parametrize("model", ISSUE_LINE_MODELS, ids=["lf", "crlf"])
 def test_issue_line_break_model_adds_no_parameter(client, auth, session_factory, tmp_path, model):
-    from imulab.app.exports.verify import run_verify
+    from imulab.app.tools.file_verify import run_verify
 
     r = client.post("/api/units", json={"serial": "P-LINE", "model": model}, headers=auth("fixture"))
     assert r.status_code == 422 and r.json()["detail"][0]["field"] == "model"

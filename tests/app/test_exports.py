@@ -146,7 +146,7 @@ def test_json_is_versioned_self_describing_and_round_trips(client, auth, accel):
 def test_yaml_carries_the_same_signed_document(client, auth, accel):
     cal, model = accel
     doc_y = yaml.safe_load(export(client, auth, cal["id"], "yaml"))
-    from imulab.app.exports import signing
+    from imulab.app.signing import service as signing
 
     key = client.get("/api/signing-key", headers=auth()).json()
     keys = {key["key_id"]: bytes.fromhex(key["public_key_hex"])}
@@ -496,7 +496,7 @@ def test_rfc8785_numbers_and_order():
     """RFC 8785 appendix B sample numbers (IEEE-754 hex -> text), and key order by UTF-16 units."""
     import struct
 
-    from imulab.app.exports.signing import _jcs_number, canonical_json
+    from imulab.app.signing.service import _jcs_number, canonical_json
 
     samples = {"0000000000000000": "0", "8000000000000000": "0", "0000000000000001": "5e-324",
                "8000000000000001": "-5e-324", "7fefffffffffffff": "1.7976931348623157e+308",
@@ -525,7 +525,7 @@ def test_canonical_form_matches_javascript():
         pytest.skip("node is not installed: no ECMAScript reference here (the RFC samples above still ran)")
     import struct
 
-    from imulab.app.exports.signing import _jcs_number
+    from imulab.app.signing.service import _jcs_number
 
     rng = np.random.default_rng(8)
     xs = [struct.unpack(">d", rng.bytes(8))[0] for _ in range(3000)]
@@ -547,14 +547,14 @@ def test_signing_key_is_generated_once(client, auth):
     b = client.get("/api/signing-key", headers=auth("admin")).json()
     assert a["key_id"] == b["key_id"] and a["algorithm"] == "Ed25519"
     pem = client.get("/api/signing-key", params={"format": "pem"}, headers=auth()).text
-    from imulab.app.exports.signing import load_public_key
+    from imulab.app.signing.service import load_public_key
 
     assert load_public_key(pem).hex() == a["public_key_hex"]
 
 
 @pytest.mark.parametrize("fmt", ["json", "yaml", "px4", "ardupilot", "c", "vectornav"])
 def test_tampering_is_detected(client, auth, accel, fmt):
-    from imulab.app.exports.signing import verify_bytes
+    from imulab.app.signing.service import verify_bytes
 
     cal, _ = accel
     data = export(client, auth, cal["id"], fmt)
@@ -576,7 +576,7 @@ def test_tampering_is_detected(client, auth, accel, fmt):
 
 def test_json_signature_is_over_the_canonical_form(client, auth, accel):
     """Re-indenting or reordering a JSON file keeps it valid; changing a value does not."""
-    from imulab.app.exports.signing import verify_bytes
+    from imulab.app.signing.service import verify_bytes
 
     cal, _ = accel
     doc = json.loads(export(client, auth, cal["id"], "json"))
@@ -637,7 +637,7 @@ def test_imulab_verify_with_key_and_database(fresh_database, tmp_path, capsys):
     from imulab.app.auth.cli import create_token_cli
     from imulab.app.config import Settings
     from imulab.app.db import upgrade
-    from imulab.app.exports.verify import run_verify
+    from imulab.app.tools.file_verify import run_verify
     from imulab.app.main import create_app
 
     upgrade(fresh_database)
@@ -681,7 +681,7 @@ def test_verify_tells_current_from_draft_and_superseded(fresh_database, tmp_path
     from imulab.app.auth.cli import create_token_cli
     from imulab.app.config import Settings
     from imulab.app.db import upgrade
-    from imulab.app.exports.verify import run_verify
+    from imulab.app.tools.file_verify import run_verify
     from imulab.app.main import create_app
 
     upgrade(fresh_database)
@@ -742,8 +742,8 @@ def test_kalibr_from_a_real_noise_analysis(client, auth, accel):
 def test_signing_key_encrypted_with_a_passphrase(monkeypatch, session_factory):
     """IMULAB_SIGNING_KEY_PASSPHRASE at generation encrypts the stored private key; without it the
     server refuses to sign (503 with the fix) rather than failing obscurely."""
-    from imulab.app.exports import signing
-    from imulab.app.exports.models import SigningKey
+    from imulab.app.signing import service as signing
+    from imulab.app.signing.models import SigningKey
 
     monkeypatch.setenv(signing.PASSPHRASE_ENV, "lab vault passphrase")
     row = signing.generate_key_row()

@@ -103,7 +103,7 @@ def test_trust_triggers_exist_at_head(engine):
 def test_fast_canonical_form_is_rfc8785():
     """chain.canonical takes json.dumps where that prints RFC 8785's bytes; 3000 random documents agree."""
     from imulab.app.audit.chain import canonical, jsonable
-    from imulab.app.exports.signing import canonical_json
+    from imulab.app.signing.service import canonical_json
 
     rng = np.random.default_rng(11)
     alphabet = ["a", "Z", "0", " ", '"', "\\", "\n", "\t", "\x00", "\x1f", "\x7f", "\u00e9", "\u2028", "\ufeff",
@@ -189,7 +189,7 @@ def test_concurrent_writers_do_not_fork_the_chain(fresh_database):
     import threading
 
     from imulab.app.audit.repository import record
-    from imulab.app.audit.verify import verify
+    from imulab.app.tools.audit_verify import verify
     from imulab.app.auth.service import Principal
     from imulab.app.db import make_engine, make_sessionmaker, upgrade
 

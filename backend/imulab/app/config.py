@@ -72,7 +72,7 @@ class Settings(BaseSettings):
     chromium: str = Field(DEFAULT_CHROMIUM, description=(
         "Chromium executable that prints PDF certificates (else `chromium` on PATH)"))
     verify_key: str | None = Field(None, description=(
-        "public key file for `python -m imulab.app.exports.verify FILE` (as `imulab verify --key`)"))
+        "public key file for `python -m imulab.app.tools.file_verify FILE` (as `imulab verify --key`)"))
 
     #: Connect a simulated 3DM-GX3-25, rate table and GPS at start (``imulab serve --simulate``).
     jobs: Literal["auto", "engine", "thread"] = Field("auto", description=(

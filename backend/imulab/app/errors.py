@@ -9,7 +9,7 @@ added as a dotted path; the others carry one sentence.
 Services and routers raise these (never ``HTTPException``)::
 
     ImulabError                  base: status_code, detail, headers
-    +-- FieldError      422      a field and its fix (a list detail); KeyReused and BadKey of idempotency.py
+    +-- FieldError      422      a field and its fix (a list detail); KeyReused of idempotency.py, BadKey of auth/deps.py
     +-- BadRequest      400      the request cannot apply to this caller
     +-- Unauthorized    401      no, a wrong or an expired credential (WWW-Authenticate: Bearer)
     +-- Forbidden       403      the caller's role or origin may not do this

@@ -18,7 +18,8 @@ after the IETF draft *The Idempotency-Key HTTP Header Field*:
   corrected and sent again with the same key); keys are dropped after
   :data:`RETENTION`.
 
-Every create path uses one :class:`Idempotency` (``Idem`` dependency) with
+Every create path uses one :class:`Idempotency` (the ``Idem`` dependency of
+:mod:`imulab.app.auth.deps` reads the header) with
 three calls: :meth:`~Idempotency.lookup` before the computation,
 :meth:`~Idempotency.claim` first in the write transaction, and
 :meth:`~Idempotency.commit`, which renders the answer, stores it with the key,
@@ -27,20 +28,17 @@ commits, and returns it: nothing that can fail runs after the commit.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import zlib
 from datetime import datetime, timedelta
-from typing import Annotated, Any
+from typing import Any
 
 import sqlalchemy as sa
-from fastapi import Depends, Header, Request
 from fastapi.responses import Response
 from pydantic import BaseModel
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Mapped, Session, mapped_column
 
-from .auth.deps import CurrentPrincipal, SessionDep
 from .busy import Busy
 from .db import Base, UTCDateTime, read_only, utcnow
 from .errors import FieldError
@@ -162,29 +160,6 @@ class Idempotency:
             self._row.status_code, self._row.response = status_code, zlib.compress(body, 1)
         session.commit()
         return Response(content=body, status_code=status_code, media_type="application/json")
-
-
-class BadKey(FieldError):
-    def __init__(self, msg: str):
-        super().__init__(HEADER, msg, type="idempotency_key", loc=["header", HEADER])
-
-
-async def idempotency(request: Request, principal: CurrentPrincipal,
-                      key: str | None = Header(None, alias=HEADER, description=(
-                          "A new value (a UUID) per logical request, the same on each of its retries: a retry "
-                          "gets the first answer and stores nothing new (24 h; per token or user)."))) -> Idempotency:
-    """The request's :class:`Idempotency` (without the header: one that only renders and commits)."""
-    if key is None:
-        return Idempotency()
-    if not 1 <= len(key) <= MAX_KEY or not all(33 <= ord(c) <= 126 for c in key):
-        raise BadKey(f"{HEADER} must be 1-{MAX_KEY} visible ASCII characters without spaces (a UUID, say); "
-                      f"got {len(key)} characters")
-    h = hashlib.sha256(f"{request.method} {request.url.path}?{request.url.query}\n".encode())
-    h.update(await request.body())
-    return Idempotency(key, principal_scope(principal), h.hexdigest())
-
-
-Idem = Annotated[Idempotency, Depends(idempotency)]
 
 
 def replay_response(exc: Replay) -> Response:

@@ -19,6 +19,7 @@ from .config import Settings
 from . import health as readiness
 from . import security
 from .devices import service as devices
+from . import models as _tables  # noqa: F401  (every table, so foreign keys such as audit_events.user_id resolve)
 from .db import ROOT, make_engine, make_sessionmaker
 from .jobs import make_runner
 from .limits import BodySizeLimit, ReadOnlyGets

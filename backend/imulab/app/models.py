@@ -7,7 +7,7 @@ from .calibrations.models import Calibration
 from .captures.models import Capture
 from .db import Base
 from .devices.models import StationDevice
-from .exports.models import SigningKey
+from .signing.models import SigningKey
 from .idempotency import IdempotencyKey
 from .lab.models import LabSettings
 from .records.models import CalibrationApproval, ModelLimits

@@ -33,6 +33,7 @@ from uvicorn.config import LOGGING_CONFIG
 from .auth.repository import count_tokens
 from .auth.service import create_token
 from .config import Settings, get_settings, pass_to_children
+from . import models as _tables  # noqa: F401  (every table, so foreign keys such as audit_events.user_id resolve)
 from .db import make_engine, make_sessionmaker, upgrade
 from .main import create_app
 

@@ -51,6 +51,7 @@ from ..core.errors import InputError
 from ..devices.errors import DeviceError
 from ..devices.manager import DeviceManager
 from .config import Settings
+from . import models as _tables  # noqa: F401  (every table, so foreign keys such as audit_events.user_id resolve)
 from .db import current_revision, head_revision, make_engine, make_sessionmaker
 from .devices import wire
 from .devices.registry import OwnedElsewhere, StationRegistry

@@ -3,7 +3,8 @@
 Serial numbers are identifiers of a path segment (``/api/units/{serial}/...``),
 so docs/contract.md §2.1 fixes their alphabet: 1-64 characters from ``A-Z a-z 0-9 . _ -``,
 starting with a letter or a digit. Everything else is free text, which the
-exporters escape per format (:mod:`imulab.app.exports.formats`); the API still
+exporters escape per format (:mod:`imulab.app.exports.formats`, on
+:func:`escape_line`); the API still
 refuses, with a 422 naming the field, the characters no record should hold:
 
 * one-line text (unit model, procedure, location, equipment):
@@ -109,3 +110,15 @@ def could_be_serial(value: str) -> bool:
     ``:`` and ``/``) that rows registered before the contract may carry. Anything else (NUL, other control
     characters, non-ASCII, more than 64 characters) names no unit and is never sent to the database."""
     return re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9._:/-]{0,63}", value) is not None
+
+
+def escape_line(text) -> str:
+    r"""Free text as one line of printable ASCII (U+0020..U+007E), reversibly.
+
+    Python's ``unicode_escape`` codec: printable ASCII stays, a backslash
+    becomes ``\\``, tab/LF/CR become ``\t \n \r`` and every other character
+    ``\xNN``, ``\uNNNN`` or ``\UNNNNNNNN``. Nothing that any reader takes for a
+    line break (LF, CR, VT, FF, NEL, U+2028, U+2029), a NUL or a bidi control
+    survives; ``text.encode("ascii").decode("unicode_escape")`` gives it back.
+    """
+    return str(text).encode("unicode_escape").decode("ascii")

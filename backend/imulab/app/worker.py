@@ -32,6 +32,7 @@ from dataclasses import dataclass
 from sqlalchemy.engine import make_url
 
 from ..core import allan, nav
+from . import models as _tables  # noqa: F401  (every table, so foreign keys such as audit_events.user_id resolve)
 from .db import current_revision, head_revision, make_engine, make_sessionmaker
 from .job_engine import MAX_RUNS, TASK, JobFailed, RetryStrategy, job_lock, make_app, sweep
 from .jobs import JobRunner, load_handlers

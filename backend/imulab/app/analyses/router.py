@@ -7,8 +7,7 @@ from fastapi.responses import Response
 
 from ..strict_json import StrictJSONRoute
 from ..params import IdPath
-from ..auth.deps import AnyRole, SessionDep, Writer
-from ..idempotency import Idem
+from ..auth.deps import AnyRole, Idem, SessionDep, Writer
 from . import service
 from .schemas import NoiseAnalysisCreate, NoiseAnalysisPublic
 

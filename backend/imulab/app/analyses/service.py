@@ -21,10 +21,10 @@ from ..captures import repository as captures
 from ..captures.blob import pack
 from ..db import utcnow
 from ..errors import NotFound
-from ..exports.formats import escape_kalibr
 from ..idempotency import Idempotency
 from ..jobs import handler, submit_after_commit
 from ..recordings.service import make_capture
+from ..text import escape_line
 from ..units import repository as units_repo
 from ..units.models import Unit
 from . import repository
@@ -222,8 +222,8 @@ def kalibr_yaml(session: Session, analysis_id: int, *, format: str = "kalibr", r
         "# Worst axis of each triad. Kalibr users often inflate these (x2..x10) for unmodelled effects.",
     ]
     lines += [f"# note: {n}" for n in k.get("notes", [])]
-    # Comments through the Kalibr escaping rule (one printable ASCII line each).
-    lines = [f"# {escape_kalibr(line[2:])}" if line.startswith("# ") else line for line in lines]
+    # Comments through the exports' escaping rule (one printable ASCII line each, as Kalibr's YAML needs).
+    lines = [f"# {escape_line(line[2:])}" if line.startswith("# ") else line for line in lines]
     lines += [
         f"accelerometer_noise_density: {num(k['accelerometer_noise_density'])}",
         f"accelerometer_random_walk: {num(k['accelerometer_random_walk'])}",

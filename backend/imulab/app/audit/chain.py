@@ -15,7 +15,7 @@ Rule (version 1)
 
     (the row's columns, absent values as ``null``) and ``C`` is the RFC 8785
     (JCS) canonical form, UTF-8 (:func:`canonical`, the bytes of
-    :func:`imulab.app.exports.signing.canonical_json`):
+    :func:`imulab.app.signing.service.canonical_json`):
     keys sorted by UTF-16 code units, no whitespace, numbers as ECMAScript
     prints them (shortest round-trip digits, ``1.0`` -> ``1``). Two additions
     make every stored value serialisable: ``at`` is the UTC time as
@@ -26,7 +26,7 @@ Rule (version 1)
 
     Changing, removing or inserting an event anywhere breaks either its own
     hash or the next event's ``prev_hash``; ``imulab audit verify``
-    (:mod:`imulab.app.audit.verify`) walks the chain and names the first
+    (:mod:`imulab.app.tools.audit_verify`) walks the chain and names the first
     broken event.
 
 Appending
@@ -63,7 +63,7 @@ import sqlalchemy as sa
 from sqlalchemy import event
 from sqlalchemy.orm import Session
 
-from ..exports.signing import canonical_json
+from ..signing.service import canonical_json
 
 CHAIN_VERSION = 1
 GENESIS = "0" * 64

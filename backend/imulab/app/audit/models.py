@@ -6,7 +6,6 @@ import sqlalchemy as sa
 from sqlalchemy.orm import Mapped, mapped_column
 
 from ..db import Base, JSONType, UTCDateTime, utcnow
-from ..users import models as _users_models  # noqa: F401  (users, which user_id refers to)
 
 
 class AuditEvent(Base):

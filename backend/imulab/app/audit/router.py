@@ -3,8 +3,8 @@ from __future__ import annotations
 from fastapi import APIRouter, Query
 
 from ..auth.deps import SessionDep, Supervisor
+from ..tools.audit_verify import verify as verify_trail
 from .repository import list_events
-from .verify import verify as verify_trail
 
 router = APIRouter(prefix="/api/audit", tags=["audit"])
 

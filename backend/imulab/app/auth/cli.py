@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from .. import models as _tables  # noqa: F401  (every table, so foreign keys such as audit_events.user_id resolve)
 from ..db import make_engine, make_sessionmaker
 from ..audit.repository import record
 from .service import Principal, create_token

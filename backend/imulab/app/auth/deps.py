@@ -1,14 +1,20 @@
-"""FastAPI dependencies: the session, the caller, and role checks."""
+"""FastAPI dependencies: the session, the caller, role checks, and the request's ``Idempotency-Key``.
+
+The HTTP edge, with the routers (docs/architecture.md): only routers and the app's
+entry points import it; it may import any service.
+"""
 
 from __future__ import annotations
 
+import hashlib
 from typing import Annotated
 
-from fastapi import Depends, Request
+from fastapi import Depends, Header, Request
 from sqlalchemy.orm import Session
 
 from ..db import read_only
-from ..errors import Forbidden, Unauthorized
+from ..errors import FieldError, Forbidden, Unauthorized
+from ..idempotency import HEADER, MAX_KEY, Idempotency, principal_scope
 from ..users import service as users
 from .service import Principal, authenticate
 
@@ -92,3 +98,26 @@ AnyRole = Annotated[Principal, Depends(require(*ALL_ROLES))]
 Writer = Annotated[Principal, Depends(require("fixture", "technician", "supervisor", "admin"))]
 Supervisor = Annotated[Principal, Depends(require("supervisor", "admin"))]
 Admin = Annotated[Principal, Depends(require("admin"))]
+
+
+class BadKey(FieldError):
+    def __init__(self, msg: str):
+        super().__init__(HEADER, msg, type="idempotency_key", loc=["header", HEADER])
+
+
+async def idempotency(request: Request, principal: CurrentPrincipal,
+                      key: str | None = Header(None, alias=HEADER, description=(
+                          "A new value (a UUID) per logical request, the same on each of its retries: a retry "
+                          "gets the first answer and stores nothing new (24 h; per token or user)."))) -> Idempotency:
+    """The request's :class:`Idempotency` (without the header: one that only renders and commits)."""
+    if key is None:
+        return Idempotency()
+    if not 1 <= len(key) <= MAX_KEY or not all(33 <= ord(c) <= 126 for c in key):
+        raise BadKey(f"{HEADER} must be 1-{MAX_KEY} visible ASCII characters without spaces (a UUID, say); "
+                      f"got {len(key)} characters")
+    h = hashlib.sha256(f"{request.method} {request.url.path}?{request.url.query}\n".encode())
+    h.update(await request.body())
+    return Idempotency(key, principal_scope(principal), h.hexdigest())
+
+
+Idem = Annotated[Idempotency, Depends(idempotency)]

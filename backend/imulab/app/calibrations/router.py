@@ -5,10 +5,9 @@ from fastapi import APIRouter, Query, Response
 from ..errors import error
 from ..strict_json import StrictJSONRoute
 from ..params import IdPath
-from ..auth.deps import AnyRole, SessionDep, Writer
+from ..auth.deps import AnyRole, Idem, SessionDep, Writer
 from ..exports import formats as export_formats
 from ..exports import service as export_service
-from ..idempotency import Idem
 from ..records import readmodel
 from ..units.service import get as get_unit
 from . import service

@@ -33,7 +33,7 @@ one ``escape_<format>`` next to each writer (docs/contract.md §2.1: no export g
 line, a parameter or a symbol from free text):
 
 * px4, ardupilot, kalibr, vectornav: text sits in comment lines only, as one
-  line of printable ASCII (:func:`escape_line`: Python's ``unicode_escape``;
+  line of printable ASCII (:func:`imulab.app.text.escape_line`: Python's ``unicode_escape``;
   ``\\`` for a backslash, ``\n``, ``\t``, ``\xNN``, ``\uNNNN`` for the rest), so
   no consumer can split it (CR, LF, NEL, U+2028 ...) or choke on it (NUL).
 * c: comments as above, with no ``*/``, ``/*`` or ``??`` left (:func:`escape_c_comment`);
@@ -61,7 +61,8 @@ from ... import __version__
 from ...core.errors import InputError
 from ...core.noise import nominal_rate_hz
 from ..records.verdict import worst_axis
-from . import signing
+from ..signing import service as signing
+from ..text import escape_line
 
 SCHEMA_VERSION = 1
 SCHEMA_ID = "imulab-calibration/1"
@@ -191,19 +192,7 @@ def _need_si(rec: ExportRecord, fmt: str):
                                    "raw counts; recalibrate with units m/s^2 or g, or use json, c or imucal")
 
 
-# --------------------------------------------------------------------------- free text
-def escape_line(text) -> str:
-    r"""Free text as one line of printable ASCII (U+0020..U+007E), reversibly.
-
-    Python's ``unicode_escape`` codec: printable ASCII stays, a backslash
-    becomes ``\\``, tab/LF/CR become ``\t \n \r`` and every other character
-    ``\xNN``, ``\uNNNN`` or ``\UNNNNNNNN``. Nothing that any reader takes for a
-    line break (LF, CR, VT, FF, NEL, U+2028, U+2029), a NUL or a bidi control
-    survives; ``text.encode("ascii").decode("unicode_escape")`` gives it back.
-    """
-    return str(text).encode("unicode_escape").decode("ascii")
-
-
+# --------------------------------------------------------------------------- registry
 #: (format, kind) -> writer of that kind of calibration in that format (see :func:`writer`).
 WRITERS: dict[tuple[str, str], Callable[[ExportRecord], bytes]] = {}
 #: kind -> its reference document (json and yaml write it; see :func:`document`).

@@ -6,7 +6,7 @@ from fastapi import APIRouter, Query, Request, Response
 
 from ..errors import FieldError, error
 from ..auth.deps import AnyRole, SessionDep
-from . import signing
+from ..signing import service as signing
 from .service import signer_or_503
 from .standing import standing
 

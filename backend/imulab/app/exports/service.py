@@ -11,8 +11,8 @@ from ..calibrations.models import THERMAL_KEYS
 from ..db import utcnow
 from ..records import readmodel
 from ..records.readmodel import CalibrationView
+from ..signing.service import signer_or_503
 from .formats import ExportRecord, get_format, render_record
-from .signing import signer_or_503
 
 __all__ = ["build_record", "export", "export_record", "signer_or_503"]
 

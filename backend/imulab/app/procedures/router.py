@@ -4,8 +4,7 @@ from fastapi import APIRouter, Query, Request
 
 from ..errors import error
 from ..params import IdPath
-from ..auth.deps import AnyRole, SessionDep, Writer
-from ..idempotency import Idem
+from ..auth.deps import AnyRole, Idem, SessionDep, Writer
 from ..strict_json import StrictJSONRoute
 from . import service
 from .schemas import EventPublic, ProcedureAction, ProcedureCreate, ProcedurePublic, ProcedureSummary

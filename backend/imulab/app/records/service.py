@@ -25,7 +25,7 @@ from ..calibrations.models import Calibration
 from ..captures.repository import for_calibration
 from ..db import utcnow
 from ..errors import Conflict, NotFound
-from ..exports.signing import signer_or_503
+from ..signing.service import signer_or_503
 from ..lab.service import branding, check_four_eyes
 from ..units import repository as units_repo
 from ..units.models import Unit

@@ -21,7 +21,7 @@ Signed document (version 1)
     bytes of that document, with times as ``YYYY-MM-DDTHH:MM:SS.ffffffZ``
     (UTC) and non-finite floats as strings (the rules of
     :mod:`imulab.app.audit.chain`). The key is the one that signs exports
-    (:func:`imulab.app.exports.signing.get_signer`); ``key_id`` names it.
+    (:func:`imulab.app.signing.service.get_signer`); ``key_id`` names it.
 
 Because the document is rebuilt from the rows as they are now, a number
 changed by raw SQL (triggers disabled), a swapped capture, or a calibration
@@ -40,7 +40,7 @@ import base64
 import sqlalchemy as sa
 
 from ..audit.chain import canonical, format_time
-from ..exports.signing import _check
+from ..signing.service import _check
 
 VERSION = 1
 PURPOSE = "imulab calibration approval"

@@ -3,8 +3,7 @@ from __future__ import annotations
 from fastapi import APIRouter, File, Form, Query, Request, UploadFile
 
 from ..params import IdPath
-from ..auth.deps import AnyRole, SessionDep, Writer
-from ..idempotency import Idem
+from ..auth.deps import AnyRole, Idem, SessionDep, Writer
 from ..strict_json import StrictJSONRoute
 from . import demo, job, service, uploads  # noqa: F401  (job registers the replay job)
 from .schemas import ReplayCreate, ReplayPublic, ReplaySummary

@@ -4,11 +4,9 @@ from fastapi import APIRouter
 
 from ..errors import error
 from ..strict_json import StrictJSONRoute
-from ..auth.deps import AnyRole, SessionDep, Writer
+from ..auth.deps import AnyRole, Idem, SessionDep, Writer
 from ..calibrations import repository as cal_repo
-from ..idempotency import Idem
 from . import service
-from .repository import latest_calibrations
 from .schemas import SerialPath, UnitCreate, UnitPublic
 
 router = APIRouter(prefix="/api/units", tags=["units"], route_class=StrictJSONRoute)
@@ -22,7 +20,9 @@ def create_unit(body: UnitCreate, session: SessionDep, principal: Writer, idem: 
 
 @router.get("", response_model=list[UnitPublic], summary="All units, newest first")
 def list_units(session: SessionDep, principal: AnyRole) -> list[UnitPublic]:
-    return service.list_units(session)
+    rows = cal_repo.units_with_counts(session)
+    latest = cal_repo.latest_calibrations(session, [u.id for u, _ in rows])
+    return [service.to_public(u, n, latest.get(u.id)) for u, n in rows]
 
 
 @router.get("/{serial}", response_model=UnitPublic, summary="One unit",
@@ -30,4 +30,4 @@ def list_units(session: SessionDep, principal: AnyRole) -> list[UnitPublic]:
 def get_unit(serial: SerialPath, session: SessionDep, principal: AnyRole) -> UnitPublic:
     unit = service.get(session, serial)
     n = cal_repo.count_for_unit(session, unit.id)
-    return service.to_public(unit, n, latest_calibrations(session, [unit.id]).get(unit.id))
+    return service.to_public(unit, n, cal_repo.latest_calibrations(session, [unit.id]).get(unit.id))

@@ -47,9 +47,3 @@ def get(session: Session, serial: str) -> Unit:
     if unit is None:
         raise NotFound(f"unit {serial!r}")
     return unit
-
-
-def list_units(session: Session) -> list[UnitPublic]:
-    rows = repository.list_with_counts(session)
-    latest = repository.latest_calibrations(session, [u.id for u, _ in rows])
-    return [to_public(u, n, latest.get(u.id)) for u, n in rows]

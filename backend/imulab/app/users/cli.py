@@ -6,6 +6,7 @@ import sys
 
 from ...core.errors import InputError
 from ..auth.service import Principal
+from .. import models as _tables  # noqa: F401  (every table, so foreign keys such as audit_events.user_id resolve)
 from ..db import make_engine, make_sessionmaker
 from ..errors import Conflict
 from .schemas import UserCreate

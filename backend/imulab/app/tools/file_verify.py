@@ -15,9 +15,10 @@ from pathlib import Path
 from sqlalchemy.engine import make_url
 
 from ..config import get_settings
+from .. import models as _tables  # noqa: F401  (every table, so foreign keys such as audit_events.user_id resolve)
 from ..db import make_engine, make_sessionmaker
-from . import signing
-from .standing import UNKNOWN, standing, standing_from_document
+from ..exports.standing import UNKNOWN, standing, standing_from_document
+from ..signing import service as signing
 
 OK, TAMPERED, UNCHECKED, NOT_CURRENT = 0, 1, 2, 3
 

@@ -15,7 +15,7 @@ Text files
     signature covers every byte before that line.
 Keys
     One key pair per workbench, generated on first use and stored in the
-    ``signing_keys`` table (see :class:`~imulab.app.exports.models.SigningKey`
+    ``signing_keys`` table (see :class:`~imulab.app.signing.models.SigningKey`
     for why the database). ``key_id`` is ``"ed25519:"`` + the first 32 hex
     digits of the SHA-256 of the raw 32-byte public key.
 

@@ -34,14 +34,14 @@ import zlib
 
 import sqlalchemy as sa
 
+from ..audit import chain
+from ..audit.models import AuditEvent
 from ..calibrations.models import Calibration
 from ..captures.models import Capture
 from ..db import current_revision, make_engine
-from ..exports.models import SigningKey
 from ..records import signature
 from ..records.models import CalibrationApproval
-from . import chain
-from .models import AuditEvent
+from ..signing.models import SigningKey
 
 LOCKED = ("approved", "superseded")
 MAX_LISTED = 100
