@@ -37,6 +37,8 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy import fft
+from scipy.optimize import least_squares
 
 from . import earth
 from .checks import Check
@@ -439,8 +441,6 @@ def identify_face(mean, offset=None):
 
 def _face_acov(a, max_lag, mean):
     """Lag products of one de-meaned face: (sum over lags 0..max_lag (max_lag+1, 3), pair counts)."""
-    from scipy import fft
-
     x = (a - mean).T.copy()  # (3, n): FFT along contiguous rows
     n = x.shape[1]
     nfft = fft.next_fast_len(n + max_lag, real=True)  # no wrap-around up to max_lag
@@ -900,8 +900,6 @@ def ellipsoid_fit(positions, *, gravity=earth.G0, fs=None, limits=None) -> Ellip
         ``positions`` (fewer than nine, or not spread enough to determine the
         nine unknowns), ``positions.<k>`` (shape, NaN).
     """
-    from scipy.optimize import least_squares
-
     gravity = _check_gravity(gravity)
     if isinstance(positions, np.ndarray) and positions.ndim == 2:
         positions = list(positions)

@@ -35,9 +35,11 @@ from typing import NamedTuple
 
 import numba
 import numpy as np
+from scipy.signal import butter, filtfilt, lfilter
 from scipy.special import chdtri
 
 from . import alignment, mounting as mounting_mod, nav, transform
+from .drives import GRADES
 from .checks import Check
 from .errors import InputError
 from .nav import Trajectory, _step
@@ -170,8 +172,6 @@ class FilterSettings:
     @classmethod
     def for_grade(cls, grade: str, **overrides) -> "FilterSettings":
         """Noise figures for an IMU grade of docs/method.md §2 (``"commercial"`` = MEMS)."""
-        from .drives import GRADES
-
         if grade == "gx3-25":
             return replace(cls(), **overrides)
         if grade not in GRADES:
@@ -872,8 +872,6 @@ class ReplayResult:
 
 
 def _butterworth(spec, fs):
-    from scipy.signal import butter, filtfilt, lfilter
-
     order = int(spec.get("order", 2))
     cutoff = float(spec.get("cutoff_hz", 10.0))
     if not 0 < cutoff < fs / 2:

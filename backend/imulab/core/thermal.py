@@ -41,6 +41,7 @@ temperature clipped to the calibrated range, as both firmwares do).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from math import comb
 
 import numpy as np
 
@@ -101,7 +102,6 @@ def reexpand(coeffs, old_ref: float, new_ref: float) -> np.ndarray:
     c = np.atleast_2d(np.asarray(coeffs, dtype=float))
     d = float(new_ref) - float(old_ref)
     n = c.shape[1]
-    from math import comb
     t = np.zeros((n, n))
     for k in range(n):
         for j in range(k + 1):

@@ -28,6 +28,7 @@ import numpy as np
 
 from ..core.errors import InputError
 from .errors import DeviceError, DeviceTimeout
+from . import serialio
 
 __all__ = ["Chamber", "StabilityCriterion", "SoakMonitor", "ScpiChamber", "SimulatedChamber", "DIALECTS"]
 
@@ -181,7 +182,6 @@ class ScpiChamber(Chamber):
             self._sock = socket.create_connection((host, int(port)), timeout=self.timeout)
             self._ser = None
         else:
-            from . import serialio
             self._ser = serialio.open_serial(address, baud, exclusive=True)
             self._sock = None
         self.model = self.query(self.dialect["identify"]) if self.dialect.get("identify") else "SCPI chamber"

@@ -32,9 +32,11 @@ from dataclasses import dataclass
 from typing import Iterable, Mapping
 
 import numpy as np
+import serial
 
 from ..core.earth import G0
 from ..core.errors import InputError
+from . import serialio
 from .errors import (
     BaudMismatch,
     CommandRejected,
@@ -42,6 +44,7 @@ from .errors import (
     DeviceError,
     DeviceMismatch,
     DeviceTimeout,
+    PortNotFound,
 )
 
 __all__ = [
@@ -509,6 +512,7 @@ def _jit(fn):
     the machine code comes from the on-disk cache that ``make setup`` fills."""
     k = _JITTED.get(fn.__name__)
     if k is None:
+        # lazily: numba only in a process that decodes (see the docstring)
         import numba
 
         k = _JITTED[fn.__name__] = numba.njit(cache=True, nogil=True)(fn)
@@ -1019,8 +1023,6 @@ class GX3Driver:
     # ---------------------------------------------------------------- port
     def open(self) -> "GX3Driver":
         """Open the port and quiet the unit (stop continuous mode, flush input)."""
-        from . import serialio
-
         self._ser = serialio.open_serial(self.port, self.baud, exclusive=self.exclusive)
         self.parser = StreamParser((), little_endian=False)
         self.streaming = None
@@ -1062,8 +1064,6 @@ class GX3Driver:
         return self._ser
 
     def _write(self, data: bytes):
-        import serial
-
         ser = self._require()
         try:
             ser.write(data)
@@ -1073,8 +1073,6 @@ class GX3Driver:
 
     def _read_raw(self) -> bytes:
         """Whatever is waiting, or block up to the port timeout for one byte."""
-        import serial
-
         ser = self._require()
         try:
             n = ser.in_waiting
@@ -1406,8 +1404,6 @@ class GX3Driver:
         its stored ones) and, if it was streaming, restarts streaming with the
         same decoder, so t continues and the outage shows as a gap.
         """
-        from .errors import PortNotFound
-
         was_streaming, settings, decoder, info = self.streaming, self.settings, self.decoder, self.info
         self.close()
         deadline = time.monotonic() + timeout

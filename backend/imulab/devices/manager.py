@@ -33,10 +33,13 @@ import time
 from concurrent.futures import Future
 from typing import Callable
 
+from ..core.errors import InputError
 from . import gx3
+from .chamber import SimulatedChamber
 from .errors import DeviceDisconnected, DeviceError, DeviceTimeout, PortNotFound
 from .nmea import GpsFix, NmeaReader, SimulatedGps
 from .ratetable import RateTable, SimulatedRateTable
+from .simulators import SimulatedGX3
 
 __all__ = ["DeviceManager", "ImuStream", "GpsStream", "Subscription", "STATUSES"]
 
@@ -467,8 +470,6 @@ class DeviceManager:
         retried in the background.
         """
         if kind not in ("imu", "gps"):
-            from ..core.errors import InputError
-
             raise InputError("kind", f"{kind!r} cannot be connected on a port; use 'imu' or 'gps'")
         with self._lock:
             for e in self._devices.values():
@@ -504,8 +505,6 @@ class DeviceManager:
         ``sim_kwargs`` go to :class:`~imulab.devices.simulators.SimulatedGX3`.
         Returns the new device dicts (IMU first).
         """
-        from .simulators import SimulatedGX3
-
         d = link_dir
         if d is None:
             d = tempfile.mkdtemp(prefix="imulab-sim-")
@@ -534,8 +533,6 @@ class DeviceManager:
                 g.stop()
                 raise
         if chamber:
-            from .chamber import SimulatedChamber
-
             c = SimulatedChamber([sim], speed=chamber_speed, seed=sim.seed)
             out.append(self.add_chamber(c, chamber_id))
         return out

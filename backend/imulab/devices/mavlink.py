@@ -46,7 +46,8 @@ from ..core import earth  # noqa: E402
 from .errors import DeviceDisconnected, DeviceError, DeviceTimeout, PortNotFound  # noqa: E402
 from .gx3 import Gap, SampleBlock  # noqa: E402
 from .mavproto import AUTOPILOTS, decode, encode, mav, param_id, same_value  # noqa: E402
-from .sim_fc import instance_names  # noqa: E402
+from .ratetable import SimulatedRateTable  # noqa: E402
+from .sim_fc import SimulatedFlightController, instance_names  # noqa: E402
 
 __all__ = ["VehicleLink", "VehicleImu", "attach", "connect_simulated", "decode_imu", "ParamWrite"]
 
@@ -645,8 +646,6 @@ def attach(dm, link: VehicleLink, *, device_id: str | None = None, simulated: bo
     ``table`` (a simulated FC) a simulated rate table carrying the vehicle is
     added too. Returns the new device dicts (vehicle first).
     """
-    from .ratetable import SimulatedRateTable
-
     vid = device_id or dm._new_id("vehicle")
     link.device_id = vid
     link.sim = sim
@@ -684,8 +683,6 @@ def connect_simulated(dm, *, seed: int | None = None, autopilot: str = "px4", im
 
     Returns (device dicts, the simulator) so tests can inject faults.
     """
-    from .sim_fc import SimulatedFlightController
-
     fc = SimulatedFlightController(seed, autopilot=autopilot, imus=imus, transport=transport, link=link).start()
     ln = VehicleLink(fc.url, imu_rate_hz=imu_rate_hz, **kwargs)
     try:

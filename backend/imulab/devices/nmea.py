@@ -56,6 +56,7 @@ from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
+import serial
 
 from ..core import earth
 from ..core.errors import InputError
@@ -637,8 +638,6 @@ class NmeaReader:
 
     def read_fixes(self, duration: float = 0.1) -> list[GpsFix]:
         """Fixes completed during about ``duration`` seconds."""
-        import serial
-
         if self._ser is None:
             raise DeviceDisconnected(self.port, f"GPS port {self.port} is not open")
         end = time.monotonic() + duration

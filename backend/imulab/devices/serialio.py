@@ -18,6 +18,8 @@ import termios
 import threading
 import tty
 
+import serial
+
 from .errors import DeviceError, PortNotFound
 
 __all__ = ["open_serial", "PtyLink", "termios_baud"]
@@ -48,8 +50,6 @@ def open_serial(port: str, baud: int, *, timeout: float = 0.02, exclusive: bool 
     DeviceError
         The port exists but cannot be opened (busy, permissions).
     """
-    import serial
-
     is_url = "://" in port
     if not is_url and not os.path.exists(port):
         raise PortNotFound(port, f"port {port} does not exist: check that the unit or its USB adapter is "

@@ -35,7 +35,9 @@ from __future__ import annotations
 import math
 import os
 import select
+import signal
 import socket
+import sys
 import threading
 import time
 
@@ -570,9 +572,6 @@ def run_vehicle_simulator(*, autopilot: str = "px4", imus: int = 3, link: str | 
     On a pty (``link`` given: the symlink to it) or UDP 127.0.0.1 (``udp_port``, 0 = any);
     prints where a ground station or ``POST /api/devices`` (kind vehicle) reaches it.
     """
-    import signal
-    import sys
-
     stop = threading.Event()
     old = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGTERM, signal.SIGINT)}
     try:
