@@ -221,3 +221,16 @@ def test_certificate_runs_under_the_csp(client, auth, draft):
     csp = r.headers["content-security-policy"]
     assert f"script-src 'self' 'sha256-{digest}';" in csp and "unsafe" not in csp.split("script-src")[1].split(";")[0]
     assert "frame-ancestors 'none'" in csp and r.headers["x-content-type-options"] == "nosniff"
+
+
+def test_gyro_certificate_prints_the_rate_table_results(client, auth, unit):
+    """A gyroscope calibration's certificate: the sensor, its bias in deg/h and every row of the model."""
+    from tests.app.test_gyro_api import cases_body, post
+
+    body, model = cases_body(seed=2, fs=10.0, seconds=6.0)
+    cal = post(client, auth, unit, body).json()
+    html = certificate(client, auth, cal["id"]).text
+    assert "gyroscope triad" in html and "bias in deg/h: x " in html and "rate-table" in html.lower()
+    for label in ("bias", "scale factor", "misalignment row z", "matrix row z"):
+        assert f"<td>{label}</td>" in html, label
+    assert f"{cal['bias'][0]:.7g}" in html and "DRAFT" in html

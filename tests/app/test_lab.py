@@ -94,7 +94,7 @@ def test_branding_is_validated_stored_and_escaped_on_the_certificate(client, aut
 
     cal = calibrate(client, auth, unit)
     cert = client.get(f"/api/calibrations/{cal['id']}/certificate", headers=auth()).text
-    assert "Acme Inertial Lab &lt;script&gt;alert(1)&lt;/script&gt;&quot;&gt;&lt;img" in cert
+    assert "Acme Inertial Lab &lt;script&gt;alert(1)&lt;/script&gt;&#34;&gt;&lt;img" in cert  # markupsafe writes " as &#34;
     assert "<script>alert(1)" not in cert and "onerror=alert(2)>" not in cert
     assert "Accreditation: DAkkS D-K-12345-01-00" in cert and "Authorised signatory: Dr. Q. Signer" in cert
     assert f'<img class="logo" src="{data_url(png)}"' in cert
