@@ -37,6 +37,7 @@ from ..core.errors import InputError
 from . import gx3
 from .chamber import SimulatedChamber
 from .errors import DeviceDisconnected, DeviceError, DeviceTimeout, PortNotFound
+from .hub import Hub, StatusMixin
 from .nmea import GpsFix, NmeaReader, SimulatedGps
 from .ratetable import RateTable, SimulatedRateTable
 from .simulators import SimulatedGX3
@@ -70,35 +71,7 @@ class Subscription:
         self.close()
 
 
-class _Hub:
-    """Thread-safe list of callbacks; a failing callback is logged, never fatal."""
-
-    def __init__(self):
-        self._lock = threading.Lock()
-        self._subs: list[Callable] = []
-
-    def add(self, cb) -> Callable[[], None]:
-        with self._lock:
-            self._subs.append(cb)
-
-        def remove():
-            with self._lock:
-                if cb in self._subs:
-                    self._subs.remove(cb)
-
-        return remove
-
-    def emit(self, *args):
-        with self._lock:
-            subs = list(self._subs)
-        for cb in subs:
-            try:
-                cb(*args)
-            except Exception:  # a subscriber bug must not stop the reader
-                log.exception("device subscriber failed")
-
-
-class _Worker:
+class _Worker(StatusMixin):
     """Common thread, status and call machinery of the streams."""
 
     kind = "device"
@@ -110,34 +83,14 @@ class _Worker:
         self.message = ""
         self.reconnects = 0
         self.connected_once = False
-        self.blocks = _Hub()
-        self.status_hub = _Hub()
+        self.blocks = Hub()
+        self.status_hub = Hub()
         if on_status is not None:
             self.status_hub.add(on_status)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._calls: queue.Queue = queue.Queue()
-        self._status_lock = threading.Lock()
-        self._status_changed = threading.Condition(self._status_lock)
-
-    def _set_status(self, status: str, message: str = ""):
-        with self._status_lock:
-            changed = (status, message) != (self.status, self.message)
-            self.status, self.message = status, message
-            self._status_changed.notify_all()
-        if changed:
-            self.status_hub.emit(self, status, message)
-
-    def wait_status(self, statuses, timeout: float) -> str:
-        """Block until the status is one of ``statuses`` (or timeout); returns it."""
-        end = time.monotonic() + timeout
-        with self._status_lock:
-            while self.status not in statuses:
-                left = end - time.monotonic()
-                if left <= 0:
-                    break
-                self._status_changed.wait(left)
-            return self.status
+        self._status_cv = threading.Condition()
 
     def start(self):
         if self._thread is None:
@@ -449,7 +402,7 @@ class DeviceManager:
         self._lock = threading.RLock()
         self._devices: dict[str, _Entry] = {}
         self._ids = itertools.count(1)
-        self._status = _Hub()
+        self._status = Hub()
         self._tmpdirs: list[str] = []
 
     # ---------------------------------------------------------------- connect

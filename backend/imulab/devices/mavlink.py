@@ -45,6 +45,7 @@ from pymavlink import mavutil  # noqa: E402
 from ..core import earth  # noqa: E402
 from .errors import DeviceDisconnected, DeviceError, DeviceTimeout, PortNotFound  # noqa: E402
 from .gx3 import Gap, SampleBlock  # noqa: E402
+from .hub import Hub, StatusMixin  # noqa: E402
 from .mavproto import AUTOPILOTS, decode, encode, mav, param_id, same_value  # noqa: E402
 from .ratetable import SimulatedRateTable  # noqa: E402
 from .sim_fc import SimulatedFlightController, instance_names  # noqa: E402
@@ -93,43 +94,6 @@ class ParamWrite:
         return {"name": self.name, "wanted": self.wanted, "got": self.got, "ok": self.ok}
 
 
-class _Hub:
-    """Callbacks; ``on_change(n)`` is told the number of subscribers after each add and remove."""
-
-    def __init__(self, on_change=None):
-        self._lock = threading.Lock()
-        self._subs: list = []
-        self._on_change = on_change
-
-    def __len__(self):
-        with self._lock:
-            return len(self._subs)
-
-    def add(self, cb):
-        with self._lock:
-            self._subs.append(cb)
-        if self._on_change is not None:
-            self._on_change()
-
-        def remove():
-            with self._lock:
-                if cb in self._subs:
-                    self._subs.remove(cb)
-            if self._on_change is not None:
-                self._on_change()
-
-        return remove
-
-    def emit(self, *args):
-        with self._lock:
-            subs = list(self._subs)
-        for cb in subs:
-            try:
-                cb(*args)
-            except Exception:
-                log.exception("vehicle subscriber failed")
-
-
 class VehicleImu:
     """One IMU instance of a vehicle, with the stream interface of :class:`~imulab.devices.manager.ImuStream`."""
 
@@ -139,7 +103,7 @@ class VehicleImu:
     def __init__(self, link: "VehicleLink", index: int, device_id: int | None):
         self.link, self.index, self.device_id = link, index, device_id
         # The vehicle streams its IMUs while someone listens (a procedure, a recording, the live page).
-        self.blocks = _Hub(on_change=link._streams_changed)
+        self.blocks = Hub(on_change=link._streams_changed)
         self.settings = None
         self.temperature: dict | None = None
         self.records = 0
@@ -227,7 +191,7 @@ class VehicleImu:
                           "discarded_bytes": 0, "reconnects": ln.reconnects, "stalls": 0}}
 
 
-class VehicleLink:
+class VehicleLink(StatusMixin):
     """One flight controller on a MAVLink connection (see the module docstring).
 
     Parameters
@@ -271,12 +235,13 @@ class VehicleLink:
         self.params: dict[str, tuple[float, int]] = {}
         self.param_count = 0
         self.imus: list[VehicleImu] = []
-        self.status_hub = _Hub()
+        self.status_hub = Hub()
         if on_status is not None:
             self.status_hub.add(on_status)
         self._conn = None
         self._send_lock = threading.Lock()
         self._cv = threading.Condition()
+        self._status_cv = self._cv  # the status shares the link's condition (its waits wake on status too)
         self._param_events: dict[str, int] = {}  # name -> arrivals counter (a waiter waits for the next one)
         self._acks: dict[int, int] = {}
         self._version_msg = None
@@ -293,24 +258,6 @@ class VehicleLink:
     @property
     def autopilot_label(self) -> str:
         return {"px4": "PX4", "ardupilot": "ArduPilot"}.get(self.autopilot or "", "MAVLink")
-
-    def _set_status(self, status: str, message: str = ""):
-        with self._cv:
-            changed = (status, message) != (self.status, self.message)
-            self.status, self.message = status, message
-            self._cv.notify_all()
-        if changed:
-            self.status_hub.emit(self, status, message)
-
-    def wait_status(self, statuses, timeout: float) -> str:
-        end = time.monotonic() + timeout
-        with self._cv:
-            while self.status not in statuses:
-                left = end - time.monotonic()
-                if left <= 0:
-                    break
-                self._cv.wait(left)
-            return self.status
 
     @property
     def alive(self) -> bool:

@@ -28,7 +28,8 @@ import uuid
 from typing import Callable
 
 from ...devices.errors import DeviceError
-from ...devices.manager import Subscription, _Hub
+from ...devices.hub import Hub
+from ...devices.manager import Subscription
 from ..recordings import repository
 from . import registry, wire
 
@@ -158,8 +159,8 @@ class RemoteDevices:
         self._lock = threading.Lock()
         self._cache: dict[str, dict] = {}
         self._cached_at = 0.0
-        self._hubs: dict[str, _Hub] = {}
-        self._status = _Hub()
+        self._hubs: dict[str, Hub] = {}
+        self._status = Hub()
         self._unsub = bus.subscribe("imulab_live", self._on_live)
 
     # ---------------------------------------------------------------- the stations' rows
@@ -212,7 +213,7 @@ class RemoteDevices:
     def subscribe(self, device_id: str, callback: Callable) -> Subscription:
         self.stream(device_id)  # KeyError for an unknown device, as the DeviceManager
         with self._lock:
-            hub = self._hubs.setdefault(device_id, _Hub())
+            hub = self._hubs.setdefault(device_id, Hub())
         return Subscription(hub.add(callback))
 
     def subscribe_queue(self, device_id: str, maxsize: int = 0) -> Subscription:
