@@ -38,6 +38,46 @@ function fieldError(err) {
   return err instanceof ApiError && err.status === 401 ? null : errorNotice(err);
 }
 
+/** The reload of a card's list: `load({ signal })`, then `list` shows `render(data)` (or the error). */
+function listLoader(ctx, list, load, render) {
+  return async function reload() {
+    try {
+      const data = await load({ signal: ctx.signal });
+      if (!ctx.isCurrent()) return;
+      replace(list, render(data));
+    } catch (err) {
+      if (err.name === "AbortError" || !ctx.isCurrent()) return;
+      replace(list, fieldError(err));
+    }
+  };
+}
+
+/**
+ * A card's "create" form: on submit, `required` (the input that must not be empty) is checked first
+ * (`hint` says what to enter), then `send()` runs with the button disabled; its error shows in `status`.
+ */
+function onCreate(form, { button, status, required, hint, send }) {
+  form.addEventListener("submit", async (event) => {
+    event.preventDefault();
+    if (!required.value.trim()) {
+      required.setAttribute("aria-invalid", "true");
+      replace(status, h("p", { class: "field-error" }, hint));
+      required.focus();
+      return;
+    }
+    required.removeAttribute("aria-invalid");
+    button.disabled = true;
+    try {
+      await send();
+    } catch (err) {
+      if (err.name === "AbortError") return;
+      replace(status, fieldError(err));
+    } finally {
+      button.disabled = false;
+    }
+  });
+}
+
 // ---- users ------------------------------------------------------------------
 
 function userRow(u, reload, ctx) {
@@ -108,46 +148,24 @@ function usersCard(ctx) {
     h("div", { class: "form-actions full" }, button),
     h("div", { class: "full" }, status));
 
-  async function reload() {
-    try {
-      const users = await api.users({ signal: ctx.signal });
-      if (!ctx.isCurrent()) return;
-      replace(list, users.length ? table({
-        testid: "users-table",
-        head: ["Username", "Name", "Role", "State", "Last sign-in", ""].map((t) => h("th", { scope: "col" }, t)),
-        rows: users.map((u) => userRow(u, reload, ctx)),
-      }) : h("p", { class: "empty" }, "No users yet: everyone signs in with API tokens."));
-    } catch (err) {
-      if (err.name === "AbortError" || !ctx.isCurrent()) return;
-      replace(list, fieldError(err));
-    }
-  }
+  const reload = listLoader(ctx, list, api.users, (users) => (users.length ? table({
+    testid: "users-table",
+    head: ["Username", "Name", "Role", "State", "Last sign-in", ""].map((t) => h("th", { scope: "col" }, t)),
+    rows: users.map((u) => userRow(u, reload, ctx)),
+  }) : h("p", { class: "empty" }, "No users yet: everyone signs in with API tokens.")));
 
-  form.addEventListener("submit", async (event) => {
-    event.preventDefault();
-    const body = {
-      username: inputs.username.value.trim(), display_name: inputs.display_name.value.trim(),
-      role: inputs.role.value, password: inputs.password.value,
-    };
-    if (!body.username) {
-      inputs.username.setAttribute("aria-invalid", "true");
-      replace(status, h("p", { class: "field-error" }, "Enter a username (letters, digits, . _ @ -)."));
-      inputs.username.focus();
-      return;
-    }
-    inputs.username.removeAttribute("aria-invalid");
-    button.disabled = true;
-    try {
+  onCreate(form, {
+    button, status, required: inputs.username, hint: "Enter a username (letters, digits, . _ @ -).",
+    send: async () => {
+      const body = {
+        username: inputs.username.value.trim(), display_name: inputs.display_name.value.trim(),
+        role: inputs.role.value, password: inputs.password.value,
+      };
       const u = await api.createUser(body, { signal: ctx.signal });
       replace(status, h("p", { class: "notice notice-ok", "data-testid": "user-created" }, `Created ${u.username} (${u.role}).`));
       inputs.username.value = ""; inputs.display_name.value = ""; inputs.password.value = "";
       reload();
-    } catch (err) {
-      if (err.name === "AbortError") return;
-      replace(status, fieldError(err));
-    } finally {
-      button.disabled = false;
-    }
+    },
   });
   reload();
   return card("Users", [list, h("h3", {}, "New user"), form], { testid: "users", hint: "browser sign-in" });
@@ -167,48 +185,31 @@ function tokensCard(ctx) {
     h("div", { class: "form-actions full" }, button),
     h("div", { class: "full" }, status));
 
-  async function reload() {
-    try {
-      const tokens = await api.tokens({ signal: ctx.signal });
-      if (!ctx.isCurrent()) return;
-      replace(list, table({
-        testid: "tokens-table",
-        head: ["Name", "Role", "Starts with", "Created", "State", ""].map((t) => h("th", { scope: "col" }, t)),
-        rows: tokens.map((t) => {
-          const rowStatus = h("span", { "aria-live": "polite" });
-          const revoke = async () => {
-            if (!window.confirm(`Revoke the token \u201c${t.name}\u201d? Whatever uses it stops working at once.`)) return;
-            try { await api.revokeToken(t.id, { signal: ctx.signal }); reload(); } catch (err) {
-              if (err.name !== "AbortError") replace(rowStatus, fieldError(err));
-            }
-          };
-          return h("tr", { "data-token": t.id },
-            h("th", { scope: "row" }, t.name),
-            h("td", {}, t.role),
-            h("td", {}, h("code", {}, `${t.prefix}\u2026`)),
-            h("td", {}, dateTime(t.created_at), t.created_by ? h("span", { class: "muted small" }, ` ${t.created_by}`) : null),
-            h("td", {}, t.revoked_at ? badge("revoked", "neutral", { title: t.revoked_at }) : badge("active", "pass")),
-            h("td", { class: "row-actions" }, t.revoked_at ? null
-              : h("button", { type: "button", class: "button button-small", onClick: revoke }, "Revoke"), rowStatus));
-        }),
-      }));
-    } catch (err) {
-      if (err.name === "AbortError" || !ctx.isCurrent()) return;
-      replace(list, fieldError(err));
-    }
-  }
+  const reload = listLoader(ctx, list, api.tokens, (tokens) => table({
+    testid: "tokens-table",
+    head: ["Name", "Role", "Starts with", "Created", "State", ""].map((t) => h("th", { scope: "col" }, t)),
+    rows: tokens.map((t) => {
+      const rowStatus = h("span", { "aria-live": "polite" });
+      const revoke = async () => {
+        if (!window.confirm(`Revoke the token \u201c${t.name}\u201d? Whatever uses it stops working at once.`)) return;
+        try { await api.revokeToken(t.id, { signal: ctx.signal }); reload(); } catch (err) {
+          if (err.name !== "AbortError") replace(rowStatus, fieldError(err));
+        }
+      };
+      return h("tr", { "data-token": t.id },
+        h("th", { scope: "row" }, t.name),
+        h("td", {}, t.role),
+        h("td", {}, h("code", {}, `${t.prefix}\u2026`)),
+        h("td", {}, dateTime(t.created_at), t.created_by ? h("span", { class: "muted small" }, ` ${t.created_by}`) : null),
+        h("td", {}, t.revoked_at ? badge("revoked", "neutral", { title: t.revoked_at }) : badge("active", "pass")),
+        h("td", { class: "row-actions" }, t.revoked_at ? null
+          : h("button", { type: "button", class: "button button-small", onClick: revoke }, "Revoke"), rowStatus));
+    }),
+  }));
 
-  form.addEventListener("submit", async (event) => {
-    event.preventDefault();
-    if (!name.value.trim()) {
-      name.setAttribute("aria-invalid", "true");
-      replace(status, h("p", { class: "field-error" }, "Say what will use the token, e.g. \u201crig 3 fixture\u201d."));
-      name.focus();
-      return;
-    }
-    name.removeAttribute("aria-invalid");
-    button.disabled = true;
-    try {
+  onCreate(form, {
+    button, status, required: name, hint: "Say what will use the token, e.g. \u201crig 3 fixture\u201d.",
+    send: async () => {
       const t = await api.createToken({ name: name.value.trim(), role: role.value }, { signal: ctx.signal });
       const value = h("input", { type: "text", readonly: true, value: t.token, class: "mono", "data-testid": "token-value", "aria-label": "The new token" });
       const copy = h("button", {
@@ -225,12 +226,7 @@ function tokensCard(ctx) {
       value.select();
       name.value = "";
       reload();
-    } catch (err) {
-      if (err.name === "AbortError") return;
-      replace(status, fieldError(err));
-    } finally {
-      button.disabled = false;
-    }
+    },
   });
   reload();
   return card("API tokens", [list, h("h3", {}, "New token"), form], { testid: "tokens", hint: "fixtures and scripts" });
