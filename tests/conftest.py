@@ -9,6 +9,7 @@ transaction that is rolled back, so tests never see each other's rows.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import uuid
 from pathlib import Path
@@ -125,17 +126,22 @@ def unit(client, auth) -> str:
     return serial
 
 
-@pytest.fixture()
-def fresh_database(tmp_path):
-    """A URL of an empty database of the backend under test (dropped afterwards)."""
+@contextlib.contextmanager
+def empty_database(directory: Path, prefix: str = "imulab_t", sqlite_name: str = "fresh.db"):
+    """The URL of a new, empty database of the backend under test, dropped when the block ends.
+
+    SQLite: a file in ``directory``; PostgreSQL: a database named ``<prefix>_<random>`` beside the one of
+    ``IMULAB_TEST_DATABASE``, created and dropped (``WITH (FORCE)``: a server still connected does not
+    keep it).
+    """
     target = _test_database()
     if target == "sqlite":
-        yield f"sqlite:///{tmp_path / 'fresh.db'}"
+        yield f"sqlite:///{directory / sqlite_name}"
         return
     import sqlalchemy as sa
     from sqlalchemy.engine import make_url
 
-    name = f"imulab_t_{uuid.uuid4().hex[:10]}"
+    name = f"{prefix}_{uuid.uuid4().hex[:10]}"
     admin = sa.create_engine(make_url(target).set(database="postgres"), isolation_level="AUTOCOMMIT")
     with admin.connect() as c:
         c.exec_driver_sql(f'CREATE DATABASE "{name}"')
@@ -145,3 +151,10 @@ def fresh_database(tmp_path):
         with admin.connect() as c:
             c.exec_driver_sql(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
         admin.dispose()
+
+
+@pytest.fixture()
+def fresh_database(tmp_path):
+    """A URL of an empty database of the backend under test (dropped afterwards)."""
+    with empty_database(tmp_path) as url:
+        yield url

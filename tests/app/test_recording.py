@@ -25,6 +25,7 @@ import pytest
 import sqlalchemy as sa
 
 from imulab.app.db import make_engine, make_sessionmaker, upgrade
+from tests.conftest import empty_database
 
 FS = 200.0
 #: Liveness bound of every wait below (a condition, not a speed: the wait ends as soon as it holds).
@@ -33,26 +34,9 @@ WAIT_S = 20.0
 
 @pytest.fixture(scope="module")
 def rec_db(tmp_path_factory):
-    target = os.environ.get("IMULAB_TEST_DATABASE", "sqlite")
-    if target == "sqlite":
-        url = f"sqlite:///{tmp_path_factory.mktemp('recdb') / 'recordings.db'}"
+    with empty_database(tmp_path_factory.mktemp("recdb"), "imulab_rec", "recordings.db") as url:
         upgrade(url)
         yield url
-        return
-    from sqlalchemy.engine import make_url
-
-    name = f"imulab_rec_{uuid.uuid4().hex[:10]}"
-    admin = sa.create_engine(make_url(target).set(database="postgres"), isolation_level="AUTOCOMMIT")
-    with admin.connect() as c:
-        c.exec_driver_sql(f'CREATE DATABASE "{name}"')
-    url = make_url(target).set(database=name).render_as_string(hide_password=False)
-    try:
-        upgrade(url)
-        yield url
-    finally:
-        with admin.connect() as c:
-            c.exec_driver_sql(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
-        admin.dispose()
 
 
 @pytest.fixture(scope="module")

@@ -19,6 +19,7 @@ fixture) to keep the startup cost once. Every wait is a deadline of
 
 from __future__ import annotations
 
+import contextlib
 import os
 import uuid
 
@@ -28,7 +29,7 @@ import pytest
 
 from imulab.core import sim as coresim
 from tests.app.test_multiprocess import Proc, _wait, pg_only
-from tests.conftest import _test_database
+from tests.conftest import empty_database
 from tests.e2e.conftest import STARTUP_S, _free_port
 
 pytestmark = pg_only
@@ -57,15 +58,8 @@ def _tokens(url: str) -> dict[str, dict]:
 @pytest.fixture(scope="module")
 def bench(tmp_path_factory):
     """(API client base URL, tokens by role, processes): one station and one relay API on a new database."""
-    import sqlalchemy as sa
-    from sqlalchemy.engine import make_url
-
-    target = _test_database()
-    name = f"imulab_t_{uuid.uuid4().hex[:10]}"
-    admin = sa.create_engine(make_url(target).set(database="postgres"), isolation_level="AUTOCOMMIT")
-    with admin.connect() as c:
-        c.exec_driver_sql(f'CREATE DATABASE "{name}"')
-    url = make_url(target).set(database=name).render_as_string(hide_password=False)
+    stack = contextlib.ExitStack()
+    url = stack.enter_context(empty_database(tmp_path_factory.mktemp("lanes-db")))
     workdir = tmp_path_factory.mktemp("lanes")
     env = {**os.environ, "PYTHONUNBUFFERED": "1", "IMULAB_DEMOS": "0", "IMULAB_SIMULATE_SEED": "7",
            "IMULAB_SIMULATE_CHAMBER_SPEED": str(CHAMBER_SPEED), "IMULAB_SIMULATE_AUTOPILOT": "px4"}
@@ -84,9 +78,7 @@ def bench(tmp_path_factory):
     finally:
         for p in reversed(procs):
             p.stop()
-        with admin.connect() as c:
-            c.exec_driver_sql(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
-        admin.dispose()
+        stack.close()
 
 
 def _streaming(client, procs, device_id: str) -> dict:

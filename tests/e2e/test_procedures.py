@@ -16,7 +16,7 @@ import uuid
 import numpy as np
 import pytest
 
-from tests.conftest import _test_database
+from tests.conftest import empty_database
 from tests.e2e.conftest import migrated_with_token, running_server
 
 pytestmark = pytest.mark.e2e
@@ -29,30 +29,11 @@ STEP_TIMEOUT_MS = 20_000
 @pytest.fixture(scope="module")
 def sim_server(tmp_path_factory):
     """``imulab serve --simulate`` (seeded) on a fresh database, one technician token."""
-    from sqlalchemy.engine import make_url
-
-    import sqlalchemy as sa
-
     tmp = tmp_path_factory.mktemp("procedures-e2e")
-    target = _test_database()
-    admin = name = None
-    if target == "sqlite":
-        url = f"sqlite:///{tmp / 'e2e.db'}"
-    else:
-        name = f"imulab_p_{uuid.uuid4().hex[:10]}"
-        admin = sa.create_engine(make_url(target).set(database="postgres"), isolation_level="AUTOCOMMIT")
-        with admin.connect() as c:
-            c.exec_driver_sql(f'CREATE DATABASE "{name}"')
-        url = make_url(target).set(database=name).render_as_string(hide_password=False)
-    token = migrated_with_token(url, name="Ann Technician")
-    try:
+    with empty_database(tmp, "imulab_p", "e2e.db") as url:
+        token = migrated_with_token(url, name="Ann Technician")
         with running_server(url, token, tmp, simulate=True, env={"IMULAB_SIMULATE_SEED": str(SEED)}) as server:
             yield server
-    finally:
-        if admin is not None:
-            with admin.connect() as c:
-                c.exec_driver_sql(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
-            admin.dispose()
 
 
 def _page(browser, server, width=1280, height=800):

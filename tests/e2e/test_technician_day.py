@@ -13,12 +13,11 @@ It fails on any console error, any failed request or HTTP error answer, and on a
 from __future__ import annotations
 
 import re
-import uuid
 
 import httpx
 import pytest
 
-from tests.conftest import _test_database
+from tests.conftest import empty_database
 from tests.e2e.conftest import migrated_with_token, running_server
 from tests.e2e.test_procedures import STEP_TIMEOUT_MS, _next, _state
 
@@ -40,31 +39,12 @@ JARGON = [
 
 @pytest.fixture(scope="module")
 def day_server(tmp_path_factory):
-    from sqlalchemy.engine import make_url
-
-    import sqlalchemy as sa
-
     tmp = tmp_path_factory.mktemp("technician-day")
-    target = _test_database()
-    admin = name = None
-    if target == "sqlite":
-        url = f"sqlite:///{tmp / 'day.db'}"
-    else:
-        name = f"imulab_d_{uuid.uuid4().hex[:10]}"
-        admin = sa.create_engine(make_url(target).set(database="postgres"), isolation_level="AUTOCOMMIT")
-        with admin.connect() as c:
-            c.exec_driver_sql(f'CREATE DATABASE "{name}"')
-        url = make_url(target).set(database=name).render_as_string(hide_password=False)
-    token = migrated_with_token(url, name="day-check")  # the test's own look at the API; no user exists
     env = {"IMULAB_SIMULATE_SEED": str(SEED), "IMULAB_APPROVAL_FOUR_EYES": "1"}
-    try:
+    with empty_database(tmp, "imulab_d", "day.db") as url:
+        token = migrated_with_token(url, name="day-check")  # the test's own look at the API; no user exists
         with running_server(url, token, tmp, simulate=True, env=env) as server:
             yield server
-    finally:
-        if admin is not None:
-            with admin.connect() as c:
-                c.exec_driver_sql(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
-            admin.dispose()
 
 
 class Journey:
