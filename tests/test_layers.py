@@ -301,3 +301,12 @@ def test_sessions_see_every_table():
     opens = {m for m in makers if "make_sessionmaker(" in modules()[m].read_text()} - {f"{APP}.db"}
     registered = {i.source for i in imports() if i.target == f"{APP}.models"}
     assert opens and not opens - registered, sorted(opens - registered)
+
+
+def test_errors_come_from_the_one_hierarchy():
+    """No module of the app raises FastAPI's ``HTTPException``: it raises :mod:`imulab.app.errors`' classes,
+    and :mod:`imulab.app.http_errors` alone maps them (and FastAPI's own) to HTTP answers."""
+    bad = sorted(m for m, p in modules().items() if _in(m, APP) and m != f"{APP}.http_errors"
+                 and "HTTPException" in {a.name for n in ast.walk(ast.parse(p.read_text()))
+                                         if isinstance(n, ast.ImportFrom) for a in n.names})
+    assert not bad, f"raise an imulab.app.errors class instead of HTTPException in: {bad}"

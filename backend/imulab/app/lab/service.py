@@ -7,13 +7,13 @@ import binascii
 from datetime import datetime, timedelta
 
 import sqlalchemy as sa
-from fastapi import HTTPException
 from sqlalchemy.orm import Session
 
 from ..audit.repository import record
 from ..calibrations.models import Calibration
 from ..config import get_settings
 from ..db import utcnow
+from ..errors import FieldError, Forbidden
 from ..procedures.models import Procedure, ProcedureEvent
 from ..units.models import Unit
 from .models import LabSettings
@@ -81,8 +81,7 @@ def update(session: Session, body: LabUpdate, principal) -> LabPublic:
 def decode_logo(image: str) -> tuple[bytes, str]:
     """The bytes and type of a ``data:image/...;base64,`` URL; a 422 naming ``image`` otherwise."""
     def bad(msg: str):
-        return HTTPException(422, detail=[{"loc": ["body", "image"], "field": "image", "msg": msg,
-                                           "type": "value_error"}])
+        return FieldError("image", msg, type="value_error")
 
     head, sep, data = image.partition(",")
     if not sep or not head.startswith("data:") or not head.endswith(";base64"):
@@ -137,7 +136,7 @@ def check_four_eyes(session: Session, cal, principal) -> None:
     """403 when the lab asks for four eyes and ``principal`` recorded ``cal`` or ran its procedure."""
     if not four_eyes_required(session) or principal.name not in people_behind(session, cal):
         return
-    raise HTTPException(403, detail=(
+    raise Forbidden((
         f"Another person must approve this calibration: {principal.name} recorded it or ran its procedure, and "
         "this lab requires a second person's approval (four-eyes rule). Ask another supervisor; an admin can change "
         "the rule in the lab settings."))

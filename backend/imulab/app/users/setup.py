@@ -12,14 +12,14 @@ import ipaddress
 from typing import Annotated
 
 import sqlalchemy as sa
-from fastapi import APIRouter, HTTPException, Request, Response
+from fastapi import APIRouter, Request, Response
 from pydantic import BaseModel, ConfigDict, Field
 from sqlalchemy.orm import Session
 
 from ..auth.deps import SessionDep
 from ..auth.service import Principal, authenticate
 from ..audit.repository import record
-from ..errors import error
+from ..errors import Conflict, Forbidden, error
 from ..strict_json import StrictJSONRoute
 from ..text import ONE_LINE_RULE, one_line
 from . import repository, service
@@ -81,17 +81,17 @@ def setup_state(request: Request, session: SessionDep) -> SetupState:
                         409: error("an admin exists already: sign in")})
 def create_first_admin(body: FirstAdmin, request: Request, response: Response, session: SessionDep):
     if not same_origin(request):
-        raise HTTPException(403, detail="cross-site request refused: the Origin header names another site")
+        raise Forbidden("cross-site request refused: the Origin header names another site")
     if session.get_bind().dialect.name == "postgresql":
         session.execute(sa.text("SELECT pg_advisory_xact_lock(:k)"), {"k": SETUP_LOCK})
     if admin_exists(session):
         session.rollback()
-        raise HTTPException(409, detail="This workbench has an administrator already: sign in, or ask an "
-                                        "administrator for an account.")
+        raise Conflict("This workbench has an administrator already: sign in, or ask an "
+                       "administrator for an account.")
     via_token = authenticate(session, body.bootstrap_token) if body.bootstrap_token else None
     if not _is_local(request) and (via_token is None or via_token.role != "admin"):
         session.rollback()
-        raise HTTPException(403, detail=(
+        raise Forbidden((
             "From another computer the first administrator needs the bootstrap admin token that the server printed "
             "on its terminal at its first start; paste it in the form, or open the workbench on the server itself."))
     service.check_password_policy(body.username, body.password)
