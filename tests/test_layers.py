@@ -1,4 +1,4 @@
-"""The import graph of the package: layers point one way and modules import each other without cycles.
+"""The import graph of the package: layers point one way, and neither modules nor domains import in a loop.
 
 Built from the source with :mod:`ast`: every ``import`` and ``from ... import`` at
 the top of a module and inside its functions, resolved to the ``imulab`` module
@@ -7,11 +7,17 @@ it names (``from .x import y`` is module ``x.y`` when that is a module, else ``x
 * core never imports devices, app or cli; devices never import app or cli; app
   never imports cli (cli -> app -> devices -> core);
 * no two modules import each other, directly or round a loop;
+* inside the app: edge (entry points, routers, request dependencies, cli helpers)
+  -> tools (audit and file verify, the table registry) -> domains -> lower (audit,
+  signing) -> foundation (db, config, errors...), never up; the domains (one node
+  per package) import each other without a loop, and a failure names the imports
+  that close it;
 * the calibration record's domains point one way: records build on
-  calibrations, exports on the records' read model (``records.readmodel``), and
-  calibrations import neither (their routers, the HTTP edge, may);
-* an import inside a function has a comment on its line or the line above
-  saying why (a lazily loaded heavy or optional library, a plug-in seam).
+  calibrations, exports on the records' read model;
+* an import inside a function, anywhere in the package, has a comment on its
+  line or the line above saying why (a lazily loaded heavy or optional library,
+  a subcommand's own stack);
+* only http_errors deals in FastAPI's HTTPException.
 
 The rules are written down in docs/architecture.md.
 """
@@ -310,3 +316,9 @@ def test_errors_come_from_the_one_hierarchy():
                  and "HTTPException" in {a.name for n in ast.walk(ast.parse(p.read_text()))
                                          if isinstance(n, ast.ImportFrom) for a in n.names})
     assert not bad, f"raise an imulab.app.errors class instead of HTTPException in: {bad}"
+
+
+def test_routers_are_the_http_edge():
+    """Only the app factory imports a router (services never reach up into HTTP; routers not into each other)."""
+    bad = [i for i in _app_imports() if i.target.rsplit(".", 1)[-1] == "router" and i.source != f"{APP}.main"]
+    assert not bad, bad
