@@ -158,3 +158,20 @@ def fresh_database(tmp_path):
     """A URL of an empty database of the backend under test (dropped afterwards)."""
     with empty_database(tmp_path) as url:
         yield url
+
+
+@pytest.fixture()
+def make_sim(tmp_path):
+    """``make_sim(seed=..., **kw)`` -> a started SimulatedGX3 on ``tmp_path/gx3-N`` (closed afterwards)."""
+    from imulab.devices.simulators import SimulatedGX3
+
+    sims = []
+
+    def make(seed=11, **kw):
+        sim = SimulatedGX3(seed, link=str(tmp_path / f"gx3-{len(sims)}"), **kw).start()
+        sims.append(sim)
+        return sim
+
+    yield make
+    for s in sims:
+        s.close()

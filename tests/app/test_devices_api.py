@@ -10,8 +10,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from imulab.devices.simulators import SimulatedGX3
-
 
 @pytest.fixture()
 def dm(app, tmp_path):
@@ -25,20 +23,6 @@ def dm(app, tmp_path):
 def sim_ids(client, dm, tmp_path):
     devs = dm.connect_simulated(seed=7, link_dir=str(tmp_path), gps_rate_hz=5.0)
     return {d["kind"]: d["id"] for d in devs}
-
-
-@pytest.fixture()
-def make_sim(tmp_path):
-    sims = []
-
-    def make(seed=31, **kw):
-        s = SimulatedGX3(seed, link=str(tmp_path / f"port-{len(sims)}"), **kw).start()
-        sims.append(s)
-        return s
-
-    yield make
-    for s in sims:
-        s.close()
 
 
 def _detail(r) -> dict:
@@ -78,7 +62,7 @@ def test_simulated_devices_in_the_contract_shape(client, auth, dm, sim_ids):
 
 
 def test_connect_and_disconnect_a_port(client, auth, make_sim):
-    sim = make_sim()
+    sim = make_sim(31)
     r = client.post("/api/devices", json={"port": sim.port, "rate_hz": 100}, headers=auth("technician"))
     assert r.status_code == 201, r.text
     d = r.json()
@@ -94,7 +78,7 @@ def test_connect_and_disconnect_a_port(client, auth, make_sim):
 
 
 def test_roles_for_connecting(client, auth, make_sim, sim_ids):
-    sim = make_sim()
+    sim = make_sim(31)
     for role in ("fixture",):
         assert client.post("/api/devices", json={"port": sim.port}, headers=auth(role)).status_code == 403
         assert client.delete(f"/api/devices/{sim_ids['gps']}", headers=auth(role)).status_code == 403
@@ -124,7 +108,7 @@ def test_not_a_port(client, auth, tmp_path):
 
 
 def test_a_unit_that_never_answers(client, auth, make_sim):
-    sim = make_sim()
+    sim = make_sim(31)
     sim.set_silent(True)
     r = client.post("/api/devices", json={"port": sim.port}, headers=auth())
     assert r.status_code == 422
@@ -134,7 +118,7 @@ def test_a_unit_that_never_answers(client, auth, make_sim):
 
 
 def test_another_device_on_the_port(client, auth, make_sim):
-    sim = make_sim(model_name="3DM-GX3-45")
+    sim = make_sim(31, model_name="3DM-GX3-45")
     r = client.post("/api/devices", json={"port": sim.port}, headers=auth())
     assert r.status_code == 422
     d = _detail(r)
@@ -142,7 +126,7 @@ def test_another_device_on_the_port(client, auth, make_sim):
 
 
 def test_baud_mismatch_names_the_right_baud(client, auth, make_sim):
-    sim = make_sim(baud=460800)
+    sim = make_sim(31, baud=460800)
     r = client.post("/api/devices", json={"port": sim.port, "baud": 115200}, headers=auth())
     assert r.status_code == 422
     d = _detail(r)

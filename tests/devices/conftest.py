@@ -13,22 +13,6 @@ import numpy as np
 import pytest
 
 from imulab.devices import gx3
-from imulab.devices.simulators import SimulatedGX3
-
-
-@pytest.fixture()
-def make_sim(tmp_path):
-    """``make_sim(seed=..., **kw)`` -> a started SimulatedGX3 on ``tmp_path/gx3-N``."""
-    sims = []
-
-    def make(seed=11, **kw):
-        sim = SimulatedGX3(seed, link=str(tmp_path / f"gx3-{len(sims)}"), **kw).start()
-        sims.append(sim)
-        return sim
-
-    yield make
-    for s in sims:
-        s.close()
 
 
 @pytest.fixture()
