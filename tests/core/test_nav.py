@@ -282,26 +282,66 @@ def _pyins_final(gyro, accel, fs, lat, lon, alt, v0, rph0):
             transform.mat_from_rph([last.roll, last.pitch, last.heading]))
 
 
-def test_coning_motion_attitude_and_position():
-    # Coning: C_nb(t) = C0 exp([phi(t) x]), phi = beta (0, cos Wt, sin Wt). With
-    # |phi| = beta fixed and phi' _|_ phi, the right Jacobian gives the exact body
-    # rate w_nb = W sin(beta) (0, -sin Wt, cos Wt) - W (1 - cos beta) (1, 0, 0)
-    # (Savage's coning rates). The unit sits still: it senses w_nb + C_bn w_ie and
-    # C_bn (0, 0, -g). The x rate is the coning drift that a rotation vector built
-    # from alpha alone misses; the two-sample algorithm catches it to O((W h)^2).
-    lat, lon, alt, fs, T = 45.0, 7.0, 0.0, 200.0, 60.0
+def _coning_motion(fs, total_s):
+    """Coning: C_nb(t) = C0 exp([phi(t) x]), phi = beta (0, cos Wt, sin Wt), the unit still on the Earth.
+
+    With |phi| = beta fixed and phi' _|_ phi, the right Jacobian gives the exact body
+    rate w_nb = W sin(beta) (0, -sin Wt, cos Wt) - W (1 - cos beta) (1, 0, 0)
+    (Savage's coning rates). The unit senses w_nb + C_bn w_ie and C_bn (0, 0, -g).
+    The x rate is the coning drift that a rotation vector built from alpha alone
+    misses. Returns (lat, lon, alt, gyro, accel, c_nb truth per sample).
+    """
+    lat, lon, alt = 45.0, 7.0, 0.0
     beta, W = np.deg2rad(1.0), 2 * np.pi * 5.0
-    t = np.arange(int(T * fs) + 1) / fs
+    t = np.arange(int(round(total_s * fs)) + 1) / fs
     phi = beta * np.stack([np.zeros_like(t), np.cos(W * t), np.sin(W * t)], axis=1)
     w_nb = np.stack([np.full_like(t, -W * (1 - np.cos(beta))), -W * np.sin(beta) * np.sin(W * t),
                      W * np.sin(beta) * np.cos(W * t)], axis=1)
-    rph0 = np.array([10.0, -5.0, 30.0])
-    c0 = transform.mat_from_rph(rph0)
+    c0 = transform.mat_from_rph([10.0, -5.0, 30.0])
     c_nb = np.array([c0 @ transform.mat_from_rotvec(p) for p in phi])
     c_bn = np.swapaxes(c_nb, 1, 2)
-    g = earth.gravity(lat, alt)
     gyro = w_nb + c_bn @ earth.earth_rate_n(lat)
-    accel = c_bn @ np.array([0.0, 0.0, -g])
+    accel = c_bn @ np.array([0.0, 0.0, -earth.gravity(lat, alt)])
+    return lat, lon, alt, gyro, accel, c_nb
+
+
+def _sculling_motion(fs, total_s):
+    """Sculling: roll phi = phi0 sin Wt in phase with an east (body y) oscillation y = A sin Wt.
+
+    A level unit heading north; in the body frame the rotating specific force and
+    the rate rectify into a velocity drift that only the sculling (int alpha x f)
+    terms cancel. Truth in closed form: v_n = (0, A W cos Wt, 0), a_n = (0, -A W^2 sin Wt, 0),
+    f_n = a_n + (2 w_ie + w_en) x v_n - (0, 0, g), w_ib = (phi', 0, 0) + C_bn (w_ie + w_en),
+    latitude and height fixed, longitude lon0 + y / ((R_E + h) cos L).
+    Returns (lat, lon, alt, gyro, accel, v_n truth per sample, final true longitude).
+    """
+    lat, lon, alt = 30.0, 20.0, 100.0
+    phi0, A, W = np.deg2rad(2.0), 0.05, 2 * np.pi * 4.0
+    t = np.arange(int(round(total_s * fs)) + 1) / fs
+    phi, dphi = phi0 * np.sin(W * t), phi0 * W * np.cos(W * t)
+    ve, ae = A * W * np.cos(W * t), -A * W**2 * np.sin(W * t)
+    r_n, r_e = earth.principal_radii(lat)
+    L = np.deg2rad(lat)
+    w_ie = earth.earth_rate_n(lat)
+    w_en = np.stack([ve / (r_e + alt), np.zeros_like(t), -ve * np.tan(L) / (r_e + alt)], axis=1)
+    v_n = np.stack([np.zeros_like(t), ve, np.zeros_like(t)], axis=1)
+    a_n = np.stack([np.zeros_like(t), ae, np.zeros_like(t)], axis=1)
+    f_n = a_n + np.cross(2 * w_ie + w_en, v_n) - np.array([0.0, 0.0, earth.gravity(lat, alt)])
+    c, s = np.cos(phi), np.sin(phi)
+    c_bn = np.zeros((len(t), 3, 3))  # Rx(phi)^T
+    c_bn[:, 0, 0] = 1.0
+    c_bn[:, 1, 1], c_bn[:, 1, 2], c_bn[:, 2, 1], c_bn[:, 2, 2] = c, s, -s, c
+    gyro = np.stack([dphi, np.zeros_like(t), np.zeros_like(t)], axis=1) + np.einsum("kij,kj->ki", c_bn, w_ie + w_en)
+    accel = np.einsum("kij,kj->ki", c_bn, f_n)
+    lon_true = lon + np.rad2deg(A * np.sin(W * t[-1]) / ((r_e + alt) * np.cos(L)))
+    return lat, lon, alt, gyro, accel, v_n, lon_true
+
+
+def test_coning_motion_attitude_and_position():
+    # The coning motion of _coning_motion; the two-sample algorithm catches its
+    # drift to O((W h)^2).
+    fs = 200.0
+    lat, lon, alt, gyro, accel, c_nb = _coning_motion(fs, 60.0)
     tr = nav.integrate(gyro, accel, fs, lat_deg=lat, lon_deg=lon, alt_m=alt, velocity_ned=[0, 0, 0],
                        rph_deg=transform.rph_from_mat(c_nb[0]))
     att = _angle_between(transform.mat_from_rph(tr.rph_deg[-1]), c_nb[-1])
@@ -324,32 +364,9 @@ def test_coning_motion_attitude_and_position():
 
 
 def test_sculling_motion_velocity_and_position():
-    # Sculling: roll oscillation phi = phi0 sin Wt in phase with an east (body y)
-    # oscillation y = A sin Wt of a level unit heading north. In the body frame the
-    # rotating specific force and the rate rectify into a velocity drift that
-    # only the sculling (int alpha x f) terms cancel. Truth in closed form:
-    # v_n = (0, A W cos Wt, 0), a_n = (0, -A W^2 sin Wt, 0),
-    # f_n = a_n + (2 w_ie + w_en) x v_n - (0, 0, g), w_ib = (phi', 0, 0) + C_bn (w_ie + w_en),
-    # latitude and height fixed, longitude lon0 + y / ((R_E + h) cos L).
-    lat, lon, alt, fs, T = 30.0, 20.0, 100.0, 200.0, 60.0
-    phi0, A, W = np.deg2rad(2.0), 0.05, 2 * np.pi * 4.0
-    t = np.arange(int(T * fs) + 1) / fs
-    phi, dphi = phi0 * np.sin(W * t), phi0 * W * np.cos(W * t)
-    ve, ae = A * W * np.cos(W * t), -A * W**2 * np.sin(W * t)
-    r_n, r_e = earth.principal_radii(lat)
-    L = np.deg2rad(lat)
-    w_ie = earth.earth_rate_n(lat)
-    w_en = np.stack([ve / (r_e + alt), np.zeros_like(t), -ve * np.tan(L) / (r_e + alt)], axis=1)
-    v_n = np.stack([np.zeros_like(t), ve, np.zeros_like(t)], axis=1)
-    a_n = np.stack([np.zeros_like(t), ae, np.zeros_like(t)], axis=1)
-    f_n = a_n + np.cross(2 * w_ie + w_en, v_n) - np.array([0.0, 0.0, earth.gravity(lat, alt)])
-    c, s = np.cos(phi), np.sin(phi)
-    c_bn = np.zeros((len(t), 3, 3))  # Rx(phi)^T
-    c_bn[:, 0, 0] = 1.0
-    c_bn[:, 1, 1], c_bn[:, 1, 2], c_bn[:, 2, 1], c_bn[:, 2, 2] = c, s, -s, c
-    gyro = np.stack([dphi, np.zeros_like(t), np.zeros_like(t)], axis=1) + np.einsum("kij,kj->ki", c_bn, w_ie + w_en)
-    accel = np.einsum("kij,kj->ki", c_bn, f_n)
-    lon_true = lon + np.rad2deg(A * np.sin(W * t[-1]) / ((r_e + alt) * np.cos(L)))
+    # The sculling motion of _sculling_motion.
+    fs = 200.0
+    lat, lon, alt, gyro, accel, v_n, lon_true = _sculling_motion(fs, 60.0)
     tr = nav.integrate(gyro, accel, fs, lat_deg=lat, lon_deg=lon, alt_m=alt, velocity_ned=v_n[0], rph_deg=[0, 0, 0])
     d = transform.lla_difference_ned(tr.lat_deg[-1], tr.lon_deg[-1], tr.alt_m[-1], lat, lon_true, alt)
     dv = np.abs(tr.velocity_ned[-1] - v_n[-1]).max()
@@ -367,3 +384,43 @@ def test_sculling_motion_velocity_and_position():
     if peer is not None:
         dp = transform.lla_difference_ned(peer[0], peer[1], peer[2], lat, lon_true, alt)
         assert np.hypot(d[0], d[1]) <= np.hypot(dp[0], dp[1])
+
+
+def _rotation_angle(c1, c2):
+    """Angle (rad) of c1^T c2 from its skew part, |vee(R - R^T)| / 2 = sin(angle): exact down to
+    round-off, where the trace's arccos loses everything below ~1e-8 rad."""
+    r = c1.T @ c2
+    return float(np.arcsin(min(1.0, 0.5 * np.linalg.norm([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]]))))
+
+
+def test_convergence_order_on_closed_form_coning_and_sculling():
+    # The order of the method against closed-form truth, instead of a tolerance
+    # picked to pass. The rate samples are interpolated by the cubic through four
+    # samples (nav._increments), whose error is O(h^4 d^4w/dt^4), and the coning and
+    # sculling integrals of that cubic are exact: the per-step error is O(h^5) and,
+    # over a fixed time T = N h, the global error O(h^4). Halving h must divide the
+    # error by 2^4 = 16. The two-sample (linear-rate) algorithm that python-ins uses
+    # with rate samples (nav._step, Savage's dt^2 / 12 terms) is O(h^2): a ratio of 4.
+    # Tolerance on the observed order log2(e(h) / e(h / 2)): +-0.25. The next term
+    # of the error expansion is (W h)^2 times the leading one, W h <= 0.31 rad at the
+    # coarsest step here, which moves a ratio by at most ~10 % (0.15 in the exponent);
+    # the errors are kept 10^3 above round-off (asserted).
+    rates = (100.0, 200.0, 400.0)
+    att, att2, vel, vel2 = [], [], [], []
+    for fs in rates:
+        lat, lon, alt, gyro, accel, c_nb = _coning_motion(fs, 20.0)
+        tr = nav.integrate(gyro, accel, fs, lat_deg=lat, lon_deg=lon, alt_m=alt, velocity_ned=[0, 0, 0],
+                           rph_deg=transform.rph_from_mat(c_nb[0]))
+        att.append(_rotation_angle(transform.mat_from_rph(tr.rph_deg[-1]), c_nb[-1]))
+        att2.append(_rotation_angle(_two_sample(gyro, accel, fs, lat, lon, alt, [0, 0, 0], c_nb[0])[4], c_nb[-1]))
+        lat, lon, alt, gyro, accel, v_n, _ = _sculling_motion(fs, 20.0)
+        tr = nav.integrate(gyro, accel, fs, lat_deg=lat, lon_deg=lon, alt_m=alt, velocity_ned=v_n[0],
+                           rph_deg=[0, 0, 0])
+        vel.append(float(np.abs(tr.velocity_ned[-1] - v_n[-1]).max()))
+        vel2.append(float(np.abs(_two_sample(gyro, accel, fs, lat, lon, alt, v_n[0], np.eye(3))[3] - v_n[-1]).max()))
+    # round-off after 2000-8000 steps: ~1e-14 rad, ~1e-11 m/s
+    assert min(att) > 1e-11 and min(vel) > 1e-8, (att, vel)
+    for name, errs, order in (("coning attitude, cubic", att, 4), ("sculling velocity, cubic", vel, 4),
+                              ("coning attitude, two-sample", att2, 2), ("sculling velocity, two-sample", vel2, 2)):
+        observed = np.log2(np.asarray(errs[:-1]) / np.asarray(errs[1:]))
+        assert np.all(np.abs(observed - order) <= 0.25), (name, errs, observed)

@@ -90,15 +90,17 @@ def _block_sum(x, start, stop, shift):
 
 @numba.njit(cache=True, nogil=True)
 def _phase_into(x, out, block):
-    """out[0] = 0, out[i+1] = sum_{j<=i} (x_j - mean(x)).
+    """out[0] = 0, out[i+1] = sum_{j<=i} (x_j - mean(x)); returns sum(x) (non-finite if x holds NaN or inf).
 
     Two passes. The mean from vectorised block sums combined by a Neumaier
-    sum; then block by block a short running sum of (x - mean) is added to the
+    sum (that sum is also the caller's finiteness check: no pass over x of
+    its own); then block by block a short running sum of (x - mean) is added to the
     offset of all previous blocks, which is carried in double-double (hi, lo)
     arithmetic with Knuth's error-free two-sum. Each stored point is within
     about one ulp of |S| of the exact value whatever n is (a plain running
     sum drifts by ~sqrt(n) ulps and more). No fastmath in this function: the
-    two-sum needs strict IEEE order. Serial on purpose: it is memory-bound, and
+    two-sum needs strict IEEE order. Serial on purpose: it is memory-bound
+    (four interleaved running sums per block were measured 30 % slower), and
     thread barriers cost more than they save on a shared machine.
     """
     n = x.shape[0]
@@ -112,7 +114,8 @@ def _phase_into(x, out, block):
         else:
             c += (v - t) + s
         s = t
-    mean = (s + c) / n
+    total = s + c
+    mean = total / n
     out[0] = 0.0
     hi = 0.0
     lo = 0.0
@@ -125,6 +128,7 @@ def _phase_into(x, out, block):
         bb = t - hi
         lo += (hi - (t - bb)) + (local - bb)
         hi = t
+    return total
 
 
 @numba.njit(cache=True, fastmath=True, nogil=True)
@@ -581,6 +585,15 @@ def _noise_types(alpha, taus_s, adev):
     return alph
 
 
+def _check_finite(arr):
+    """InputError naming ``x`` when arr holds NaN or inf (a finite sum that overflowed passes)."""
+    bad = ~np.isfinite(arr)
+    if np.any(bad):
+        first = int(np.argwhere(bad)[0][0])
+        raise InputError("x", f"{int(bad.sum())} non-finite value(s) (NaN or inf), the first at sample {first}; "
+                              "remove or interpolate them before the analysis")
+
+
 def allan_deviation(x, fs, taus="octave", *, alpha="auto", confidence=ONE_SIGMA) -> AllanResult:
     """Overlapping Allan deviation of rate samples x taken at fs Hz.
 
@@ -640,12 +653,6 @@ def allan_deviation(x, fs, taus="octave", *, alpha="auto", confidence=ONE_SIGMA)
                               f"(two clusters of one sample); record at least {3 / fs:.3g} s")
     if arr.ndim == 2 and arr.shape[1] == 0:
         raise InputError("x", "samples have no columns")
-    # One reduction decides; the element-wise scan (two temporaries) only runs on failure.
-    if not np.isfinite(np.add.reduce(arr, axis=None)) and not np.all(np.isfinite(arr)):
-        bad = ~np.isfinite(arr)
-        first = int(np.argwhere(bad)[0][0])
-        raise InputError("x", f"{int(bad.sum())} non-finite value(s) (NaN or inf), the first at sample {first}; "
-                              "remove or interpolate them before the analysis")
     if not 0.0 < confidence < 1.0:
         raise InputError("confidence", f"confidence must be in (0, 1), got {confidence}")
 
@@ -660,7 +667,10 @@ def allan_deviation(x, fs, taus="octave", *, alpha="auto", confidence=ONE_SIGMA)
     nterms = (n + 1 - 2 * ms).astype(np.float64)
     adev = np.empty((len(ms), k))
     for j in range(k):
-        _phase_into(cols[:, j], phase, _BLOCK)
+        # The phase kernel's sum of the column is the finiteness check (no pass of its own);
+        # the element-wise scan runs only when that sum is not finite.
+        if not np.isfinite(_phase_into(cols[:, j], phase, _BLOCK)):
+            _check_finite(arr)
         partial[:] = 0.0
         if n * len(ms) < _PARALLEL_MIN_TERMS or nchunk == 1 or not _cores_free():
             _second_difference_sums_serial(phase, ms, _BLOCK, partial)
