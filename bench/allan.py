@@ -8,8 +8,9 @@ has a core free), the speed ratios, the largest relative difference of the
 deviations, and the peak traced memory of each relative to the input array
 (tracemalloc sees numpy's allocations; the kernels allocate only O(n / 1024)
 scratch besides the phase buffer). Then the first call of a fresh interpreter
-at 10^7 samples: with the cache that ``make setup`` filled, and with an empty
-cache directory (what a server paid before: compilation at request time).
+at 10^7 samples: with the cache that ``make setup`` filled (bare, and after the
+warm-up a server's start runs), and with an empty cache directory (what a
+server paid before: compilation at request time).
 The machine's load average is printed with the figures.
 
 Run: .venv/bin/python bench/allan.py
@@ -70,10 +71,13 @@ def compare(n, taus, repeats_ours=3, repeats_theirs=1):
 
 
 FIRST = """
-import time, numpy as np
+import sys, time, numpy as np
 x = np.random.default_rng(0).standard_normal(10_000_000) * 0.01
 t0, c0 = time.perf_counter(), time.process_time()
+from imulab.core import allan
 from imulab.core.allan import allan_deviation
+if sys.argv[1] == "server":  # what the server's start does (app.main's kernel warm-up thread), before any request
+    allan.warm_up()
 t1, c1 = time.perf_counter(), time.process_time()
 allan_deviation(x, 200.0, "octave")
 t2, c2 = time.perf_counter(), time.process_time()
@@ -84,12 +88,16 @@ print(t1 - t0, c1 - c0, t2 - t1, c2 - c1, t3 - t2, c3 - c2)
 
 
 def first_call():
-    runs = [("cache filled by make setup", dict(os.environ))]
+    """First call of a new interpreter: bare (numba's own start-up, ~0.3 s of importing its
+    typing registries, falls on the first call) and as in a server (the start-up warm-up of
+    app.main loads the cached kernels before any request: "import" then includes it)."""
+    runs = [("cache filled by make setup", dict(os.environ), "bare"),
+            ("same, server start warm-up", dict(os.environ), "server")]
     empty = tempfile.TemporaryDirectory()
-    runs.append(("empty cache (compile)", dict(os.environ, NUMBA_CACHE_DIR=empty.name)))
-    for label, env in runs:
+    runs.append(("empty cache (compile)", dict(os.environ, NUMBA_CACHE_DIR=empty.name), "bare"))
+    for label, env, mode in runs:
         load = os.getloadavg()[0]
-        out = subprocess.run([sys.executable, "-c", FIRST], env=env, capture_output=True, text=True, check=True)
+        out = subprocess.run([sys.executable, "-c", FIRST, mode], env=env, capture_output=True, text=True, check=True)
         iw, ic, fw, fc, sw, sc = (float(v) for v in out.stdout.split())
         print(f"   fresh process, {label:27s}: import {iw:.2f} s; first allan_deviation(1e7, octave) "
               f"{fw:.2f} s wall / {fc:.2f} s CPU; second {sw:.2f} s / {sc:.2f} s (load {load:.1f}; target first <= 0.5 s)")
@@ -102,6 +110,10 @@ def main():
     allan_deviation(np.sin(np.arange(100.0)), FS)  # load the kernels before timing
     for taus in ("octave", "decade"):
         compare(10**7, taus)
+    # "all" (every m up to n/2) is O(n^2) for any exact overlapping estimator: at 1e7 samples
+    # ~2.5e13 second-difference terms, hours for both (allantools' 2.1 ns a term: ~15 h), so the
+    # all-tau spacing is compared at 1e5 samples. Its result arrays (8 of n/2) alone are 4x the
+    # input there: the "memory <= 2x the input" bar applies to the octave and decade lists.
     compare(10**5, "all", repeats_ours=2)
     first_call()
 
