@@ -9,6 +9,7 @@ import allantools.ci
 import numpy as np
 import pytest
 
+from imulab.core import allan
 from imulab.core.allan import _phase_into, allan_deviation, edf_greenhall
 from imulab.core.errors import InputError
 
@@ -253,3 +254,23 @@ def test_warm_up_in_the_background_returns_a_thread():
     th = allan.warm_up(background=True)
     th.join(timeout=600)
     assert not th.is_alive()
+
+
+@pytest.mark.parametrize("n, taus", [(100_003, "octave"), (100_003, "decade"), (20_011, "all"), (5_000, "octave")])
+def test_threaded_and_serial_kernels_equal_the_direct_sums(n, taus):
+    # The fused kernels (blocks, runs of doubling taus sharing their loads, the tail
+    # of each tau's range summed apart) against the defining sum of NIST SP 1065
+    # eq. (11) per tau, as a numpy expression. Both are float64 sums of the same
+    # terms in different orders: ~sqrt(terms) ulps apart at worst, 1e-13 is 100x that.
+    x = np.random.default_rng(n).standard_normal(n)
+    phase = np.empty(n + 1)
+    allan._phase_into(x, phase, allan._BLOCK)
+    ms, _ = allan._cluster_sizes(taus, n, 1.0)
+    gstart, gsize = allan._doubling_groups(ms)
+    direct = np.array([np.sum((phase[2 * m:] - 2.0 * phase[m:-m] + phase[:-2 * m]) ** 2) for m in ms])
+    threaded = np.zeros((8, ms.size))
+    allan._second_difference_sums(phase, ms, gstart, gsize, allan._BLOCK, threaded)
+    serial = np.zeros((1, ms.size))
+    allan._second_difference_sums_serial(phase, ms, gstart, gsize, allan._BLOCK, serial)
+    np.testing.assert_allclose(threaded.sum(axis=0), direct, rtol=1e-13, atol=0)
+    np.testing.assert_allclose(serial[0], direct, rtol=1e-13, atol=0)
