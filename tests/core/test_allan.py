@@ -249,8 +249,6 @@ def test_kernels_load_from_the_disk_cache_in_a_new_process(tmp_path):
 
 
 def test_warm_up_in_the_background_returns_a_thread():
-    from imulab.core import allan
-
     th = allan.warm_up(background=True)
     th.join(timeout=600)
     assert not th.is_alive()

@@ -25,8 +25,10 @@ first (as allantools does) from block sums whose running prefix is carried in
 double-double arithmetic, so its error stays at about one ulp of |S| and does
 not grow with n. The second differences of all taus are then fused block by
 block (1024 samples): each block is read from memory once for every tau and
-the coinciding streams of an octave list hit the cache; blocks are shared out
-over the threads (``prange``) when the problem is large (n x taus >= 4e7)
+the coinciding streams of an octave list hit the cache, and a run of doubling
+taus (m, 2m, 4m: octave lists, 1-2-4 of decade lists) is summed in one loop
+over its shared streams phase[i + k m] (the kernel is bound by loads: 5 for 3
+terms instead of 9); blocks are shared out over the threads (``prange``) when the problem is large (n x taus >= 4e7)
 and the machine has a core free, else computed on the calling thread. Sums of squares are accumulated per
 block.
 ``bench/allan.py`` prints the speed and peak memory against allantools.
