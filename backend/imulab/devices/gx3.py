@@ -706,10 +706,13 @@ def _view(data: bytes, buf: np.ndarray, sel: np.ndarray, dt: np.dtype) -> np.nda
     step = np.diff(sel)
     breaks = np.flatnonzero(step != L)
     if breaks.size < 64:
-        bounds = np.concatenate([[0], breaks + 1, [sel.size]])
-        parts = [np.frombuffer(data, dtype=dt, count=int(b - a), offset=int(sel[a]))
-                 for a, b in zip(bounds[:-1], bounds[1:])]
-        return np.concatenate(parts)
+        bounds = np.concatenate([[0], breaks + 1, [sel.size]]).tolist()
+        starts = sel[bounds[:-1]].tolist()
+        # The runs joined as raw bytes, then viewed as records: concatenating the
+        # structured views instead costs numpy's field promotion per call (a third
+        # of the decoder's time on a stream with garbage bursts).
+        parts = [buf[o:o + (b - a) * L] for o, a, b in zip(starts, bounds[:-1], bounds[1:])]
+        return np.concatenate(parts).view(dt)
     rows = buf[sel[:, None] + np.arange(L)]
     return rows.view(dt).reshape(-1)
 
