@@ -47,3 +47,30 @@ def test_six_face_on_a_vehicle_imu_then_write_and_verify(api):  # noqa: F811
     assert np.all(residual <= 4 * np.array(cal["uncertainty"]["bias"]) + 1e-6), residual
     print(f"vehicle six-face + write: {time.monotonic() - t_start:.1f} s end to end; residual bias "
           f"{residual.max() * 1e3:.2f} mm/s^2 (before {np.abs(truth['bias']).max() * 1e3:.0f} mm/s^2)")
+
+
+def test_rate_table_on_a_vehicle_imu_against_the_simulators_truth(api):  # noqa: F811
+    """Issue 18: the 24-case rate table on a vehicle IMU, held against the simulator's truth.
+
+    The procedure's ``simulator_truth`` compares like with like (the bias with 1 g along
+    ``bias_up``, G being unobservable on the standard cases). Tolerance 4 sigma of the stated
+    uncertainty on each of the 12 values (chance of any beyond: ~1e-3); the stated bias
+    sigma holds the run-long bias wander (core.ratetable.rate_table's bias_instability),
+    without which this came out at 3-4 sigma. The Monte Carlo over many units is
+    tests/core/test_ratetable.py::test_monte_carlo_bias_sigma_holds_the_run_long_bias_wander.
+    """
+    imu_id = "vehicle-1-imu1"
+    imu = api.c.get(f"/api/devices/{imu_id}", headers=api.h()).json()
+    assert api.c.post("/api/units", json={"serial": imu["serial"], "model": imu["model"]},
+                      headers=api.h()).status_code == 201
+    r = api.c.post(f"/api/units/{imu['serial']}/procedures", headers=api.h(),
+                   json={"kind": "rate-table", "imu": imu_id, "table": "vehicle-1-table", "capture_s": 1.0,
+                         "settle_s": SETTLE_S})
+    assert r.status_code == 201, r.text
+    p = api.run_to_end(r.json()["id"])
+    cmp = p["result"]["simulator_truth"]
+    assert cmp["sensor"] == "gyro"
+    for key in ("bias", "matrix"):
+        assert cmp[key]["max_abs_z"] <= 4.0, (key, cmp[key]["z"])
+    sig = np.array(p["result"]["uncertainty"]["bias"])
+    assert np.all(sig >= 0.9 * np.deg2rad(18.0 / 3600.0)), sig  # at least the data sheet's in-run stability

@@ -207,6 +207,52 @@ def test_monte_carlo_sigmas_are_honest():
         assert 0.7 <= v <= 1.3, (name, v, rms)
 
 
+def _continuous_run(model, specs, rng, fs, seconds):
+    """The cases of one run on one unit, its noise continuous across them (one bias wander, as on a device).
+
+    A Gauss-Markov bias with a correlation time of minutes barely moves over a
+    run of 24 short cases: it shifts every case mean alike (the simulators
+    stream it so, ``devices.simulators._Noise``), unlike :func:`capture`, which
+    draws each case afresh.
+    """
+    n = int(round(seconds * fs))
+    noise = model.gyro.measure(np.zeros((n * len(specs), 3)), fs, rng) - model.gyro.bias
+    quiet = model.without_noise()
+    out = []
+    for k, c in enumerate(specs):
+        _, g = sim.rate_table_capture(quiet, c.roll_deg, c.pitch_deg, c.rpm, c.direction, fs=fs, seconds=seconds)
+        out.append(c.with_samples(g + noise[k * n:(k + 1) * n]))
+    return out
+
+
+def test_monte_carlo_bias_sigma_holds_the_run_long_bias_wander():
+    """Issue 18: a vehicle IMU's rate-table bias came out 3-4 sigma from the simulator's truth.
+
+    One continuous run (5 s per case at 100 Hz, the 18 deg/h Gauss-Markov bias
+    of 100 s correlation time carried across the cases): the within-case noise
+    of the bias is ~10 deg/h, the common bias wander 18 deg/h. Without the
+    ``bias_instability`` term the bias RMS z was 2.0 (measured, 150 runs); with
+    it 1.04. Tolerance 0.8..1.25: the RMS of 450 values scatters by ~3.5 %,
+    and the term's ``max(0, beta^2 - tau^2)`` runs a little high when tau^2
+    comes out low. The matrix is untouched by a common shift (RMS ~0.96).
+    The truth of the bias is at ``bias_up`` (G is not observable here).
+    """
+    rng = np.random.default_rng(18)
+    zb, zm = [], []
+    for k in range(150):
+        model = sim.ImuModel.gx3_25(seed=20_000 + k)
+        res = rt.rate_table(_continuous_run(model, rt.standard_cases(), rng, 100.0, 5.0), 100.0)
+        g = model.gyro
+        zb.append((res.bias - (g.bias + g.g_sensitivity @ (G0 * res.bias_up))) / res.uncertainty.bias)
+        zm.append(((res.matrix - g.matrix) / res.uncertainty.matrix).ravel())
+    rms_b, rms_m = float(np.sqrt(np.mean(np.square(zb)))), float(np.sqrt(np.mean(np.square(zm))))
+    assert 0.8 <= rms_b <= 1.25, (rms_b, rms_m)
+    assert 0.8 <= rms_m <= 1.2, (rms_b, rms_m)
+    quiet = rt.rate_table(_continuous_run(sim.ImuModel.gx3_25(seed=1), rt.standard_cases(), rng, 100.0, 5.0), 100.0,
+                          bias_instability=0.0)
+    assert np.all(quiet.uncertainty.bias < 0.9 * rt.GX3_25_GYRO_BIAS_INSTABILITY)  # 0: no such term
+
+
 def test_monte_carlo_sigmas_are_honest_with_g_sensitivity():
     """The same with the upside-down cases, where G is estimated (100 runs: RMS scatter ~5 %)."""
     rms = _monte_carlo(extended_cases(), runs=100, seed=1)

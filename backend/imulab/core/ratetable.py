@@ -75,6 +75,8 @@ STANDARD_RPM = (1.0, 6.0, 12.0, 18.0)
 STANDARD_TILTS = ((0.0, 0.0), (85.0, 0.0), (0.0, 85.0))
 #: Fewest samples per case we average (the noise estimate needs some length).
 MIN_SAMPLES = 50
+#: In-run bias stability of the 3DM-GX3-25 gyros, rad/s 1 sigma (data sheet: 18 deg/h).
+GX3_25_GYRO_BIAS_INSTABILITY = 18.0 * math.pi / 180.0 / 3600.0
 
 _D2R = math.pi / 180.0
 # Relative singular value (of the column-scaled design) under which a direction
@@ -652,7 +654,7 @@ def _pair_results(pairs, up, ref, means, var_case, rolls, pitches, rpms) -> tupl
 
 def rate_table(cases, fs, *, latitude_deg=None, gravity=earth.G0, units=None, require_pairs=True,
                steady_limit=0.01, symmetry_limit_ppm=2000.0, nonlinearity_limit_ppm=2000.0,
-               residual_limit=4.0) -> RateTableResult:
+               residual_limit=4.0, bias_instability=GX3_25_GYRO_BIAS_INSTABILITY) -> RateTableResult:
     """Calibrate a gyro triad from rate-table cases (docs/method.md §2.2, docs/conventions.md §5).
 
     Full model (least squares over the case means ``m_c``, one row per axis i)::
@@ -692,6 +694,17 @@ def rate_table(cases, fs, *, latitude_deg=None, gravity=earth.G0, units=None, re
     cases), Earth-rate leaks, table errors. Misalignment uncertainties follow by
     the delta method from the row covariance.
 
+    Bias wander slower than the whole run (the Gauss-Markov bias of a MEMS
+    gyro has a correlation time of minutes, a 24-case run lasts about one)
+    shifts every case mean alike: the residuals cannot see it, and it moves
+    ``bias`` (only: a common shift of the means is absorbed by the intercept,
+    so ``matrix`` is unchanged). Of the stationary bias variance
+    ``beta^2`` (``bias_instability``, type B from the data sheet, as in
+    :func:`imulab.core.calibration.six_face`) the part that varied between
+    cases is already in ``tau^2``; the rest is common to the run::
+
+        Var(bias_i) += max(0, beta^2 - tau_i^2)
+
     Without ``latitude_deg`` Earth's vertical rate (``omega_ie sin(lat) u``, up
     to 7.3e-5 rad/s) is not in the reference; being along ``u`` like gravity,
     it then lands in the bias at ``bias_up`` or, when G is estimated, in G (as
@@ -725,6 +738,9 @@ def rate_table(cases, fs, *, latitude_deg=None, gravity=earth.G0, units=None, re
         (1.0010 to 1.0021).
     residual_limit : float
         Largest studentized case residual before a warning.
+    bias_instability : float
+        In-run bias stability, rad/s 1 sigma (default: the GX3-25 data sheet;
+        0 for a sensor known to have none, e.g. a simulation without it).
 
     Returns
     -------
@@ -793,7 +809,8 @@ def rate_table(cases, fs, *, latitude_deg=None, gravity=earth.G0, units=None, re
             lam[4:7] = gravity * u_mean
         g_sens, g_sigma, bias_up = None, None, u_mean
     bias = lam @ beta
-    bias_sigma = np.sqrt(np.maximum(0.0, np.einsum("p,ipq,q->i", lam, cov, lam)))
+    common = np.maximum(0.0, float(bias_instability) ** 2 - tau2)  # run-long bias wander (docstring)
+    bias_sigma = np.sqrt(np.maximum(0.0, np.einsum("p,ipq,q->i", lam, cov, lam)) + common)
     m_cov = cov[:, 1:4, 1:4]  # (3 rows i, 3, 3) covariance of row i of the matrix
     matrix_sigma = np.sqrt(np.maximum(0.0, np.einsum("ijj->ij", m_cov)))
     scale = np.diag(matrix).copy()
