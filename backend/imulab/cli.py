@@ -85,7 +85,7 @@ def _cmd_simulate_vehicle(args) -> int:
     from .devices.sim_fc import run_vehicle_simulator
 
     return run_vehicle_simulator(autopilot=args.autopilot, imus=args.imus, link=args.link, udp_port=args.udp_port,
-                                 seed=args.seed)
+                                 seed=args.seed, tcp_port=args.tcp_port)
 
 
 def _cmd_capture(args) -> int:
@@ -201,6 +201,7 @@ def build_parser() -> argparse.ArgumentParser:
     sv.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4")
     sv.add_argument("--imus", type=int, choices=(1, 2, 3), default=3)
     sv.add_argument("--link", default=None, help="serve on a pty and make this path a symlink to it")
+    sv.add_argument("--tcp-port", type=int, default=None, help="serve a TCP server on 127.0.0.1 at this port")
     sv.add_argument("--udp-port", type=int, default=14560, help="else UDP on 127.0.0.1 at this port (default 14560)")
     sv.add_argument("--seed", type=int, default=None)
     sv.set_defaults(func=_cmd_simulate_vehicle)

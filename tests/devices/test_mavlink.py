@@ -128,3 +128,53 @@ def test_refused_and_rounded_writes_are_reported():
     finally:
         ln.stop()
         fc.close()
+
+
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+def test_tcp_connect_identify_parameters_stream_and_link_loss(autopilot):
+    """Issue 18: MAVLink over TCP (pymavlink ``tcp:127.0.0.1:PORT``, the simulator listening as SITL does).
+
+    Identity, the whole parameter list, a write read back, the IMU stream at 100 Hz on the
+    vehicle's clock with the mean within the noise (module docstring), then the link going
+    silent is the state "disconnected" (parameter calls fail at once) and comes back.
+    """
+    fc = SimulatedFlightController(9, autopilot=autopilot, imus=2, transport="tcp").start()
+    assert fc.url.startswith("tcp:127.0.0.1:")
+    with DeviceManager() as dm:
+        ln = mavlink.VehicleLink(fc.url)
+        try:
+            ln.connect_once(timeout=20.0)
+            devs = mavlink.attach(dm, ln, simulated=True, sim=fc)
+            v = devs[0]
+            assert v["status"] == "streaming" and v["autopilot"] == autopilot and v["port"] == fc.url
+            assert v["uid"] == f"{fc.uid:016X}" and v["parameter_count"] == len(fc.params)
+            assert {k: val for k, (val, _) in ln.params.items()} == pytest.approx(
+                {k: val for k, (val, _) in fc.params.items()})
+            name = "CAL_GYRO1_ZOFF" if autopilot == "px4" else "INS_GYR2OFFS_Z"
+            w = ln.set_param(name, 0.0125)
+            assert w.ok and fc.value(name) == f32(0.0125) and ln.read_param(name) == f32(0.0125)
+            sub = dm.subscribe_queue(devs[2]["id"])
+            blocks, n = [], 0
+            while n < 150:
+                b = sub.queue.get(timeout=10)
+                blocks.append(b)
+                n += len(b)
+            t = np.concatenate([b.t for b in blocks])
+            assert np.allclose(np.diff(t), 0.01, atol=1e-6)
+            a = np.vstack([b.accel for b in blocks])
+            model = fc.instances[1].model
+            f, _ = fc.pose.inputs(np.array([0.0]))
+            tol = 5 * model.accel.white * np.sqrt(100.0 / len(a)) + 5 * model.accel.bias_instability
+            np.testing.assert_allclose(a.mean(axis=0), model.accel.bias + model.accel.matrix @ f[0], atol=tol)
+            sub.close()
+            ln.heartbeat_timeout_s = 1.5
+            fc.set_silent(True)
+            assert ln.wait_status(("disconnected",), 5.0) == "disconnected"
+            assert dm.get(v["id"])["status"] == "disconnected" and dm.get(devs[1]["id"])["status"] == "disconnected"
+            with pytest.raises(DeviceDisconnected):
+                ln.read_param(name)
+            fc.set_silent(False)
+            assert ln.wait_status(("streaming",), 10.0) == "streaming"
+        finally:
+            ln.stop()
+            fc.close()

@@ -1,4 +1,4 @@
-"""A simulated PX4 or ArduPilot flight controller speaking MAVLink 2 on UDP (127.0.0.1) or a pty.
+"""A simulated PX4 or ArduPilot flight controller speaking MAVLink 2 on UDP or TCP (127.0.0.1) or a pty.
 
 It answers what a ground station uses, with the real message definitions
 (pymavlink's ``common`` dialect):
@@ -161,6 +161,66 @@ class _Udp:
         self.sock.close()
 
 
+class _Tcp:
+    """The vehicle's end of a TCP link: listens on 127.0.0.1 (as SITL and companion-computer bridges do).
+
+    One ground station at a time; when it closes, the next to connect takes its place.
+    ``url`` is pymavlink's ``tcp:127.0.0.1:PORT``.
+    """
+
+    def __init__(self, port: int = 0):
+        self.server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self.server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self.server.bind(("127.0.0.1", port))
+        self.server.listen(1)
+        self.server.setblocking(False)
+        self.client: socket.socket | None = None
+        self.url = f"tcp:127.0.0.1:{self.server.getsockname()[1]}"
+
+    def fileno(self):
+        return (self.client or self.server).fileno()
+
+    def _drop(self):
+        if self.client is not None:
+            self.client.close()
+            self.client = None
+
+    def recv(self) -> bytes:
+        if self.client is None:
+            try:
+                self.client, _ = self.server.accept()
+                self.client.settimeout(1.0)  # reads follow select(); a send stuck 1 s is a dead peer
+                self.client.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            except (BlockingIOError, InterruptedError):
+                pass
+            return b""
+        try:
+            data = self.client.recv(65535)
+        except InterruptedError:
+            return b""
+        except OSError:  # reset by the peer, or a timeout on a line select() called readable
+            data = b""
+        if not data:  # the ground station closed: wait for the next one
+            self._drop()
+        return data
+
+    def send(self, data: bytes):
+        if self.client is None:
+            return
+        try:
+            self.client.sendall(data)
+        except OSError:  # the peer is gone (or stopped reading for 1 s): wait for the next one
+            self._drop()
+
+    @property
+    def connected(self) -> bool:
+        return self.client is not None
+
+    def close(self):
+        self._drop()
+        self.server.close()
+
+
 class _Pty:
     """The vehicle's end of a serial cable (a pty; the host opens ``url``, the slave or its symlink)."""
 
@@ -216,9 +276,10 @@ class SimulatedFlightController:
     autopilot : "px4" or "ardupilot"
     imus : int
         Number of IMU instances (1-3).
-    transport : "udp" or "pty"
-        UDP on 127.0.0.1 (``url`` is pymavlink's ``udpout:127.0.0.1:PORT``) or a
-        pseudo-terminal (``url`` is its path, the symlink ``link`` when given).
+    transport : "udp", "tcp" or "pty"
+        UDP on 127.0.0.1 (``url`` is pymavlink's ``udpout:127.0.0.1:PORT``), a TCP
+        server on 127.0.0.1 (``tcp:127.0.0.1:PORT``; ``udp_port`` is then its port)
+        or a pseudo-terminal (``url`` is its path, the symlink ``link`` when given).
     latitude_deg, gravity
         As for :class:`~imulab.devices.simulators.SimulatedGX3`.
     """
@@ -254,7 +315,9 @@ class SimulatedFlightController:
         self._names = list(self.params)
         self.bytewise = autopilot == "px4"
         self.transport_kind = transport
-        self._link = _Udp(udp_port) if transport == "udp" else _Pty(link)
+        if transport not in ("udp", "tcp", "pty"):
+            raise ValueError(f"transport must be one of udp, tcp, pty, not {transport!r}")
+        self._link = {"udp": _Udp, "tcp": _Tcp}[transport](udp_port) if transport != "pty" else _Pty(link)
         self.url = self._link.url
         self._mav = mav.MAVLink(None, srcSystem=1, srcComponent=1)
         self._mav.robust_parsing = True
@@ -321,6 +384,8 @@ class SimulatedFlightController:
             self._intervals.clear()
             self._next_due.clear()
             self._pending_list.clear()
+            for x in self.instances:  # the sensors start afresh with the firmware
+                x.noise = None
             self.stats["reboots"] += 1
 
     def set_silent(self, silent: bool = True):
@@ -445,9 +510,13 @@ class SimulatedFlightController:
                 if us <= 0:
                     self._intervals.pop(msg_id, None)
                 else:
+                    # The same request again (a ground station that reconnected, a retry) changes nothing:
+                    # the sensors keep their sample clock, as a real autopilot's do.
+                    again = self._intervals.get(msg_id) == us * 1e-6
                     self._intervals[msg_id] = us * 1e-6
-                    self._next_due[msg_id] = self.device_time()
-                    if msg_id == mav.MAVLINK_MSG_ID_HIGHRES_IMU:
+                    if not again:
+                        self._next_due[msg_id] = self.device_time()
+                    if msg_id == mav.MAVLINK_MSG_ID_HIGHRES_IMU and not again:
                         self._start_streams(1e6 / us)
         elif cmd == mav.MAV_CMD_REQUEST_MESSAGE and int(m.param1) == mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             self._autopilot_version()
@@ -470,8 +539,17 @@ class SimulatedFlightController:
             [0] * 8, [0] * 8, [0] * 8, 0x26AC, 0x0035, self.uid, [0] * 18))
 
     def _start_streams(self, fs: float):
+        """Stream at ``fs``. At the rate the sensors already ran at, they go on from where they are:
+        the same sample grid and the same in-run bias wander (the samples of the pause are skipped, not
+        redrawn), so a stream paused and asked for again is one continuous sensor record."""
         now = self.device_time()
         for x in self.instances:
+            if x.noise is not None and x.fs == float(fs):
+                k_now = max(x.k, int(math.floor((now - x.t0) * x.fs)))
+                for nz in x.noise:
+                    nz.skip(k_now - x.k)
+                x.k = k_now
+                continue
             x.fs = float(fs)
             x.k = 0
             x.t0 = now
@@ -564,10 +642,11 @@ def _mrad(g) -> list[int]:
 
 
 def run_vehicle_simulator(*, autopilot: str = "px4", imus: int = 3, link: str | None = None, udp_port: int = 0,
-                          seed: int | None = None) -> int:
+                          seed: int | None = None, tcp_port: int | None = None) -> int:
     """``imulab simulate vehicle``: a simulated flight controller until SIGTERM/SIGINT.
 
-    On a pty (``link`` given: the symlink to it) or UDP 127.0.0.1 (``udp_port``, 0 = any);
+    On a pty (``link`` given: the symlink to it), a TCP server on 127.0.0.1
+    (``tcp_port`` given, 0 = any) or UDP 127.0.0.1 (``udp_port``, 0 = any);
     prints where a ground station or ``POST /api/devices`` (kind vehicle) reaches it.
     """
     import signal
@@ -577,8 +656,9 @@ def run_vehicle_simulator(*, autopilot: str = "px4", imus: int = 3, link: str | 
     old = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGTERM, signal.SIGINT)}
     try:
         try:
-            fc = SimulatedFlightController(seed, autopilot=autopilot, imus=imus,
-                                           transport="pty" if link else "udp", link=link, udp_port=udp_port)
+            transport = "pty" if link else "tcp" if tcp_port is not None else "udp"
+            fc = SimulatedFlightController(seed, autopilot=autopilot, imus=imus, transport=transport, link=link,
+                                           udp_port=tcp_port if transport == "tcp" else udp_port)
         except (ValueError, OSError) as e:
             print(f"imulab simulate vehicle: {e}", file=sys.stderr)
             return 2
