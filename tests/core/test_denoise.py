@@ -220,7 +220,7 @@ def test_denoise_dispatch_uses_the_api_spelling():
 
 @pytest.mark.parametrize("call, field, words", [
     (lambda x: denoise(x, FS, "kalman"), "method", "butterworth, fir, wavelet"),
-    (lambda x: denoise(x, FS, "butterworth", order=2), "cutoff_hz", "needs cutoff_hz"),
+    (lambda x: denoise(x, FS, "butterworth", order=2), "cutoff_hz", "needs a cut-off frequency"),
     (lambda x: denoise(x, FS, "fir", cutoff_hz=5.0, order=3), "order", "not a parameter of fir"),
     (lambda x: wavelet(x, FS, "db99"), "wavelet", "sym2..sym20"),
     (lambda x: wavelet(x, FS, "sym8", threshold="medium"), "threshold", "soft, hard"),

@@ -351,7 +351,7 @@ def heading_from_course(fixes, *, speed_threshold=3.0, n_fixes=3, yaw_turned_deg
     if len(use) < n_fixes:
         raise InputError("nmea", f"no {n_fixes} consecutive valid fixes faster than {speed_threshold} m/s, so the "
                          "heading cannot come from the GPS course; drive straight above that speed for a few "
-                         "seconds, or give initial.yaw_deg")
+                         "seconds, or enter the initial heading (initial.yaw_deg)")
     t0 = use[0][0]
     ang = []
     for t, _, course in use:

@@ -239,7 +239,7 @@ def butterworth(x, fs, cutoff_hz, order=2, zero_phase=False, *, axis=0, delay_fr
         raise InputError("order", f"Butterworth order must be an integer from {lo} to {hi}, got {order!r}")
     order = int(order)
     if not isinstance(zero_phase, (bool, np.bool_)):
-        raise InputError("zero_phase", f"zero_phase must be true or false, got {zero_phase!r}")
+        raise InputError("zero_phase", f"the zero-phase choice must be true or false, got {zero_phase!r} (zero_phase)")
     pad = 3 * (order + 1)
     arr, fs, n = _signal(x, fs, axis, min_samples=(pad + 1) if zero_phase else 2,
                          why=f"a zero-phase order-{order} Butterworth (filtfilt pads {pad} samples)")
@@ -550,8 +550,8 @@ def denoise(x, fs, method, **params) -> FilterResult:
     if extra:
         raise InputError(sorted(extra)[0], f"not a parameter of {method}; it takes {', '.join(sorted(allowed))}")
     if method in ("butterworth", "fir") and params.get("cutoff_hz") is None:
-        raise InputError("cutoff_hz", f"{method} needs cutoff_hz (2 to 5 times the vehicle's highest motion "
-                                      "frequency; the study used 10 Hz at 200 Hz)")
+        raise InputError("cutoff_hz", f"{method} needs a cut-off frequency, 2 to 5 times the vehicle's highest motion "
+                                      "frequency (the study used 10 Hz at 200 Hz)")
     params = {k: v for k, v in params.items() if v is not None}
     return funcs[method](x, fs, **params)
 

@@ -925,7 +925,8 @@ def _validate_imu(imu_t, gyro, accel, rate_hz):
 def _checked_initial(initial):
     """``lat0, lon0, alt0, yaw_given`` (yaw None when not given) of a replay's start; InputErrors name the key."""
     if not isinstance(initial, dict):
-        raise InputError("initial", "give the start as {lat_deg, lon_deg, alt_m, yaw_deg (optional)}")
+        raise InputError("initial", "give the start position: latitude, longitude, altitude and, if known, the initial heading "
+                                      "({lat_deg, lon_deg, alt_m, yaw_deg})")
     for key in ("lat_deg", "lon_deg", "alt_m"):
         if key not in initial or initial[key] is None:
             raise InputError(f"initial.{key}", "missing: give the start position (WGS-84, height above the ellipsoid)")
@@ -996,8 +997,8 @@ def _corrected(gyro, accel, t, st, fs, *, denoise, mounting, lever_arm, checks):
             try:
                 t_run = float(mounting["run_start_s"]), float(mounting["run_end_s"])
             except (KeyError, TypeError, ValueError):
-                raise InputError("mounting", "to estimate the mounting give run_start_s and run_end_s (s), the "
-                                 "window of a straight accelerating run") from None
+                raise InputError("mounting", "to estimate the mounting give the start and end, in s, of a straight "
+                                 "accelerating run (run_start_s, run_end_s)") from None
             run = (t >= t_run[0]) & (t <= t_run[1])
             mnt = mounting_mod.estimate_mounting(accel[st], accel[run], run_gyro=gyro[run], fs=fs)
         elif isinstance(mounting, dict):

@@ -148,7 +148,8 @@ def _checked_inputs(rotations, statics, fs) -> float:
     if not math.isfinite(fs) or fs <= 0:
         raise InputError("rate_hz", f"sample rate must be positive, got {fs!r}")
     if not isinstance(rotations, Mapping):
-        raise InputError("rotations", "expected {'x': samples, 'y': samples, 'z': samples}")
+        raise InputError("rotations", "expected the samples of a rotation about each axis x, y and z "
+                                        "({'x': samples, 'y': samples, 'z': samples})")
     if not isinstance(statics, Mapping) or not statics:
         raise InputError("statics", "give at least one static hold (e.g. {'+z': samples}) for the bias")
     for k in rotations:

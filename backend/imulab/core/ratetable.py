@@ -207,9 +207,11 @@ def _as_case(c, i) -> Case:
     if isinstance(c, Mapping):
         missing = [k for k in ("roll_deg", "pitch_deg", "rpm", "direction", "samples") if k not in c]
         if missing:
-            raise InputError(f"cases[{i}].{missing[0]}", "missing; every case needs roll_deg, pitch_deg, rpm, direction and samples")
+            raise InputError(f"cases[{i}].{missing[0]}", "missing: every case needs its roll, pitch, rate, direction and "
+                                                          "samples (roll_deg, pitch_deg, rpm, direction, samples)")
         return Case(c["roll_deg"], c["pitch_deg"], c["rpm"], c["direction"], c["samples"])
-    raise InputError(f"cases[{i}]", "expected a case with roll_deg, pitch_deg, rpm, direction and samples")
+    raise InputError(f"cases[{i}]", "expected a case with its roll, pitch, rate, direction and samples "
+                                     "(roll_deg, pitch_deg, rpm, direction, samples)")
 
 
 def _finite_number(v, fld, what):
@@ -614,8 +616,8 @@ def _g_observability(x0, ref, up, gravity):
             wtxt = "" if w is None else " for w = (" + ", ".join(f"{c:.3f}" for c in w) + ")"
             g_note = (f"not observable: the cases put gravity along only {n_dirs} direction{'s' if n_dirs != 1 else ''}, "
                       f"all on one plane of up vectors, so each axis' bias is confounded with G @ w{wtxt} "
-                      f"(w . u = 1 on every case); bias is given with 1 g along bias_up, the cases' mean up "
-                      f"direction. Add a case with gravity off that plane (e.g. upside down: roll 180 deg) to estimate G")
+                      f"(w . u = 1 on every case); bias is given with 1 g along the cases' mean up direction "
+                      f"(bias_up). Add a case with gravity off that plane (e.g. upside down: roll 180 deg) to estimate G")
         else:
             mode = "none"
             x_full = x0

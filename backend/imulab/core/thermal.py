@@ -371,7 +371,7 @@ def fit_thermal(segments, rate_hz: float, *, reference_c: float | None = None, b
     if n < 2:
         # Each block is one point of bias(T): fewer than two cannot give a curve.
         raise InputError("segments", f"{n} block(s) of {block_s:g} s in all; capture longer segments (at least two "
-                                     f"blocks of {block_s:g} s at rest) or give a shorter block_s")
+                                     f"blocks of {block_s:g} s at rest) or choose shorter blocks (block_s)")
     tmin, tmax = float(min(s.temperature_c.min() for s in segs)), float(max(s.temperature_c.max() for s in segs))
     t0 = float(np.round((tmin + tmax) / 2.0, 1)) if reference_c is None else float(reference_c)
     dt = T - t0
@@ -432,8 +432,8 @@ def fit_thermal(segments, rate_hz: float, *, reference_c: float | None = None, b
         orders = [p for p in range(max_order + 1) if len(tc) - 1 >= need(p) - 2 and (span > 0 or p == 0)]
         if not orders:
             raise InputError("segments", f"{len(tc)} chunk(s) of about {chunk_s:g} s is too little data to "
-                             "choose the order (at least 2 are needed); capture longer (or over more setpoints) or give "
-                             "a shorter chunk_s")
+                             "choose the order (at least 2 are needed); capture longer (or over more setpoints) or choose "
+                             "shorter chunks (chunk_s)")
         cv = _cv(tc, uc, yc, nb, gravity, scale_axes, orders)
         best = min(cv, key=lambda p: cv[p][0])
         chosen = min(p for p in orders if cv[p][0] <= cv[best][0] + cv[best][1])
@@ -482,7 +482,7 @@ def fit_thermal(segments, rate_hz: float, *, reference_c: float | None = None, b
     # 10 %: room for a MEMS bias of a few tens of mg; catches wrong units and a unit in motion
     checks.append(Check("gravity", worst <= 0.10,
                         f"accelerometer magnitude within {worst * 100:.2f} % of gravity (limit 10 %); otherwise check "
-                        "accel_units and that the unit rests", value=worst, limit=0.10))
+                        "the accelerometer units and that the unit rests", value=worst, limit=0.10))
     rate = float(np.max(np.abs(blk["rate"]))) * 60.0
     checks.append(Check("temperature_rate", rate <= max_rate_c_min,
                         f"fastest temperature change {rate:.2f} C/min (limit {max_rate_c_min:g} C/min); faster "

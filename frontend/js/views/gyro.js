@@ -16,6 +16,7 @@ import { AXES, G0, fixed, measurement, num, qty, shortHash } from "../format.js"
 import { checksCard, checksText } from "../widgets/checks.js";
 import { figure } from "../widgets/figure.js";
 import { at, matrixTable } from "../widgets/matrix.js";
+import { plainWithDetails } from "../widgets/notice.js";
 import { card } from "../widgets/page.js";
 import { propsCard, summaryItem } from "../widgets/props.js";
 import {
@@ -115,7 +116,7 @@ function gSensitivity(cal) {
   }
   return [h("h3", {}, "g-sensitivity"),
     h("div", { class: "notice notice-info small", "data-testid": "g-sensitivity-note" },
-      h("strong", {}, "Not estimated. "), d.g_sensitivity_note || "The cases do not determine it.")];
+      h("strong", {}, "Not estimated. "), ...plainWithDetails(d.g_sensitivity_note, "The cases do not determine it."))];
 }
 
 function parametersCard(cal) {

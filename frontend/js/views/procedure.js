@@ -19,6 +19,7 @@ import { humanize, num, qty } from "../format.js";
 import { facePicture, tablePicture } from "../plots/orientation.js";
 import { createProcedurePlot } from "../plots/procedure-live.js";
 import { badge } from "../widgets/badges.js";
+import { plainText } from "../plain.js";
 import { apiProblem, errorNotice, plainWithDetails } from "../widgets/notice.js";
 import { breadcrumbs, pageHead } from "../widgets/page.js";
 
@@ -298,7 +299,8 @@ function checkList(checks, testid = "checks") {
     const kind = c.passed ? "pass" : (c.severity === "warning" ? "warn" : "fail");
     return h("li", { class: `proc-check ${kind}`, "data-check": c.name, "data-passed": c.passed ? "true" : "false" },
       h("span", { class: "proc-check-mark", "aria-hidden": "true" }, c.passed ? "\u2713" : (kind === "warn" ? "!" : "\u2717")),
-      h("span", {}, h("strong", {}, humanize(c.name)), c.subject ? h("span", { class: "muted" }, ` ${c.subject}`) : null, ": ", c.detail));
+      h("span", {}, h("strong", {}, humanize(c.name)), c.subject ? h("span", { class: "muted" }, ` ${c.subject}`) : null, ": ",
+        ...plainWithDetails(c.detail, "see the technical details")));
   }));
 }
 
@@ -461,11 +463,12 @@ export const procedureRun = {
 
     function detectionLine(p) {
       const live = p.live || {};
-      if (live.device) return h("p", { class: "proc-detect proc-detect-bad", "data-testid": "detection" }, "\u26a0 ", live.device);
+      if (live.device) return h("p", { class: "proc-detect proc-detect-bad", "data-testid": "detection" }, "\u26a0 ",
+        ...plainWithDetails(live.device, "The IMU has a problem; the technical details say which."));
       const d = live.detection;
       if (!d) return h("p", { class: "proc-detect muted", "data-testid": "detection" }, "Waiting for the live data\u2026");
       return h("p", { class: `proc-detect ${d.ok ? "proc-detect-ok" : "proc-detect-bad"}`, "data-testid": "detection" },
-        d.ok ? "\u2713 " : "\u2022 ", d.message);
+        d.ok ? "\u2713 " : "\u2022 ", plainText(d.message));
     }
 
     function captureBar(p) {
@@ -511,7 +514,7 @@ export const procedureRun = {
         const det = main.querySelector("[data-testid=detection]");
         if (det) det.replaceWith(detectionLine(p));
         const msg = main.querySelector("[data-testid=message]");
-        if (msg && msg.textContent !== p.message) msg.textContent = p.message;
+        if (msg && msg.textContent !== plainText(p.message)) msg.textContent = plainText(p.message);
       }
       const ls = JSON.stringify([p.step.index, p.state, p.steps.map((r) => [r.status, r.attempts])]);
       if (ls !== listSig) {
@@ -610,11 +613,12 @@ export const procedureRun = {
           h("a", { class: "button button-primary button-big", href: `#/calibrations/${p.calibration_id}`, "data-testid": "open-calibration" }, "Open the calibration"),
           h("a", { class: "button", href: "#/calibrate" }, "Calibrate another unit")));
       } else if (p.state === "aborted") {
-        kids.push(h("p", { class: "proc-verdict bad", "data-testid": "verdict" }, p.message));
+        kids.push(h("p", { class: "proc-verdict bad", "data-testid": "verdict" },
+          ...plainWithDetails(p.message, "The procedure was aborted; the technical details say why.")));
         kids.push(h("div", { class: "proc-actions" }, h("a", { class: "button button-primary", href: "#/calibrate" }, "Start a new procedure")));
       }
       if (!["awaiting_operator", "aborted"].includes(p.state)) {
-        kids.push(h("p", { class: "proc-message muted small", "data-testid": "message" }, p.message));
+        kids.push(h("p", { class: "proc-message muted small", "data-testid": "message" }, plainText(p.message)));
       }
       replace(main, ...kids);
 
@@ -733,9 +737,9 @@ export const procedureRun = {
           n += 1;
           if (n === 1 || n % 25 === 0) liveNote.textContent = `Live from ${imu} (${num(msg.decimation)}-sample means), last 10 s. The tilt is the angle between the measured gravity and the up direction this step asks for.`;
         } else if (msg.type === "error") {
-          liveNote.textContent = `Live data unavailable: ${msg.detail}`;
+          liveNote.textContent = `Live data unavailable: ${plainText(msg.detail) || "the server refused the live stream"}`;
         } else if (msg.type === "status" && msg.status !== "streaming") {
-          liveNote.textContent = `The IMU is ${msg.status}: ${msg.message || ""}`;
+          liveNote.textContent = `The IMU is ${msg.status}: ${plainText(msg.message)}`;
         }
       };
       // A final close (not signed in, no such device) said why in its error message.

@@ -2,6 +2,7 @@
 
 import { h } from "../dom.js";
 import { humanize, num } from "../format.js";
+import { plainWithDetails } from "./notice.js";
 import { card } from "./page.js";
 
 export function checkState(c) {
@@ -31,7 +32,7 @@ function checkItem(c, subjectText) {
       h("span", { class: "sr-only" }, `${STATE_TEXT[state]}: `),
       subject ? h("span", { class: "subject" }, subject) : h("span", {}, "whole result"),
       c.severity === "warning" ? h("span", { class: "badge badge-neutral" }, "warning only") : null),
-    h("div", { class: "detail" }, c.detail || ""));
+    h("div", { class: "detail" }, c.detail ? plainWithDetails(c.detail, "see the technical details") : ""));
 }
 
 /**

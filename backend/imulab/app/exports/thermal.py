@@ -127,7 +127,7 @@ def ardupilot_params(th: dict) -> list[tuple[str, float]]:
     tmid = 0.5 * (lo + hi)
     if tmid <= 0:
         raise InputError("format", f"ArduPilot skips its temperature correction when (TMIN + TMAX) / 2 <= 0 C "
-                                   f"(TCal::correct_sensor); this calibration covers {lo:.1f}..{hi:.1f} C, middle "
+                                   f"(its TCal correct sensor step); this calibration covers {lo:.1f}..{hi:.1f} C, middle "
                                    f"{tmid:.1f} C. Extend the range upwards (recalibrate) to use it on ArduPilot")
     da = core_thermal.reexpand(a, t0, tmid)
     dg = core_thermal.reexpand(g, t0, tmid)

@@ -174,12 +174,13 @@ def create(session: Session, engine, serial: str, body: ProcedureCreate, princip
         dev = None
     if dev is None:
         raise InputError("imu", f"no device {body.imu!r} is connected (connected: {connected or 'none'}); "
-                                "GET /api/devices lists them, POST /api/devices connects one")
+                                "connect it on the Devices page (GET /api/devices lists them, POST /api/devices "
+                                "connects one)")
     if dev["kind"] != "imu":
         raise InputError("imu", f"{body.imu} is a {dev['kind']}, not an IMU; give the IMU's id")
     if dev.get("status") != "streaming":
         raise InputError("imu", f"{body.imu} is not streaming ({dev.get('status')}: {dev.get('message') or 'no data'}); "
-                                "check its cable and wait until GET /api/devices shows it streaming")
+                                "check its cable and wait until it shows as streaming on the Devices page (GET /api/devices)")
     table = body.table
     tdev = None
     if body.kind == "six-face" and table is not None:

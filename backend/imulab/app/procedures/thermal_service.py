@@ -117,7 +117,7 @@ def _thermal_settings(body, chamber: dict, dev: dict) -> dict:
                                            "C/min (faster, the sensor lags its temperature reading); give a slower "
                                            "ramp or use mode setpoints")
     elif body.ramp_step_c is not None:
-        raise InputError("ramp_step_c", "only a ramp (mode ramp) takes ramp_step_c; leave it out")
+        raise InputError("ramp_step_c", "only a ramp takes a ramp step (ramp_step_c); leave it out, or choose the ramp mode")
     if len(faces) > 1 and not dev.get("simulated"):
         raise InputError("faces", "the workbench cannot turn a unit inside a closed chamber; give one face (a "
                                   "simulated unit's fixture can turn it)")

@@ -83,7 +83,8 @@ def approve(session: Session, calibration_id: int, body: ApproveRequest | None, 
     verdict = live_verdict(session, cal, unit)
     if not verdict["passed"] and not body.override_reason:
         raise Conflict(f"calibration {cal.id} fails its verdict: {'; '.join(verdict['reasons'])}. A supervisor may "
-                       "still approve it with {\"override_reason\": \"why it may ship\"}")
+                       "still approve it, giving the reason why it may ship "
+                       "({\"override_reason\": \"why it may ship\"})")
     signer = signer_or_503(session)  # before any change: a locked key stores nothing
     t = utcnow()
     superseded = [c for c in current if c.revision < cal.revision]
