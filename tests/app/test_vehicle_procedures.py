@@ -74,3 +74,20 @@ def test_rate_table_on_a_vehicle_imu_against_the_simulators_truth(api):  # noqa:
         assert cmp[key]["max_abs_z"] <= 4.0, (key, cmp[key]["z"])
     sig = np.array(p["result"]["uncertainty"]["bias"])
     assert np.all(sig >= 0.9 * np.deg2rad(18.0 / 3600.0)), sig  # at least the data sheet's in-run stability
+
+
+def test_thermal_procedure_on_a_vehicle_imu_is_refused_in_words_not_run_at_one_temperature(api):  # noqa: F811
+    """Issue 18, thermal on a vehicle IMU: the simulated chamber heats the simulated GX3-25 it holds, not the
+    simulated flight controller (whose IMUs have no thermal model). The request is refused (422 naming
+    ``chamber`` and the unit it does hold), and nothing is stored: no unit's procedure is left behind."""
+    imu_id = "vehicle-1-imu0"
+    imu = api.c.get(f"/api/devices/{imu_id}", headers=api.h()).json()
+    assert api.c.post("/api/units", json={"serial": imu["serial"], "model": imu["model"]},
+                      headers=api.h()).status_code == 201
+    r = api.c.post(f"/api/units/{imu['serial']}/procedures", headers=api.h(),
+                   json={"kind": "thermal", "imu": imu_id, "chamber": "chamber-1", "setpoints_c": [0, 20, 40],
+                         "capture_s": 3, "settle_s": 0.5, "ramp_c_min": 10})
+    assert r.status_code == 422, r.text
+    d = r.json()["detail"][0]
+    assert d["field"] == "chamber" and "does not hold the IMU vehicle-1-imu0" in d["msg"] and "imu-1" in d["msg"]
+    assert api.c.get(f"/api/units/{imu['serial']}/procedures", headers=api.h()).json() == []
