@@ -231,10 +231,10 @@ def test_monte_carlo_bias_sigma_holds_the_run_long_bias_wander():
     One continuous run (5 s per case at 100 Hz, the 18 deg/h Gauss-Markov bias
     of 100 s correlation time carried across the cases): the within-case noise
     of the bias is ~10 deg/h, the common bias wander 18 deg/h. Without the
-    ``bias_instability`` term the bias RMS z was 2.0 (measured, 150 runs); with
-    it 1.04. Tolerance 0.8..1.25: the RMS of 450 values scatters by ~3.5 %,
+    ``bias_instability`` term the bias RMS z was 1.66 (measured, 150 runs); with
+    it 1.09. Tolerance 0.8..1.25: the RMS of 450 values scatters by ~3.5 %,
     and the term's ``max(0, beta^2 - tau^2)`` runs a little high when tau^2
-    comes out low. The matrix is untouched by a common shift (RMS ~0.96).
+    comes out low. The matrix is untouched by a common shift (RMS 0.94).
     The truth of the bias is at ``bias_up`` (G is not observable here).
     """
     rng = np.random.default_rng(18)

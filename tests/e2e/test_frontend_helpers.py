@@ -69,3 +69,27 @@ def test_error_details_sit_behind_a_disclosure_and_polls_back_off(live_server, b
     assert out["looks"] == 3
     assert out["after"] == 0
     ctx.close()
+
+
+def test_check_details_and_server_notes_show_words_with_the_jargon_behind_the_disclosure(live_server, browser):
+    """Issue 15: a check's detail, shown as the server wrote it, may name a field or a route; the checks
+    widget (calibration pages) and the procedure page show its words, the full text in a closed
+    "Technical details" disclosure. A detail without jargon shows as it is, with no disclosure."""
+    ctx, page = _page(browser, live_server)
+    page.goto(f"{live_server.base_url}/#/units")
+    page.wait_for_selector("main")
+    out = page.evaluate("""async () => {
+      const { checksCard } = await import('/static/js/widgets/checks.js');
+      const el = checksCard({ checks: [
+        { name: "gravity", passed: false, severity: "error",
+          detail: "accelerometer magnitude off by 12 %; otherwise check accel_units (POST /api/units/X/thermal)" },
+        { name: "table_steady", passed: true, detail: "table rate steady within 0.1 % of 6 rpm" }] });
+      document.querySelector('main').append(el);
+      const details = [...el.querySelectorAll('[data-testid=check] .detail')];
+      return details.map((d) => ({ visible: d.innerText, disclosures: d.querySelectorAll('[data-testid=error-technical]').length,
+                                   hidden: d.textContent }));
+    }""")
+    assert out[0]["visible"].strip() == "Accelerometer magnitude off by 12 %."
+    assert out[0]["disclosures"] == 1 and "accel_units" in out[0]["hidden"] and "POST /api/units" in out[0]["hidden"]
+    assert out[1]["hidden"].strip() == "table rate steady within 0.1 % of 6 rpm" and out[1]["disclosures"] == 0
+    ctx.close()
