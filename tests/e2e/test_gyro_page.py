@@ -94,7 +94,9 @@ def test_gyro_calibration_page_shows_the_api_numbers(live_server, browser):
                 _assert_shown(page, f"misalignment-{i}-{j}", cal["misalignment"][i][j], sig["misalignment"][i][j], factor=1e3)
     # Three mountings put gravity on one plane of up vectors: G is not observable, and the page says why.
     assert cal.get("g_sensitivity") is None
-    assert "not observable" in page.locator('[data-testid="g-sensitivity-note"]').inner_text()
+    note = page.locator('[data-testid="g-sensitivity-note"]')
+    assert "Not observable" in note.inner_text() and "bias_up" not in note.inner_text()  # words (issue 15)
+    assert "bias_up" in note.locator('[data-testid="error-technical"]').text_content()  # the field: in the details
 
     # Study report (tables 8 and 9): per-axis scale = mean of its four pair gains.
     for axis in AXES:
