@@ -89,7 +89,8 @@ def test_check_details_and_server_notes_show_words_with_the_jargon_behind_the_di
       return details.map((d) => ({ visible: d.innerText, disclosures: d.querySelectorAll('[data-testid=error-technical]').length,
                                    hidden: d.textContent }));
     }""")
-    assert out[0]["visible"].strip() == "Accelerometer magnitude off by 12 %."
+    words, summary = out[0]["visible"].strip().split("\n")  # the disclosure shows only its summary, closed
+    assert words.strip() == "Accelerometer magnitude off by 12 %." and summary.strip() == "Technical details"
     assert out[0]["disclosures"] == 1 and "accel_units" in out[0]["hidden"] and "POST /api/units" in out[0]["hidden"]
     assert out[1]["hidden"].strip() == "table rate steady within 0.1 % of 6 rpm" and out[1]["disclosures"] == 0
     ctx.close()
