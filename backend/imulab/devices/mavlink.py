@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import logging
 import os
+import socket
 import threading
 import time
 
@@ -79,6 +80,25 @@ def decode_imu(msg) -> dict:
     return {"instance": inst, "t": ts, "accel": np.array([msg.xacc, msg.yacc, msg.zacc]) * scale_a,
             "gyro": np.array([msg.xgyro, msg.ygyro, msg.zgyro]) * scale_g,
             "temperature_c": temp / 100.0 if temp else None}
+
+
+#: Socket receive buffer asked for on UDP/TCP links: ~10 s of three 100 Hz HIGHRES_IMU streams
+#: (a datagram costs ~1 kB of kernel buffer), so a reader thread held up on a busy host loses nothing.
+RECEIVE_BUFFER_BYTES = 4 * 1024 * 1024
+
+
+def _deepen_receive_buffer(conn) -> None:
+    """Ask for :data:`RECEIVE_BUFFER_BYTES` on a network link (the kernel caps it at net.core.rmem_max).
+
+    The default (~208 kB) holds under a second of the IMU streams: on a loaded host the datagrams
+    beyond it are dropped, and the procedures see records lost on the line.
+    """
+    sock = getattr(conn, "port", None)
+    if isinstance(sock, socket.socket):
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER_BYTES)
+        except OSError:  # not allowed here: the default buffer still works on an idle host
+            pass
 
 
 class ParamWrite:
@@ -331,6 +351,7 @@ class VehicleLink:
                                                     dialect="common", autoreconnect=True)
         except Exception as e:  # pymavlink raises plain OSErrors and its own exceptions
             raise DeviceError(self.url, f"cannot open {self.url}: {e}") from None
+        _deepen_receive_buffer(self._conn)
         self._thread = threading.Thread(target=self._run, name=f"vehicle-{self.url}", daemon=True)
         self._thread.start()
         end = time.monotonic() + timeout
