@@ -36,15 +36,13 @@ import numpy as np
 
 from . import detect, repository, service, thermal_runner
 from .models import ACTIVE_STATES
-from .runner_control import RunnerControl
+from .slot_runner import SlotFeed, SlotPhase, SlotRunner, slot_phases
 
 log = logging.getLogger("imulab.procedures")
 
 #: Blocks that arrived this soon after a simulated placement may hold samples
 #: from before it (a block spans ~25 ms, the GX3-25's onboard window 15 ms).
 PLACE_SKIP_S = 0.06
-#: No block for this long while the device says streaming: tell the operator.
-STALL_S = 2.0
 
 
 @dataclass(frozen=True)
@@ -59,8 +57,7 @@ class Phase:
     step: dict
     settle_s: float
     rate_hz: float
-    imu: str
-    imu_serial: str | None
+    slots: tuple[SlotPhase, ...]
     table: str | None
     simulated: bool
     place: bool
@@ -77,111 +74,54 @@ class Phase:
     def settle_n(self) -> int:
         return max(3, int(math.ceil(self.settle_s * self.rate_hz - 1e-9)))
 
-
-class Runner(RunnerControl):
-    """The live side of one procedure (a daemon thread); control in :class:`.runner_control.RunnerControl`."""
-
-    def _set_live(self, **kw):
-        with self._plock:
-            self._live.update(kw)
-            self._live["updated_at"] = datetime.now(timezone.utc).isoformat()
-            live = dict(self._live)
-        if self.engine.on_live is not None:  # a station publishes it (app/station.py)
-            self.engine.on_live(self.pid, live)
-
     @property
-    def key(self) -> tuple:
-        with self._plock:
-            return self._phase.key
+    def capturing(self) -> list[SlotPhase]:
+        return [sl for sl in self.slots if sl.capture]
+
+
+class Runner(SlotRunner):
+    """The live side of one six-face or rate-table procedure (a daemon thread): every slot at once."""
 
     # ------------------------------------------------------------ thread
     def _run(self):
-        sub = None
-        last_block = time.monotonic()
         phase = None
-        while not self._stop.is_set():
-            with self._plock:
-                fresh, self._fresh = self._fresh, False
-                phase = self._phase
-            if fresh:
-                self._enter(phase)
-            if sub is None:
-                sub, problem = self._subscribe(phase)
-                if sub is None:
-                    self._set_live(device=problem, detection=None)
+        try:
+            while not self._stop.is_set():
+                with self._plock:
+                    fresh, self._fresh = self._fresh, False
+                    prev, phase = phase, self._phase
+                if fresh:
+                    self._enter(phase, prev)
+                if not self._subscribe_missing(phase):
                     self._stop.wait(1.0)
                     continue
-                self._set_live(device=None)
-                last_block = time.monotonic()
-            if not self._placed:
-                self._place(phase)
-            try:
-                block = sub.queue.get(timeout=0.25)
-            except queue.Empty:
-                idle = time.monotonic() - last_block
-                if idle > STALL_S:
-                    problem = self._stalled(phase, idle)
-                    self._set_live(device=problem)
-                    if problem and "not connected" in problem:
-                        sub.close()
-                        sub = None
-                continue
-            last_block = time.monotonic()
-            if self._live.get("device"):
-                self._set_live(device=None)
-            try:
-                self._on_block(phase, block)
-            except Exception:  # a bug here must not kill the procedure's live side
-                log.exception("procedure %s: processing a block failed", self.pid)
-                self._set_live(device="internal error while reading the IMU's data (see the server log)")
-                self._stop.wait(0.5)
-        if sub is not None:
-            sub.close()
+                if not self._placed:
+                    self._place(phase)
+                got = self._next_block(phase, 0.25)
+                if got is None:
+                    continue
+                try:
+                    self._on_block(phase, *got)
+                except Exception:  # a bug here must not kill the procedure's live side
+                    log.exception("procedure %s: processing a block failed", self.pid)
+                    self._slot_live(got[0], device="internal error while reading the IMU's data (see the server "
+                                                   "log)")
+                    self._stop.wait(0.5)
+        finally:
+            self._close_feeds()
 
-    def _enter(self, phase: Phase):
-        self._win_a = np.empty((0, 3))
-        self._win_g = np.empty((0, 3))
-        self._cap: list[np.ndarray] = []
-        self._cap_n = 0
-        self._missing = 0
-        self._started_at = None
-        self._t0 = None
-        self._skip_until = 0.0
+    def _enter(self, phase: Phase, prev: Phase | None):
+        self._sync_feeds(phase)
+        if prev is not None and prev.key == phase.key:
+            return  # a slot dropped: the others go on where they are
+        for f in self._feeds.values():
+            f.reset()
+            f.live["captured_s"] = 0.0 if phase.state == "capturing" else None
         self._placed = not phase.place
-        self._blocks = 0
         self._set_live(captured_s=0.0 if phase.state == "capturing" else None, phase=phase.state)
 
-    def _subscribe(self, phase: Phase):
-        dm = self.engine.devices
-        if dm is None:
-            return None, "the device manager is not running"
-        try:
-            d = dm.get(phase.imu)
-        except KeyError:
-            return None, f"The IMU {phase.imu} is not connected. Connect it; the procedure waits."
-        if phase.imu_serial and d.get("serial") and d["serial"] != phase.imu_serial:
-            return None, (f"{phase.imu} is now unit {d['serial']}, but this procedure began with unit "
-                          f"{phase.imu_serial}. Connect that unit (or abort).")
-        rate = d.get("rate_hz")
-        if rate and abs(float(rate) - phase.rate_hz) > 1e-6 * phase.rate_hz:
-            return None, (f"{phase.imu} samples at {float(rate):g} Hz; this procedure needs {phase.rate_hz:g} Hz. "
-                          "Set the rate back.")
-        try:
-            return dm.subscribe_queue(phase.imu), None
-        except KeyError as e:
-            return None, str(e)
-
-    def _stalled(self, phase: Phase, idle: float) -> str:
-        dm = self.engine.devices
-        try:
-            d = dm.get(phase.imu)
-        except (KeyError, AttributeError):
-            return f"The IMU {phase.imu} is not connected. Connect it; the procedure waits."
-        return (f"No data from {phase.imu} for {idle:.0f} s ({d.get('status')}: {d.get('message') or 'no message'}). "
-                "Check the cable; the procedure waits.")
-
     def _place(self, phase: Phase):
-        """Let the simulated fixture / the table driver put the unit where the step asks."""
+        """Let the simulated fixture / the table driver put the units where the step asks."""
         self._placed = True
         if phase.state != "positioning":
             return
@@ -193,19 +133,21 @@ class Runner(RunnerControl):
                                   f"{getattr(e, 'message', e)}")
             return
         if did:
-            self._skip_until = time.time() + PLACE_SKIP_S
+            for f in self._feeds.values():
+                f.skip_until = time.time() + PLACE_SKIP_S
+                f.win_a, f.win_g = np.empty((0, 3)), np.empty((0, 3))
 
-    def _on_block(self, phase: Phase, block):
-        if self._skip_until and block.host_time and block.host_time < self._skip_until:
+    def _on_block(self, phase: Phase, feed: SlotFeed, block):
+        if feed.skip_until and block.host_time and block.host_time < feed.skip_until:
             return
-        self._blocks += 1
+        feed.blocks += 1
+        capturing = {sl.index for sl in phase.capturing}
         if phase.state == "capturing":
-            self._capture(phase, block)
+            if feed.index in capturing:
+                self._capture(phase, feed, block)
             return
-        a = np.vstack([self._win_a, block.accel])[-phase.settle_n:]
-        g = np.vstack([self._win_g, block.gyro])[-phase.settle_n:]
-        self._win_a, self._win_g = a, g
-        if phase.state == "positioning":
+        a, g = feed.window(block, phase.settle_n)
+        if phase.state == "positioning" and feed.index in capturing:
             st = detect.status(phase.kind, phase.step, a, g, self.engine.limits)
             full = a.shape[0] >= phase.settle_n
             det = st.to_dict()
@@ -213,42 +155,31 @@ class Runner(RunnerControl):
                 det["ok"] = False
                 det["message"] = (f"{st.message.rstrip('.')}: checking for {phase.settle_s:g} s "
                                   f"({a.shape[0] / phase.rate_hz:.1f} s so far).")
-            self._set_live(detection=det)
-            if st.ok and full:
+            feed.ok = bool(st.ok and full)
+            self._slot_live(feed, detection=det)
+            if all(self._feeds[i].ok for i in capturing):
                 service.positioned(self.engine.factory, self.engine, self.pid, phase.key, det)
                 # The service's notify() sets the next phase; the loop picks it up.
-        elif self._blocks % 4 == 1:  # hints only (awaiting the operator, reviewing)
-            if a.shape[0] >= 3:
-                self._set_live(detection=detect.status(phase.kind, phase.step, a, g, self.engine.limits).to_dict())
+        elif feed.blocks % 4 == 1 and a.shape[0] >= 3:  # hints only (awaiting the operator, reviewing)
+            self._slot_live(feed, detection=detect.status(phase.kind, phase.step, a, g, self.engine.limits).to_dict())
 
-    def _capture(self, phase: Phase, block):
-        if self._started_at is None:
-            self._started_at = datetime.now(timezone.utc)
-            self._t0 = float(block.t[0])
-            # Records lost before this block's first sample fell before the capture.
-            self._missing += sum(gp.missing for gp in block.gaps if gp.index > 0)
-        else:
-            self._missing += block.missing
-        rows = np.column_stack([block.t - self._t0, block.accel, block.gyro])
-        need = phase.capture_n - self._cap_n
-        rows = rows[:need]
-        self._cap.append(rows)
-        self._cap_n += rows.shape[0]
-        self._set_live(captured_s=self._cap_n / phase.rate_hz)
+    def _capture(self, phase: Phase, feed: SlotFeed, block):
+        feed.take(block, phase.capture_n)
+        self._slot_live(feed, captured_s=feed.cap_n / phase.rate_hz)
         # Live hint during the capture: the last settle window (did it move?).
-        if self._blocks % 4 == 1:
-            tail = np.vstack(self._cap)[-phase.settle_n:]
-            self._set_live(detection=detect.status(phase.kind, phase.step, tail[:, 1:4], tail[:, 4:7],
-                                                   self.engine.limits).to_dict())
-        if self._cap_n >= phase.capture_n:
-            samples = np.vstack(self._cap)
-            started, missing = self._started_at, int(self._missing)
-            self._cap, self._cap_n, self._missing, self._started_at = [], 0, 0, None
-            try:
-                service.captured(self.engine.factory, self.engine, self.pid, phase.key, samples, missing, started)
-            except Exception as e:  # e.g. the database went away: capture this step again
-                log.exception("procedure %s: storing the capture failed", self.pid)
-                self._set_live(device=f"The capture could not be stored ({type(e).__name__}); capturing it again.")
+        if feed.blocks % 4 == 1:
+            tail = np.vstack(feed.cap)[-phase.settle_n:]
+            self._slot_live(feed, detection=detect.status(phase.kind, phase.step, tail[:, 1:4], tail[:, 4:7],
+                                                          self.engine.limits).to_dict())
+        feeds = [self._feeds[sl.index] for sl in phase.capturing]
+        if any(f.cap_n < phase.capture_n for f in feeds):
+            return
+        taken = {f.index: f.taken() for f in feeds}
+        try:
+            service.captured(self.engine.factory, self.engine, self.pid, phase.key, taken)
+        except Exception as e:  # e.g. the database went away: capture this step again
+            log.exception("procedure %s: storing the capture failed", self.pid)
+            self._set_live(device=f"The capture could not be stored ({type(e).__name__}); capturing it again.")
 
 
 class ProcedureEngine:
@@ -286,8 +217,8 @@ class ProcedureEngine:
     def phase(self, proc, place: bool = False) -> Phase:
         return Phase(version=next(self._versions), state=proc.state, kind=proc.kind, step_index=proc.step_index,
                      attempt=proc.attempt, step=dict(proc.plan[proc.step_index]), settle_s=proc.settle_s,
-                     rate_hz=proc.rate_hz, imu=proc.imu_device, imu_serial=proc.imu_serial,
-                     table=proc.table_device, simulated=proc.simulated, place=place)
+                     rate_hz=proc.rate_hz, slots=slot_phases(proc), table=proc.table_device,
+                     simulated=proc.simulated, place=place)
 
     def notify(self, proc, place: bool = False) -> None:
         """The procedure's row changed (committed): update or start / stop its runner."""
@@ -326,16 +257,12 @@ class ProcedureEngine:
                 log.warning("procedure %s: stopping table %s failed: %s", proc.id, proc.table_device, e)
 
     def place(self, phase: Phase) -> bool:
-        """Put the unit where the step asks, if something can (True); False when the operator does it."""
+        """Put the units where the step asks, if something can (True); False when the operator does it."""
         dm = self.devices
         if dm is None:
             return False
         if phase.kind == "six-face":
-            fixture = dm.fixture(phase.imu) if phase.simulated else None
-            if fixture is None:
-                return False
-            fixture.set_face(phase.step["face"])
-            return True
+            return self.turn(phase, phase.step["face"])
         if not phase.table:
             return False
         table = dm.rate_table(phase.table)
@@ -346,6 +273,19 @@ class ProcedureEngine:
             table.set_tilt(c["roll_deg"], c["pitch_deg"])
             table.set_rate(c["rpm"], c["direction"])
         return True
+
+    def turn(self, phase, face: str) -> bool:
+        """A simulated fixture turns every slot's unit ``face`` up (one fixture holds them all); False without."""
+        if not phase.simulated or self.devices is None:
+            return False
+        fixtures = []
+        for sl in phase.slots:
+            f = self.devices.fixture(sl.imu)
+            if f is not None and all(f is not g for g in fixtures):
+                fixtures.append(f)
+        for f in fixtures:
+            f.set_face(face)
+        return bool(fixtures)
 
     # ------------------------------------------------------------ reading
     def wait_change(self, procedure_id: int, known: tuple, timeout: float) -> bool:
@@ -371,15 +311,19 @@ class ProcedureEngine:
         return runner.live() if runner is not None else None
 
     def truth(self, proc) -> dict | None:
-        """The simulator's true parameters of the procedure's unit (None if not the same simulated unit)."""
+        """The simulator's true parameters of the procedure's (slot 0's) unit."""
+        return self.truth_of(proc.imu_device, proc.imu_serial)
+
+    def truth_of(self, imu: str, imu_serial: str | None) -> dict | None:
+        """The simulator's true parameters of the unit on ``imu`` (None if not the same simulated unit)."""
         dm = self.devices
         if dm is None:
             return None
         try:
-            d = dm.get(proc.imu_device)
+            d = dm.get(imu)
         except KeyError:
             return None
-        if not d.get("simulated") or (proc.imu_serial and d.get("serial") != proc.imu_serial):
+        if not d.get("simulated") or (imu_serial and d.get("serial") != imu_serial):
             return None
         return d.get("truth")
 

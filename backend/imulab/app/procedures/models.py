@@ -17,6 +17,9 @@ STATES = ("awaiting_operator", "positioning", "capturing", "reviewing", "awaitin
 ACTIVE_STATES = STATES[:5]
 #: A step capture: "pending" (being reviewed), "accepted" (goes into the result), "retaken" (superseded).
 CAPTURE_STATUSES = ("pending", "accepted", "retaken")
+#: A slot's lifecycle: "active" (in the batch), "dropped" (taken out by an operator), "done" (its
+#: calibration stored), "aborted" (the procedure was).
+SLOT_STATUSES = ("active", "dropped", "done", "aborted")
 
 
 class Procedure(Base):
@@ -77,12 +80,14 @@ class ProcedureCapture(Base):
 
     __tablename__ = "procedure_captures"
     __table_args__ = (
-        sa.UniqueConstraint("procedure_id", "step_index", "attempt"),
+        sa.UniqueConstraint("procedure_id", "slot_index", "step_index", "attempt"),
         sa.CheckConstraint(sa.column("status").in_(CAPTURE_STATUSES), name="status"),
     )
 
     id: Mapped[int] = mapped_column(primary_key=True)
     procedure_id: Mapped[int] = mapped_column(sa.ForeignKey("procedures.id", ondelete="CASCADE"), index=True)
+    #: The slot (unit) captured (migration 0015); 0 for a one-unit procedure.
+    slot_index: Mapped[int] = mapped_column(sa.Integer, default=0, server_default="0")
     step_index: Mapped[int] = mapped_column(sa.Integer)
     attempt: Mapped[int] = mapped_column(sa.Integer)
     label: Mapped[str] = mapped_column(sa.String(64))
@@ -99,6 +104,38 @@ class ProcedureCapture(Base):
     checks: Mapped[list] = mapped_column(JSONType, default=list)
     started_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
     finished_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
+
+
+class ProcedureSlot(Base):
+    """One unit of a procedure and the IMU that reads it (migration 0015); slot 0 is the procedure's own.
+
+    ``status`` is the slot's lifecycle (:data:`SLOT_STATUSES`); its public
+    ``state`` adds where it stands in the current step (service.py).
+    ``result`` is the slot's computed result awaiting acceptance, and
+    ``calibration_id`` the calibration stored for ``unit_id``.
+    """
+
+    __tablename__ = "procedure_slots"
+    __table_args__ = (
+        sa.UniqueConstraint("procedure_id", "slot_index"),
+        sa.CheckConstraint(sa.column("status").in_(SLOT_STATUSES), name="status"),
+    )
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    procedure_id: Mapped[int] = mapped_column(sa.ForeignKey("procedures.id", ondelete="CASCADE"), index=True)
+    slot_index: Mapped[int] = mapped_column(sa.Integer)
+    unit_id: Mapped[int] = mapped_column(sa.ForeignKey("units.id", ondelete="RESTRICT"), index=True)
+    imu_device: Mapped[str] = mapped_column(sa.String(64), index=True)
+    imu_serial: Mapped[str | None] = mapped_column(sa.String(64), nullable=True)
+    imu_model: Mapped[str] = mapped_column(sa.String(64))
+    simulated: Mapped[bool] = mapped_column(sa.Boolean, default=False)
+    status: Mapped[str] = mapped_column(sa.String(16), default="active")
+    result: Mapped[dict | None] = mapped_column(JSONType, nullable=True)
+    error: Mapped[dict | None] = mapped_column(JSONType, nullable=True)
+    #: {"by", "at", "reason"} when an operator dropped the slot.
+    dropped: Mapped[dict | None] = mapped_column(JSONType, nullable=True)
+    calibration_id: Mapped[int | None] = mapped_column(sa.ForeignKey("calibrations.id", ondelete="RESTRICT"),
+                                                       nullable=True)
 
 
 class ProcedureEvent(Base):

@@ -109,6 +109,7 @@ class RelayEngine:
         return dict(live) if live else None
 
     truth = ProcedureEngine.truth  # reads self.devices only (here: the stations' rows)
+    truth_of = ProcedureEngine.truth_of
 
     # ------------------------------------------------------------ lifecycle
     def startup(self) -> int:

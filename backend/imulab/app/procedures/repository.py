@@ -7,7 +7,7 @@ from sqlalchemy.orm import Session, defer
 
 from ..captures.blob import pack, unpack
 from ..units.models import Unit
-from .models import ACTIVE_STATES, Procedure, ProcedureCapture, ProcedureEvent
+from .models import ACTIVE_STATES, Procedure, ProcedureCapture, ProcedureEvent, ProcedureSlot
 
 
 def add(session: Session, **fields) -> Procedure:
@@ -56,7 +56,9 @@ def serials(session: Session, unit_ids) -> dict[int, str]:
 
 
 def for_unit(session: Session, unit_id: int, *, limit: int = 200) -> list[Procedure]:
-    q = (sa.select(Procedure).where(Procedure.unit_id == unit_id)
+    """The procedures with the unit in one of their slots."""
+    mine = sa.select(ProcedureSlot.procedure_id).where(ProcedureSlot.unit_id == unit_id)
+    q = (sa.select(Procedure).where(sa.or_(Procedure.unit_id == unit_id, Procedure.id.in_(mine)))
          .order_by(Procedure.created_at.desc(), Procedure.id.desc()).limit(limit))
     return list(session.scalars(q))
 
@@ -76,18 +78,48 @@ def active_ids(session: Session) -> list[int]:
 
 
 def active_on_device(session: Session, device_id: str, *, exclude: int | None = None) -> Procedure | None:
+    """An active procedure using the device (an active slot's IMU, its table or its chamber)."""
+    slot_of = sa.select(ProcedureSlot.procedure_id).where(ProcedureSlot.imu_device == device_id,
+                                                          ProcedureSlot.status == "active")
     q = sa.select(Procedure).where(Procedure.state.in_(ACTIVE_STATES),
-                                   sa.or_(Procedure.imu_device == device_id, Procedure.table_device == device_id,
+                                   sa.or_(Procedure.id.in_(slot_of), Procedure.table_device == device_id,
                                           Procedure.chamber_device == device_id))
     if exclude is not None:
         q = q.where(Procedure.id != exclude)
     return session.scalar(q.order_by(Procedure.id).limit(1))
 
 
+def add_slot(session: Session, **fields) -> ProcedureSlot:
+    row = ProcedureSlot(**fields)
+    session.add(row)
+    return row
+
+
+def slots(session: Session, procedure_id: int) -> list[ProcedureSlot]:
+    """The procedure's slots in order (slot 0 first)."""
+    q = (sa.select(ProcedureSlot).where(ProcedureSlot.procedure_id == procedure_id)
+         .order_by(ProcedureSlot.slot_index))
+    return list(session.scalars(q))
+
+
+def slot_serials(session: Session, procedure_ids) -> dict[int, list[str]]:
+    """procedure id -> the serials of its slots in order."""
+    ids = set(procedure_ids)
+    if not ids:
+        return {}
+    q = (sa.select(ProcedureSlot.procedure_id, Unit.serial).join(Unit, Unit.id == ProcedureSlot.unit_id)
+         .where(ProcedureSlot.procedure_id.in_(ids)).order_by(ProcedureSlot.procedure_id, ProcedureSlot.slot_index))
+    out: dict[int, list[str]] = {}
+    for pid, serial in session.execute(q):
+        out.setdefault(pid, []).append(serial)
+    return out
+
+
 def add_capture(session: Session, *, procedure_id: int, step_index: int, attempt: int, label: str, rate_hz: float,
-                samples, missing: int, summary: dict, checks: list, passed: bool, started_at) -> ProcedureCapture:
+                samples, missing: int, summary: dict, checks: list, passed: bool, started_at,
+                slot_index: int = 0) -> ProcedureCapture:
     data, sha, (n, k) = pack(samples)
-    row = ProcedureCapture(procedure_id=procedure_id, step_index=step_index, attempt=attempt, label=label,
+    row = ProcedureCapture(procedure_id=procedure_id, slot_index=slot_index, step_index=step_index, attempt=attempt, label=label,
                            status="pending", passed=passed, rate_hz=rate_hz, n_samples=n, n_channels=k,
                            missing=missing, data=data, sha256=sha, summary=summary, checks=checks,
                            started_at=started_at)
@@ -96,9 +128,12 @@ def add_capture(session: Session, *, procedure_id: int, step_index: int, attempt
     return row
 
 
-def captures(session: Session, procedure_id: int) -> list[ProcedureCapture]:
+def captures(session: Session, procedure_id: int, slot_index: int | None = None) -> list[ProcedureCapture]:
+    """With their data; ``slot_index``: that slot's only."""
     q = (sa.select(ProcedureCapture).where(ProcedureCapture.procedure_id == procedure_id)
-         .order_by(ProcedureCapture.step_index, ProcedureCapture.attempt))
+         .order_by(ProcedureCapture.slot_index, ProcedureCapture.step_index, ProcedureCapture.attempt))
+    if slot_index is not None:
+        q = q.where(ProcedureCapture.slot_index == slot_index)
     return list(session.scalars(q))
 
 
@@ -106,14 +141,18 @@ def capture_summaries(session: Session, procedure_id: int) -> list[ProcedureCapt
     """The captures without loading their data blobs."""
     q = (sa.select(ProcedureCapture).where(ProcedureCapture.procedure_id == procedure_id)
          .options(defer(ProcedureCapture.data))
-         .order_by(ProcedureCapture.step_index, ProcedureCapture.attempt))
+         .order_by(ProcedureCapture.slot_index, ProcedureCapture.step_index, ProcedureCapture.attempt))
     return list(session.scalars(q))
 
 
-def latest_capture(session: Session, procedure_id: int, step_index: int) -> ProcedureCapture | None:
+def latest_capture(session: Session, procedure_id: int, step_index: int,
+                   slot_index: int | None = None) -> ProcedureCapture | None:
+    """The step's latest attempt (of any slot, or of ``slot_index``)."""
     q = (sa.select(ProcedureCapture)
          .where(ProcedureCapture.procedure_id == procedure_id, ProcedureCapture.step_index == step_index)
          .order_by(ProcedureCapture.attempt.desc()).limit(1))
+    if slot_index is not None:
+        q = q.where(ProcedureCapture.slot_index == slot_index)
     return session.scalar(q)
 
 
@@ -130,3 +169,14 @@ def add_event(session: Session, **fields) -> ProcedureEvent:
 def events(session: Session, procedure_id: int) -> list[ProcedureEvent]:
     q = sa.select(ProcedureEvent).where(ProcedureEvent.procedure_id == procedure_id).order_by(ProcedureEvent.id)
     return list(session.scalars(q))
+
+
+def unit_serial(session: Session, unit_id: int) -> str:
+    return session.scalar(sa.select(Unit.serial).where(Unit.id == unit_id)) or "?"
+
+
+def unit_of_slot(session: Session, row, *, for_update: bool = False) -> Unit:
+    q = sa.select(Unit).where(Unit.id == row.unit_id)
+    if for_update:
+        q = q.with_for_update()
+    return session.scalar(q)

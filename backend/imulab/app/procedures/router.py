@@ -8,7 +8,7 @@ from ..auth.deps import AnyRole, SessionDep, Writer
 from ..idempotency import Idem
 from ..strict_json import StrictJSONRoute
 from . import service
-from .schemas import EventPublic, ProcedureAction, ProcedureCreate, ProcedurePublic, ProcedureSummary
+from .schemas import BatchCreate, EventPublic, ProcedureAction, ProcedureCreate, ProcedurePublic, ProcedureSummary
 
 router = APIRouter(tags=["procedures"], route_class=StrictJSONRoute)
 
@@ -30,6 +30,20 @@ def _engine(request: Request):
 def create_procedure(serial: str, body: ProcedureCreate, request: Request, session: SessionDep,
                      principal: Writer, idem: Idem) -> ProcedurePublic:
     return service.create(session, _engine(request), serial, body, principal, idem)
+
+
+@router.post("/api/procedures", status_code=201, response_model=ProcedurePublic,
+             responses={404: error("a slot's unit is not registered"),
+                        409: error("a device is in use by another procedure")},
+             summary="Start a batch: several units on one fixture, table or chamber (docs/batches.md)",
+             description="The same state machine as one unit's procedure, with `slots` [{serial, imu}]: one step "
+                         "moves every unit at once; each slot has its own live data, checks, captures and result, "
+                         "stored as that unit's calibration. `GET /api/procedures/{id}` adds `slots` (each with "
+                         "`serial`, `state`, `calibration_id` when done); the action `drop` {slot} takes a unit "
+                         "out, `retake` re-captures only the failed slots when the fixture allows it.")
+def create_batch(body: BatchCreate, request: Request, session: SessionDep, principal: Writer,
+                 idem: Idem) -> ProcedurePublic:
+    return service.create_batch(session, _engine(request), body, principal, idem)
 
 
 @router.get("/api/units/{serial}/procedures", response_model=list[ProcedureSummary],

@@ -5,20 +5,15 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-ACTIONS = ("ready", "retake", "abort", "accept")
+ACTIONS = ("ready", "retake", "abort", "accept", "drop")
 
 
-class ProcedureCreate(BaseModel):
-    """Start a guided calibration of the unit with a connected IMU (``GET /api/devices`` lists them)."""
+class ProcedureOptions(BaseModel):
+    """What a procedure of one unit and a batch share (everything but the units and their IMUs)."""
 
-    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
-        {"kind": "six-face", "imu": "imu-1", "capture_s": 10},
-        {"kind": "rate-table", "imu": "imu-1", "table": "rate-table-1", "capture_s": 60},
-        {"kind": "thermal", "imu": "imu-1", "chamber": "chamber-1", "setpoints_c": [-10, 5, 20, 35, 50],
-         "capture_s": 300}]})
+    model_config = ConfigDict(extra="forbid")
 
     kind: Literal["six-face", "rate-table", "thermal"]
-    imu: str = Field(min_length=1, max_length=64, description="Device id of the IMU (GET /api/devices)")
     table: str | None = Field(None, max_length=64, description="rate-table only: device id of a rate table with a "
                                                                "driver; leave out to set the table by hand")
     capture_s: float | None = Field(None, ge=1.0, le=600.0,
@@ -62,16 +57,55 @@ class ProcedureCreate(BaseModel):
                                 "ends or is aborted (default 25)")
 
 
-class ProcedureAction(BaseModel):
-    """``ready``: the unit is placed (or: accept this step and go on; at the end: store the result).
-    ``retake``: capture the current step again (at the end: ``step`` names which).
-    ``abort``: stop for good. ``accept``: store the reviewed result (same as ready at the end)."""
+class ProcedureCreate(ProcedureOptions):
+    """Start a guided calibration of the unit with a connected IMU (``GET /api/devices`` lists them)."""
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
+        {"kind": "six-face", "imu": "imu-1", "capture_s": 10},
+        {"kind": "rate-table", "imu": "imu-1", "table": "rate-table-1", "capture_s": 60},
+        {"kind": "thermal", "imu": "imu-1", "chamber": "chamber-1", "setpoints_c": [-10, 5, 20, 35, 50],
+         "capture_s": 300}]})
+
+    imu: str = Field(min_length=1, max_length=64, description="Device id of the IMU (GET /api/devices)")
+
+
+class SlotIn(BaseModel):
+    """One unit of a batch and the IMU that reads it."""
 
     model_config = ConfigDict(extra="forbid")
 
-    action: Literal["ready", "retake", "abort", "accept"]
+    serial: str = Field(min_length=1, max_length=64, description="The unit's serial (registered: POST /api/units)")
+    imu: str = Field(min_length=1, max_length=64, description="Device id of the IMU reading it (GET /api/devices; "
+                                                              "a vehicle's IMU instances too)")
+
+
+class BatchCreate(ProcedureOptions):
+    """Several units on one fixture, table or chamber: one procedure, one result per unit (docs/batches.md)."""
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
+        {"kind": "six-face", "slots": [{"serial": "SN-0001", "imu": "imu-1"}, {"serial": "SN-0002", "imu": "imu-2"}],
+         "capture_s": 10},
+        {"kind": "rate-table", "slots": [{"serial": "SN-0001", "imu": "imu-1"}], "table": "rate-table-1"},
+        {"kind": "thermal", "slots": [{"serial": "SN-0001", "imu": "imu-1"}], "chamber": "chamber-1",
+         "setpoints_c": [-10, 5, 20, 35, 50]}]})
+
+    slots: list[SlotIn] = Field(min_length=1, max_length=32, description="The units and their IMUs, slot 0 first")
+
+
+class ProcedureAction(BaseModel):
+    """``ready``: the unit is placed (or: accept this step and go on; at the end: store the result).
+    ``retake``: capture the current step again (at the end: ``step`` names which).
+    ``abort``: stop for good. ``accept``: store the reviewed result (same as ready at the end).
+    ``drop``: take ``slot`` out of a batch (the others go on)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    action: Literal["ready", "retake", "abort", "accept", "drop"]
     step: int | None = Field(None, ge=0, description="retake: the step index to capture again (default: the "
                                                      "current step)")
+    slot: int | None = Field(None, ge=0, description="drop: the slot to take out of the batch; retake: only this "
+                                                     "slot (default: the failed slots, or all)")
+    reason: str | None = Field(None, max_length=500, description="drop: why (kept in the record)")
 
 
 class StepPublic(BaseModel):
@@ -101,6 +135,31 @@ class StepRecord(BaseModel):
     capture_id: int | None = None
     checks: list[dict] = []
     summary: dict | None = None
+
+
+class SlotPublic(BaseModel):
+    """One slot of a procedure (docs/batches.md)."""
+
+    model_config = ConfigDict(extra="allow")
+
+    index: int
+    serial: str
+    imu: str
+    imu_serial: str | None = None
+    simulated: bool
+    state: str = Field(description="awaiting_operator | positioning | capturing | captured | failed | "
+                                   "awaiting_acceptance | done | dropped | aborted")
+    status: str = Field(description="active | dropped | done | aborted")
+    live_url: str
+    live: dict | None = None
+    checks: list[dict] = []
+    steps: list[StepRecord] = []
+    progress: dict
+    result: dict | None = None
+    calibration_id: int | None = None
+    error: dict | None = None
+    dropped: dict | None = None
+    message: str = ""
 
 
 class ProcedurePublic(BaseModel):
@@ -136,11 +195,16 @@ class ProcedurePublic(BaseModel):
     created_at: datetime
     updated_at: datetime
     finished_at: datetime | None = None
+    batch: bool = Field(False, description="More than one slot (docs/batches.md)")
+    retake_scope: str = Field("failed", description='"failed": a retake re-captures the failed slots only; "all"')
+    slots: list[SlotPublic] = Field([], description="Every unit of the procedure with its state, live hint, checks "
+                                                    "and result (one for a one-unit procedure)")
 
 
 class ProcedureSummary(BaseModel):
     id: int
     unit: str
+    serials: list[str] = Field([], description="Every slot's unit, slot 0 first")
     kind: str
     state: str
     step_index: int

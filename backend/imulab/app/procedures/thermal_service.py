@@ -37,10 +37,9 @@ from ...core.errors import InputError
 from ..audit.repository import record
 from ..calibrations.service import RawCapture, store
 from ..db import utcnow
-from ..errors import Conflict, NotFound
+from ..errors import Conflict
 from ..idempotency import Idempotency
-from ..units import repository as units_repo
-from . import detect, repository, transitions
+from . import detect, repository, slots, transitions
 from . import thermal_plan as tp
 from .models import ACTIVE_STATES
 from .transitions import SYSTEM, load, move
@@ -130,8 +129,9 @@ def _thermal_settings(body, chamber: dict, dev: dict) -> dict:
             "chamber": chamber["id"], "chamber_model": chamber.get("model")}
 
 
-def create(session: Session, engine, serial: str, body, principal, idem: Idempotency | None = None, *, render):
-    """Start a thermal procedure: the rendered 201 answer.
+def create(session: Session, engine, pairs, body, principal, idem: Idempotency | None = None, *, render,
+           field=slots.one_slot_field):
+    """Start a thermal procedure of the (serial, imu) ``pairs`` (a chamber full of boards): the rendered 201 answer.
 
     ``render(session, engine, proc, unit)`` is the procedure's public view
     (:func:`.service.to_public`, handed in: service builds on this module).
@@ -140,25 +140,12 @@ def create(session: Session, engine, serial: str, body, principal, idem: Idempot
     idem.lookup(session)
     repository.begin_write(session)
     idem.claim(session)
-    unit = units_repo.get_by_serial(session, serial)
-    if unit is None:
-        raise NotFound(f"unit {serial!r}")
+    resolved = slots.resolve(session, engine, pairs, field)
+    unit, dev = resolved[0].unit, resolved[0].device
     if body.table is not None:
         raise InputError("table", "a thermal procedure uses no rate table; leave table out")
     dm = engine.devices
     devices = dm.devices() if dm is not None else []
-    try:
-        dev = dm.get(body.imu) if dm is not None else None
-    except KeyError:
-        dev = None
-    if dev is None:
-        raise InputError("imu", f"no device {body.imu!r} is connected (connected: "
-                                f"{', '.join(d['id'] for d in devices) or 'none'}); connect it first")
-    if dev["kind"] != "imu":
-        raise InputError("imu", f"{body.imu} is a {dev['kind']}, not an IMU; give the IMU's id")
-    if dev.get("status") != "streaming":
-        raise InputError("imu", f"{body.imu} is not streaming ({dev.get('status')}: {dev.get('message') or 'no data'});"
-                                " check its cable and wait until it streams")
     chambers = [d["id"] for d in devices if d["kind"] == "chamber"]
     if body.chamber is None:
         raise InputError("chamber", f"a thermal procedure needs a temperature chamber; give chamber "
@@ -171,7 +158,7 @@ def create(session: Session, engine, serial: str, body, principal, idem: Idempot
         what = "is not connected" if cdev is None else f"is a {cdev['kind']}, not a temperature chamber"
         raise InputError("chamber", f"{body.chamber!r} {what} (chambers: {', '.join(chambers) or 'none'})")
     if dev.get("simulated") and not cdev.get("simulated"):
-        raise InputError("chamber", f"{body.imu} is simulated: only a simulated chamber heats it; give a simulated "
+        raise InputError("chamber", f"{dev['id']} is simulated: only a simulated chamber heats it; give a simulated "
                                     "chamber")
     if body.setpoints_c is None:
         raise InputError("setpoints_c", "give the chamber setpoints in order, C (e.g. [-10, 5, 20, 35, 50])")
@@ -179,15 +166,13 @@ def create(session: Session, engine, serial: str, body, principal, idem: Idempot
     cinfo = {**cdev, "min_c": float(drv.min_c), "max_c": float(drv.max_c),
              "max_ramp_c_min": float(drv.max_ramp_c_min)}
     settings = _thermal_settings(body, cinfo, dev)
-    for dev_id, fld in ((body.imu, "imu"), (body.chamber, "chamber")):
+    for dev_id, fld in ((body.chamber, "chamber"),):
         busy = repository.active_on_device(session, dev_id)
         if busy is not None:
             raise Conflict(f"{fld} {dev_id} is in use by procedure {busy.id} ({busy.kind}, {busy.state}, step "
                            f"{busy.step_index + 1} of {len(busy.plan)}); finish or abort it first")
     capture_s = float(body.capture_s if body.capture_s is not None else tp.DEFAULT_CAPTURE_S)
-    rate_hz = float(dev.get("rate_hz") or 0.0)
-    if not rate_hz > 0:
-        raise InputError("imu", f"{body.imu} reports no sample rate; reconnect it")
+    rate_hz = float(dev["rate_hz"])
     # The fit averages blocks of block_s; at least 4 per capture so each setpoint shows its spread.
     block_s = float(min(10.0, capture_s / 4.0))
     if capture_s * rate_hz < 40:
@@ -202,27 +187,32 @@ def create(session: Session, engine, serial: str, body, principal, idem: Idempot
     else:
         plan = tp.setpoint_plan(settings["setpoints_c"], settings["faces"], capture_s)
     gravity, gsource = earth.resolve_gravity(body.gravity, body.latitude_deg, body.altitude_m)
-    equipment = transitions.equipment(dev, None)
     ce = f"Temperature chamber: {cdev.get('model') or 'chamber'}, device {cdev['id']}"
-    equipment.append(ce + (" (SIMULATED)" if cdev.get("simulated") else ""))
+    ce += " (SIMULATED)" if cdev.get("simulated") else ""
+    used = [[*transitions.equipment(r.device, None), ce] for r in resolved]
     conditions = {"gravity": gravity, "gravity_source": gsource, "latitude_deg": body.latitude_deg,
-                  "altitude_m": body.altitude_m, "gravity_given": body.gravity, "equipment": equipment,
-                  "thermal": settings}
+                  "altitude_m": body.altitude_m, "gravity_given": body.gravity, "equipment": used[0],
+                  "equipment_by_slot": used, "thermal": settings}
     now = utcnow()
     proc = repository.add(
-        session, unit_id=unit.id, kind="thermal", state="awaiting_operator", imu_device=body.imu,
+        session, unit_id=unit.id, kind="thermal", state="awaiting_operator", imu_device=dev["id"],
         imu_serial=dev.get("serial"), imu_model=dev.get("model") or "", simulated=bool(dev.get("simulated")),
         table_device=None, chamber_device=body.chamber, capture_s=capture_s, settle_s=float(body.settle_s),
         rate_hz=rate_hz, plan=plan, step_index=0, attempt=1, message="", error=None, conditions=conditions,
         result=None, calibration_id=None, created_by=principal.name, operator=principal.name, created_at=now,
         updated_at=now, state_changed_at=now)
+    slots.add_all(session, proc, resolved)
     proc.message = awaiting_message(proc)
-    detail = {"kind": "thermal", "imu": body.imu, "imu_serial": proc.imu_serial, "chamber": body.chamber,
+    detail = {"kind": "thermal", "imu": dev["id"], "imu_serial": proc.imu_serial, "chamber": body.chamber,
               "capture_s": capture_s, "rate_hz": rate_hz, "mode": settings["mode"],
-              "setpoints_c": settings["setpoints_c"], "faces": settings["faces"]}
+              "setpoints_c": settings["setpoints_c"], "faces": settings["faces"],
+              "slots": [{"serial": r.serial, "imu": r.device["id"], "imu_serial": r.device.get("serial")}
+                        for r in resolved]}
     repository.add_event(session, procedure_id=proc.id, at=now, actor=principal.name, action="create",
                          from_state=None, to_state=proc.state, step_index=0, attempt=1, detail=detail)
-    record(session, principal, "procedure.create", "procedure", proc.id, unit_serial=unit.serial, detail=detail)
+    for i, r in enumerate(resolved):
+        record(session, principal, "procedure.create", "procedure", proc.id, unit_serial=r.serial,
+               detail={**detail, "imu": r.device["id"], "imu_serial": r.device.get("serial"), "slot": i})
     session.flush()
     response = idem.commit(session, render(session, engine, proc, unit), 201)
     try:
