@@ -22,7 +22,7 @@ def _cmd_serve(args) -> int:
     from .app.server import serve
 
     return serve(host=args.host, port=args.port, database=database_url(args.database), simulate=args.simulate,
-                 workers=args.workers, relay=args.relay)
+                 workers=args.workers, relay=args.relay, imus=args.imus)
 
 
 def _cmd_station(args) -> int:
@@ -30,7 +30,7 @@ def _cmd_station(args) -> int:
 
     return run_station(database=database_url(args.database), name=args.name, simulate=args.simulate,
                        imus=args.imu, gps=args.gps, seed=args.seed, chamber_speed=args.chamber_speed,
-                       id_prefix=args.id_prefix)
+                       id_prefix=args.id_prefix, simulated_imus=args.imus)
 
 
 def _cmd_db_upgrade(args) -> int:
@@ -133,6 +133,17 @@ def _add_worker_parser(sub) -> None:
     w.set_defaults(func=_cmd_worker)
 
 
+def _imus(text: str) -> int:
+    """``--imus N``: 1 to 64."""
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number of IMUs") from None
+    if not 1 <= n <= 64:
+        raise argparse.ArgumentTypeError(f"{n} IMUs: give 1 to 64")
+    return n
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="imulab", description="Calibration workbench for MEMS IMUs.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -143,6 +154,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--database", help="SQLAlchemy URL (default: $IMULAB_DATABASE_URL or sqlite:///var/imulab.db)")
     s.add_argument("--simulate", action="store_true", help="connect a simulated 3DM-GX3-25, rate table, GPS, temperature chamber "
                                                             "and flight controller (PX4; IMULAB_SIMULATE_AUTOPILOT=ardupilot)")
+    s.add_argument("--imus", type=_imus, default=1, metavar="N",
+                   help="with --simulate: N simulated 3DM-GX3-25s (each its own errors) on one fixture, rate table "
+                        "and chamber: a batch bench (docs/batches.md; default 1)")
     s.add_argument("--workers", type=int, default=1,
                    help="server processes on the one port (N > 1 needs PostgreSQL; the devices then belong to "
                         "'imulab station' processes, --simulate starts one)")
@@ -157,6 +171,8 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--name", help="this station's name (default: host name and process id)")
     st.add_argument("--simulate", action="store_true",
                     help="own a simulated 3DM-GX3-25, rate table, GPS and temperature chamber")
+    st.add_argument("--imus", type=_imus, default=1, metavar="N",
+                    help="with --simulate: N simulated IMUs on one fixture, table and chamber (default 1)")
     st.add_argument("--imu", action="append", default=[], metavar="PORT", help="a 3DM-GX3-25 on PORT (repeatable)")
     st.add_argument("--gps", action="append", default=[], metavar="PORT", help="an NMEA GPS on PORT (repeatable)")
     st.add_argument("--seed", type=int, default=None, help="simulated unit's seed (default $IMULAB_SIMULATE_SEED or 1)")

@@ -85,6 +85,8 @@ class Settings(BaseSettings):
         "the simulated flight controller `--simulate` connects: `px4`, `ardupilot` or `none`"))
 
     simulate: bool = Field(False, json_schema_extra=_NOT_FROM_ENV)
+    #: Simulated IMUs ``--simulate`` connects on the one fixture, table and chamber (``--imus N``).
+    simulate_imus: int = Field(1, ge=1, le=64, json_schema_extra=_NOT_FROM_ENV)
     #: Who runs this app's jobs, overriding ``jobs``: "engine", "thread", or "inline" (in the request; tests).
     jobs_mode: str | None = Field(None, json_schema_extra=_NOT_FROM_ENV)
     #: Queue the study's two demo drives as replays when the database has none (``imulab serve`` sets it from

@@ -95,14 +95,15 @@ def app_from_environment():
     return create_app(Settings(database_url=env.database_url, relay=True, seed_demos=env.demos))
 
 
-def _start_station(database: str) -> subprocess.Popen:
+def _start_station(database: str, imus: int = 1) -> subprocess.Popen:
     """``imulab station --simulate`` beside the workers of ``serve --workers N --simulate``."""
     cmd = [sys.executable, "-m", "imulab.cli", "station", "--simulate", "--database", database,
-           "--name", f"{socket.gethostname()}-serve-{getpid()}"]
+           "--name", f"{socket.gethostname()}-serve-{getpid()}", "--imus", str(imus)]
     return subprocess.Popen(cmd)  # inherits this environment
 
 
-def serve(*, host: str, port: int, database: str, simulate: bool, workers: int = 1, relay: bool = False) -> int:
+def serve(*, host: str, port: int, database: str, simulate: bool, workers: int = 1, relay: bool = False,
+          imus: int = 1) -> int:
     try:
         check_options(database=database, workers=workers, relay=relay, simulate=simulate)
     except Refused as e:
@@ -114,9 +115,9 @@ def serve(*, host: str, port: int, database: str, simulate: bool, workers: int =
     common = dict(host=host, port=port, log_level="info", log_config=_log_config(), access_log=False,
                   timeout_graceful_shutdown=GRACEFUL_S)
     if workers == 1:
-        station = _start_station(database) if relay and simulate else None
+        station = _start_station(database, imus) if relay and simulate else None
         app = create_app(Settings(database_url=database, simulate=simulate and not relay, seed_demos=demos,
-                                  relay=relay))
+                                  relay=relay, simulate_imus=imus))
         print(f"imulab workbench on http://{host}:{port}/  (API docs: /docs, database: {database}"
               f"{', relay mode' if relay else ''})", file=sys.stderr)
         try:
@@ -125,7 +126,7 @@ def serve(*, host: str, port: int, database: str, simulate: bool, workers: int =
             _stop(station)
         return 0
     pass_to_children(database_url=database)  # the workers' settings (app_from_environment)
-    station = _start_station(database) if simulate else None
+    station = _start_station(database, imus) if simulate else None
     print(f"imulab workbench on http://{host}:{port}/  ({workers} server processes, relay mode; API docs: /docs, "
           f"database: {database})", file=sys.stderr)
     try:

@@ -110,8 +110,8 @@ class Station:
         self._subs = []
 
     # ---------------------------------------------------------------- devices
-    def connect_simulated(self, *, seed: int | None, chamber_speed: float = 1.0) -> list[dict]:
-        devs = self.devices.connect_simulated(seed=seed, rate_hz=200.0, chamber_speed=chamber_speed)
+    def connect_simulated(self, *, seed: int | None, chamber_speed: float = 1.0, imus: int = 1) -> list[dict]:
+        devs = self.devices.connect_simulated(seed=seed, rate_hz=200.0, chamber_speed=chamber_speed, imus=imus)
         self.connect_simulated_vehicle(seed)
         return devs
 
@@ -337,7 +337,7 @@ class Station:
 
 
 def run_station(*, database: str, name: str | None, simulate: bool, imus: list[str], gps: list[str],
-                seed: int | None, chamber_speed: float | None, id_prefix: str | None) -> int:
+                seed: int | None, chamber_speed: float | None, id_prefix: str | None, simulated_imus: int = 1) -> int:
     """``imulab station`` (the CLI); runs until SIGTERM / SIGINT. Exit 2 on a refusal (with the reason)."""
     if make_url(database).get_backend_name() != "postgresql":
         print("imulab station needs PostgreSQL (--database postgresql+psycopg://...): it shares the devices with "
@@ -370,7 +370,7 @@ def run_station(*, database: str, name: str | None, simulate: bool, imus: list[s
         signal.signal(sig, lambda *_: stop.set())
     try:
         if simulate:
-            station.connect_simulated(seed=seed, chamber_speed=chamber_speed)
+            station.connect_simulated(seed=seed, chamber_speed=chamber_speed, imus=simulated_imus)
         for port in imus:
             station.connect(port, "imu", rate_hz=200.0)
         for port in gps:

@@ -494,39 +494,49 @@ class DeviceManager:
     def connect_simulated(self, *, seed: int | None = None, rate_hz: float = 200.0, gps: bool = True,
                           table: bool = True, link_dir: str | None = None, gps_trajectory=None,
                           gps_rate_hz: float = 1.0, chamber: bool = True, chamber_speed: float = 1.0,
-                          **sim_kwargs) -> list[dict]:
-        """A simulated 3DM-GX3-25 (on a pty, read by the real driver), rate table, GPS and chamber.
+                          imus: int = 1, **sim_kwargs) -> list[dict]:
+        """Simulated 3DM-GX3-25s (each on its own pty, read by the real driver), a rate table, GPS and chamber.
 
-        The chamber (``kind`` "chamber") holds the unit: its air is the unit's
-        ambient; ``chamber_speed`` thermal seconds pass per real second.
+        ``imus`` units (a batch fixture): unit k (0-based) has seed ``seed + k``
+        (its own errors, its own serial), ids ``imu-<n>`` .. ``imu-<n + imus - 1>``;
+        they share the fixture (the procedures turn them together), the one rate
+        table (it carries them all) and the one chamber (its air is every unit's
+        ambient; ``chamber_speed`` thermal seconds pass per real second). The
+        GPS follows the first unit's seed.
 
-        The IMU sits on the simulated fixture until the table is commanded.
+        The IMUs sit on the simulated fixture until the table is commanded.
         ``sim_kwargs`` go to :class:`~imulab.devices.simulators.SimulatedGX3`.
-        Returns the new device dicts (IMU first).
+        Returns the new device dicts (IMUs first).
         """
         from .simulators import SimulatedGX3
 
+        if not 1 <= int(imus) <= 64:
+            raise ValueError(f"imus={imus}: give 1 to 64 simulated IMUs")
         d = link_dir
         if d is None:
             d = tempfile.mkdtemp(prefix="imulab-sim-")
             self._tmpdirs.append(d)
         n = next(self._ids)
-        imu_id, table_id, gps_id, chamber_id = (f"{self.id_prefix}{k}-{n}" for k in ("imu", "rate-table", "gps",
-                                                                                      "chamber"))
-        sim = SimulatedGX3(seed, link=os.path.join(d, f"gx3-{n}"), **sim_kwargs).start()
-        out = []
-        try:
-            out.append(self.connect(sim.port, kind="imu", rate_hz=rate_hz, device_id=imu_id, simulated=True, _sim=sim))
-        except BaseException:
-            sim.close()
-            raise
+        table_id, gps_id, chamber_id = (f"{self.id_prefix}{k}-{n}" for k in ("rate-table", "gps", "chamber"))
+        sims, out = [], []
+        for k in range(int(imus)):
+            m = n if k == 0 else next(self._ids)
+            sim = SimulatedGX3(None if seed is None else seed + k, link=os.path.join(d, f"gx3-{m}"),
+                               **sim_kwargs).start()
+            try:
+                out.append(self.connect(sim.port, kind="imu", rate_hz=rate_hz, device_id=f"{self.id_prefix}imu-{m}",
+                                        simulated=True, _sim=sim))
+            except BaseException:
+                sim.close()
+                raise
+            sims.append(sim)
         if table:
-            t = SimulatedRateTable(sim)
+            t = SimulatedRateTable(sims)
             with self._lock:
                 self._devices[table_id] = _Entry(table_id, "rate-table", t.model, True, table=t)
             out.append(self.get(table_id))
         if gps:
-            g = SimulatedGps(gps_trajectory, link=os.path.join(d, f"gps-{n}"), seed=sim.seed,
+            g = SimulatedGps(gps_trajectory, link=os.path.join(d, f"gps-{n}"), seed=sims[0].seed,
                              rate_hz=gps_rate_hz).start()
             try:
                 out.append(self.connect(g.port, kind="gps", device_id=gps_id, simulated=True, _sim=g))
@@ -536,7 +546,7 @@ class DeviceManager:
         if chamber:
             from .chamber import SimulatedChamber
 
-            c = SimulatedChamber([sim], speed=chamber_speed, seed=sim.seed)
+            c = SimulatedChamber(sims, speed=chamber_speed, seed=sims[0].seed)
             out.append(self.add_chamber(c, chamber_id))
         return out
 

@@ -58,12 +58,12 @@ class RateTable(abc.ABC):
 
 
 class SimulatedRateTable(RateTable):
-    """A rate table carrying a simulated GX3-25 (changes act at once, no spin-up).
+    """A rate table carrying simulated GX3-25s (changes act at once, no spin-up).
 
     Parameters
     ----------
-    imu : SimulatedGX3 or None
-        The unit on the table (:meth:`mount` it later if None).
+    imu : SimulatedGX3, list of them, or None
+        The unit(s) on the table (a batch: every unit turns with it; :meth:`mount` more later).
     max_rpm : float
         Speed limit of the table.
     placement_error_deg : float
@@ -75,7 +75,7 @@ class SimulatedRateTable(RateTable):
     simulated = True
 
     def __init__(self, imu=None, *, max_rpm: float = 1000.0, placement_error_deg: float = 0.0):
-        self.imu = imu
+        self.imus = [] if imu is None else list(imu) if isinstance(imu, (list, tuple)) else [imu]
         self.max_rpm = float(max_rpm)
         self.placement_error_deg = float(placement_error_deg)
         self._lock = threading.Lock()
@@ -85,14 +85,22 @@ class SimulatedRateTable(RateTable):
         self._pitch = 0.0
         self._placement = None
 
+    @property
+    def imu(self):
+        """The first unit on the table (None when empty)."""
+        return self.imus[0] if self.imus else None
+
     def mount(self, imu):
-        """Put ``imu`` on the table (it follows the table from the next command)."""
-        self.imu = imu
+        """Put ``imu`` on the table too (it follows the table from the next command)."""
+        if all(imu is not u for u in self.imus):
+            self.imus.append(imu)
 
     def _apply(self):
-        if self.imu is None:
+        if not self.imus:
             raise InputError("table", "no unit is mounted on the simulated rate table; mount() one first")
-        self.imu.pose.set_table(self._roll, self._pitch, self._rpm, self._direction, placement=self._placement)
+        for k, u in enumerate(self.imus):
+            u.pose.set_table(self._roll, self._pitch, self._rpm, self._direction,
+                             placement=self._placement[k] if self._placement else None)
 
     def set_rate(self, rpm: float, direction: str = "ccw") -> dict:
         self.validate(rpm=rpm, direction=direction, max_rpm=self.max_rpm)
@@ -105,10 +113,12 @@ class SimulatedRateTable(RateTable):
         self.validate(roll_deg=roll_deg, pitch_deg=pitch_deg)
         with self._lock:
             self._roll, self._pitch = float(roll_deg), float(pitch_deg)
-            if self.placement_error_deg > 0 and self.imu is not None:
+            if self.placement_error_deg > 0 and self.imus:
                 from ..core import sim as coresim  # lazy: scipy is slow to import
 
-                self._placement = coresim._small_rotation(self.imu._rng_place, np.deg2rad(self.placement_error_deg))
+                # each unit sits in its own bracket: its own mounting error
+                self._placement = [coresim._small_rotation(u._rng_place, np.deg2rad(self.placement_error_deg))
+                                   for u in self.imus]
             self._apply()
         return self.state()
 
@@ -122,7 +132,8 @@ class SimulatedRateTable(RateTable):
 
     def state(self) -> dict:
         with self._lock:
-            mounted = self.imu is not None and self.imu.pose.state().get("mount") == "table"
+            mounted = bool(self.imus) and all(u.pose.state().get("mount") == "table" for u in self.imus)
             return {"rpm": self._rpm, "direction": self._direction, "roll_deg": self._roll,
                     "pitch_deg": self._pitch, "moving": self._rpm > 0, "settled": True,
-                    "rate_rad_s": 2.0 * np.pi * self._rpm / 60.0, "unit_on_table": bool(mounted)}
+                    "rate_rad_s": 2.0 * np.pi * self._rpm / 60.0, "unit_on_table": bool(mounted),
+                    "units": len(self.imus)}

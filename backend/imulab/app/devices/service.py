@@ -154,7 +154,8 @@ def startup(app) -> None:
         return
     if settings.simulate:
         devs = app.state.devices.connect_simulated(seed=settings.simulate_seed, rate_hz=200.0,
-                                                   chamber_speed=settings.simulate_chamber_speed)
+                                                   chamber_speed=settings.simulate_chamber_speed,
+                                                   imus=settings.simulate_imus)
         log.info("simulated devices: %s", ", ".join(f"{d['id']} ({d['model']})" for d in devs))
         connect_simulated_vehicle(app.state.devices, settings.simulate_seed)
 
