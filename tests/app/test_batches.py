@@ -1,0 +1,161 @@
+"""Batches (docs/batches.md): several units on one simulated fixture, one procedure, one result per unit.
+
+The app runs ``--simulate --imus 3`` (three simulated 3DM-GX3-25s, seeds
+SEED..SEED+2, each with its own truth) on a fresh database of the backend
+under test, as tests/app/test_procedures.py does for one unit. Each slot's
+result is held against its own unit's truth within Z_MAX of its stated
+1-sigma uncertainty: 3 slots x 12 parameters, so a bound of 4.5 sigma is
+passed by a correct estimate with probability > 0.999 (normal errors).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from .test_procedures import CAPTURE_S, SEED, SETTLE_S, Api, bench  # noqa: F401  (fixtures)
+
+N = 3
+Z_MAX = 4.5
+
+
+def _make_app(url: str, imus: int = N):
+    from imulab.app.config import Settings
+    from imulab.app.main import create_app
+
+    return create_app(Settings(database_url=url, simulate=True, simulate_seed=SEED, simulate_imus=imus))
+
+
+@pytest.fixture()
+def api(bench):  # noqa: F811
+    from fastapi.testclient import TestClient
+
+    url, tokens = bench
+    with TestClient(_make_app(url)) as c:
+        yield Api(c, tokens)
+
+
+def _create(api, slots, expect=201, headers=None, **body):
+    body = {"kind": "six-face", "slots": slots, "capture_s": CAPTURE_S, "settle_s": SETTLE_S, **body}
+    r = api.c.post("/api/procedures", json=body, headers={**api.h(), **(headers or {})})
+    assert r.status_code == expect, r.text
+    return r.json()
+
+
+def _run(api, pid):
+    """ready at every step (every slot's checks passed) until the results are shown."""
+    while True:
+        p = api.wait(pid, "awaiting_operator", "reviewing", "awaiting_acceptance")
+        if p["state"] == "awaiting_acceptance":
+            return p
+        if p["state"] == "reviewing":
+            for s in p["slots"]:
+                assert s["state"] in ("captured", "dropped"), (s["index"], s["state"], s["checks"])
+        api.act(pid, "ready")
+
+
+def _against_truth(cal: dict, truth: dict) -> float:
+    """max |estimate - truth| / sigma over bias and matrix."""
+    z = 0.0
+    for key in ("bias", "matrix"):
+        err = np.abs(np.array(cal[key]) - np.array(truth[key]))
+        z = max(z, float(np.max(err / np.array(cal["uncertainty"][key]))))
+    return z
+
+
+def test_six_face_batch_one_calibration_per_unit_against_its_truth(api):
+    serials = [api.unit() for _ in range(N)]
+    slots = [{"serial": s, "imu": f"imu-{k + 1}"} for k, s in enumerate(serials)]
+    p = _create(api, slots)
+    assert p["batch"] and [s["serial"] for s in p["slots"]] == serials
+    assert {s["state"] for s in p["slots"]} == {"awaiting_operator"}
+    assert p["slots"][1]["live_url"] == "/api/devices/imu-2/live" and "drop" in p["actions"]
+    truths = [api.app.state.devices.get(f"imu-{k + 1}")["truth"]["accel"] for k in range(N)]
+    assert not np.allclose(truths[0]["bias"], truths[1]["bias"])  # different units
+    p = _run(api, p["id"])
+    assert {s["state"] for s in p["slots"]} == {"awaiting_acceptance"}
+    for s in p["slots"]:
+        assert s["result"]["simulator_truth"]["bias"]["max_abs_z"] is not None
+    done = api.act(p["id"], "accept")
+    assert done["state"] == "done" and done["calibration_id"] is None
+    zs = []
+    for k, s in enumerate(done["slots"]):
+        assert s["state"] == "done" and s["calibration_id"]
+        cal = api.c.get(f"/api/calibrations/{s['calibration_id']}", headers=api.h()).json()
+        assert cal["unit"] == serials[k]
+        assert cal["conditions"]["batch"] == {"procedure_id": p["id"], "slot": k, "slots": N}
+        assert cal["conditions"]["imu_device"] == f"imu-{k + 1}"
+        zs.append(_against_truth(cal, truths[k]))
+    assert max(zs) <= Z_MAX, zs
+    listed = api.c.get(f"/api/units/{serials[2]}/procedures", headers=api.h()).json()
+    assert [q["id"] for q in listed] == [p["id"]] and listed[0]["serials"] == serials
+
+
+def test_bad_slots_are_refused_naming_the_field_and_store_nothing(api):
+    a, b = api.unit(), api.unit()
+    before = len(api.c.get("/api/procedures", headers=api.h()).json())
+    r = api.c.post("/api/procedures", headers=api.h(), json={"kind": "six-face", "slots": [
+        {"serial": a, "imu": "imu-1"}, {"serial": "NO-SUCH-UNIT", "imu": "imu-2"}]})
+    assert r.status_code == 404 and "NO-SUCH-UNIT" in r.text, r.text
+    for slots, field in (([{"serial": a, "imu": "imu-1"}, {"serial": b, "imu": "imu-1"}], "slots[1].imu"),
+                         ([{"serial": a, "imu": "imu-1"}, {"serial": a, "imu": "imu-2"}], "slots[1].serial"),
+                         ([{"serial": a, "imu": "imu-9"}], "slots[0].imu"),
+                         ([{"serial": a, "imu": "rate-table-1"}], "slots[0].imu")):
+        r = api.c.post("/api/procedures", headers=api.h(), json={"kind": "six-face", "slots": slots})
+        assert r.status_code == 422, r.text
+        assert field in r.text, (field, r.text)
+    r = api.c.post("/api/procedures", headers=api.h(), json={"kind": "six-face", "slots": []})
+    assert r.status_code == 422 and "slots" in r.text
+    assert len(api.c.get("/api/procedures", headers=api.h()).json()) == before
+
+
+def test_idempotent_create_and_a_busy_imu(api):
+    a, b = api.unit(), api.unit()
+    slots = [{"serial": a, "imu": "imu-1"}, {"serial": b, "imu": "imu-2"}]
+    key = {"Idempotency-Key": "batch-key-1"}
+    p1 = _create(api, slots, headers=key)
+    p2 = _create(api, slots, headers=key)
+    assert p1["id"] == p2["id"]
+    c = api.unit()
+    r = api.c.post("/api/procedures", headers=api.h(), json={"kind": "six-face", "slots": [
+        {"serial": c, "imu": "imu-2"}]})
+    assert r.status_code == 409 and "imu-2" in r.text, r.text
+    api.act(p1["id"], "abort")
+    assert {s["state"] for s in api.get(p1["id"])["slots"]} == {"aborted"}
+
+
+def test_retake_one_slot_then_drop_it_the_others_go_on(api):
+    serials = [api.unit() for _ in range(N)]
+    p = _create(api, [{"serial": s, "imu": f"imu-{k + 1}"} for k, s in enumerate(serials)])
+    pid = p["id"]
+    api.act(pid, "ready")
+    p = api.wait(pid, "reviewing")
+    first = [s["steps"][0]["capture_id"] for s in p["slots"]]
+    assert p["retake_scope"] == "failed"
+    p = api.act(pid, "retake", slot=2)
+    assert [s["state"] for s in p["slots"]][:2] == ["captured", "captured"]
+    p = api.wait(pid, "reviewing")
+    again = [s["steps"][0]["capture_id"] for s in p["slots"]]
+    assert again[:2] == first[:2] and again[2] != first[2]  # only slot 2 was captured again
+    assert p["slots"][2]["steps"][0]["attempts"] == 2
+    p = api.act(pid, "drop", slot=2, reason="cracked case")
+    assert p["slots"][2]["state"] == "dropped" and p["slots"][2]["dropped"]["reason"] == "cracked case"
+    api.act(pid, "drop", expect=409, slot=2)
+    p = _run(api, pid)
+    done = api.act(pid, "accept")
+    assert [s["state"] for s in done["slots"]] == ["done", "done", "dropped"]
+    assert done["slots"][2]["calibration_id"] is None
+    cals = api.c.get(f"/api/units/{serials[2]}/calibrations", headers=api.h()).json()
+    assert cals == []
+    audit = api.c.get(f"/api/audit?unit={serials[2]}", headers=api.h("supervisor")).json()
+    text = str(audit)
+    assert "procedure.drop_slot" in text
+
+
+def test_one_unit_procedure_is_the_one_slot_case(api):
+    serial = api.unit()
+    p = api.create(serial)
+    assert p.status_code == 201, p.text
+    p = p.json()
+    assert not p["batch"] and len(p["slots"]) == 1 and p["slots"][0]["serial"] == serial
+    api.act(p["id"], "abort")
