@@ -59,12 +59,11 @@ from . import detect, plans, repository, slots, thermal_service
 from .models import ACTIVE_STATES, Procedure
 from .schemas import (BatchCreate, ProcedureAction, ProcedureCreate, ProcedureOptions, ProcedurePublic, ProcedureSummary,
                       SlotPublic, StepPublic, StepRecord)
+from .results import TITLES, slot_conditions
 from .transitions import SYSTEM, equipment, go_positioning, load, move
 
 log = logging.getLogger("imulab.procedures")
 
-TITLES = {"six-face": "six-face accelerometer calibration", "rate-table": "rate-table gyro calibration",
-          "thermal": "thermal calibration (bias against temperature)"}
 #: Fields only a thermal procedure takes (thermal_service.py).
 THERMAL_FIELDS = ("chamber", "setpoints_c", "mode", "ramp_c_min", "ramp_step_c", "faces", "soak_window_s",
                   "soak_rate_c_min", "max_soak_s", "end_c")
@@ -521,25 +520,6 @@ def _compute(proc: Procedure, caps: dict, row=None, n_slots: int = 1) -> tuple[d
                       "gravity": cond["gravity"], "gravity_source": cond["gravity_source"], "result_units": "SI"}
     conditions.update(slot_conditions(proc, row, n_slots))
     return result, raw, conditions
-
-
-def slot_conditions(proc: Procedure, row, n_slots: int) -> dict:
-    """What a slot's stored calibration records of its procedure: the IMU, the batch and slot, the equipment."""
-    index = 0 if row is None else row.slot_index
-    imu, serial, sim = (proc.imu_device, proc.imu_serial, proc.simulated) if row is None else (
-        row.imu_device, row.imu_serial, row.simulated)
-    by_slot = proc.conditions.get("equipment_by_slot") or []
-    used = by_slot[index] if index < len(by_slot) else proc.conditions.get("equipment")
-    batch = f", slot {index} of {n_slots}" if n_slots > 1 else ""
-    out = {"procedure_id": proc.id, "imu_device": imu, "imu_serial": serial, "simulated": sim,
-           "capture_s": proc.capture_s,
-           "procedure": f"guided {TITLES[proc.kind].lower()} procedure #{proc.id} (imulab){batch}, "
-                        f"{len(proc.plan)} steps of {proc.capture_s:g} s, operator {proc.operator}",
-           "equipment": list(used or [f"IMU: {proc.imu_model or 'unknown model'}, serial {serial or 'not reported'}, "
-                                      f"device {imu}" + (" (SIMULATED)" if sim else "")])}
-    if n_slots > 1:
-        out["batch"] = {"procedure_id": proc.id, "slot": index, "slots": n_slots}
-    return out
 
 
 def _finish(session: Session, proc: Procedure, rows, *, actor: str) -> None:

@@ -27,23 +27,19 @@ from __future__ import annotations
 
 import logging
 import math
-import queue
-import threading
 import time
 from dataclasses import dataclass
-from datetime import datetime, timezone
 
 import numpy as np
 
 from ...devices.chamber import SoakMonitor
 from . import detect, thermal_service
-from .runner_control import RunnerControl
+from .slot_runner import SlotPhase, SlotRunner, slot_phases
 
 log = logging.getLogger("imulab.procedures")
 
 #: Blocks that arrived this soon after the fixture turned the unit may hold samples from before.
 PLACE_SKIP_S = 0.06
-STALL_S = 2.0
 #: Readings of the unit's temperature wanted per soak window (the rate is a least-squares slope).
 READINGS_PER_WINDOW = 8
 MAX_TEMPERATURE_HZ = 10.0
@@ -64,8 +60,7 @@ class ThermalPhase:
     prev_face: str | None
     settle_s: float
     rate_hz: float
-    imu: str
-    imu_serial: str | None
+    slots: tuple[SlotPhase, ...]
     chamber: str
     simulated: bool
     place: bool
@@ -86,13 +81,17 @@ class ThermalPhase:
     def settle_n(self) -> int:
         return max(3, int(math.ceil(self.settle_s * self.rate_hz - 1e-9)))
 
+    @property
+    def capturing(self) -> list[SlotPhase]:
+        return [sl for sl in self.slots if sl.capture]
+
 
 def thermal_phase(engine, proc, place: bool = False) -> ThermalPhase:
     th = proc.conditions["thermal"]
     i = proc.step_index
     return ThermalPhase(state=proc.state, step_index=i, attempt=proc.attempt, step=dict(proc.plan[i]),
                         prev_face=proc.plan[i - 1]["face"] if i > 0 else None, settle_s=proc.settle_s,
-                        rate_hz=proc.rate_hz, imu=proc.imu_device, imu_serial=proc.imu_serial,
+                        rate_hz=proc.rate_hz, slots=slot_phases(proc),
                         chamber=proc.chamber_device, simulated=proc.simulated, place=place,
                         ramp_c_min=float(th["ramp_c_min"]), soak_window_s=float(th["soak_window_s"]),
                         soak_rate_c_min=float(th["soak_rate_c_min"]), max_soak_s=float(th["max_soak_s"]))
@@ -139,14 +138,22 @@ class _Trace:
                 "air_c": [r(v) for v in cols[2]], "imu_c": [r(v) for v in cols[3]]}
 
 
-class ThermalRunner(RunnerControl):
-    """The live side of one thermal procedure (a daemon thread)."""
+class ThermalRunner(SlotRunner):
+    """The live side of one thermal procedure (a daemon thread): every slot's unit in the one chamber.
+
+    Per slot: its IMU's samples and temperatures (0xD1), its soak monitor; a
+    step captures when the chamber's air is stable and every capturing slot's
+    unit has soaked (or ``max_soak_s`` passed), or, on a ramp, every unit has
+    crossed the step's temperature, and every one is still on its face.
+    """
+
+    what = "run"
 
     def __init__(self, engine, procedure_id: int, phase: ThermalPhase):
         super().__init__(engine, procedure_id, phase)
         self._trace = _Trace()
         self._soak_info: dict = {}
-        self._restore_hz: tuple | None = None
+        self._restore_hz: dict[int, tuple] = {}
 
     # ------------------------------------------------------------ control: the engine's Runner interface
     def live(self) -> dict:
@@ -154,20 +161,9 @@ class ThermalRunner(RunnerControl):
         out["trace"] = self._trace.to_dict()
         return out
 
-    @property
-    def key(self) -> tuple:
-        """(state, step, attempt) this runner works on (the engine's Runner interface; a station compares it)."""
-        with self._plock:
-            return self._phase.key
-
-    def _set_live(self, **kw):
-        with self._plock:
-            self._live.update(kw)
-            self._live["updated_at"] = datetime.now(timezone.utc).isoformat()
-            live = dict(self._live) if self.engine.on_live is not None else None
-        if live is not None:  # a station publishes it to the API servers (app/station.py): one NOTIFY each
-            live["trace"] = self._trace.to_dict(CHANNEL_TRACE_POINTS)
-            self.engine.on_live(self.pid, live)
+    def _publishable(self) -> dict:
+        # a station publishes it to the API servers (app/station.py): one NOTIFY each
+        return {**self._live, "trace": self._trace.to_dict(CHANNEL_TRACE_POINTS)}
 
     # ------------------------------------------------------------ devices
     @property
@@ -180,62 +176,39 @@ class ThermalRunner(RunnerControl):
     def _speed(self, chamber) -> float:
         return float(getattr(chamber, "speed", 1.0) or 1.0)
 
-    def _subscribe(self, phase):
-        dm = self.dm
-        if dm is None:
-            return None, "the device manager is not running"
-        try:
-            d = dm.get(phase.imu)
-        except KeyError:
-            return None, f"The IMU {phase.imu} is not connected. Connect it; the run waits."
-        if phase.imu_serial and d.get("serial") and d["serial"] != phase.imu_serial:
-            return None, (f"{phase.imu} is now unit {d['serial']}, but this run began with unit {phase.imu_serial}. "
-                          "Connect that unit (or abort).")
-        rate = d.get("rate_hz")
-        if rate and abs(float(rate) - phase.rate_hz) > 1e-6 * phase.rate_hz:
-            return None, (f"{phase.imu} samples at {float(rate):g} Hz; this run needs {phase.rate_hz:g} Hz. "
-                          "Set the rate back.")
+    def _other_problem(self, phase) -> str | None:
         try:
             self._chamber(phase)
         except KeyError:
-            return None, f"The temperature chamber {phase.chamber} is not connected. Connect it; the run waits."
-        try:
-            return dm.subscribe_queue(phase.imu), None
-        except KeyError as e:
-            return None, str(e)
+            return f"The temperature chamber {phase.chamber} is not connected. Connect it; the run waits."
+        return None
 
     def _temperature_rate(self, phase, chamber):
-        """Poll the unit's temperature often enough for the soak window (in chamber time)."""
-        try:
-            stream = self.dm.stream(phase.imu)
-        except KeyError:
-            return
+        """Poll every unit's temperature often enough for the soak window (in chamber time)."""
         want = READINGS_PER_WINDOW * self._speed(chamber) / phase.soak_window_s
-        if self._restore_hz is None or self._restore_hz[0] is not stream:
-            self._restore_hz = (stream, float(getattr(stream, "temperature_hz", 1.0)))
-        base = self._restore_hz[1]
-        stream.temperature_hz = float(min(MAX_TEMPERATURE_HZ, max(base, want, 1.0)))
+        for sl in phase.slots:
+            try:
+                stream = self.dm.stream(sl.imu)
+            except KeyError:
+                continue
+            old = self._restore_hz.get(sl.index)
+            if old is None or old[0] is not stream:
+                self._restore_hz[sl.index] = old = (stream, float(getattr(stream, "temperature_hz", 1.0)))
+            stream.temperature_hz = float(min(MAX_TEMPERATURE_HZ, max(old[1], want, 1.0)))
 
     # ------------------------------------------------------------ thread
     def _run(self):
-        sub = None
-        last_block = time.monotonic()
         phase = None
         try:
             while not self._stop.is_set():
                 with self._plock:
                     fresh, self._fresh = self._fresh, False
-                    phase = self._phase
+                    prev, phase = phase, self._phase
                 if fresh:
-                    self._enter(phase)
-                if sub is None:
-                    sub, problem = self._subscribe(phase)
-                    if sub is None:
-                        self._set_live(device=problem, detection=None)
-                        self._stop.wait(1.0)
-                        continue
-                    self._set_live(device=None)
-                    last_block = time.monotonic()
+                    self._enter(phase, prev)
+                if not self._subscribe_missing(phase):
+                    self._stop.wait(1.0)
+                    continue
                 try:
                     if not self._started:
                         self._start_step(phase)
@@ -246,58 +219,42 @@ class ThermalRunner(RunnerControl):
                                           f"({getattr(e, 'message', e)}); the run waits and tries again.")
                     self._stop.wait(2.0)
                     continue
-                try:
-                    block = sub.queue.get(timeout=0.05)
-                except queue.Empty:
-                    idle = time.monotonic() - last_block
-                    if idle > STALL_S:
-                        self._set_live(device=f"No data from {phase.imu} for {idle:.0f} s. Check the cable; the "
-                                              "run waits.")
-                        try:
-                            self.dm.get(phase.imu)
-                        except KeyError:
-                            sub.close()
-                            sub = None
+                got = self._next_block(phase, 0.05)
+                if got is None:
                     continue
-                last_block = time.monotonic()
-                if self._live.get("device"):
-                    self._set_live(device=None)
                 try:
-                    self._on_block(phase, block)
+                    self._on_block(phase, *got)
                 except Exception:
                     log.exception("procedure %s: processing a block failed", self.pid)
-                    self._set_live(device="internal error while reading the IMU's data (see the server log)")
+                    self._slot_live(got[0], device="internal error while reading the IMU's data (see the server "
+                                                   "log)")
                     self._stop.wait(0.5)
         finally:
-            if sub is not None:
-                sub.close()
-            if self._restore_hz is not None:
-                self._restore_hz[0].temperature_hz = self._restore_hz[1]
+            self._close_feeds()
+            for stream, hz in self._restore_hz.values():
+                stream.temperature_hz = hz
 
-    def _enter(self, phase: ThermalPhase):
-        self._win_a = np.empty((0, 3))
-        self._win_g = np.empty((0, 3))
-        self._cap: list[np.ndarray] = []
-        self._cap_mono: list[np.ndarray] = []
-        self._cap_n = 0
-        self._missing = 0
-        self._started_at = None
-        self._t0 = None
-        self._skip_until = 0.0
+    def _enter(self, phase: ThermalPhase, prev: ThermalPhase | None):
+        self._sync_feeds(phase)
+        if prev is not None and prev.key == phase.key:
+            return  # a slot dropped: the others go on where they are
+        for f in self._feeds.values():
+            f.reset()
+            f.monitor = SoakMonitor(phase.soak_window_s, phase.soak_rate_c_min)
+            f.last_reading = None
+            f.imu_c = None
+            f.live["captured_s"] = 0.0 if phase.state == "capturing" else None
         self._started = False
         self._next_tick = 0.0
-        self._monitor = SoakMonitor(phase.soak_window_s, phase.soak_rate_c_min)
-        self._last_reading = None
         self._pos_started = None   # chamber time when positioning began
         self._soak_started = None  # chamber time when the air reached the setpoint band
-        self._imu_c = None
         if phase.state == "positioning":
             self._soak_info = {}
         self._set_live(captured_s=0.0 if phase.state == "capturing" else None, phase=phase.state,
                        detection=None, stage="capturing" if phase.state == "capturing" else None)
 
     def _start_step(self, phase: ThermalPhase):
-        """Send the chamber where the step wants it (if it is not there), let the fixture turn the unit."""
+        """Send the chamber where the step wants it (if it is not there), let the fixture turn the units."""
         self._started = True
         chamber = self._chamber(phase)
         self._temperature_rate(phase, chamber)
@@ -308,12 +265,24 @@ class ThermalRunner(RunnerControl):
         if abs(float(chamber.setpoint_c()) - target) > 1e-6:
             chamber.set_setpoint(target, phase.ramp_c_min)
         face = phase.step.get("face")
-        if phase.simulated and face and (phase.place or face != phase.prev_face):
-            fixture = self.dm.fixture(phase.imu)
-            if fixture is not None:
-                fixture.set_face(face)
-                self._skip_until = time.time() + PLACE_SKIP_S
-                self._win_a, self._win_g = np.empty((0, 3)), np.empty((0, 3))
+        if face and (phase.place or face != phase.prev_face) and self.engine.turn(phase, face):
+            for f in self._feeds.values():
+                f.skip_until = time.time() + PLACE_SKIP_S
+                f.win_a, f.win_g = np.empty((0, 3)), np.empty((0, 3))
+
+    def _read_temperatures(self, phase, now: float, th_now: float, speed: float):
+        """Each slot's latest 0xD1 reading into its soak monitor."""
+        for sl in phase.slots:
+            f = self._feeds[sl.index]
+            try:
+                reading = self.dm.stream(sl.imu).temperature
+            except KeyError:
+                reading = None
+            if reading is not None and reading.get("host_time") != f.last_reading:
+                f.last_reading = reading.get("host_time")
+                f.imu_c = float(reading["imu_c"])
+                age = max(now - float(reading.get("host_time") or now), 0.0)
+                f.monitor.add(th_now - age * speed, f.imu_c)
 
     def _tick(self, phase: ThermalPhase):
         """Chamber and unit temperatures; while positioning, decide whether the step may capture."""
@@ -326,107 +295,103 @@ class ThermalRunner(RunnerControl):
         self._next_tick = now + period
         cs = chamber.state()
         th_now = chamber.now()
-        try:
-            reading = self.dm.stream(phase.imu).temperature
-        except KeyError:
-            reading = None
-        if reading is not None and reading.get("host_time") != self._last_reading:
-            self._last_reading = reading.get("host_time")
-            self._imu_c = float(reading["imu_c"])
-            age = max(now - float(reading.get("host_time") or now), 0.0)
-            self._monitor.add(th_now - age * speed, self._imu_c)
-        self._trace.add(time.time(), cs.get("setpoint_c"), cs.get("air_c"), self._imu_c)
+        self._read_temperatures(phase, now, th_now, speed)
+        feeds = [self._feeds[sl.index] for sl in phase.slots]
+        first = feeds[0] if feeds else None
+        self._trace.add(time.time(), cs.get("setpoint_c"), cs.get("air_c"), first.imu_c if first else None)
         step = phase.step
         band = chamber.criterion.band_c
         if self._soak_started is None and abs(float(cs["air_c"]) - float(step["chamber_c"])) <= band:
             self._soak_started = th_now
-        rate = self._monitor.rate_c_min()
+        watched = [self._feeds[sl.index] for sl in phase.capturing] or feeds
+        rates = [f.monitor.rate_c_min() for f in watched]
+        known = [abs(r) for r in rates if r is not None]
+        rate = None if len(known) < len(rates) else (max(known) if known else None)
+        soaked = all(f.monitor.soaked() for f in watched)
         soak = {"window_s": phase.soak_window_s, "limit_c_min": phase.soak_rate_c_min,
                 "rate_c_min": None if rate is None else round(rate, 4),
                 "elapsed_s": None if self._soak_started is None else th_now - self._soak_started,
                 "positioning_s": None if self._pos_started is None else th_now - self._pos_started,
-                "max_s": phase.max_soak_s, "soaked": self._monitor.soaked(), "air_stable": bool(cs.get("stable"))}
+                "max_s": phase.max_soak_s, "soaked": soaked, "air_stable": bool(cs.get("stable"))}
+        for f in feeds:
+            r = f.monitor.rate_c_min()
+            f.live.update(imu_c=f.imu_c, soak={"rate_c_min": None if r is None else round(r, 4),
+                                               "soaked": f.monitor.soaked()})
         live = {"chamber": {"setpoint_c": cs.get("setpoint_c"), "air_c": cs.get("air_c"),
                             "stable": bool(cs.get("stable"))},
-                "imu_c": self._imu_c, "speed": speed, "soak": soak, "chamber_now_s": th_now}
+                "imu_c": first.imu_c if first else None, "speed": speed, "soak": soak, "chamber_now_s": th_now}
         if phase.state != "positioning":
             self._set_live(**live, stage="capturing" if phase.state == "capturing" else "waiting")
             return
-        full = self._win_a.shape[0] >= phase.settle_n
-        det = detect.status("six-face", {"face": step["face"]}, self._win_a, self._win_g, self.engine.limits) \
-            if self._win_a.shape[0] >= 3 else None
-        still = bool(det is not None and det.ok and full)
+        dets = [detect.status("six-face", {"face": step["face"]}, f.win_a, f.win_g, self.engine.limits)
+                if f.win_a.shape[0] >= 3 else None for f in watched]
+        for f, det in zip(watched, dets):
+            f.live["detection"] = None if det is None else det.to_dict()
+        still = all(det is not None and det.ok and f.win_a.shape[0] >= phase.settle_n for f, det in zip(watched, dets))
         go, timeout = False, False
         if step.get("trigger_c") is not None:
             stage = "ramping"
             d = float(step.get("direction", 1.0))
-            if self._imu_c is not None and (self._imu_c - float(step["trigger_c"])) * d >= 0:
+            if all(f.imu_c is not None and (f.imu_c - float(step["trigger_c"])) * d >= 0 for f in watched):
                 stage = "settling"
                 go = still
         elif step.get("soak"):
             air_ok = bool(cs.get("stable"))
             stage = "soaking" if self._soak_started is not None else "ramping"
             timeout = self._pos_started is not None and th_now - self._pos_started > phase.max_soak_s
-            if (air_ok and self._monitor.soaked()) or timeout:
+            if (air_ok and soaked) or timeout:
                 stage = "settling"
                 go = still
         else:
             stage = "settling"
             go = still
-        self._set_live(**live, stage=stage, detection=None if det is None else det.to_dict())
+        det0 = dets[0] if dets else None
+        self._set_live(**live, stage=stage, detection=None if det0 is None else det0.to_dict())
         if go:
             self._soak_info = {"soak_s": soak["positioning_s"], "soak_timeout": bool(timeout),
                                "unit_rate_c_min": soak["rate_c_min"], "air_c": cs.get("air_c"),
-                               "air_stable": bool(cs.get("stable")), "imu_c": self._imu_c}
+                               "air_stable": bool(cs.get("stable")), "imu_c": first.imu_c if first else None}
+            for f in watched:
+                r = f.monitor.rate_c_min()
+                f.soak_info = {**self._soak_info, "imu_c": f.imu_c,
+                               "unit_rate_c_min": None if r is None else round(r, 4)}
             thermal_service.positioned(self.engine.factory, self.engine, self.pid, phase.key, self._soak_info)
 
-    def _on_block(self, phase: ThermalPhase, block):
-        if self._skip_until and block.host_time and block.host_time < self._skip_until:
+    def _on_block(self, phase: ThermalPhase, feed, block):
+        if feed.skip_until and block.host_time and block.host_time < feed.skip_until:
             return
         if phase.state == "capturing":
-            self._capture(phase, block)
+            if any(sl.index == feed.index for sl in phase.capturing):
+                self._capture(phase, feed, block)
             return
-        self._win_a = np.vstack([self._win_a, block.accel])[-phase.settle_n:]
-        self._win_g = np.vstack([self._win_g, block.gyro])[-phase.settle_n:]
+        feed.window(block, phase.settle_n)
 
-    def _capture(self, phase: ThermalPhase, block):
-        if self._started_at is None:
-            self._started_at = datetime.now(timezone.utc)
-            self._t0 = float(block.t[0])
-            self._missing += sum(gp.missing for gp in block.gaps if gp.index > 0)
-        else:
-            self._missing += block.missing
-        # Each sample's arrival on the monotonic clock of the temperature readings:
-        # the block's arrival, less the device time to its last sample.
-        mono_end = (block.host_time or time.time()) - (time.time() - time.monotonic())
-        mono = mono_end - (block.t[-1] - block.t)
-        rows = np.column_stack([block.t - self._t0, block.accel, block.gyro])
-        need = phase.capture_n - self._cap_n
-        self._cap.append(rows[:need])
-        self._cap_mono.append(mono[:need])
-        self._cap_n += min(need, rows.shape[0])
-        self._set_live(captured_s=self._cap_n / phase.rate_hz)
-        if self._cap_n < phase.capture_n:
+    def _capture(self, phase: ThermalPhase, feed, block):
+        feed.take(block, phase.capture_n, with_mono=True)
+        self._slot_live(feed, captured_s=feed.cap_n / phase.rate_hz)
+        feeds = [self._feeds[sl.index] for sl in phase.capturing]
+        if any(f.cap_n < phase.capture_n for f in feeds):
             return
-        samples, mono = np.vstack(self._cap), np.concatenate(self._cap_mono)
-        started, missing = self._started_at, int(self._missing)
-        self._cap, self._cap_mono, self._cap_n, self._missing, self._started_at = [], [], 0, 0, None
-        temps = self._temperatures(phase, mono)
+        taken = {}
+        for f, sl in zip(feeds, phase.capturing):
+            mono = np.concatenate(f.cap_mono)
+            f.cap_mono = []
+            samples, missing, started = f.taken()
+            info = dict(getattr(f, "soak_info", None) or self._soak_info)
+            taken[f.index] = (np.column_stack([samples, self._temperatures(sl.imu, mono)]), missing, started, info)
         try:
-            thermal_service.captured(self.engine.factory, self.engine, self.pid, phase.key,
-                                     np.column_stack([samples, temps]), missing, started, dict(self._soak_info))
+            thermal_service.captured(self.engine.factory, self.engine, self.pid, phase.key, taken)
         except Exception as e:  # e.g. the database went away: capture this step again
             log.exception("procedure %s: storing the capture failed", self.pid)
             self._set_live(device=f"The capture could not be stored ({type(e).__name__}); capturing it again.")
 
-    def _temperatures(self, phase: ThermalPhase, mono: np.ndarray) -> np.ndarray:
+    def _temperatures(self, imu: str, mono: np.ndarray) -> np.ndarray:
         """The unit's temperature at each sample: linear between the 0xD1 readings (held past the ends)."""
         try:
-            hist = list(self.dm.stream(phase.imu).temperature_history)
+            hist = list(self.dm.stream(imu).temperature_history)
         except KeyError:
             hist = []
         if not hist:
             return np.full(mono.shape[0], np.nan)
         ht, hc = np.array(hist, dtype=float).T
         return np.interp(mono, ht, hc)
-

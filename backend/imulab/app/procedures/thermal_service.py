@@ -40,6 +40,7 @@ from ..db import utcnow
 from ..errors import Conflict
 from ..idempotency import Idempotency
 from . import detect, repository, slots, transitions
+from .results import slot_conditions
 from . import thermal_plan as tp
 from .models import ACTIVE_STATES
 from .transitions import SYSTEM, load, move
@@ -279,51 +280,75 @@ def capture_checks(proc, step: dict, samples: np.ndarray, missing: int, info: di
     return checks, summary
 
 
-def _given_up(caps, index: int) -> bool:
-    mine = [c for c in caps if c.step_index == index]
+def _given_up(caps, index: int, slot_index: int | None = None) -> bool:
+    """The step is over for the slot (of ``caps``' only slot when None): accepted, or failed MAX_ATTEMPTS times."""
+    mine = [c for c in caps if c.step_index == index and (slot_index is None or c.slot_index == slot_index)]
     if any(c.status == "accepted" for c in mine):
         return True
     return bool(mine) and max(c.attempt for c in mine) >= tp.MAX_ATTEMPTS and not mine[-1].passed
 
 
-def _next_index(session, proc) -> int | None:
+def _next_index(session, proc, rows) -> int | None:
+    """The first step some active slot is not over with."""
     caps = repository.capture_summaries(session, proc.id)
+    live = [r.slot_index for r in slots.active(rows)]
     for i in range(len(proc.plan)):
-        if not _given_up(caps, i):
+        if not all(_given_up(caps, i, k) for k in live):
             return i
     return None
 
 
-def captured(factory, engine, procedure_id: int, key: tuple, samples: np.ndarray, missing: int, started_at,
-             info: dict) -> bool:
-    """A capture ended: store it; go on to the next step, take it again, or finish."""
+def captured(factory, engine, procedure_id: int, key: tuple, taken: dict) -> bool:
+    """A capture ended: store each slot's; go on to the next step, take the failed slots again, or finish.
+
+    ``taken``: slot index -> (samples with the temperature column, missing, started_at, soak info).
+    """
     finished = None
     with engine.lock(procedure_id), factory() as s:
         proc = load(s, procedure_id, for_update=True)
         if (proc.state, proc.step_index, proc.attempt) != ("capturing", key[1], key[2]):
             return False
         step = proc.plan[proc.step_index]
-        checks, summary = capture_checks(proc, step, samples, missing, info, engine.limits)
-        ok = detect.passed(checks)
-        cap = repository.add_capture(s, procedure_id=proc.id, step_index=proc.step_index, attempt=proc.attempt,
-                                     label=step["label"], rate_hz=proc.rate_hz, samples=samples, missing=missing,
-                                     summary=summary, checks=checks, passed=ok, started_at=started_at)
-        failed = [c["detail"] for c in checks if not c["passed"] and c.get("severity") != "warning"]
-        if ok:
-            cap.status = "accepted"
+        rows = slots.of(s, proc)
+        many = len(rows) > 1
+        failed_caps, fails, ids, n = [], [], [], 0
+        for i, (samples, missing, started_at, info) in sorted(taken.items()):
+            if rows[i].status != "active":
+                continue  # dropped while capturing
+            checks, summary = capture_checks(proc, step, samples, missing, info, engine.limits)
+            ok = detect.passed(checks)
+            cap = repository.add_capture(s, procedure_id=proc.id, slot_index=i, step_index=proc.step_index,
+                                         attempt=proc.attempt, label=step["label"], rate_hz=proc.rate_hz,
+                                         samples=samples, missing=missing, summary=summary, checks=checks,
+                                         passed=ok, started_at=started_at)
+            ids.append(cap.id)
+            n += int(samples.shape[0])
+            if ok:
+                cap.status = "accepted"
+            else:
+                failed_caps.append(cap)
+                why = "; ".join(c["detail"] for c in checks if not c["passed"] and c.get("severity") != "warning")
+                fails.append((f"slot {i} ({repository.unit_serial(s, rows[i].unit_id)}): " if many else "") + why)
+        where = _where(proc)
         move(s, proc, "reviewing", actor=SYSTEM, action="captured",
-             message=f"{_where(proc)} captured." if ok else f"{_where(proc)} failed: {'; '.join(failed)}.",
-             detail={"capture_id": cap.id, "passed": ok, "n_samples": int(samples.shape[0]), "missing": missing})
+             message=f"{where} captured." if not fails else f"{where} failed: {' | '.join(fails)}.",
+             detail={"passed": not fails, "n_samples": n,
+                     **({"capture_ids": ids} if many else {"capture_id": ids[0] if ids else None})})
         s.flush()
-        if not ok and proc.attempt < tp.MAX_ATTEMPTS:
-            cap.status = "retaken"
+        if fails and proc.attempt < tp.MAX_ATTEMPTS:
+            again = failed_caps if slots.retake_scope(proc) == "failed" else [
+                c for c in repository.capture_summaries(s, proc.id) if c.step_index == proc.step_index
+                and c.status != "retaken"]
+            for c in again:
+                c.status = "retaken"
+            s.flush()
             transitions.go_positioning(s, proc, proc.step_index, positioning_message, actor=SYSTEM, action="retake",
-                                       note=f"{_where(proc)} failed ({'; '.join(failed)}); taking it again "
+                                       note=f"{where} failed ({' | '.join(fails)}); taking it again "
                                             f"(attempt {proc.attempt + 1} of {tp.MAX_ATTEMPTS}). ")
         else:
-            note = f"{_where(proc)} captured. " if ok else (
-                f"{_where(proc)} failed {tp.MAX_ATTEMPTS} times ({'; '.join(failed)}); going on without it. ")
-            nxt = _next_index(s, proc)
+            note = f"{where} captured. " if not fails else (
+                f"{where} failed {tp.MAX_ATTEMPTS} times ({' | '.join(fails)}); going on without it. ")
+            nxt = _next_index(s, proc, rows)
             if nxt is None:
                 finished = finish(s, engine, proc, note=note)
             else:
@@ -336,9 +361,9 @@ def captured(factory, engine, procedure_id: int, key: tuple, samples: np.ndarray
 
 
 # ---------------------------------------------------------------- result
-def _segments(session, proc):
-    """Accepted captures in plan order: core segments and the raw captures as the REST endpoint stores them."""
-    caps = {c.step_index: c for c in repository.captures(session, proc.id) if c.status == "accepted"}
+def _segments(session, proc, slot_index: int = 0):
+    """A slot's accepted captures in plan order: core segments and the raw captures as the REST endpoint stores them."""
+    caps = {c.step_index: c for c in repository.captures(session, proc.id, slot_index) if c.status == "accepted"}
     segs, raw, used = [], [], []
     for i in range(len(proc.plan)):
         c = caps.get(i)
@@ -354,9 +379,10 @@ def _segments(session, proc):
     return segs, raw, used
 
 
-def compute(session, proc) -> tuple[dict, list[RawCapture], dict]:
+def compute(session, proc, row=None, n_slots: int = 1) -> tuple[dict, list[RawCapture], dict]:
+    """One slot's fit (``row``; None: slot 0) from its accepted captures."""
     th = proc.conditions["thermal"]
-    segs, raw, used = _segments(session, proc)
+    segs, raw, used = _segments(session, proc, 0 if row is None else row.slot_index)
     if not segs:
         raise InputError("segments", "no setpoint was captured successfully")
     g = proc.conditions["gravity"]
@@ -377,17 +403,17 @@ def compute(session, proc) -> tuple[dict, list[RawCapture], dict]:
                                   value=float(len(used)), limit=float(len(proc.plan)),
                                   severity="warning").to_dict())
     cond = proc.conditions
+    own = slot_conditions(proc, row, n_slots)
     conditions = {"rate_hz": proc.rate_hz, "accel_units": "m/s^2", "gyro_units": "rad/s", "gravity": g,
                   "gravity_source": cond["gravity_source"], "latitude_deg": cond.get("latitude_deg"),
                   "altitude_m": cond.get("altitude_m"), "faces": [s.face for s in segs], "reference_c": None,
                   "block_s": th["block_s"], "chunk_s": th["chunk_s"], "max_order": core_thermal.MAX_ORDER,
-                  "order": None, "result_units": "SI", "procedure_id": proc.id, "imu_device": proc.imu_device,
-                  "imu_serial": proc.imu_serial, "simulated": proc.simulated, "chamber": proc.chamber_device,
-                  "setpoints_c": th["setpoints_c"], "mode": th["mode"], "capture_s": proc.capture_s,
-                  "procedure": f"guided thermal procedure #{proc.id} (imulab), {th['mode']} "
-                               f"{', '.join(f'{v:g}' for v in th['setpoints_c'])} C, {len(proc.plan)} captures of "
-                               f"{proc.capture_s:g} s, operator {proc.operator}",
-                  "equipment": list(cond.get("equipment") or [])}
+                  "order": None, "result_units": "SI", **own, "chamber": proc.chamber_device,
+                  "setpoints_c": th["setpoints_c"], "mode": th["mode"],
+                  "procedure": f"guided thermal procedure #{proc.id} (imulab)"
+                               + (f", slot {own['batch']['slot']} of {n_slots}" if n_slots > 1 else "")
+                               + f", {th['mode']} {', '.join(f'{v:g}' for v in th['setpoints_c'])} C, "
+                                 f"{len(proc.plan)} captures of {proc.capture_s:g} s, operator {proc.operator}"}
     return result, raw, conditions
 
 
@@ -402,35 +428,65 @@ def _in_chamber_time(check: dict, speed: float) -> dict:
 
 
 def finish(session, engine, proc, *, note: str = "") -> bool:
-    """Every step done: fit and store (done), or stop with the reason (awaiting_acceptance). Not committed."""
+    """Every step done: fit and store each slot's (done), or stop with the reason (awaiting_acceptance).
+
+    A slot whose fit cannot be computed is not stored and shows its error; the
+    others are. Not committed.
+    """
     proc.step_index = len(proc.plan) - 1
-    try:
-        result, raw, conditions = compute(session, proc)
-    except InputError as e:
-        proc.error = e.to_dict()
+    rows = slots.of(session, proc)
+    live = slots.active(rows)
+    fits = {}
+    for row in live:
+        try:
+            fits[row.slot_index] = compute(session, proc, row, len(rows))
+            row.error = None
+        except InputError as e:
+            row.result, row.error = None, e.to_dict()
+    if not fits:
+        err = live[0].error if live else {"field": "slots", "message": "no slot is left"}
+        proc.error = err
         proc.result = None
         move(session, proc, "awaiting_acceptance", actor=SYSTEM, action="finish",
-             message=f"{note}The thermal calibration could not be computed: {e.message}. Retake setpoints or "
-                     "abort.", detail={"error": e.to_dict()})
+             message=f"{note}The thermal calibration could not be computed: {err['message']}. Retake setpoints or "
+                     "abort.", detail={"error": err})
         return False
-    unit = repository.unit_of(session, proc, for_update=True)
     principal = _Actor(proc.created_by)
-    cal = store(session, unit, kind="thermal", result=result, conditions=conditions, raw=raw, principal=principal)
-    session.flush()
-    proc.calibration_id = cal.id
-    proc.result = result
-    proc.error = None
-    failed = [c for c in result["checks"] if not c["passed"] and c.get("severity") != "warning"]
-    warned = [c for c in result["checks"] if not c["passed"] and c.get("severity") == "warning"]
-    verdict = ("All checks passed" if not failed and not warned else
-               f"{len(failed)} check(s) failed" if failed else f"all checks passed, {len(warned)} warning(s)")
+    stored, failed_n, warned_n = [], 0, 0
+    for row in live:
+        if row.slot_index not in fits:
+            continue
+        result, raw, conditions = fits[row.slot_index]
+        unit = repository.unit_of_slot(session, row, for_update=True)
+        cal = store(session, unit, kind="thermal", result=result, conditions=conditions, raw=raw, principal=principal)
+        session.flush()
+        row.calibration_id, row.result, row.status = cal.id, result, "done"
+        stored.append((unit, cal))
+        failed_n += any(not c["passed"] and c.get("severity") != "warning" for c in result["checks"])
+        warned_n += any(not c["passed"] and c.get("severity") == "warning" for c in result["checks"])
+        record(session, principal, "procedure.accept", "procedure", proc.id, unit_serial=unit.serial,
+               detail={"calibration_id": cal.id, "kind": "thermal", "slot": row.slot_index})
     at = datetime.now(timezone.utc).strftime("%H:%M UTC")
-    move(session, proc, "done", actor=SYSTEM, action="finish",
-         message=f"{note}Finished at {at}. {verdict}. Stored as thermal calibration #{cal.id} (revision "
-                 f"{cal.revision}, draft); a supervisor approves it on the calibration page.",
-         detail={"calibration_id": cal.id, "passed": not failed})
-    record(session, principal, "procedure.accept", "procedure", proc.id, unit_serial=unit.serial,
-           detail={"calibration_id": cal.id, "kind": "thermal"})
+    proc.error = None
+    if len(rows) == 1:
+        unit, cal = stored[0]
+        proc.calibration_id, proc.result = cal.id, rows[0].result
+        failed = [c for c in proc.result["checks"] if not c["passed"] and c.get("severity") != "warning"]
+        warned = [c for c in proc.result["checks"] if not c["passed"] and c.get("severity") == "warning"]
+        verdict = ("All checks passed" if not failed and not warned else
+                   f"{len(failed)} check(s) failed" if failed else f"all checks passed, {len(warned)} warning(s)")
+        msg = (f"{note}Finished at {at}. {verdict}. Stored as thermal calibration #{cal.id} (revision "
+               f"{cal.revision}, draft); a supervisor approves it on the calibration page.")
+        detail = {"calibration_id": cal.id, "passed": not failed}
+    else:
+        unstored = [r for r in live if r.slot_index not in fits]
+        msg = (f"{note}Finished at {at}. Stored {len(stored)} thermal calibrations (drafts): "
+               + ", ".join(f"{u.serial} #{c.id}" for u, c in stored)
+               + (f"; {failed_n} with failed checks" if failed_n else "")
+               + (f"; not computed for {', '.join(f'slot {r.slot_index}' for r in unstored)}" if unstored else "")
+               + ". A supervisor approves them on the calibration pages.")
+        detail = {"calibration_ids": [c.id for _, c in stored], "passed": not failed_n and not unstored}
+    move(session, proc, "done", actor=SYSTEM, action="finish", message=msg, detail=detail)
     return True
 
 
@@ -454,16 +510,19 @@ def public_extra(session, engine, proc, live: dict | None) -> dict:
     for c in caps:
         t = (c.summary or {}).get("thermal")
         if c.status in ("accepted", "pending") and t and t.get("temperature_c") is not None:
-            points.append({"step": c.step_index, "label": c.label, "accepted": c.status == "accepted",
+            points.append({"step": c.step_index, "slot": c.slot_index, "label": c.label,
+                           "accepted": c.status == "accepted",
                            "temperature_c": t["temperature_c"], "bias": t["bias"], "face": t.get("face")})
     measured = [((c.summary or {}).get("thermal") or {}).get("soak_s") for c in caps
-                if c.status == "accepted" and proc.plan[c.step_index].get("soak") and c.step_index > 0]
+                if c.status == "accepted" and proc.plan[c.step_index].get("soak") and c.step_index > 0
+                and c.slot_index == 0]
     soak_est = tp.soak_estimate_s(measured)
     live = live or {}
     speed = float(live.get("speed") or th.get("speed") or 1.0)
     eta = None
     if proc.state in ACTIVE_STATES and proc.state != "awaiting_acceptance":
-        todo = {i for i in range(len(proc.plan)) if not _given_up(caps, i)}
+        mine = [c for c in caps if c.slot_index == 0]
+        todo = {i for i in range(len(proc.plan)) if not _given_up(mine, i)}
         soak = live.get("soak") or {}
         air = (live.get("chamber") or {}).get("air_c")
         eta = tp.eta_s(proc.plan, current=proc.step_index, todo=todo, state=proc.state, start_c=air,
@@ -478,7 +537,7 @@ def public_extra(session, engine, proc, live: dict | None) -> dict:
             "eta_s": eta, "estimated_end": end, "soak_estimate_s": soak_est, "speed": speed, "points": points}
 
 
-def truth_comparison(proc, truth: dict | None) -> dict | None:
+def truth_comparison(proc, result: dict | None, truth: dict | None) -> dict | None:
     """Simulated unit: the fitted bias(T) against the simulator's, over the calibrated range.
 
     Compared is the change of bias with temperature, ``b(T) - b(T0)``, per
@@ -489,9 +548,9 @@ def truth_comparison(proc, truth: dict | None) -> dict | None:
     (``sa(T) g u``) when the simulator reports it. ``z`` is the error over
     the stated 1-sigma band of b(T) (conservative for a change).
     """
-    if truth is None or proc.result is None or "thermal" not in truth:
+    if truth is None or result is None or "thermal" not in truth:
         return None
-    r = proc.result
+    r = result
     th = truth["thermal"]
     lo, hi = r["range_c"]
     grid = np.linspace(lo, hi, 21)
