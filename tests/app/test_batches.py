@@ -19,11 +19,12 @@ N = 3
 Z_MAX = 4.5
 
 
-def _make_app(url: str, imus: int = N):
+def _make_app(url: str, imus: int = N, chamber_speed: float = 1.0):
     from imulab.app.config import Settings
     from imulab.app.main import create_app
 
-    return create_app(Settings(database_url=url, simulate=True, simulate_seed=SEED, simulate_imus=imus))
+    return create_app(Settings(database_url=url, simulate=True, simulate_seed=SEED, simulate_imus=imus,
+                               simulate_chamber_speed=chamber_speed))
 
 
 @pytest.fixture()
@@ -32,6 +33,16 @@ def api(bench):  # noqa: F811
 
     url, tokens = bench
     with TestClient(_make_app(url)) as c:
+        yield Api(c, tokens)
+
+
+@pytest.fixture()
+def hot(bench):  # noqa: F811
+    """Two simulated units in one chamber running 900 times faster than real time (test_thermal_procedure.py)."""
+    from fastapi.testclient import TestClient
+
+    url, tokens = bench
+    with TestClient(_make_app(url, imus=2, chamber_speed=900.0)) as c:
         yield Api(c, tokens)
 
 
@@ -159,3 +170,49 @@ def test_one_unit_procedure_is_the_one_slot_case(api):
     p = p.json()
     assert not p["batch"] and len(p["slots"]) == 1 and p["slots"][0]["serial"] == serial
     api.act(p["id"], "abort")
+
+
+def test_vehicle_imus_are_a_batch_of_three(api):
+    """A three-IMU simulated flight controller calibrated as one batch (issue 18 item 3)."""
+    v = api.c.get("/api/devices/vehicle-1", headers=api.h()).json()
+    assert v["kind"] == "vehicle" and len(v["imus"]) == 3
+    imus = [api.c.get(f"/api/devices/{i}", headers=api.h()).json() for i in v["imus"]]
+    for imu in imus:
+        r = api.c.post("/api/units", json={"serial": imu["serial"], "model": imu["model"]}, headers=api.h())
+        assert r.status_code == 201, r.text
+    p = _create(api, [{"serial": imu["serial"], "imu": imu["id"]} for imu in imus])
+    assert p["step"]["positioner"] == "simulated fixture"
+    _run(api, p["id"])
+    done = api.act(p["id"], "accept")
+    zs = []
+    for imu, s in zip(imus, done["slots"]):
+        assert s["state"] == "done"
+        cal = api.c.get(f"/api/calibrations/{s['calibration_id']}", headers=api.h()).json()
+        assert cal["unit"] == imu["serial"]
+        zs.append(_against_truth(cal, imu["truth"]["accel"]))
+    assert max(zs) <= Z_MAX, zs
+
+
+def test_thermal_batch_one_fit_per_unit_against_its_truth(hot):
+    api = hot
+    serials = [api.unit() for _ in range(2)]
+    p = _create(api, [{"serial": s, "imu": f"imu-{k + 1}"} for k, s in enumerate(serials)], kind="thermal",
+                chamber="chamber-1", setpoints_c=[0, 10, 20, 30, 40, 50], capture_s=4, settle_s=0.5, ramp_c_min=10)
+    pid = p["id"]
+    assert p["chamber"] == "chamber-1" and len(p["slots"]) == 2
+    api.act(pid, "ready")
+    p = api.wait(pid, "done", timeout=240.0)
+    for k, s in enumerate(p["slots"]):
+        assert s["state"] == "done" and s["calibration_id"], s
+        cal = api.c.get(f"/api/calibrations/{s['calibration_id']}", headers=api.h()).json()
+        assert cal["kind"] == "thermal" and cal["unit"] == serials[k]
+        assert cal["conditions"]["batch"]["slot"] == k
+        res = s["result"]
+        st = res["simulator_truth"]
+        # tolerance: the fit's stated 1-sigma band at 6 sigma, as for one unit (test_thermal_procedure.py)
+        err = np.abs(np.asarray(st["error"]))
+        sig = np.asarray(res["curve"]["sigma"])
+        band = np.array([np.interp(st["temperature_c"], res["curve"]["temperature_c"], sig[:, i])
+                         for i in range(6)]).T
+        assert np.all(err <= 6.0 * band), (k, (err / band).max(axis=0))
+    assert {pt["slot"] for pt in p["thermal"]["points"]} == {0, 1}
