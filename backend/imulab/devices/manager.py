@@ -524,8 +524,7 @@ class DeviceManager:
             sim = SimulatedGX3(None if seed is None else seed + k, link=os.path.join(d, f"gx3-{m}"),
                                **sim_kwargs).start()
             try:
-                out.append(self.connect(sim.port, kind="imu", rate_hz=rate_hz, device_id=f"{self.id_prefix}imu-{m}",
-                                        simulated=True, _sim=sim))
+                out.append(self._connect_simulated_imu(sim, rate_hz, f"{self.id_prefix}imu-{m}"))
             except BaseException:
                 sim.close()
                 raise
@@ -549,6 +548,20 @@ class DeviceManager:
             c = SimulatedChamber(sims, speed=chamber_speed, seed=sims[0].seed)
             out.append(self.add_chamber(c, chamber_id))
         return out
+
+    def _connect_simulated_imu(self, sim, rate_hz: float, device_id: str, attempts: int = 4) -> dict:
+        """Connect a simulator just started; on a loaded machine (many units starting at once) its first
+        answers may come late or in parts, so the connection is tried again (a real unit's failure is the
+        operator's to see at once)."""
+        for k in range(attempts):
+            try:
+                return self.connect(sim.port, kind="imu", rate_hz=rate_hz, device_id=device_id, simulated=True,
+                                    _sim=sim)
+            except DeviceError as e:
+                if k == attempts - 1:
+                    raise
+                log.warning("simulated %s did not connect (%s); trying again", device_id, e.message)
+        raise AssertionError("unreachable")
 
     def add_chamber(self, chamber, device_id: str | None = None) -> dict:
         """Register a temperature-chamber driver (:class:`~imulab.devices.chamber.Chamber`)."""

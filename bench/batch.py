@@ -1,0 +1,150 @@
+"""Batches on the simulator (issue 17): machine time of an N-slot six-face batch vs one unit, N units
+streaming at 200 Hz without a lost record, and every slot's result against its truth.
+
+    .venv/bin/python bench/batch.py [--slots 8] [--capture 2] [--stream-s 30] [--seed 11]
+
+In-process (a temporary SQLite database, ``imulab serve --simulate --imus N``
+devices): N simulated 3DM-GX3-25s, each on its own pseudo-terminal, read by
+the real driver in its own reader thread.
+
+1. Machine time: one six-face procedure of slot 0 alone, then one batch of all
+   N slots, the same capture and settle lengths; the time from the first Ready
+   to the result (every step's Ready sent as soon as the step is reviewed).
+   The bar: the batch takes <= 1.2x the single unit.
+2. Streaming: every IMU subscribed for ``--stream-s`` seconds; records counted
+   per unit against the device timer span (t_last - t_first) x 200 + 1, plus
+   the decoder's gaps (records the timer says are missing).
+3. Accuracy: each slot's accelerometer bias and matrix against its simulator
+   truth, max |estimate - truth| / stated 1-sigma over the parameters, then over
+   the slots.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "backend"))
+
+
+def _client(n: int, seed: int):
+    from fastapi.testclient import TestClient
+
+    from imulab.app.auth.service import create_token
+    from imulab.app.config import Settings
+    from imulab.app.db import make_engine, make_sessionmaker, upgrade
+    from imulab.app.main import create_app
+
+    url = f"sqlite:///{tempfile.mkdtemp(prefix='imulab-batch-bench-')}/bench.db"
+    upgrade(url)
+    eng = make_engine(url)
+    with make_sessionmaker(eng)() as s:
+        _, token = create_token(s, role="fixture", name="bench")
+        s.commit()
+    eng.dispose()
+    os.environ.setdefault("IMULAB_SIMULATE_AUTOPILOT", "none")  # IMUs only: the flight controller is not measured
+    app = create_app(Settings(database_url=url, simulate=True, simulate_seed=seed, simulate_imus=n, seed_demos=False))
+    return TestClient(app), {"Authorization": f"Bearer {token}"}
+
+
+def _run(c, h, slots, capture_s: float, settle_s: float) -> tuple[float, dict]:
+    r = c.post("/api/procedures", headers=h, json={"kind": "six-face", "slots": slots, "capture_s": capture_s,
+                                                   "settle_s": settle_s})
+    if r.status_code != 201:
+        raise SystemExit(f"the procedure was refused: {r.status_code} {r.text}")
+    pid = r.json()["id"]
+    retakes = [0]
+    t0 = time.monotonic()
+    c.post(f"/api/procedures/{pid}/actions", json={"action": "ready"}, headers=h).raise_for_status()
+    while True:
+        p = c.get(f"/api/procedures/{pid}?known=capturing:0:0&wait_s=0", headers=h).json()
+        if p["state"] == "awaiting_acceptance":
+            wall = time.monotonic() - t0
+            break
+        if p["state"] == "reviewing":
+            r = c.post(f"/api/procedures/{pid}/actions", json={"action": "ready"}, headers=h)
+            if r.status_code == 409:  # a slot failed its checks (the machine too loaded to keep it still?)
+                print(f"  step {p['step']['index']}: {r.json()['detail']}; retaking the failed slots")
+                c.post(f"/api/procedures/{pid}/actions", json={"action": "retake"}, headers=h).raise_for_status()
+                retakes[0] += 1
+            else:
+                r.raise_for_status()
+        elif p["state"] == "aborted":
+            raise SystemExit(f"procedure {pid} aborted: {p['message']}")
+        time.sleep(0.02)
+    done = c.post(f"/api/procedures/{pid}/actions", json={"action": "accept"}, headers=h).json()
+    done["retakes"] = retakes[0]
+    return wall, done
+
+
+def _stream(dm, ids, seconds: float) -> list[dict]:
+    subs = {i: dm.subscribe_queue(i) for i in ids}
+    time.sleep(seconds)
+    out = []
+    for i, sub in subs.items():
+        sub.close()
+        blocks = []
+        while not sub.queue.empty():
+            blocks.append(sub.queue.get_nowait())
+        t = np.concatenate([b.t for b in blocks])
+        n = int(t.size)
+        expected = int(round((t[-1] - t[0]) * 200.0)) + 1
+        gaps = sum(int(b.missing) for b in blocks[1:]) + sum(gp.missing for gp in blocks[0].gaps if gp.index > 0)
+        sim = dm.simulator(i).stats
+        st = dm.get(i)["stats"]
+        out.append({"id": i, "records": n, "expected": expected, "lost": expected - n, "gaps": gaps,
+                    "dropped": sub.dropped, "overflow_bytes": sim.get("bytes_overflow", 0),
+                    "stalls": st["stalls"], "reconnects": st["reconnects"], "restarts": st["restarts"]})
+    return out
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--slots", type=int, default=8)
+    ap.add_argument("--capture", type=float, default=2.0)
+    ap.add_argument("--settle", type=float, default=0.25)
+    ap.add_argument("--stream-s", type=float, default=30.0)
+    ap.add_argument("--seed", type=int, default=11)
+    a = ap.parse_args()
+    c, h = _client(a.slots, a.seed)
+    with c:
+        dm = c.app.state.devices
+        ids = [f"imu-{k + 1}" for k in range(a.slots)]
+        serials = []
+        for k in range(a.slots):
+            serials.append(f"BATCH-{k + 1}")
+            c.post("/api/units", json={"serial": serials[-1], "model": "3DM-GX3-25"}, headers=h).raise_for_status()
+        print(f"{a.slots} simulated 3DM-GX3-25 at 200 Hz, six-face, {a.capture:g} s captures, settle {a.settle:g} s "
+              f"(load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)")
+        stream = _stream(dm, ids, a.stream_s)
+        lost = sum(s["lost"] for s in stream)
+        print(f"streaming {a.stream_s:g} s: " + ", ".join(f"{s['id']} {s['records']}/{s['expected']}" for s in stream)
+              + f"; records lost {lost}, timer gaps {sum(s['gaps'] for s in stream)}, queue drops "
+              f"{sum(s['dropped'] for s in stream)}")
+        for s in stream:
+            if s["lost"]:
+                print(f"  {s['id']}: lost {s['lost']}: simulator's line overflow {s['overflow_bytes']} bytes, reader "
+                      f"stalls {s['stalls']}, reconnects {s['reconnects']}, decoder restarts {s['restarts']}")
+        single, _ = _run(c, h, [{"serial": serials[0], "imu": ids[0]}], a.capture, a.settle)
+        batch, done = _run(c, h, [{"serial": s, "imu": i} for s, i in zip(serials, ids)], a.capture, a.settle)
+        print(f"machine time: 1 unit {single:.1f} s, {a.slots}-slot batch {batch:.1f} s: {batch / single:.2f}x "
+              f"(bar <= 1.2x); per unit {batch / a.slots:.1f} s vs {single:.1f} s; retakes in the batch "
+              f"{done['retakes']}")
+        zs = []
+        for s in done["slots"]:
+            cal = c.get(f"/api/calibrations/{s['calibration_id']}", headers=h).json()
+            truth = dm.get(s["imu"])["truth"]["accel"]
+            z = max(float(np.max(np.abs(np.array(cal[k]) - np.array(truth[k])) / np.array(cal["uncertainty"][k])))
+                    for k in ("bias", "matrix"))
+            zs.append(z)
+        print("max |err|/sigma per slot (accel bias and matrix vs truth): " + " ".join(f"{z:.2f}" for z in zs)
+              + f"; over slots {max(zs):.2f}")
+
+
+if __name__ == "__main__":
+    main()
