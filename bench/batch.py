@@ -59,12 +59,15 @@ def _run(c, h, slots, capture_s: float, settle_s: float) -> tuple[float, dict]:
         raise SystemExit(f"the procedure was refused: {r.status_code} {r.text}")
     pid = r.json()["id"]
     retakes = [0]
-    t0 = time.monotonic()
+    t0, cpu0 = time.monotonic(), time.process_time()
     c.post(f"/api/procedures/{pid}/actions", json={"action": "ready"}, headers=h).raise_for_status()
+    known = "positioning:0:1"
     while True:
-        p = c.get(f"/api/procedures/{pid}?known=capturing:0:0&wait_s=0", headers=h).json()
+        # the long poll a fixture uses: the answer comes when (state, step, attempt) changes
+        p = c.get(f"/api/procedures/{pid}?known={known}&wait_s=5", headers=h).json()
+        known = f"{p['state']}:{p['step']['index']}:{p['step']['attempt']}"
         if p["state"] == "awaiting_acceptance":
-            wall = time.monotonic() - t0
+            wall, cpu = time.monotonic() - t0, time.process_time() - cpu0
             break
         if p["state"] == "reviewing":
             r = c.post(f"/api/procedures/{pid}/actions", json={"action": "ready"}, headers=h)
@@ -76,9 +79,8 @@ def _run(c, h, slots, capture_s: float, settle_s: float) -> tuple[float, dict]:
                 r.raise_for_status()
         elif p["state"] == "aborted":
             raise SystemExit(f"procedure {pid} aborted: {p['message']}")
-        time.sleep(0.02)
     done = c.post(f"/api/procedures/{pid}/actions", json={"action": "accept"}, headers=h).json()
-    done["retakes"] = retakes[0]
+    done["retakes"], done["cpu_s"] = retakes[0], cpu
     return wall, done
 
 
@@ -130,11 +132,12 @@ def main():
             if s["lost"]:
                 print(f"  {s['id']}: lost {s['lost']}: simulator's line overflow {s['overflow_bytes']} bytes, reader "
                       f"stalls {s['stalls']}, reconnects {s['reconnects']}, decoder restarts {s['restarts']}")
-        single, _ = _run(c, h, [{"serial": serials[0], "imu": ids[0]}], a.capture, a.settle)
+        single, one = _run(c, h, [{"serial": serials[0], "imu": ids[0]}], a.capture, a.settle)
         batch, done = _run(c, h, [{"serial": s, "imu": i} for s, i in zip(serials, ids)], a.capture, a.settle)
         print(f"machine time: 1 unit {single:.1f} s, {a.slots}-slot batch {batch:.1f} s: {batch / single:.2f}x "
               f"(bar <= 1.2x); per unit {batch / a.slots:.1f} s vs {single:.1f} s; retakes in the batch "
-              f"{done['retakes']}")
+              f"{done['retakes']}; CPU of this process (all {a.slots} units streaming throughout) {one['cpu_s']:.1f} s vs "
+              f"{done['cpu_s']:.1f} s")
         zs = []
         for s in done["slots"]:
             cal = c.get(f"/api/calibrations/{s['calibration_id']}", headers=h).json()

@@ -165,12 +165,13 @@ class Runner(SlotRunner):
 
     def _capture(self, phase: Phase, feed: SlotFeed, block):
         feed.take(block, phase.capture_n)
-        self._slot_live(feed, captured_s=feed.cap_n / phase.rate_hz)
-        # Live hint during the capture: the last settle window (did it move?).
-        if feed.blocks % 4 == 1:
+        # Live hints during the capture (seconds so far; the last settle window: did it move?),
+        # every 4th block: N slots' blocks all pass through this one thread.
+        if feed.blocks % 4 == 1 or feed.cap_n >= phase.capture_n:
             tail = np.vstack(feed.cap)[-phase.settle_n:]
-            self._slot_live(feed, detection=detect.status(phase.kind, phase.step, tail[:, 1:4], tail[:, 4:7],
-                                                          self.engine.limits).to_dict())
+            self._slot_live(feed, captured_s=feed.cap_n / phase.rate_hz,
+                            detection=detect.status(phase.kind, phase.step, tail[:, 1:4], tail[:, 4:7],
+                                                    self.engine.limits).to_dict())
         feeds = [self._feeds[sl.index] for sl in phase.capturing]
         if any(f.cap_n < phase.capture_n for f in feeds):
             return
