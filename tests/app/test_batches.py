@@ -216,3 +216,20 @@ def test_thermal_batch_one_fit_per_unit_against_its_truth(hot):
                          for i in range(6)]).T
         assert np.all(err <= 6.0 * band), (k, (err / band).max(axis=0))
     assert {pt["slot"] for pt in p["thermal"]["points"]} == {0, 1}
+
+
+def test_rate_table_batch_two_units_on_one_table(api):
+    """Both units turn with the one simulated table; each slot's gyro result against its own truth."""
+    serials = [api.unit() for _ in range(2)]
+    p = _create(api, [{"serial": s, "imu": f"imu-{k + 1}"} for k, s in enumerate(serials)], kind="rate-table",
+                table="rate-table-1")
+    assert p["step"]["total"] == 24 and p["step"]["positioner"] == "simulated rate table"
+    p = _run(api, p["id"])
+    zs = [max(s["result"]["simulator_truth"][k]["max_abs_z"] for k in ("bias", "matrix")) for s in p["slots"]]
+    assert max(zs) <= Z_MAX, zs
+    done = api.act(p["id"], "accept")
+    assert [s["state"] for s in done["slots"]] == ["done", "done"]
+    for k, s in enumerate(done["slots"]):
+        cal = api.c.get(f"/api/calibrations/{s['calibration_id']}", headers=api.h()).json()
+        assert cal["kind"] == "gyro" and cal["unit"] == serials[k]
+    assert api.app.state.devices.rate_table("rate-table-1").state()["rpm"] == 0
