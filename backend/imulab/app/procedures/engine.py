@@ -112,7 +112,7 @@ class Runner(SlotRunner):
 
     def _enter(self, phase: Phase, prev: Phase | None):
         self._sync_feeds(phase)
-        if prev is not None and prev.key == phase.key:
+        if prev is not None and prev.key == phase.key and not phase.place:
             return  # a slot dropped: the others go on where they are
         for f in self._feeds.values():
             f.reset()
