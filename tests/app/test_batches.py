@@ -233,3 +233,25 @@ def test_rate_table_batch_two_units_on_one_table(api):
         cal = api.c.get(f"/api/calibrations/{s['calibration_id']}", headers=api.h()).json()
         assert cal["kind"] == "gyro" and cal["unit"] == serials[k]
     assert api.app.state.devices.rate_table("rate-table-1").state()["rpm"] == 0
+
+
+def test_odd_bodies_and_actions_are_4xx_naming_the_field(api):
+    a, b = api.unit(), api.unit()
+    for body in ({"kind": "six-face", "slots": [{"serial": "bad\x00serial", "imu": "imu-1"}]},
+                 {"kind": "six-face", "slots": [{"serial": a}]},
+                 {"kind": "six-face", "slots": [{"serial": a, "imu": "imu-1", "extra": 1}]},
+                 {"kind": "spin", "slots": [{"serial": a, "imu": "imu-1"}]},
+                 {"kind": "six-face", "imu": "imu-1", "slots": [{"serial": a, "imu": "imu-1"}]},
+                 {"kind": "six-face", "slots": [{"serial": a, "imu": "imu-1"}], "table": "rate-table-1"},
+                 {"kind": "six-face", "slots": [{"serial": a, "imu": "imu-1"}], "setpoints_c": [0, 40]},
+                 {"kind": "six-face", "slots": [{"serial": s, "imu": "imu-1"} for s in [a] * 33]}):
+        r = api.c.post("/api/procedures", headers=api.h(), json=body)
+        assert 400 <= r.status_code < 500, (body, r.text)
+    p = _create(api, [{"serial": a, "imu": "imu-1"}, {"serial": b, "imu": "imu-2"}])
+    r = api.c.post(f"/api/procedures/{p['id']}/actions", headers=api.h(), json={"action": "drop"})
+    assert r.status_code == 422 and "slot" in r.text, r.text
+    r = api.c.post(f"/api/procedures/{p['id']}/actions", headers=api.h(), json={"action": "drop", "slot": 5})
+    assert r.status_code == 422 and "slot" in r.text, r.text
+    p = api.act(p["id"], "drop", slot=0)
+    p = api.act(p["id"], "drop", slot=1)
+    assert p["state"] == "aborted" and [s["state"] for s in p["slots"]] == ["dropped", "dropped"]
