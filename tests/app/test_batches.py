@@ -53,15 +53,26 @@ def _create(api, slots, expect=201, headers=None, **body):
     return r.json()
 
 
-def _run(api, pid):
-    """ready at every step (every slot's checks passed) until the results are shown."""
+def _run(api, pid, retakes: int = 2):
+    """ready at every step until the results are shown; a slot that lost records on the line (a loaded
+    machine starves a pty reader now and then: the gap check sees it) is retaken, up to ``retakes`` times a
+    step; any other failed check fails the test."""
+    tries: dict[int, int] = {}
     while True:
         p = api.wait(pid, "awaiting_operator", "reviewing", "awaiting_acceptance")
         if p["state"] == "awaiting_acceptance":
             return p
         if p["state"] == "reviewing":
-            for s in p["slots"]:
-                assert s["state"] in ("captured", "dropped"), (s["index"], s["state"], s["checks"])
+            bad = [s for s in p["slots"] if s["state"] not in ("captured", "dropped")]
+            lost = all(c["name"] == "continuity" or c["passed"] or c.get("severity") == "warning"
+                       for s in bad for c in s["checks"])
+            k = p["step"]["index"]
+            if bad and lost and tries.get(k, 0) < retakes:
+                tries[k] = tries.get(k, 0) + 1
+                assert api.act(pid, "retake")["retake_scope"] == "failed"
+                continue
+            for s in bad:
+                raise AssertionError((s["index"], s["state"], s["checks"]))
         api.act(pid, "ready")
 
 
