@@ -136,8 +136,8 @@ def main():
         batch, done = _run(c, h, [{"serial": s, "imu": i} for s, i in zip(serials, ids)], a.capture, a.settle)
         print(f"machine time: 1 unit {single:.1f} s, {a.slots}-slot batch {batch:.1f} s: {batch / single:.2f}x "
               f"(bar <= 1.2x); per unit {batch / a.slots:.1f} s vs {single:.1f} s; retakes in the batch "
-              f"{done['retakes']}; CPU of this process (all {a.slots} units streaming throughout) {one['cpu_s']:.1f} s vs "
-              f"{done['cpu_s']:.1f} s")
+              f"{done['retakes']}; CPU of this process (all {a.slots} units streaming throughout) "
+              f"{one['cpu_s']:.1f} s vs {done['cpu_s']:.1f} s")
         zs = []
         for s in done["slots"]:
             cal = c.get(f"/api/calibrations/{s['calibration_id']}", headers=h).json()

@@ -119,7 +119,8 @@ def add_capture(session: Session, *, procedure_id: int, step_index: int, attempt
                 samples, missing: int, summary: dict, checks: list, passed: bool, started_at,
                 slot_index: int = 0) -> ProcedureCapture:
     data, sha, (n, k) = pack(samples)
-    row = ProcedureCapture(procedure_id=procedure_id, slot_index=slot_index, step_index=step_index, attempt=attempt, label=label,
+    row = ProcedureCapture(procedure_id=procedure_id, slot_index=slot_index, step_index=step_index, attempt=attempt,
+                           label=label,
                            status="pending", passed=passed, rate_hz=rate_hz, n_samples=n, n_channels=k,
                            missing=missing, data=data, sha256=sha, summary=summary, checks=checks,
                            started_at=started_at)

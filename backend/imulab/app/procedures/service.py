@@ -57,8 +57,8 @@ from ..units import repository as units_repo
 from ..units.models import Unit
 from . import detect, plans, repository, slots, thermal_service
 from .models import ACTIVE_STATES, Procedure
-from .schemas import (BatchCreate, ProcedureAction, ProcedureCreate, ProcedureOptions, ProcedurePublic, ProcedureSummary,
-                      SlotPublic, StepPublic, StepRecord)
+from .schemas import (BatchCreate, ProcedureAction, ProcedureCreate, ProcedureOptions, ProcedurePublic,
+                      ProcedureSummary, SlotPublic, StepPublic, StepRecord)
 from .results import TITLES, slot_conditions
 from .transitions import SYSTEM, equipment, go_positioning, load, move
 
