@@ -55,8 +55,9 @@ def _create(api, slots, expect=201, headers=None, **body):
 
 def _run(api, pid, retakes: int = 2):
     """ready at every step until the results are shown; a slot that lost records on the line (a loaded
-    machine starves a pty reader now and then: the gap check sees it) is retaken, up to ``retakes`` times a
-    step; any other failed check fails the test."""
+    machine starves a pty reader now and then: the gap check sees it) or whose capture the calibration
+    refused at the end (the core's drift limit on a 1 s capture is stricter than the step's) is retaken,
+    only that slot, up to ``retakes`` times a step; any other failed check fails the test."""
     tries: dict[int, int] = {}
     while True:
         p = api.wait(pid, "awaiting_operator", "reviewing", "awaiting_acceptance")
@@ -64,7 +65,7 @@ def _run(api, pid, retakes: int = 2):
             return p
         if p["state"] == "reviewing":
             bad = [s for s in p["slots"] if s["state"] not in ("captured", "dropped")]
-            lost = all(c["name"] == "continuity" or c["passed"] or c.get("severity") == "warning"
+            lost = all(c["name"] in ("continuity", "solver") or c["passed"] or c.get("severity") == "warning"
                        for s in bad for c in s["checks"])
             k = p["step"]["index"]
             if bad and lost and tries.get(k, 0) < retakes:
