@@ -53,6 +53,9 @@ def _client(n: int, seed: int):
 
 
 def _run(c, h, slots, capture_s: float, settle_s: float) -> tuple[float, dict]:
+    dm = c.app.state.devices
+    for s in slots:  # a starved reader may be reconnecting its unit: wait until every IMU streams
+        dm.wait_status(s["imu"], ("streaming",), timeout=15.0)
     r = c.post("/api/procedures", headers=h, json={"kind": "six-face", "slots": slots, "capture_s": capture_s,
                                                    "settle_s": settle_s})
     if r.status_code != 201:
