@@ -87,8 +87,8 @@ def positioning_message(proc) -> str:
 
 
 # ---------------------------------------------------------------- create
-def _require_held(dm, drv, body, devices) -> None:
-    """A simulated chamber heats only the simulated units put in it: refuse another (422 ``chamber``).
+def _require_held(dm, drv, body, devices, resolved, field) -> None:
+    """A simulated chamber heats only the simulated units put in it: refuse another (422 on the slot's IMU).
 
     Without this a thermal run on, say, a simulated vehicle's IMU would visit every setpoint
     while that IMU stays at one temperature, and fail only at the end.
@@ -96,14 +96,17 @@ def _require_held(dm, drv, body, devices) -> None:
     held = getattr(drv, "imus", None)
     if held is None or not getattr(drv, "simulated", False):
         return  # a real chamber: the operator puts the unit in it
-    sim = dm.simulator(body.imu)
-    if any(sim is x for x in held):
-        return
     inside = [d["id"] for d in devices if d["kind"] == "imu" and any(dm.simulator(d["id"]) is x for x in held)]
-    raise InputError("chamber", f"the simulated chamber {body.chamber} does not hold the IMU {body.imu}: it heats "
-                                f"only {', '.join(inside) or 'no unit'}, so {body.imu} would stay at one "
-                                "temperature. Run the thermal procedure on a unit in that chamber (simulated "
-                                "vehicles' IMUs have no thermal model)")
+    for i, r in enumerate(resolved):
+        imu = r.device["id"]
+        sim = dm.simulator(imu)
+        if any(sim is x for x in held):
+            continue
+        name = "chamber" if len(resolved) == 1 else field(i, "imu")
+        raise InputError(name, f"the simulated chamber {body.chamber} does not hold the IMU {imu}: it heats "
+                               f"only {', '.join(inside) or 'no unit'}, so {imu} would stay at one "
+                               "temperature. Run the thermal procedure on a unit in that chamber (simulated "
+                               "vehicles' IMUs have no thermal model)")
 
 
 def _thermal_settings(body, chamber: dict, dev: dict) -> dict:
@@ -183,7 +186,7 @@ def create(session: Session, engine, pairs, body, principal, idem: Idempotency |
     if body.setpoints_c is None:
         raise InputError("setpoints_c", "give the chamber setpoints in order, C (e.g. [-10, 5, 20, 35, 50])")
     drv = dm.chamber(body.chamber)
-    _require_held(dm, drv, body, devices)
+    _require_held(dm, drv, body, devices, resolved, field)
     cinfo = {**cdev, "min_c": float(drv.min_c), "max_c": float(drv.max_c),
              "max_ramp_c_min": float(drv.max_ramp_c_min)}
     settings = _thermal_settings(body, cinfo, dev)
