@@ -11,7 +11,7 @@
 // Esc = Abort (asks first). A chime when a capture ends (two rising notes: passed;
 // one low note: failed), with a visual flash; the sound can be switched off.
 
-import { api, ApiError } from "../api.js";
+import { api } from "../api.js";
 import { liveSocket } from "../live-socket.js";
 import { every, poll, STOP } from "../poll.js";
 import { h, loading, replace } from "../dom.js";
@@ -19,7 +19,9 @@ import { humanize, num, qty } from "../format.js";
 import { facePicture, tablePicture } from "../plots/orientation.js";
 import { createProcedurePlot } from "../plots/procedure-live.js";
 import { badge } from "../widgets/badges.js";
-import { apiProblem, errorNotice, plainWithDetails } from "../widgets/notice.js";
+import { errorNotice, plainWithDetails } from "../widgets/notice.js";
+import { captureBar as captureBox, checkList, chime, confirmDialog, DEFAULT_CAPTURE, loadProcedureCss as loadCss, detectionLine as detection, duration, KIND_TEXT,
+  problem, soundSwitch, STATE_TEXT, tiltText, unlockAudio, upVector } from "../widgets/procedure-parts.js";
 import { breadcrumbs, pageHead } from "../widgets/page.js";
 
 const enc = encodeURIComponent;
@@ -27,83 +29,11 @@ import { LIVE_WINDOW_S, MS2_TO_MG, POLL_MS as POLLS, PROCEDURE_DISPLAY_HZ, RAD_T
 
 const POLL_MS = POLLS.procedure; // at least this long between two reads of the state
 const POLL_IDLE_MS = POLLS.procedureIdle;
-const SOUND_KEY = "imulab.procedure.sound";
-const KIND_TEXT = {
-  "six-face": { title: "Six-face (accelerometer)", short: "Six-face",
-    about: "Six static positions, one per face. About 2 minutes with 10 s captures." },
-  "rate-table": { title: "Rate table (gyroscope)", short: "Rate table",
-    about: "The 24 cases: 1, 6, 12, 18 rpm, both senses, level / rolled 85\u00b0 / pitched 85\u00b0. About 25 minutes with 60 s captures." },
-};
 // Thermal runs have their own pages (views/thermal.js); listed here only among the unfinished ones.
 const OTHER_KIND_TEXT = { thermal: { short: "Thermal" } };
-const DEFAULT_CAPTURE = { "six-face": 10, "rate-table": 60 };
 /** The slowest of the study's standard table rates (1, 6, 12, 18 rpm; core/ratetable STANDARD_RPM). */
 const SLOWEST_RPM = 1;
-const STATE_TEXT = {
-  awaiting_operator: ["Your turn", "approved"],
-  positioning: ["Waiting for the unit", "warn"],
-  capturing: ["Capturing", "capture"],
-  reviewing: ["Review the step", "approved"],
-  awaiting_acceptance: ["Review the result", "approved"],
-  done: ["Stored", "pass"],
-  aborted: ["Aborted", "fail"],
-};
-const FACE_UP = { "+x": [1, 0, 0], "-x": [-1, 0, 0], "+y": [0, 1, 0], "-y": [0, -1, 0], "+z": [0, 0, 1], "-z": [0, 0, -1] };
 
-function loadCss() {
-  if (document.getElementById("procedure-css")) return;
-  document.head.append(h("link", { id: "procedure-css", rel: "stylesheet", href: "/static/css/procedure.css" }));
-}
-
-function upVector(step) {
-  if (step.face) return FACE_UP[step.face];
-  const c = step.case || { roll_deg: 0, pitch_deg: 0 };
-  const r = c.roll_deg / R2D, p = c.pitch_deg / R2D;
-  return [Math.sin(p), -Math.sin(r) * Math.cos(p), -Math.cos(r) * Math.cos(p)];
-}
-
-function duration(s, { tenths = false } = {}) {
-  if (!Number.isFinite(s)) return "\u2013";
-  if (tenths && s < 10) return `${Math.max(0, s).toFixed(1)} s`;
-  s = Math.max(0, Math.round(s));
-  if (s < 60) return `${s} s`;
-  const m = Math.floor(s / 60), r = s % 60;
-  return r ? `${m} min ${r} s` : `${m} min`;
-}
-
-// ------------------------------------------------------------------ sound
-let audio = null;
-function soundOn() { try { return localStorage.getItem(SOUND_KEY) !== "off"; } catch { return true; } }
-function setSound(on) { try { localStorage.setItem(SOUND_KEY, on ? "on" : "off"); } catch { /* private mode */ } }
-function unlockAudio() {
-  if (audio || !window.AudioContext) return;
-  try { audio = new AudioContext(); } catch { audio = null; }
-}
-function chime(passed) {
-  if (!soundOn() || !audio) return;
-  const notes = passed ? [[880, 0], [1320, 0.16]] : [[220, 0], [196, 0.2]];
-  for (const [f, at] of notes) {
-    const o = audio.createOscillator(), g = audio.createGain();
-    o.frequency.value = f;
-    o.type = passed ? "sine" : "triangle";
-    const t0 = audio.currentTime + at;
-    g.gain.setValueAtTime(0.0001, t0);
-    g.gain.exponentialRampToValueAtTime(0.25, t0 + 0.02);
-    g.gain.exponentialRampToValueAtTime(0.0001, t0 + (passed ? 0.18 : 0.4));
-    o.connect(g).connect(audio.destination);
-    o.start(t0);
-    o.stop(t0 + 0.45);
-  }
-}
-
-/** An error in plain language; a 409 here means "not possible in this state" (the detail says why). */
-function problem(err, context) {
-  if (err instanceof ApiError && err.status === 409) {
-    return h("div", { class: "notice notice-error", role: "alert", "data-testid": "error" },
-      h("strong", {}, `${context}: not possible now. `), apiProblem(err));
-  }
-  return errorNotice(err, { context });
-}
 
 // ------------------------------------------------------------------ start page
 async function renderStart(outlet, params, ctx) {
@@ -292,16 +222,6 @@ function stepPicture(step) {
   return step.face ? facePicture(step.face) : tablePicture(step.case);
 }
 
-function checkList(checks, testid = "checks") {
-  if (!checks || !checks.length) return null;
-  return h("ul", { class: "proc-checks", "data-testid": testid }, checks.map((c) => {
-    const kind = c.passed ? "pass" : (c.severity === "warning" ? "warn" : "fail");
-    return h("li", { class: `proc-check ${kind}`, "data-check": c.name, "data-passed": c.passed ? "true" : "false" },
-      h("span", { class: "proc-check-mark", "aria-hidden": "true" }, c.passed ? "\u2713" : (kind === "warn" ? "!" : "\u2717")),
-      h("span", {}, h("strong", {}, humanize(c.name)), c.subject ? h("span", { class: "muted" }, ` ${c.subject}`) : null, ": ", c.detail));
-  }));
-}
-
 function progressBar(p) {
   return h("ol", { class: "proc-progress", "aria-label": `Step ${p.step.index + 1} of ${p.step.total}`, "data-testid": "progress" },
     p.steps.map((s) => {
@@ -367,9 +287,8 @@ export const procedureRun = {
     const liveBox = h("div", { class: "proc-live-figure", "data-testid": "live-plot" });
     const liveNote = h("p", { class: "figure-note", "data-testid": "live-note" }, "Connecting to the live data\u2026");
     const dialog = h("dialog", { class: "proc-dialog", "data-testid": "abort-dialog" });
-    const soundBox = h("input", { type: "checkbox", id: "proc-sound", checked: soundOn(), onChange: (e) => setSound(e.target.checked) });
     const liveSection = h("section", { class: "card proc-live" },
-      h("h2", {}, h("span", {}, "Live data"), h("label", { class: "proc-sound", for: "proc-sound" }, soundBox, " sound cue")),
+      h("h2", {}, h("span", {}, "Live data"), soundSwitch("proc-sound")),
       liveBox, liveNote);
     replace(outlet, crumbs, head, notices,
       h("div", { class: "proc-grid" }, h("div", { class: "proc-left" }, main, liveSection), side),
@@ -400,16 +319,10 @@ export const procedureRun = {
 
     function askAbort() {
       if (!proc || !proc.actions.includes("abort")) return;
-      replace(dialog,
-        h("form", { method: "dialog" },
-          h("h2", {}, "Abort this procedure?"),
-          h("p", {}, "The captures so far are kept with the procedure, but it cannot be continued. ",
-            "To stop for a moment, just leave the page: the procedure waits, and you can resume it later."),
-          h("div", { class: "form-actions" },
-            h("button", { type: "button", class: "button button-danger", "data-testid": "confirm-abort",
-              onClick: () => { dialog.close(); act("abort"); } }, "Abort procedure"),
-            h("button", { type: "submit", class: "button", autofocus: true, "data-testid": "keep-going" }, "Keep going"))));
-      dialog.showModal();
+      confirmDialog(dialog, { title: "Abort this procedure?",
+        text: "The captures so far are kept with the procedure, but it cannot be continued. "
+          + "To stop for a moment, just leave the page: the procedure waits, and you can resume it later.",
+        confirm: "Abort procedure", confirmTestid: "confirm-abort", onConfirm: () => act("abort") });
     }
 
     function primary() {
@@ -459,24 +372,8 @@ export const procedureRun = {
         text, key ? h("kbd", {}, key) : null);
     }
 
-    function detectionLine(p) {
-      const live = p.live || {};
-      if (live.device) return h("p", { class: "proc-detect proc-detect-bad", "data-testid": "detection" }, "\u26a0 ", live.device);
-      const d = live.detection;
-      if (!d) return h("p", { class: "proc-detect muted", "data-testid": "detection" }, "Waiting for the live data\u2026");
-      return h("p", { class: `proc-detect ${d.ok ? "proc-detect-ok" : "proc-detect-bad"}`, "data-testid": "detection" },
-        d.ok ? "\u2713 " : "\u2022 ", d.message);
-    }
-
-    function captureBar(p) {
-      const total = p.step.capture_s;
-      const left = p.time_left_s ?? total;
-      const extrapolated = Math.max(0, left - (performance.now() - polledAt) / 1000);
-      const frac = total > 0 ? Math.min(1, Math.max(0, 1 - extrapolated / total)) : 0;
-      return h("div", { class: "proc-capture", "data-testid": "capture" },
-        h("div", { class: "proc-capture-bar" }, h("span", { style: `width:${(100 * frac).toFixed(1)}%` })),
-        h("p", { class: "proc-countdown" }, h("strong", { "data-testid": "time-left" }, duration(extrapolated, { tenths: true })), " left \u00b7 do not touch the unit"));
-    }
+    const detectionLine = (p) => detection(p.live);
+    const captureBar = (p) => captureBox(p, (performance.now() - polledAt) / 1000);
 
     function nextStepHint(p) {
       const nxt = p.plan.find((s) => s.index !== p.step.index && p.steps[s.index].status !== "accepted");
@@ -629,7 +526,7 @@ export const procedureRun = {
         stepKey = key;
         replace(picture, stepPicture(step),
           h("figcaption", {}, step.face ? `${step.face} up: ${step.title}` : `${step.heading}, ${step.title}`));
-        if (plot) plot.setUp(upVector(step), step.face ? `tilt from ${step.face} (deg)` : "tilt (deg)");
+        if (plot) plot.setUp(upVector(step), tiltText(step));
       }
     }
 
@@ -720,7 +617,7 @@ export const procedureRun = {
       }
       if (!ctx.isCurrent()) { plot.destroy(); return; }
       ctx.onCleanup(() => plot.destroy());
-      plot.setUp(upVector(proc.step), proc.step.face ? `tilt from ${proc.step.face} (deg)` : "tilt (deg)");
+      plot.setUp(upVector(proc.step), tiltText(proc.step));
       openSocket(p.imu);
     }
 
