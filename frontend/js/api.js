@@ -296,6 +296,8 @@ export const api = {
   // guided procedures; `known` + `wait_s` make procedure() a long poll (answers on a change or after wait_s)
   activeProcedures: (opts) => request(`/api/procedures${q({ active: true })}`, opts),
   startProcedure: (serial, body, opts) => request(`/api/units/${enc(serial)}/procedures`, { method: "POST", body, ...opts }),
+  /** A batch: several units (`slots` [{serial, imu}]) on one fixture, table or chamber (docs/batches.md). */
+  startBatch: (body, opts) => request("/api/procedures", { method: "POST", body, ...opts }),
   procedure: (id, { known, wait_s } = {}, opts) => request(`/api/procedures/${enc(id)}${q({ known, wait_s })}`, opts),
   procedureAction: (id, body, opts) => request(`/api/procedures/${enc(id)}/actions`, { method: "POST", body, ...opts }),
   // noise analyses and denoising

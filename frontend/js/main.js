@@ -24,6 +24,9 @@ import procedure, { procedureForUnit, procedureRun } from "./views/procedure.js"
 import vehicles from "./views/vehicles.js";
 import { workOrder } from "./views/due.js";
 import thermal, { thermalRun } from "./views/thermal.js";
+import batchStart from "./views/batch-start.js";
+import { batchRun } from "./views/batch.js";
+import { batchOrder } from "./views/batch-order.js";
 
 const VIEWS = [units, unit, calibration, live, replays, replay, noise, noiseAnalysis, denoise, procedure, procedureForUnit, procedureRun];
 
@@ -31,6 +34,7 @@ VIEWS.push(fleet, fleetModel, verify, admin); // records pages (issue 8)
 VIEWS.push(vehicles); // flight controllers (issue 18)
 VIEWS.push(workOrder); // a batch's printable work order (issue 15)
 VIEWS.push(thermal, thermalRun); // thermal chamber runs (issue 16)
+VIEWS.push(batchStart, batchRun, batchOrder); // several units on one fixture (issue 17)
 
 const $ = (id) => document.getElementById(id);
 const els = {

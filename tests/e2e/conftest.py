@@ -82,8 +82,9 @@ def migrated_with_token(url: str, name: str = "e2e-technician") -> str:
 
 
 @contextlib.contextmanager
-def running_server(url: str, token: str, workdir, *, simulate: bool = False, env: dict | None = None):
-    """``imulab serve`` in a subprocess on a free port until the block ends (log in workdir/server.log)."""
+def running_server(url: str, token: str, workdir, *, simulate: bool = False, env: dict | None = None, args=()):
+    """``imulab serve`` in a subprocess on a free port until the block ends (log in workdir/server.log);
+    ``args``: more options of ``imulab serve`` (``["--imus", "4"]``)."""
     port = _free_port()
     log = workdir / "server.log"
     # No demo drives: they would share the two cores with the test (tests/app tests the seeding).
@@ -92,6 +93,7 @@ def running_server(url: str, token: str, workdir, *, simulate: bool = False, env
     cmd = [sys.executable, "-m", "imulab.cli", "serve", "--host", "127.0.0.1", "--port", str(port), "--database", url]
     if simulate:
         cmd.append("--simulate")
+    cmd.extend(args)
     with open(log, "wb") as out:
         proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, env=full_env, cwd=workdir)
     base_url = f"http://127.0.0.1:{port}"

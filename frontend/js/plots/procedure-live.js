@@ -4,13 +4,17 @@
 // direction the step asks for (deg: the angle between the measured specific
 // force, which points along sensor-frame up at rest, and that direction).
 // Points are queued and drawn about 8 times a second (one Plotly.extendTraces for
-// the eight traces), keeping the last `windowS` seconds.
+// the eight traces), keeping the last `windowS` seconds. `compact` (a batch's slot
+// tile) draws only the accel axes and the tilt, in a small figure.
 
 import { AXIS_COLORS, CONFIG, loadPlotly, themed } from "./plotly.js";
 
 import { AXES, INK, RAD_TO_DEG as R2D } from "../constants.js";
 
-function traces() {
+/** The series a compact figure keeps: accel x, y, z and the tilt. */
+const COMPACT = [0, 1, 2, 7];
+
+function traces(compact) {
   const out = [];
   AXES.forEach((a) => out.push({ type: "scatter", mode: "lines", name: a, legendgroup: a, x: [], y: [],
     line: { color: AXIS_COLORS[a], width: 1.5 }, xaxis: "x", yaxis: "y",
@@ -24,10 +28,28 @@ function traces() {
   out.push({ type: "scatter", mode: "lines", name: "tilt", showlegend: false, x: [], y: [],
     line: { color: "#7c3aed", width: 1.8 }, xaxis: "x4", yaxis: "y4",
     hovertemplate: "tilt from up: %{y:.2f} deg<extra></extra>" });
-  return out;
+  if (!compact) return out;
+  const kept = COMPACT.map((i) => out[i]);
+  kept[3] = { ...kept[3], xaxis: "x2", yaxis: "y2" };
+  return kept;
 }
 
-function layout(upText) {
+function compactLayout(upText) {
+  const title = (text) => ({ text, font: { size: 11 }, standoff: 2 });
+  return themed({
+    height: 170,
+    margin: { l: 48, r: 6, t: 6, b: 24 },
+    showlegend: false,
+    xaxis: { domain: [0, 1], anchor: "y", showticklabels: false },
+    yaxis: { domain: [0.55, 1], anchor: "x", title: title("accel (m/s\u00b2)") },
+    xaxis2: { domain: [0, 1], anchor: "y2", title: { text: "" } },
+    yaxis2: { domain: [0, 0.45], anchor: "x2", title: title(upText || "tilt (deg)"), rangemode: "tozero" },
+    uirevision: "procedure-live",
+  });
+}
+
+function layout(upText, compact) {
+  if (compact) return compactLayout(upText);
   const title = (text) => ({ text, font: { size: 12 }, standoff: 4 });
   return themed({
     height: 300,
@@ -50,7 +72,7 @@ function layout(upText) {
  * `createProcedurePlot(el)` -> {push(msg), setUp(vector, text), points(), destroy()}.
  * `setUp([ux, uy, uz], "tilt from +x up (deg)")` sets the direction the tilt is measured from.
  */
-export async function createProcedurePlot(el, { windowS = 10, displayHz = 25 } = {}) {
+export async function createProcedurePlot(el, { windowS = 10, displayHz = 25, compact = false } = {}) {
   const Plotly = await loadPlotly();
   const maxPoints = Math.max(10, Math.round(windowS * displayHz));
   let up = [0, 0, -1];
@@ -62,16 +84,18 @@ export async function createProcedurePlot(el, { windowS = 10, displayHz = 25 } =
 
   function fresh() { return { x: [], ys: Array.from({ length: 8 }, () => []) }; }
 
-  await Plotly.react(el, traces(), layout(upText), { ...CONFIG, responsive: true });
+  const kept = compact ? COMPACT : [0, 1, 2, 3, 4, 5, 6, 7];
+  const config = compact ? { ...CONFIG, responsive: true, displayModeBar: false, staticPlot: true } : { ...CONFIG, responsive: true };
+  const redraw = () => Plotly.react(el, traces(compact), layout(upText, compact), config);
+  await redraw();
 
   function draw() {
     frame = 0;
     if (destroyed || !pending.x.length) return;
     const b = pending;
     pending = fresh();
-    const idx = [0, 1, 2, 3, 4, 5, 6, 7];
-    const x = [b.x, b.x, b.x, b.x, b.x, b.x, b.x, b.x];
-    Plotly.extendTraces(el, { x, y: b.ys }, idx, maxPoints);
+    const idx = kept.map((_, k) => k);
+    Plotly.extendTraces(el, { x: kept.map(() => b.x), y: kept.map((i) => b.ys[i]) }, idx, maxPoints);
   }
 
   return {
@@ -79,7 +103,7 @@ export async function createProcedurePlot(el, { windowS = 10, displayHz = 25 } =
       if (destroyed || !msg.t || !msg.t.length) return;
       if (msg.t[0] < lastT - 1) {
         pending = fresh();
-        Plotly.react(el, traces(), layout(upText), { ...CONFIG, responsive: true });
+        redraw();
       }
       lastT = msg.t[msg.t.length - 1];
       pending.x.push(...msg.t);
@@ -104,7 +128,7 @@ export async function createProcedurePlot(el, { windowS = 10, displayHz = 25 } =
       const changed = vector.some((v, i) => Math.abs(v - up[i]) > 1e-9) || text !== upText;
       up = vector;
       upText = text || upText;
-      if (changed && !destroyed) Plotly.relayout(el, { "yaxis4.title.text": upText });
+      if (changed && !destroyed) Plotly.relayout(el, { [compact ? "yaxis2.title.text" : "yaxis4.title.text"]: upText });
     },
     points() { return el.data && el.data[0] ? el.data[0].x.length : 0; },
     destroy() {

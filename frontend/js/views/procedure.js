@@ -576,6 +576,7 @@ export const procedureRun = {
       const p = await api.procedure(id, q, { signal: ctx.signal });
       lastRoundTrip = performance.now() - asked;
       if (!ctx.isCurrent()) return undefined;
+      if (p.batch) { location.replace(`#/batches/${p.id}`); return STOP; } // several units: views/batch.js
       if (p.kind === "thermal") { location.replace(`#/thermal/${p.id}`); return STOP; } // its own page (views/thermal.js)
       if (lastError && lastError.status === 0) { lastError = null; replace(notices); }
       // An answer older than what an action already showed is dropped.

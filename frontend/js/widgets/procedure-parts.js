@@ -26,10 +26,15 @@ export const STATE_TEXT = {
   done: ["Stored", "pass"],
   aborted: ["Aborted", "fail"],
 };
-/** The guided pages' stylesheet (css/procedure.css), added once. */
-export function loadProcedureCss() {
-  if (document.getElementById("procedure-css")) return;
-  document.head.append(h("link", { id: "procedure-css", rel: "stylesheet", href: "/static/css/procedure.css" }));
+/** A page's stylesheet css/<name>.css, added once. */
+export function stylesheet(name) {
+  if (document.getElementById(`${name}-css`)) return;
+  document.head.append(h("link", { id: `${name}-css`, rel: "stylesheet", href: `/static/css/${name}.css` }));
+}
+/** The guided pages' stylesheet (css/procedure.css); a batch page adds css/batch.css. */
+export function loadProcedureCss({ batch = false } = {}) {
+  stylesheet("procedure");
+  if (batch) stylesheet("batch");
 }
 
 const FACE_UP = { "+x": [1, 0, 0], "-x": [-1, 0, 0], "+y": [0, 1, 0], "-y": [0, -1, 0], "+z": [0, 0, 1], "-z": [0, 0, -1] };
