@@ -37,13 +37,13 @@ function traces(compact) {
 function compactLayout(upText) {
   const title = (text) => ({ text, font: { size: 11 }, standoff: 2 });
   return themed({
-    height: 170,
-    margin: { l: 48, r: 6, t: 6, b: 24 },
+    height: 180,
+    margin: { l: 54, r: 6, t: 6, b: 24 },
     showlegend: false,
     xaxis: { domain: [0, 1], anchor: "y", showticklabels: false },
-    yaxis: { domain: [0.55, 1], anchor: "x", title: title("accel (m/s\u00b2)") },
+    yaxis: { domain: [0.55, 1], anchor: "x", title: title("m/s\u00b2"), nticks: 4 },
     xaxis2: { domain: [0, 1], anchor: "y2", title: { text: "" } },
-    yaxis2: { domain: [0, 0.45], anchor: "x2", title: title(upText || "tilt (deg)"), rangemode: "tozero" },
+    yaxis2: { domain: [0, 0.45], anchor: "x2", title: title(upText || "tilt (deg)"), rangemode: "tozero", nticks: 4 },
     uirevision: "procedure-live",
   });
 }

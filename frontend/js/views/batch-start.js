@@ -20,7 +20,6 @@ const BATCH_KINDS = {
 };
 const CAPTURE = { ...DEFAULT_CAPTURE, thermal: 300 };
 const MAX_SLOTS = 32;
-/** Devices the start form offers as a slot's IMU: connected IMUs (a vehicle's IMUs are listed by the vehicle). */
 const isImu = (d) => d.kind === "imu";
 
 /** The request's field errors in words, slot by slot ("Slot 2, serial number: ..."); else the usual notice. */
@@ -63,7 +62,7 @@ async function renderBatchStart(outlet, params, ctx) {
   // ---- the slots
   const rows = [];
   const slotBody = h("tbody", {});
-  const imuLabel = (d) => `${d.id}${d.serial ? ` \u00b7 reports serial ${d.serial}` : ""}${d.simulated ? " \u00b7 simulated" : ""}`;
+  const imuLabel = (d) => `${d.id} \u00b7 ${d.model}${d.serial ? ` \u00b7 reports serial ${d.serial}` : ""}${d.simulated ? " \u00b7 simulated" : ""}`;
   function addRow(imuId = "") {
     const n = rows.length;
     const imu = h("select", { id: `slot-imu-${n}`, "aria-label": `Slot ${n + 1}: IMU` },
@@ -102,7 +101,9 @@ async function renderBatchStart(outlet, params, ctx) {
     });
     syncSlots();
   }
-  imus.forEach((d) => addRow(d.id));
+  // One slot per stand-alone IMU (a flight controller's IMUs are offered in every slot's list, not as slots).
+  const standalone = imus.filter((d) => !d.vehicle);
+  (standalone.length ? standalone : imus.slice(0, 1)).forEach((d) => addRow(d.id));
   if (!rows.length) addRow();
 
   const modelInput = h("input", { id: "batch-model", value: "3DM-GX3-25", autocomplete: "off" });
@@ -144,8 +145,18 @@ async function renderBatchStart(outlet, params, ctx) {
 
   const unitList = h("datalist", { id: "batch-units" }, units.map((u) => h("option", { value: u.serial }, u.model)));
   const addButton = h("button", { type: "button", class: "button", "data-testid": "slot-add",
-    onClick: () => { const r = addRow(imus[rows.length] ? imus[rows.length].id : (imus[0] || {}).id); syncSlots(); r.serial.focus(); } },
-  "Add a slot");
+    onClick: () => {
+      const free = imus.find((d) => !rows.some((r) => r.imu.value === d.id)) || imus[0] || {};
+      const r = addRow(free.id);
+      syncSlots();
+      r.serial.focus();
+    } }, "Add a slot");
+  // The serials the IMUs report (a unit whose firmware knows its serial): no label to scan.
+  const reportedButton = h("button", { type: "button", class: "button", "data-testid": "use-reported",
+    onClick: () => {
+      rows.forEach((r) => { const d = imus.find((x) => x.id === r.imu.value); if (d && d.serial && !r.serial.value.trim()) r.serial.value = d.serial; });
+      syncSlots();
+    } }, "Fill in the serials the IMUs report");
 
   // ---- the shared devices and the capture
   const select = (id, list, none) => h("select", { id }, list.map((d) => h("option", { value: d.id },
@@ -173,7 +184,7 @@ async function renderBatchStart(outlet, params, ctx) {
     h("div", { class: "table-wrap" }, h("table", { class: "batch-slots", "data-testid": "slots" },
       h("thead", {}, h("tr", {}, ["Slot", "IMU", "Unit serial", ""].map((t) => h("th", { scope: "col" }, t)))), slotBody)),
     unitList,
-    h("div", { class: "form-actions batch-slot-actions" }, addButton,
+    h("div", { class: "form-actions batch-slot-actions" }, addButton, reportedButton,
       h("span", { class: "muted small" }, "Scan each unit's label; Enter goes on to the next slot.")),
     newUnits,
     h("div", { class: "proc-form-grid" }, tableRow, chamberRows,

@@ -95,13 +95,16 @@ export const batchRun = {
       text: "This unit leaves the batch and nothing is stored for it; the other units go on. It cannot be undone: "
         + "calibrate the unit again later in a new procedure.",
       confirm: `Drop ${s.serial}`, cancel: "Keep it", confirmTestid: "confirm-drop",
-      onConfirm: () => act("drop", { slot: s.index, reason: s.state === "failed" ? "failed its checks" : "dropped by the operator" }) });
+      reason: "Why (kept with the record; optional)",
+      onConfirm: (why) => act("drop", { slot: s.index, reason: why || (s.state === "failed" ? "failed its checks" : "dropped by the operator") }) });
 
     function slotButtons(s) {
       if (FINAL.includes(proc.state) || s.status !== "active") return [];
       const out = [];
-      if (s.state === "failed" && proc.actions.includes("retake") && proc.retake_scope !== "all") {
-        out.push(button("retake", "Retake this slot", { testid: "slot-retake", extra: { slot: s.index } }));
+      // A retake of one slot: the failed one, or one the technician saw knocked (the others keep their capture).
+      if (proc.state === "reviewing" && proc.actions.includes("retake") && proc.retake_scope !== "all") {
+        out.push(button("retake", "Retake this slot", { kind: s.state === "failed" ? "button-primary" : "", testid: "slot-retake",
+          extra: { slot: s.index } }));
       }
       if (proc.actions.includes("drop")) {
         out.push(button("drop", "Drop\u2026", { kind: s.state === "failed" ? "button-danger" : "button-quiet", testid: "slot-drop",
@@ -128,6 +131,7 @@ export const batchRun = {
           { kind: "button-primary button-big" }));
         else out.push(button("ready", p.progress.steps_done + 1 >= p.progress.total ? "See the results" : "Next step",
           { kind: "button-primary button-big" }));
+        if (!failed) out.push(button("retake", "Retake the step", { testid: "action-retake-all" }));
       }
       if (p.state === "awaiting_acceptance" && a.includes("accept")) {
         const n = active(p).length;

@@ -137,17 +137,20 @@ export function problem(err, context) {
 
 /**
  * Ask before something that cannot be undone, in the page's `<dialog>`: `title`, `text`, the
- * `confirm` button's words (red) and the `cancel` button's (focused). `onConfirm` runs on confirm.
+ * `confirm` button's words (red) and the `cancel` button's (focused). `reason` (a label) adds a
+ * line of text to say why; `onConfirm(reasonText)` runs on confirm.
  */
-export function confirmDialog(dialog, { title, text, confirm, cancel = "Keep going", onConfirm,
+export function confirmDialog(dialog, { title, text, confirm, cancel = "Keep going", onConfirm, reason,
   confirmTestid = "confirm", cancelTestid = "keep-going" }) {
+  const why = reason ? h("input", { id: "confirm-reason", maxlength: 200, autocomplete: "off", "data-testid": "confirm-reason" }) : null;
   replace(dialog,
     h("form", { method: "dialog" },
       h("h2", {}, title),
       h("p", {}, text),
+      why ? h("div", { class: "inline-field" }, h("label", { for: "confirm-reason" }, reason), why) : null,
       h("div", { class: "form-actions" },
         h("button", { type: "button", class: "button button-danger", "data-testid": confirmTestid,
-          onClick: () => { dialog.close(); onConfirm(); } }, confirm),
+          onClick: () => { dialog.close(); onConfirm(why ? why.value.trim() : undefined); } }, confirm),
         h("button", { type: "submit", class: "button", autofocus: true, "data-testid": cancelTestid }, cancel))));
   dialog.showModal();
 }
