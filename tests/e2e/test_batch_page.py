@@ -1,0 +1,222 @@
+"""A batch in headless Chromium: four units on one simulated six-face fixture
+(``imulab serve --simulate --imus 4``), as a technician runs it.
+
+The technician scans the four labels on the Batch page (the serial, then Enter: the cursor goes
+on to the next slot by itself), is stopped in words for the one serial that is not registered,
+registers it with a tick, and starts. On the run page: one tile per slot with a live trace, the
+step's instruction once; Ready moves every unit; at the first step one slot is retaken alone; at
+the second, slot 3 is dropped (the confirmation is first declined, then given with a reason);
+the other three go through the six faces and are accepted. The summary and the printable work
+order list each unit's verdict and calibration; the print style keeps only the order.
+
+It fails on any console error, failed request or HTTP error answer, and on API jargon in the
+visible text (tests/e2e/test_technician_day.py's watch). Captures are 1 s, settling 0.25 s.
+Screenshots: /tmp/imulab-batch-e2e-*.png.
+"""
+
+from __future__ import annotations
+
+import json
+
+import httpx
+import pytest
+
+from tests.e2e.conftest import WATCH, migrated_with_token, running_server
+from tests.e2e.test_technician_day import Journey
+
+pytestmark = pytest.mark.e2e
+
+SEED = 17
+N = 4
+SERIALS = [f"BT-{k:04d}" for k in range(1, N + 1)]
+DROPPED = 2  # slot 3 (0-based index 2)
+STEP_TIMEOUT_MS = 60_000  # a step of four units on a loaded 2-core box
+SHOT = "/tmp/imulab-batch-e2e-{}.png"
+
+
+@pytest.fixture()
+def batch_server(fresh_database, tmp_path):
+    token = migrated_with_token(fresh_database, name="Ann Technician")
+    with running_server(fresh_database, token, tmp_path, simulate=True, args=["--imus", str(N)],
+                        env={"IMULAB_SIMULATE_SEED": str(SEED)}) as server:
+        yield server
+
+
+def _streaming(server):
+    """Every simulated IMU streams (a loaded machine may still be connecting them)."""
+    import time
+
+    deadline = time.monotonic() + 120
+    with server.client() as c:
+        while True:
+            imus = [d for d in c.get("/api/devices").json() if d["kind"] == "imu" and not d.get("vehicle")]
+            if len(imus) == N and all(d["status"] == "streaming" for d in imus):
+                return imus
+            assert time.monotonic() < deadline, [(d["id"], d["status"]) for d in imus]
+            time.sleep(0.5)
+
+
+def _wait(page, where, fn, arg=None, timeout=STEP_TIMEOUT_MS):
+    try:
+        page.wait_for_function(fn, arg=arg, timeout=timeout)
+    except Exception as exc:
+        page.screenshot(path=SHOT.format(f"failed-{where}"), full_page=True)
+        raise AssertionError(f"{where}: {exc}; the browser reported: {WATCH['problems'][:5]}") from exc
+
+
+STATE_IS = """([state, text]) => {
+  const s = document.querySelector('[data-testid=state]');
+  const c = document.querySelector('[data-testid=step-count]');
+  return s && s.dataset.state === state && (!text || (c && c.innerText === text)); }"""
+TILES = "() => [...document.querySelectorAll('[data-testid=slot]')].map((t) => t.dataset.state)"
+
+
+def _at_review(page, k):
+    """Reviewing step k (1-based) with no slot failed: a failed one is retaken (the simulator may knock one)."""
+    for _ in range(3):
+        _wait(page, f"step-{k}", STATE_IS, ["reviewing", f"Step {k} of 6"])
+        failed = [i for i, s in enumerate(page.evaluate(TILES)) if s == "failed"]
+        if not failed:
+            return
+        assert "failed" in page.inner_text("[data-testid=hint]")
+        page.locator("[data-testid=action-retake]").click()
+        _wait(page, f"retake-{k}", "() => document.querySelector('[data-testid=state]').dataset.state !== 'reviewing'")
+    raise AssertionError(f"step {k}: slots still fail after three retakes: {page.evaluate(TILES)}")
+
+
+def test_a_four_unit_six_face_batch(browser, batch_server):
+    server = batch_server
+    imus = _streaming(server)
+    with server.client() as c:
+        for serial in SERIALS[:-1]:  # the last one is new: registered from the form
+            assert c.post("/api/units", json={"serial": serial, "model": "3DM-GX3-25"}).status_code == 201
+    j = Journey(browser, server)
+    j.ctx.add_init_script(f"window.localStorage.setItem('imulab.token', {json.dumps(server.token)})")
+    p = j.page
+
+    # ---- the start form: scanned label after label
+    p.goto(f"{server.base_url}/#/batch")
+    p.wait_for_selector("[data-testid=start]:not([disabled])")
+    assert p.locator("[data-testid=slots] tbody tr").count() == N
+    assert [p.input_value(f"#slot-imu-{i}") for i in range(N)] == [d["id"] for d in imus]
+    p.locator("[data-kind=six-face]").click()
+    p.fill("#batch-capture", "1")
+    p.fill("#batch-settle", "0.25")
+    p.locator("#slot-serial-0").click()
+    for serial in SERIALS:  # a scanner: the characters, then Enter
+        p.keyboard.type(serial)
+        p.keyboard.press("Enter")
+    assert p.evaluate("document.activeElement.dataset.testid") == "start"
+    assert [p.input_value(f"#slot-serial-{i}") for i in range(N)] == SERIALS
+    assert "Not registered yet" in p.inner_text(f"[data-testid=slot-note-{N - 1}]")
+    assert "check the label" in p.inner_text("[data-testid=slot-note-0]")  # the IMU reports its own serial
+    j.check("batch start form")
+    p.click("[data-testid=start]")
+    refused = p.wait_for_selector("[data-testid=not-registered]").inner_text()
+    assert SERIALS[-1] in refused and "Register these serials" in refused, refused
+    with server.client() as c:
+        assert c.get(f"/api/units/{SERIALS[-1]}").status_code == 404
+        assert c.get("/api/procedures", params={"active": True}).json() == []
+    p.check("#batch-register")
+    p.click("[data-testid=start]")
+
+    # ---- the run page: one tile per slot, the instruction once
+    _wait(p, "start", STATE_IS, ["awaiting_operator", None])
+    proc_id = int(p.url.rsplit("/", 1)[1])
+    assert p.locator("[data-testid=slot]").count() == N
+    assert p.locator("[data-testid=instruction]").count() == 1
+    assert [t.inner_text() for t in p.locator("[data-testid=slot-serial]").all()] == SERIALS
+    # every tile draws its own unit's live trace
+    _wait(p, "live", "(n) => [...document.querySelectorAll('[data-testid=slot-live]')]"
+                     ".filter((el) => el.data && el.data[0] && el.data[0].x.length > 0).length === n", N)
+    p.screenshot(path=SHOT.format("ready"), full_page=True)
+    j.check("batch, first step")
+    p.click("[data-testid=action-ready]")
+
+    # step 1: every unit captured; slot 2 is retaken alone, the others keep their capture
+    _at_review(p, 1)
+    assert p.evaluate(TILES) == ["captured"] * N
+    p.screenshot(path=SHOT.format("reviewing"), full_page=True)
+    j.check("batch, step 1 reviewed")
+    p.locator("[data-testid=slot][data-slot='1'] [data-testid=slot-retake]").click()
+    _wait(p, "retake-slot", "() => document.querySelector('[data-testid=state]').dataset.state !== 'reviewing'")
+    _at_review(p, 1)
+    with server.client() as c:
+        slots = c.get(f"/api/procedures/{proc_id}").json()["slots"]
+    attempts = [s["steps"][0]["attempts"] for s in slots]
+    assert attempts[1] >= 2 and attempts[0] == attempts[2] == attempts[3] == 1, attempts
+    p.click("[data-testid=action-ready]")
+
+    # step 2: slot 3 is dropped (asked first; "Keep it" keeps it)
+    _at_review(p, 2)
+    tile = p.locator(f"[data-testid=slot][data-slot='{DROPPED}']")
+    tile.locator("[data-testid=slot-drop]").click()
+    p.wait_for_selector("[data-testid=confirm-dialog][open]")
+    assert SERIALS[DROPPED] in p.inner_text("[data-testid=confirm-dialog]")
+    p.click("[data-testid=keep-going]")
+    assert tile.get_attribute("data-state") == "captured"
+    tile.locator("[data-testid=slot-drop]").click()
+    p.fill("[data-testid=confirm-reason]", "cracked case")
+    p.click("[data-testid=confirm-drop]")
+    p.wait_for_selector(f"[data-testid=slot][data-slot='{DROPPED}'][data-state=dropped]")
+    assert "Dropped" in tile.locator("[data-testid=slot-word]").inner_text()
+    assert "cracked case" in tile.inner_text()
+    assert "3 of 4 units" in p.inner_text(".page-head .meta")
+    p.screenshot(path=SHOT.format("dropped"), full_page=True)
+    j.check("batch, slot dropped")
+    p.click("[data-testid=action-ready]")
+
+    for k in range(3, 7):
+        _at_review(p, k)
+        p.keyboard.press("Enter") if k == 3 else p.click("[data-testid=action-ready]")  # Enter is Next step too
+
+    # ---- the results: three units, each against its own simulated truth
+    _wait(p, "results", STATE_IS, ["awaiting_acceptance", None])
+    states = p.evaluate(TILES)
+    assert states == ["awaiting_acceptance"] * DROPPED + ["dropped"] + ["awaiting_acceptance"] * (N - DROPPED - 1), states
+    truths = [t.inner_text() for t in p.locator("[data-testid=slot-truth]").all()]
+    assert len(truths) == N - 1 and all("agrees" in t for t in truths), truths
+    p.screenshot(path=SHOT.format("results"), full_page=True)
+    j.check("batch results")
+    p.click("[data-testid=action-accept]")
+    _wait(p, "done", STATE_IS, ["done", None])
+    summary = p.wait_for_selector("[data-testid=summary]")
+    assert "3 of 4 units calibrated" in summary.inner_text()
+    p.screenshot(path=SHOT.format("done"), full_page=True)
+    j.check("batch summary")
+
+    # ---- stored: one calibration per unit, with the batch and the slot recorded
+    with server.client() as c:
+        slots = c.get(f"/api/procedures/{proc_id}").json()["slots"]
+        cal_ids = {}
+        for s in slots:
+            if s["index"] == DROPPED:
+                assert s["state"] == "dropped" and s["calibration_id"] is None
+                assert c.get(f"/api/units/{s['serial']}/calibrations").json() == []
+                continue
+            cal = c.get(f"/api/calibrations/{s['calibration_id']}").json()
+            assert cal["unit"] == s["serial"] == SERIALS[s["index"]], (cal["unit"], s["serial"])
+            assert cal["conditions"]["batch"]["slot"] == s["index"]
+            cal_ids[s["serial"]] = cal["id"]
+
+    # ---- the work order: each unit's verdict and calibration, printable
+    p.click("[data-testid=work-order-link]")
+    order = p.wait_for_selector("[data-testid=work-order]")
+    rows = p.locator("[data-testid=work-order] tbody tr")
+    assert rows.count() == N
+    for i, serial in enumerate(SERIALS):
+        row = p.locator(f"[data-testid=work-order] tr[data-serial='{serial}']")
+        text = row.inner_text()
+        if i == DROPPED:
+            assert "Dropped" in text and "not calibrated" in text and "cracked case" in text, text
+        else:
+            assert "Pass" in text and f"#{cal_ids[serial]}" in text, text
+    j.check("work order")
+    p.emulate_media(media="print")
+    assert order.is_visible()
+    for hidden in ("[data-testid=print]", ".topbar", ".breadcrumbs"):
+        assert not p.locator(hidden).first.is_visible(), f"{hidden} prints"
+    p.screenshot(path=SHOT.format("work-order-print"), full_page=True)
+    p.emulate_media(media="screen")
+    j.check("work order, printed")
+    j.ctx.close()
