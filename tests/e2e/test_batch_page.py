@@ -56,6 +56,14 @@ def _streaming(server):
             time.sleep(0.5)
 
 
+def _check(j, where):
+    """The day's watch (no console error, failed request or jargon), and no half-made text."""
+    j.check(where)
+    text = j.page.inner_text("body")
+    for bad in ("[object", "undefined", "NaN"):
+        assert bad not in text, f"{where}: {bad!r} in the visible text"
+
+
 def _wait(page, where, fn, arg=None, timeout=STEP_TIMEOUT_MS):
     try:
         page.wait_for_function(fn, arg=arg, timeout=timeout)
@@ -110,7 +118,7 @@ def test_a_four_unit_six_face_batch(browser, batch_server):
     assert [p.input_value(f"#slot-serial-{i}") for i in range(N)] == SERIALS
     assert "Not registered yet" in p.inner_text(f"[data-testid=slot-note-{N - 1}]")
     assert "check the label" in p.inner_text("[data-testid=slot-note-0]")  # the IMU reports its own serial
-    j.check("batch start form")
+    _check(j, "batch start form")
     p.click("[data-testid=start]")
     refused = p.wait_for_selector("[data-testid=not-registered]").inner_text()
     assert SERIALS[-1] in refused and "Register these serials" in refused, refused
@@ -126,18 +134,22 @@ def test_a_four_unit_six_face_batch(browser, batch_server):
     assert p.locator("[data-testid=slot]").count() == N
     assert p.locator("[data-testid=instruction]").count() == 1
     assert [t.inner_text() for t in p.locator("[data-testid=slot-serial]").all()] == SERIALS
+    # readable from a step away: large serials and state words (CSS px at the page's 1280 px width)
+    sizes = p.evaluate("""() => ['slot-serial', 'slot-word'].map((t) =>
+        parseFloat(getComputedStyle(document.querySelector(`[data-testid=${t}]`)).fontSize))""")
+    assert sizes[0] >= 24 and sizes[1] >= 28, sizes
     # every tile draws its own unit's live trace
     _wait(p, "live", "(n) => [...document.querySelectorAll('[data-testid=slot-live]')]"
                      ".filter((el) => el.data && el.data[0] && el.data[0].x.length > 0).length === n", N)
     p.screenshot(path=SHOT.format("ready"), full_page=True)
-    j.check("batch, first step")
+    _check(j, "batch, first step")
     p.click("[data-testid=action-ready]")
 
     # step 1: every unit captured; slot 2 is retaken alone, the others keep their capture
     _at_review(p, 1)
     assert p.evaluate(TILES) == ["captured"] * N
     p.screenshot(path=SHOT.format("reviewing"), full_page=True)
-    j.check("batch, step 1 reviewed")
+    _check(j, "batch, step 1 reviewed")
     p.locator("[data-testid=slot][data-slot='1'] [data-testid=slot-retake]").click()
     _wait(p, "retake-slot", "() => document.querySelector('[data-testid=state]').dataset.state !== 'reviewing'")
     _at_review(p, 1)
@@ -163,7 +175,7 @@ def test_a_four_unit_six_face_batch(browser, batch_server):
     assert "cracked case" in tile.inner_text()
     assert "3 of 4 units" in p.inner_text(".page-head .meta")
     p.screenshot(path=SHOT.format("dropped"), full_page=True)
-    j.check("batch, slot dropped")
+    _check(j, "batch, slot dropped")
     p.click("[data-testid=action-ready]")
 
     for k in range(3, 7):
@@ -177,13 +189,13 @@ def test_a_four_unit_six_face_batch(browser, batch_server):
     truths = [t.inner_text() for t in p.locator("[data-testid=slot-truth]").all()]
     assert len(truths) == N - 1 and all("agrees" in t for t in truths), truths
     p.screenshot(path=SHOT.format("results"), full_page=True)
-    j.check("batch results")
+    _check(j, "batch results")
     p.click("[data-testid=action-accept]")
     _wait(p, "done", STATE_IS, ["done", None])
     summary = p.wait_for_selector("[data-testid=summary]")
     assert "3 of 4 units calibrated" in summary.inner_text()
     p.screenshot(path=SHOT.format("done"), full_page=True)
-    j.check("batch summary")
+    _check(j, "batch summary")
 
     # ---- stored: one calibration per unit, with the batch and the slot recorded
     with server.client() as c:
@@ -211,12 +223,12 @@ def test_a_four_unit_six_face_batch(browser, batch_server):
             assert "Dropped" in text and "not calibrated" in text and "cracked case" in text, text
         else:
             assert "Pass" in text and f"#{cal_ids[serial]}" in text, text
-    j.check("work order")
+    _check(j, "work order")
     p.emulate_media(media="print")
     assert order.is_visible()
     for hidden in ("[data-testid=print]", ".topbar", ".breadcrumbs"):
         assert not p.locator(hidden).first.is_visible(), f"{hidden} prints"
     p.screenshot(path=SHOT.format("work-order-print"), full_page=True)
     p.emulate_media(media="screen")
-    j.check("work order, printed")
+    _check(j, "work order, printed")
     j.ctx.close()

@@ -43,7 +43,7 @@ export const batchOrder = {
       h("div", { class: "no-print" }, breadcrumbs([["Batch", "#/batch"], [`Batch ${p.id}`, `#/batches/${p.id}`], ["Work order"]])),
       pageHead({ title: `Work order: batch ${p.id}`, actions: print,
         meta: [lab.lab_name ? `${lab.lab_name} \u00b7 ` : "", `${kind} \u00b7 ${slots.length} units \u00b7 `,
-          `started by ${p.created_by} ${dateTime(p.created_at)}`, p.finished_at ? `, finished ${dateTime(p.finished_at)}` : ""] }),
+          `started by ${p.created_by} `, dateTime(p.created_at), p.finished_at ? [", finished ", dateTime(p.finished_at)] : null] }),
       p.state !== "done" ? h("p", { class: "notice notice-warn", "data-testid": "not-finished" },
         p.state === "aborted" ? "This batch was aborted: nothing was stored for its units." : "This batch is not finished yet.") : null,
       h("div", { class: "work-order batch-order", "data-testid": "work-order" },

@@ -164,7 +164,7 @@ export const batchRun = {
         mainSig = ms;
         const step = p.step;
         replace(main,
-          final ? null : h("div", { class: "proc-steptitle" }, h("span", { class: "proc-stepnum" }, `${step.index + 1}`),
+          final || p.state === "awaiting_acceptance" ? null : h("div", { class: "proc-steptitle" }, h("span", { class: "proc-stepnum" }, `${step.index + 1}`),
             h("div", {}, h("h2", { "data-testid": "step-label" }, step.heading || step.label), step.title ? h("p", { class: "proc-subtitle" }, step.title) : null)),
           ["awaiting_operator", "positioning"].includes(p.state) ? h("p", { class: "proc-instruction", "data-testid": "instruction" }, step.instruction) : null,
           p.state === "capturing" ? captureBar(p, (performance.now() - polledAt) / 1000, { what: "the fixture" }) : null,
