@@ -39,9 +39,10 @@ async function renderBatchStart(outlet, params, ctx) {
   loadProcedureCss({ batch: true });
   const body = h("div", {}, loading("Loading units and devices"));
   replace(outlet, pageHead({ title: "Calibrate a batch", meta: "Several units on one fixture, table or chamber: one procedure, one result per unit" }), body);
-  let units, devices;
+  let units, devices, running;
   try {
-    [units, devices] = await Promise.all([api.units({ signal: ctx.signal }), api.devices({ signal: ctx.signal })]);
+    [units, devices, running] = await Promise.all([api.units({ signal: ctx.signal }), api.devices({ signal: ctx.signal }),
+      api.activeProcedures({ signal: ctx.signal })]);
   } catch (err) {
     if (err.name === "AbortError" || !ctx.isCurrent() || err.status === 401) return;
     replace(body, errorNotice(err, { retry: () => ctx.rerender(), context: "Loading" }));
@@ -52,6 +53,14 @@ async function renderBatchStart(outlet, params, ctx) {
   const tables = devices.filter((d) => d.kind === "rate-table");
   const chambers = devices.filter((d) => d.kind === "chamber");
   const known = (serial) => units.some((u) => u.serial === serial);
+  const batches = running.filter((p) => (p.serials || []).length > 1);
+  const resume = batches.length ? h("section", { class: "card proc-resume", "data-testid": "unfinished" },
+    h("h2", {}, "Batches in progress"),
+    h("ul", { class: "proc-resume-list" }, batches.map((p) => h("li", {},
+      h("a", { class: "button button-primary", href: `#/batches/${p.id}`, "data-procedure": p.id }, `Resume batch #${p.id}`),
+      h("span", {}, h("strong", {}, `${(BATCH_KINDS[p.kind] || { short: p.kind }).short} of ${p.serials.length} units`),
+        ` (${p.serials.join(", ")}): step ${p.step_index + 1} of ${p.total}`),
+      h("span", { class: "muted small" }, ` \u00b7 by ${p.operator}`))))) : null;
 
   let kind = "six-face";
   const kindButtons = Object.entries(BATCH_KINDS).map(([k, t]) => h("button", {
@@ -243,7 +252,7 @@ async function renderBatchStart(outlet, params, ctx) {
       submit.disabled = false;
     }
   });
-  replace(body, form);
+  replace(body, resume, form);
   if (rows[0]) rows[0].serial.focus();
 }
 

@@ -60,7 +60,7 @@ async function renderStart(outlet, params, ctx) {
   const resume = active.length ? h("section", { class: "card proc-resume", "data-testid": "unfinished" },
     h("h2", {}, "Unfinished procedures"),
     h("ul", { class: "proc-resume-list" }, active.map((p) => h("li", {},
-      h("a", { class: "button button-primary", href: p.kind === "thermal" ? `#/thermal/${p.id}` : `#/procedures/${p.id}`, "data-procedure": p.id },
+      h("a", { class: "button button-primary", href: (p.serials || []).length > 1 ? `#/batches/${p.id}` : p.kind === "thermal" ? `#/thermal/${p.id}` : `#/procedures/${p.id}`, "data-procedure": p.id },
         `Resume #${p.id}`),
       h("span", {}, h("strong", {}, `${(KIND_TEXT[p.kind] || OTHER_KIND_TEXT[p.kind] || { short: p.kind }).short}`), ` of unit ${p.unit}: step ${p.step_index + 1} of ${p.total} (${p.label}), ${humanize(p.state).toLowerCase()}`),
       h("span", { class: "muted small" }, ` \u00b7 by ${p.operator}`))))) : null;
