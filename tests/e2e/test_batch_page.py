@@ -42,7 +42,7 @@ def batch_server(fresh_database, tmp_path):
         yield server
 
 
-def _streaming(server):
+def _streaming(server, n=N):
     """Every simulated IMU streams (a loaded machine may still be connecting them)."""
     import time
 
@@ -50,7 +50,7 @@ def _streaming(server):
     with server.client() as c:
         while True:
             imus = [d for d in c.get("/api/devices").json() if d["kind"] == "imu" and not d.get("vehicle")]
-            if len(imus) == N and all(d["status"] == "streaming" for d in imus):
+            if len(imus) == n and all(d["status"] == "streaming" for d in imus):
                 return imus
             assert time.monotonic() < deadline, [(d["id"], d["status"]) for d in imus]
             time.sleep(0.5)
@@ -176,6 +176,10 @@ def test_a_four_unit_six_face_batch(browser, batch_server):
     assert "3 of 4 units" in p.inner_text(".page-head .meta")
     p.screenshot(path=SHOT.format("dropped"), full_page=True)
     _check(j, "batch, slot dropped")
+    # a reload lands on the same step, the dropped slot still dropped
+    p.reload()
+    _wait(p, "reload", STATE_IS, ["reviewing", "Step 2 of 6"])
+    p.wait_for_selector(f"[data-testid=slot][data-slot='{DROPPED}'][data-state=dropped]")
     p.click("[data-testid=action-ready]")
 
     for k in range(3, 7):
@@ -231,4 +235,57 @@ def test_a_four_unit_six_face_batch(browser, batch_server):
     p.screenshot(path=SHOT.format("work-order-print"), full_page=True)
     p.emulate_media(media="screen")
     _check(j, "work order, printed")
+    j.ctx.close()
+
+
+@pytest.fixture()
+def hot_server(fresh_database, tmp_path):
+    token = migrated_with_token(fresh_database, name="Ann Technician")
+    with running_server(fresh_database, token, tmp_path, simulate=True, args=["--imus", "2"],
+                        env={"IMULAB_SIMULATE_SEED": str(SEED), "IMULAB_SIMULATE_CHAMBER_SPEED": "900"}) as server:
+        yield server
+
+
+def test_a_two_unit_thermal_batch(browser, hot_server):
+    """A chamber with two units, from the Batch page: Ready, the run goes on by itself to one fit per unit."""
+    server = hot_server
+    serials = ["TB-0001", "TB-0002"]
+    imus = [d for d in _streaming(server, 2)]
+    with server.client() as c:
+        for serial in serials:
+            assert c.post("/api/units", json={"serial": serial, "model": "3DM-GX3-25"}).status_code == 201
+    j = Journey(browser, server)
+    j.ctx.add_init_script(f"window.localStorage.setItem('imulab.token', {json.dumps(server.token)})")
+    p = j.page
+    p.goto(f"{server.base_url}/#/batch")
+    p.wait_for_selector("[data-testid=start]:not([disabled])")
+    p.locator("[data-kind=thermal]").click()
+    assert p.is_visible("#batch-chamber") and not p.is_visible("#batch-table")
+    p.fill("#batch-setpoints", "0, 15, 30")
+    p.fill("#batch-capture", "3")
+    p.fill("#batch-settle", "0.5")
+    p.locator("#slot-serial-0").click()
+    for serial in serials:
+        p.keyboard.type(serial)
+        p.keyboard.press("Enter")
+    p.keyboard.press("Enter")  # on Start
+    _wait(p, "thermal-start", STATE_IS, ["awaiting_operator", None])
+    assert "/batches/" in p.url and p.locator("[data-testid=slot]").count() == 2
+    _check(j, "thermal batch, ready")
+    p.click("[data-testid=action-ready]")
+    _wait(p, "thermal-done", STATE_IS, ["done", None], timeout=240_000)
+    assert p.evaluate(TILES) == ["done", "done"]
+    assert "2 of 2 units calibrated" in p.inner_text("[data-testid=summary]")
+    p.screenshot(path=SHOT.format("thermal-done"), full_page=True)
+    _check(j, "thermal batch, done")
+    with server.client() as c:
+        slots = c.get(f"/api/procedures/{p.url.rsplit('/', 1)[1]}").json()["slots"]
+        for s, imu in zip(slots, imus):
+            cal = c.get(f"/api/calibrations/{s['calibration_id']}").json()
+            assert cal["kind"] == "thermal" and cal["unit"] == s["serial"] and s["imu"] == imu["id"]
+    p.click("[data-testid=work-order-link]")
+    p.wait_for_selector("[data-testid=work-order]")
+    assert p.locator("[data-testid=work-order] tbody tr").count() == 2
+    assert "Thermal" in p.inner_text(".page-head")
+    _check(j, "thermal work order")
     j.ctx.close()

@@ -6,7 +6,7 @@ import { h, loading, replace, table } from "../dom.js";
 import { dateTime } from "../format.js";
 import { errorNotice } from "../widgets/notice.js";
 import { breadcrumbs, pageHead } from "../widgets/page.js";
-import { KIND_TEXT, loadProcedureCss } from "../widgets/procedure-parts.js";
+import { ALL_KIND_TEXT, loadProcedureCss } from "../widgets/procedure-parts.js";
 import { slotVerdict } from "./batch-tiles.js";
 
 /** The verdict of a slot's stored calibration: its own checks decide (pass / fail), else the slot's state. */
@@ -35,7 +35,7 @@ export const batchOrder = {
     }
     if (!ctx.isCurrent()) return;
     const slots = p.slots || [];
-    const kind = (KIND_TEXT[p.kind] || { title: p.kind }).title;
+    const kind = (ALL_KIND_TEXT[p.kind] || { title: p.kind }).title;
     const print = h("button", { type: "button", class: "button button-primary no-print", "data-testid": "print",
       onClick: () => window.print() }, "Print");
     const tick = () => h("td", { class: "tick" }, "\u2610");

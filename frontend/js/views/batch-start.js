@@ -11,13 +11,8 @@ import { h, loading, replace } from "../dom.js";
 import { plainText } from "../plain.js";
 import { errorNotice } from "../widgets/notice.js";
 import { pageHead } from "../widgets/page.js";
-import { DEFAULT_CAPTURE, KIND_TEXT, loadProcedureCss, problem, unlockAudio } from "../widgets/procedure-parts.js";
+import { ALL_KIND_TEXT, DEFAULT_CAPTURE, loadProcedureCss, problem, unlockAudio } from "../widgets/procedure-parts.js";
 
-const BATCH_KINDS = {
-  ...KIND_TEXT,
-  thermal: { title: "Thermal (temperature chamber)", short: "Thermal",
-    about: "Bias against temperature: the chamber visits each temperature with every unit inside. Usually a night." },
-};
 const CAPTURE = { ...DEFAULT_CAPTURE, thermal: 300 };
 const MAX_SLOTS = 32;
 const isImu = (d) => d.kind === "imu";
@@ -58,12 +53,12 @@ async function renderBatchStart(outlet, params, ctx) {
     h("h2", {}, "Batches in progress"),
     h("ul", { class: "proc-resume-list" }, batches.map((p) => h("li", {},
       h("a", { class: "button button-primary", href: `#/batches/${p.id}`, "data-procedure": p.id }, `Resume batch #${p.id}`),
-      h("span", {}, h("strong", {}, `${(BATCH_KINDS[p.kind] || { short: p.kind }).short} of ${p.serials.length} units`),
+      h("span", {}, h("strong", {}, `${(ALL_KIND_TEXT[p.kind] || { short: p.kind }).short} of ${p.serials.length} units`),
         ` (${p.serials.join(", ")}): step ${p.step_index + 1} of ${p.total}`),
       h("span", { class: "muted small" }, ` \u00b7 by ${p.operator}`))))) : null;
 
   let kind = "six-face";
-  const kindButtons = Object.entries(BATCH_KINDS).map(([k, t]) => h("button", {
+  const kindButtons = Object.entries(ALL_KIND_TEXT).map(([k, t]) => h("button", {
     type: "button", class: "proc-kind", "aria-pressed": String(k === kind), "data-kind": k,
     onClick: () => { kind = k; syncKind(); },
   }, h("span", { class: "proc-kind-title" }, t.title), h("span", { class: "proc-kind-about" }, t.about)));

@@ -21,7 +21,9 @@ export function slotVerdict(s, p) {
     case "awaiting_acceptance": return failedChecks.length
       ? ["\u2717 Result fails", "fail", `${failedChecks.length} check${failedChecks.length === 1 ? "" : "s"} failed`]
       : ["\u2713 Result ready", "pass", "not stored until you accept"];
-    case "done": return ["\u2713 Stored", "pass", `calibration #${s.calibration_id}`];
+    case "done": return failedChecks.length
+      ? ["\u2717 Stored, fails", "fail", `calibration #${s.calibration_id}: ${failedChecks.length} check${failedChecks.length === 1 ? "" : "s"} failed`]
+      : ["\u2713 Stored", "pass", `calibration #${s.calibration_id}`];
     case "dropped": return ["Dropped", "off", s.dropped && s.dropped.reason ? `reason: ${s.dropped.reason}` : "nothing is stored for it"];
     case "aborted": return ["Aborted", "off", "nothing is stored for it"];
     default: return [s.state, "wait", ""];

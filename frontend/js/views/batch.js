@@ -16,14 +16,14 @@ import { createProcedurePlot } from "../plots/procedure-live.js";
 import { badge } from "../widgets/badges.js";
 import { errorNotice, plainWithDetails } from "../widgets/notice.js";
 import { breadcrumbs, pageHead } from "../widgets/page.js";
-import { captureBar, chime, confirmDialog, KIND_TEXT, loadProcedureCss, problem, soundSwitch, STATE_TEXT,
+import { captureBar, chime, confirmDialog, ALL_KIND_TEXT, loadProcedureCss, problem, soundSwitch, STATE_TEXT,
   tiltText, unlockAudio, upVector } from "../widgets/procedure-parts.js";
 import { slotTile, slotVerdict } from "./batch-tiles.js";
 
 /** Points per second of a tile's live trace (a small figure; several of them at once). */
 const TILE_HZ = 10;
 const FINAL = ["done", "aborted"];
-const kindName = (kind) => (KIND_TEXT[kind] || { short: humanize(kind) }).short;
+const kindName = (kind) => (ALL_KIND_TEXT[kind] || { short: humanize(kind) }).short;
 const active = (p) => (p.slots || []).filter((s) => s.status === "active");
 const failedSlots = (p) => active(p).filter((s) => s.state === "failed");
 
@@ -154,7 +154,7 @@ export const batchRun = {
         replace(head, pageHead({
           title: `${kindName(p.kind)} batch: ${n} unit${n === 1 ? "" : "s"}`,
           badges: [badge(stateText, stateKind === "capture" ? "warn" : stateKind, { "data-testid": "state", "data-state": p.state })],
-          meta: `${left < n ? `${left} of ${n} units still in the batch \u00b7 ` : ""}started by ${p.created_by}`,
+          meta: `${left < n && !final ? `${left} of ${n} units still in the batch \u00b7 ` : ""}started by ${p.created_by}`,
           actions: h("div", { class: "proc-stepcount", "data-testid": "step-count" },
             final ? `${p.progress.steps_done} of ${p.progress.total} steps` : `Step ${p.step.index + 1} of ${p.step.total}`),
         }));
@@ -168,7 +168,7 @@ export const batchRun = {
             h("div", {}, h("h2", { "data-testid": "step-label" }, step.heading || step.label), step.title ? h("p", { class: "proc-subtitle" }, step.title) : null)),
           ["awaiting_operator", "positioning"].includes(p.state) ? h("p", { class: "proc-instruction", "data-testid": "instruction" }, step.instruction) : null,
           p.state === "capturing" ? captureBar(p, (performance.now() - polledAt) / 1000, { what: "the fixture" }) : null,
-          h("p", { class: "proc-hint", "data-testid": "hint" }, hintFor(p)),
+          hintFor(p) ? h("p", { class: "proc-hint", "data-testid": "hint" }, hintFor(p)) : null,
           p.error ? h("div", { class: "notice notice-error", role: "alert" }, plainWithDetails(p.error.message)) : null,
           h("div", { class: "proc-actions" }, batchActions(p), final ? null : soundSwitch("batch-sound")),
           h("p", { class: "proc-message muted small", "data-testid": "message" }, plainWithDetails(p.message)));

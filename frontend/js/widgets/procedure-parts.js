@@ -15,6 +15,12 @@ export const KIND_TEXT = {
   "rate-table": { title: "Rate table (gyroscope)", short: "Rate table",
     about: "The 24 cases: 1, 6, 12, 18 rpm, both senses, level / rolled 85\u00b0 / pitched 85\u00b0. About 25 minutes with 60 s captures." },
 };
+/** Every kind a batch may be (the single-unit Calibrate page offers the first two; thermal has its own page). */
+export const ALL_KIND_TEXT = {
+  ...KIND_TEXT,
+  thermal: { title: "Thermal (temperature chamber)", short: "Thermal",
+    about: "Bias against temperature: the chamber visits each temperature with every unit inside. Usually a night." },
+};
 export const DEFAULT_CAPTURE = { "six-face": 10, "rate-table": 60 };
 /** A procedure's state in words and the badge colour it gets. */
 export const STATE_TEXT = {
