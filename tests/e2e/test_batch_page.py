@@ -191,7 +191,11 @@ def test_a_four_unit_six_face_batch(browser, batch_server):
     states = p.evaluate(TILES)
     assert states == ["awaiting_acceptance"] * DROPPED + ["dropped"] + ["awaiting_acceptance"] * (N - DROPPED - 1), states
     truths = [t.inner_text() for t in p.locator("[data-testid=slot-truth]").all()]
-    assert len(truths) == N - 1 and all("agrees" in t for t in truths), truths
+    if not (len(truths) == N - 1 and all("agrees" in t for t in truths)):
+        with server.client() as c:
+            got = [(s["index"], (s.get("result") or {}).get("simulator_truth"), [st["attempts"] for st in s["steps"]])
+                   for s in c.get(f"/api/procedures/{proc_id}").json()["slots"]]
+        raise AssertionError(f"{truths}: {got}; browser: {j.problems[:5]} {WATCH['problems'][:5]}")
     p.screenshot(path=SHOT.format("results"), full_page=True)
     _check(j, "batch results")
     p.click("[data-testid=action-accept]")
