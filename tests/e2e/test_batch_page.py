@@ -1,0 +1,295 @@
+"""A batch in headless Chromium: four units on one simulated six-face fixture
+(``imulab serve --simulate --imus 4``), as a technician runs it.
+
+The technician scans the four labels on the Batch page (the serial, then Enter: the cursor goes
+on to the next slot by itself), is stopped in words for the one serial that is not registered,
+registers it with a tick, and starts. On the run page: one tile per slot with a live trace, the
+step's instruction once; Ready moves every unit; at the first step one slot is retaken alone; at
+the second, slot 3 is dropped (the confirmation is first declined, then given with a reason);
+the other three go through the six faces and are accepted. The summary and the printable work
+order list each unit's verdict and calibration; the print style keeps only the order.
+
+It fails on any console error, failed request or HTTP error answer, and on API jargon in the
+visible text (tests/e2e/test_technician_day.py's watch). Captures are 1 s, settling 0.25 s.
+Screenshots: /tmp/imulab-batch-e2e-*.png.
+"""
+
+from __future__ import annotations
+
+import json
+
+import httpx
+import pytest
+
+from tests.e2e.conftest import WATCH, migrated_with_token, running_server
+from tests.e2e.test_technician_day import Journey
+
+pytestmark = pytest.mark.e2e
+
+SEED = 17
+N = 4
+SERIALS = [f"BT-{k:04d}" for k in range(1, N + 1)]
+DROPPED = 2  # slot 3 (0-based index 2)
+STEP_TIMEOUT_MS = 60_000  # a step of four units on a loaded 2-core box
+SHOT = "/tmp/imulab-batch-e2e-{}.png"
+
+
+@pytest.fixture()
+def batch_server(fresh_database, tmp_path):
+    token = migrated_with_token(fresh_database, name="Ann Technician")
+    with running_server(fresh_database, token, tmp_path, simulate=True, args=["--imus", str(N)],
+                        env={"IMULAB_SIMULATE_SEED": str(SEED)}) as server:
+        yield server
+
+
+def _streaming(server, n=N):
+    """Every simulated IMU streams (a loaded machine may still be connecting them)."""
+    import time
+
+    deadline = time.monotonic() + 120
+    with server.client() as c:
+        while True:
+            imus = [d for d in c.get("/api/devices").json() if d["kind"] == "imu" and not d.get("vehicle")]
+            if len(imus) == n and all(d["status"] == "streaming" for d in imus):
+                return imus
+            assert time.monotonic() < deadline, [(d["id"], d["status"]) for d in imus]
+            time.sleep(0.5)
+
+
+def _check(j, where):
+    """The day's watch (no console error, failed request or jargon), and no half-made text."""
+    j.check(where)
+    text = j.page.inner_text("body")
+    for bad in ("[object", "undefined", "NaN"):
+        assert bad not in text, f"{where}: {bad!r} in the visible text"
+
+
+def _wait(page, where, fn, arg=None, timeout=STEP_TIMEOUT_MS):
+    try:
+        page.wait_for_function(fn, arg=arg, timeout=timeout)
+    except Exception as exc:
+        page.screenshot(path=SHOT.format(f"failed-{where}"), full_page=True)
+        raise AssertionError(f"{where}: {exc}; the browser reported: {WATCH['problems'][:5]}") from exc
+
+
+STATE_IS = """([state, text]) => {
+  const s = document.querySelector('[data-testid=state]');
+  const c = document.querySelector('[data-testid=step-count]');
+  return s && s.dataset.state === state && (!text || (c && c.innerText === text)); }"""
+TILES = "() => [...document.querySelectorAll('[data-testid=slot]')].map((t) => t.dataset.state)"
+
+
+def _at_review(page, k):
+    """Reviewing step k (1-based) with no slot failed: a failed one is retaken (the simulator may knock one)."""
+    for _ in range(3):
+        _wait(page, f"step-{k}", STATE_IS, ["reviewing", f"Step {k} of 6"])
+        failed = [i for i, s in enumerate(page.evaluate(TILES)) if s == "failed"]
+        if not failed:
+            return
+        assert "failed" in page.inner_text("[data-testid=hint]")
+        page.locator("[data-testid=action-retake]").click()
+        _wait(page, f"retake-{k}", "() => document.querySelector('[data-testid=state]').dataset.state !== 'reviewing'")
+    raise AssertionError(f"step {k}: slots still fail after three retakes: {page.evaluate(TILES)}")
+
+
+def test_a_four_unit_six_face_batch(browser, batch_server):
+    server = batch_server
+    imus = _streaming(server)
+    with server.client() as c:
+        for serial in SERIALS[:-1]:  # the last one is new: registered from the form
+            assert c.post("/api/units", json={"serial": serial, "model": "3DM-GX3-25"}).status_code == 201
+    j = Journey(browser, server)
+    j.ctx.add_init_script(f"window.localStorage.setItem('imulab.token', {json.dumps(server.token)})")
+    p = j.page
+
+    # ---- the start form: scanned label after label
+    p.goto(f"{server.base_url}/#/batch")
+    p.wait_for_selector("[data-testid=start]:not([disabled])")
+    assert p.locator("[data-testid=slots] tbody tr").count() == N
+    assert [p.input_value(f"#slot-imu-{i}") for i in range(N)] == [d["id"] for d in imus]
+    p.locator("[data-kind=six-face]").click()
+    p.fill("#batch-capture", "1")
+    p.fill("#batch-settle", "0.25")
+    p.locator("#slot-serial-0").click()
+    for serial in SERIALS:  # a scanner: the characters, then Enter
+        p.keyboard.type(serial)
+        p.keyboard.press("Enter")
+    assert p.evaluate("document.activeElement.dataset.testid") == "start"
+    assert [p.input_value(f"#slot-serial-{i}") for i in range(N)] == SERIALS
+    assert "Not registered yet" in p.inner_text(f"[data-testid=slot-note-{N - 1}]")
+    assert "check the label" in p.inner_text("[data-testid=slot-note-0]")  # the IMU reports its own serial
+    _check(j, "batch start form")
+    p.click("[data-testid=start]")
+    refused = p.wait_for_selector("[data-testid=not-registered]").inner_text()
+    assert SERIALS[-1] in refused and "Register these serials" in refused, refused
+    with server.client() as c:
+        assert c.get(f"/api/units/{SERIALS[-1]}").status_code == 404
+        assert c.get("/api/procedures", params={"active": True}).json() == []
+    p.check("#batch-register")
+    p.click("[data-testid=start]")
+
+    # ---- the run page: one tile per slot, the instruction once
+    _wait(p, "start", STATE_IS, ["awaiting_operator", None])
+    proc_id = int(p.url.rsplit("/", 1)[1])
+    assert p.locator("[data-testid=slot]").count() == N
+    assert p.locator("[data-testid=instruction]").count() == 1
+    assert [t.inner_text() for t in p.locator("[data-testid=slot-serial]").all()] == SERIALS
+    # readable from a step away: large serials and state words (CSS px at the page's 1280 px width)
+    sizes = p.evaluate("""() => ['slot-serial', 'slot-word'].map((t) =>
+        parseFloat(getComputedStyle(document.querySelector(`[data-testid=${t}]`)).fontSize))""")
+    assert sizes[0] >= 24 and sizes[1] >= 28, sizes
+    # every tile draws its own unit's live trace
+    _wait(p, "live", "(n) => [...document.querySelectorAll('[data-testid=slot-live]')]"
+                     ".filter((el) => el.data && el.data[0] && el.data[0].x.length > 0).length === n", N)
+    p.screenshot(path=SHOT.format("ready"), full_page=True)
+    _check(j, "batch, first step")
+    p.click("[data-testid=action-ready]")
+
+    # step 1: every unit captured; slot 2 is retaken alone, the others keep their capture
+    _at_review(p, 1)
+    assert p.evaluate(TILES) == ["captured"] * N
+    p.screenshot(path=SHOT.format("reviewing"), full_page=True)
+    _check(j, "batch, step 1 reviewed")
+    p.locator("[data-testid=slot][data-slot='1'] [data-testid=slot-retake]").click()
+    _wait(p, "retake-slot", "() => document.querySelector('[data-testid=state]').dataset.state !== 'reviewing'")
+    _at_review(p, 1)
+    with server.client() as c:
+        slots = c.get(f"/api/procedures/{proc_id}").json()["slots"]
+    attempts = [s["steps"][0]["attempts"] for s in slots]
+    assert attempts[1] >= 2 and attempts[0] == attempts[2] == attempts[3] == 1, attempts
+    p.click("[data-testid=action-ready]")
+
+    # step 2: slot 3 is dropped (asked first; "Keep it" keeps it)
+    _at_review(p, 2)
+    tile = p.locator(f"[data-testid=slot][data-slot='{DROPPED}']")
+    tile.locator("[data-testid=slot-drop]").click()
+    p.wait_for_selector("[data-testid=confirm-dialog][open]")
+    assert SERIALS[DROPPED] in p.inner_text("[data-testid=confirm-dialog]")
+    p.click("[data-testid=keep-going]")
+    assert tile.get_attribute("data-state") == "captured"
+    tile.locator("[data-testid=slot-drop]").click()
+    p.fill("[data-testid=confirm-reason]", "cracked case")
+    p.click("[data-testid=confirm-drop]")
+    p.wait_for_selector(f"[data-testid=slot][data-slot='{DROPPED}'][data-state=dropped]")
+    assert "Dropped" in tile.locator("[data-testid=slot-word]").inner_text()
+    assert "cracked case" in tile.inner_text()
+    assert "3 of 4 units" in p.inner_text(".page-head .meta")
+    p.screenshot(path=SHOT.format("dropped"), full_page=True)
+    _check(j, "batch, slot dropped")
+    # a reload lands on the same step, the dropped slot still dropped
+    p.reload()
+    _wait(p, "reload", STATE_IS, ["reviewing", "Step 2 of 6"])
+    p.wait_for_selector(f"[data-testid=slot][data-slot='{DROPPED}'][data-state=dropped]")
+    p.click("[data-testid=action-ready]")
+
+    for k in range(3, 7):
+        _at_review(p, k)
+        p.keyboard.press("Enter") if k == 3 else p.click("[data-testid=action-ready]")  # Enter is Next step too
+
+    # ---- the results: three units, each against its own simulated truth
+    _wait(p, "results", STATE_IS, ["awaiting_acceptance", None])
+    states = p.evaluate(TILES)
+    assert states == ["awaiting_acceptance"] * DROPPED + ["dropped"] + ["awaiting_acceptance"] * (N - DROPPED - 1), states
+    truths = [t.inner_text() for t in p.locator("[data-testid=slot-truth]").all()]
+    if not (len(truths) == N - 1 and all("agrees" in t for t in truths)):
+        with server.client() as c:
+            got = [(s["index"], (s.get("result") or {}).get("simulator_truth"), [st["attempts"] for st in s["steps"]])
+                   for s in c.get(f"/api/procedures/{proc_id}").json()["slots"]]
+        raise AssertionError(f"{truths}: {got}; browser: {j.problems[:5]} {WATCH['problems'][:5]}")
+    p.screenshot(path=SHOT.format("results"), full_page=True)
+    _check(j, "batch results")
+    p.click("[data-testid=action-accept]")
+    _wait(p, "done", STATE_IS, ["done", None])
+    summary = p.wait_for_selector("[data-testid=summary]")
+    assert "3 of 4 units calibrated" in summary.inner_text()
+    p.screenshot(path=SHOT.format("done"), full_page=True)
+    _check(j, "batch summary")
+
+    # ---- stored: one calibration per unit, with the batch and the slot recorded
+    with server.client() as c:
+        slots = c.get(f"/api/procedures/{proc_id}").json()["slots"]
+        cal_ids = {}
+        for s in slots:
+            if s["index"] == DROPPED:
+                assert s["state"] == "dropped" and s["calibration_id"] is None
+                assert c.get(f"/api/units/{s['serial']}/calibrations").json() == []
+                continue
+            cal = c.get(f"/api/calibrations/{s['calibration_id']}").json()
+            assert cal["unit"] == s["serial"] == SERIALS[s["index"]], (cal["unit"], s["serial"])
+            assert cal["conditions"]["batch"]["slot"] == s["index"]
+            cal_ids[s["serial"]] = cal["id"]
+
+    # ---- the work order: each unit's verdict and calibration, printable
+    p.click("[data-testid=work-order-link]")
+    order = p.wait_for_selector("[data-testid=work-order]")
+    rows = p.locator("[data-testid=work-order] tbody tr")
+    assert rows.count() == N
+    for i, serial in enumerate(SERIALS):
+        row = p.locator(f"[data-testid=work-order] tr[data-serial='{serial}']")
+        text = row.inner_text()
+        if i == DROPPED:
+            assert "Dropped" in text and "not calibrated" in text and "cracked case" in text, text
+        else:
+            assert "Pass" in text and f"#{cal_ids[serial]}" in text, text
+    _check(j, "work order")
+    p.emulate_media(media="print")
+    assert order.is_visible()
+    for hidden in ("[data-testid=print]", ".topbar", ".breadcrumbs"):
+        assert not p.locator(hidden).first.is_visible(), f"{hidden} prints"
+    p.screenshot(path=SHOT.format("work-order-print"), full_page=True)
+    p.emulate_media(media="screen")
+    _check(j, "work order, printed")
+    j.ctx.close()
+
+
+@pytest.fixture()
+def hot_server(fresh_database, tmp_path):
+    token = migrated_with_token(fresh_database, name="Ann Technician")
+    with running_server(fresh_database, token, tmp_path, simulate=True, args=["--imus", "2"],
+                        env={"IMULAB_SIMULATE_SEED": str(SEED), "IMULAB_SIMULATE_CHAMBER_SPEED": "900"}) as server:
+        yield server
+
+
+def test_a_two_unit_thermal_batch(browser, hot_server):
+    """A chamber with two units, from the Batch page: Ready, the run goes on by itself to one fit per unit."""
+    server = hot_server
+    serials = ["TB-0001", "TB-0002"]
+    imus = [d for d in _streaming(server, 2)]
+    with server.client() as c:
+        for serial in serials:
+            assert c.post("/api/units", json={"serial": serial, "model": "3DM-GX3-25"}).status_code == 201
+    j = Journey(browser, server)
+    j.ctx.add_init_script(f"window.localStorage.setItem('imulab.token', {json.dumps(server.token)})")
+    p = j.page
+    p.goto(f"{server.base_url}/#/batch")
+    p.wait_for_selector("[data-testid=start]:not([disabled])")
+    p.locator("[data-kind=thermal]").click()
+    assert p.is_visible("#batch-chamber") and not p.is_visible("#batch-table")
+    p.fill("#batch-setpoints", "0, 15, 30")
+    p.fill("#batch-capture", "3")
+    p.fill("#batch-settle", "0.5")
+    p.locator("#slot-serial-0").click()
+    for serial in serials:
+        p.keyboard.type(serial)
+        p.keyboard.press("Enter")
+    p.keyboard.press("Enter")  # on Start
+    _wait(p, "thermal-start", STATE_IS, ["awaiting_operator", None])
+    assert "/batches/" in p.url and p.locator("[data-testid=slot]").count() == 2
+    _check(j, "thermal batch, ready")
+    p.click("[data-testid=action-ready]")
+    _wait(p, "thermal-done", STATE_IS, ["done", None], timeout=240_000)
+    assert p.evaluate(TILES) == ["done", "done"]
+    assert "2 of 2 units calibrated" in p.inner_text("[data-testid=summary]")
+    p.screenshot(path=SHOT.format("thermal-done"), full_page=True)
+    _check(j, "thermal batch, done")
+    with server.client() as c:
+        slots = c.get(f"/api/procedures/{p.url.rsplit('/', 1)[1]}").json()["slots"]
+        for s, imu in zip(slots, imus):
+            cal = c.get(f"/api/calibrations/{s['calibration_id']}").json()
+            assert cal["kind"] == "thermal" and cal["unit"] == s["serial"] and s["imu"] == imu["id"]
+    p.click("[data-testid=work-order-link]")
+    p.wait_for_selector("[data-testid=work-order]")
+    assert p.locator("[data-testid=work-order] tbody tr").count() == 2
+    assert "Thermal" in p.inner_text(".page-head")
+    _check(j, "thermal work order")
+    j.ctx.close()
