@@ -26,16 +26,20 @@ Printed, from the client's answers and the database afterwards:
 * p50/p95/p99 of a calibration request (first attempt to final answer) and
   calibrations stored per second of wall time.
 
-``--profile`` times one six-face request in process, stage by stage (parse,
-validation, arrays, compute, storage, response) on a 0.8 MB body.
+``--profile`` times one six-face and one rate-table request in process, stage
+by stage (parse, validation, arrays and compute, storage, response, commit,
+freeing), with the body parsed whole (as before) and with its matrices read
+straight into numpy (``--database URL``: on that database, else SQLite).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import random
 import sys
+import tempfile
 import threading
 import time
 import uuid
@@ -174,13 +178,82 @@ def make_bodies() -> tuple[dict, dict]:
     return bodies, digests
 
 
+def _proc_cpu(pid: int) -> float:
+    """CPU seconds (user + system) a process has used so far, from /proc (0 if it is gone)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _descendants(root: int) -> list[int]:
+    """``root`` and every process below it (the server and its uvicorn workers)."""
+    children: dict[int, list[int]] = {}
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                with open(f"/proc/{d}/stat") as f:
+                    ppid = int(f.read().rsplit(")", 1)[1].split()[1])
+            except OSError:
+                continue
+            children.setdefault(ppid, []).append(int(d))
+    out, todo = [], [root]
+    while todo:
+        p = todo.pop()
+        out.append(p)
+        todo += children.get(p, [])
+    return out
+
+
+def _db_backends(url: str) -> list[int]:
+    """PostgreSQL backend pids connected to the run's database (their CPU is the database's share)."""
+    if not url.startswith("postgresql"):
+        return []
+    import sqlalchemy as sa
+
+    from imulab.app.db import make_engine
+
+    eng = make_engine(url)
+    try:
+        with eng.connect() as c:
+            return list(c.scalars(sa.text("SELECT pid FROM pg_stat_activity WHERE datname = current_database() "
+                                          "AND pid <> pg_backend_pid()")))
+    finally:
+        eng.dispose()
+
+
+class CpuShares:
+    """CPU seconds used during a pass by the server processes, the database's backends and this client."""
+
+    def __init__(self, server_pid: int):
+        self.server_pid = server_pid
+        self.start: dict[int, float] = {}
+
+    def begin(self, url: str) -> None:
+        self.pids = {"server": _descendants(self.server_pid), "database": _db_backends(url)}
+        self.start = {p: _proc_cpu(p) for ps in self.pids.values() for p in ps}
+        self.client0 = time.process_time()
+
+    def end(self, url: str) -> dict[str, float]:
+        client = time.process_time() - self.client0
+        now = {"server": _descendants(self.server_pid), "database": _db_backends(url)}
+        out = {k: sum(_proc_cpu(p) - self.start.get(p, 0.0) for p in set(v) | set(self.pids[k]))
+               for k, v in now.items()}
+        out["client"] = client
+        return out
+
+
 def run_line(args, bodies=None, digests=None, *, database=None, workers: int = 1) -> dict:
     """One pass of the line against one server (``workers`` processes); prints and returns its figures."""
     if bodies is None:
         bodies, digests = make_bodies()
     mb = {k: len(v[0]) / 1e6 for k, v in bodies.items()}
     prefix = f"LINE-{uuid.uuid4().hex[:6]}-"
-    with live_server(database=database, demos=args.demos, workers=workers) as (base, headers, url):
+    log = tempfile.NamedTemporaryFile(prefix="line-server-", suffix=".log", delete=False).name
+    with live_server(database=database, demos=args.demos, workers=workers, with_pid=True,
+                     log=log) as (base, headers, url, pid):
         print(f"server up ({url.split('@')[-1]}, {workers} process{'es' if workers > 1 else ''}); {args.fixtures} "
               f"fixtures x (1 unit + 3 six-face {mb['accel']:.1f} MB + 3 rate-table {mb['gyro']:.1f} MB) at once ...",
               flush=True)
@@ -188,11 +261,14 @@ def run_line(args, bodies=None, digests=None, *, database=None, workers: int = 1
         fixtures = [Fixture(base, headers, f"{prefix}{i:03d}", bodies, args.retries, go) for i in range(args.fixtures)]
         for f in fixtures:
             f.start()
+        cpu = CpuShares(pid)
+        cpu.begin(url)
         t0 = time.perf_counter()
         go.set()
         for f in fixtures:
             f.join()
         wall = time.perf_counter() - t0
+        shares = cpu.end(url)
         db, n_units = stored(url, prefix)
         jobs = _stuck_jobs(url)
     reqs = [r for f in fixtures for r in f.requests]
@@ -225,17 +301,36 @@ def run_line(args, bodies=None, digests=None, *, database=None, workers: int = 1
     print(f"calibration request (first attempt to final answer): p50 {np.percentile(t, 50):.2f} s, "
           f"p95 {np.percentile(t, 95):.2f} s, p99 {np.percentile(t, 99):.2f} s, max {t.max():.2f} s")
     print(f"wall {wall:.1f} s, {n_stored / wall:.2f} calibrations stored per second; jobs left running: {jobs}")
-    import os
+    per = {k: v / max(n_stored, 1) * 1e3 for k, v in shares.items()}
+    served = _requests_per_process(log)
+    print(f"calibration requests answered per server process: {served or '(no access log)'}")
+    print("CPU per stored calibration (ms; the dropped processes' share is lost): "
+          + ", ".join(f"{k} {v:.0f}" for k, v in per.items())
+          + f"; wall CPU use {sum(shares.values()) / wall:.2f} of {os.cpu_count()} cores")
 
     return {"workers": workers, "backend": url.split(":")[0].split("+")[0], "load": os.getloadavg()[0], "failed": len(failed),
             "bad_attempts": sum(bad.values()), "phantom": phantom, "duplicate": dup, "lost": lost,
             "stored": n_stored, "per_s": n_stored / wall, "p50": float(np.percentile(t, 50)),
-            "p95": float(np.percentile(t, 95)), "p99": float(np.percentile(t, 99)), "wall": wall}
+            "p95": float(np.percentile(t, 95)), "p99": float(np.percentile(t, 99)), "wall": wall,
+            "cpu_ms": per}
+
+
+def _requests_per_process(log: str) -> list[int]:
+    """From the server's access log (``<time> <pid> INFO imulab.access: ... "POST ...-calibrations" ...``):
+    calibration POSTs answered by each process, largest first (a fixture keeps its connection, so its
+    requests all go to the process that accepted it)."""
+    per: Counter = Counter()
+    with open(log, errors="replace") as f:
+        for line in f:
+            parts = line.split()
+            if "imulab.access:" in parts and '"POST' in line and "-calibrations" in line:
+                per[parts[2]] += 1
+    os.unlink(log)
+    return sorted(per.values(), reverse=True)
 
 
 def run_all(args) -> None:
     """SQLite (one process), then PostgreSQL with each of ``--workers`` (default 1, 2, 4) server processes."""
-    import os
 
     bodies, digests = make_bodies()
     rows = []
@@ -250,11 +345,13 @@ def run_all(args) -> None:
     print(f"\nsummary ({args.fixtures} fixtures; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores "
           "at the end)")
     print(f"  {'backend':<12s} {'procs':>5s} {'cal/s':>7s} {'p50 s':>7s} {'p95 s':>7s} {'p99 s':>7s} "
-          f"{'errors':>6s} {'5xx/reset':>9s} {'phantom':>7s} {'dup':>4s} {'lost':>4s} {'load':>5s}")
+          f"{'errors':>6s} {'5xx/reset':>9s} {'phantom':>7s} {'dup':>4s} {'lost':>4s} {'load':>5s}  "
+          "CPU ms/cal: server db client")
     for r in rows:
         print(f"  {r['backend']:<12s} {r['workers']:>5d} {r['per_s']:>7.2f} {r['p50']:>7.2f} {r['p95']:>7.2f} "
               f"{r['p99']:>7.2f} {r['failed']:>6d} {r['bad_attempts']:>9d} {r['phantom']:>7d} {r['duplicate']:>4d} "
-              f"{r['lost']:>4d} {r['load']:>5.1f}")
+              f"{r['lost']:>4d} {r['load']:>5.1f}  {r['cpu_ms']['server']:10.0f} {r['cpu_ms']['database']:3.0f} "
+              f"{r['cpu_ms']['client']:6.0f}")
     pgrows = {r["workers"]: r for r in rows if r["backend"].startswith("postgresql")}
     if 1 in pgrows and 2 in pgrows:
         ratio = pgrows[2]["per_s"] / pgrows[1]["per_s"]
@@ -277,80 +374,90 @@ def _stuck_jobs(url: str) -> int:
         eng.dispose()
 
 
-def profile(repeat: int = 5) -> None:
-    """One six-face request in process, stage by stage (median of ``repeat`` runs, ms)."""
-    import tempfile
-
+def _profile_one(factory, kind: str, payload: bytes, parser, repeat: int) -> tuple[dict, int]:
+    """Stages (ms, median of ``repeat`` after one warm-up) of one ``kind`` request parsed by ``parser``."""
     from imulab.app import strict_json
     from imulab.app.auth.service import Principal
     from imulab.app.calibrations import service
-    from imulab.app.calibrations.schemas import AccelCalibrationCreate
+    from imulab.app.calibrations.schemas import AccelCalibrationCreate, GyroCalibrationCreate
+    from imulab.app.idempotency import render
     from imulab.app.records import readmodel
-    from imulab.app.db import make_engine, make_sessionmaker, upgrade
     from imulab.app.units import repository as units_repo
-    from imulab.app.units.models import Unit
-    from imulab.core import calibration as core_cal
-    from imulab.core import earth
 
-    try:
-        from imulab.app.idempotency import render
-    except ImportError:
-        render = None
-    payload = sixface_body(7)
+    model, prepare = ((AccelCalibrationCreate, service.prepare_accel) if kind == "accel"
+                      else (GyroCalibrationCreate, service.prepare_gyro))
     principal = Principal(token_id=None, name="bench", role="fixture")
     stages: dict[str, list[float]] = {}
 
-    def lap(name, t0):
-        stages.setdefault(name, []).append((time.perf_counter() - t0) * 1e3)
-        return time.perf_counter()
+    def lap(name, t0):  # CPU time of this thread: what the request costs the server, whatever the load
+        stages.setdefault(name, []).append((time.thread_time() - t0) * 1e3)
+        return time.thread_time()
 
+    for _ in range(repeat + 1):
+        with strict_json._paused_gc(), factory() as s:
+            t = time.thread_time()
+            parsed = parser(payload)
+            if parsed.duplicate_key() is not None:
+                raise RuntimeError("duplicate key")
+            data = parsed.value()
+            t = lap("parse (+ duplicate-key scan)", t)
+            body = model.model_validate(data)
+            t = lap("validation (pydantic)", t)
+            prep = prepare(body)
+            t = lap("arrays + checks + compute + pack + digest", t)
+            unit = units_repo.get_by_serial(s, "PROFILE", for_update=True)
+            cal = service.store(s, unit, kind=kind, result=prep.result, conditions=prep.conditions,
+                                raw=prep.raw, principal=principal, packed=prep.packed, digest=prep.digest)
+            s.flush()
+            t = lap("store (insert, flush)", t)
+            content = render(readmodel.to_public(s, cal, unit))
+            t = lap("response (model + JSON)", t)
+            s.commit()
+            t = lap("commit", t)
+            del data, body, prep, parsed
+            t = lap("free the request's objects", t)
+    return {k: float(np.median(v[1:])) for k, v in stages.items()}, len(content)
+
+
+def profile(repeat: int = 5, database: str | None = None) -> None:
+    """One six-face and one rate-table request in process, stage by stage (median of ``repeat`` runs, ms):
+    the whole body parsed as JSON (lists of lists, as before the matrix parser) beside the matrices read
+    straight into numpy (imulab.app.json_matrices, what the calibration routes use). CPU time of the
+    request's thread: waits (a commit's fsync) are not in it, and the machine's load hardly changes it."""
+    import tempfile
+
+    from imulab.app import json_matrices, strict_json
+    from imulab.app.db import make_engine, make_sessionmaker, upgrade
+    from imulab.app.units.models import Unit
+
+    parsers = {"whole body": strict_json.WholeBody, "matrices": json_matrices.Parsed}
     with tempfile.TemporaryDirectory() as tmp:
-        url = f"sqlite:///{tmp}/profile.db"
+        url = database or f"sqlite:///{tmp}/profile.db"
         upgrade(url)
         eng = make_engine(url)
         factory = make_sessionmaker(eng)
         with factory() as s:
-            s.add(Unit(serial="PROFILE", model="3DM-GX3-25"))
-            s.commit()
-        for _ in range(repeat + 1):
-            with strict_json._paused_gc(), factory() as s:
-                t = time.perf_counter()
-                strict_json.find_duplicate_key(payload)
-                t = lap("parse: duplicate-key scan", t)
-                data = strict_json.loads(payload)
-                t = lap("parse: orjson", t)
-                body = AccelCalibrationCreate.model_validate(data)
-                t = lap("validation (pydantic)", t)
-                if not hasattr(service, "prepare_accel"):  # the code before the line's fixes
-                    out = service.create_accel(s, "PROFILE", body, principal)
-                    t = lap("arrays + compute + store + commit + response model", t)
-                    content = json.dumps(out.model_dump(mode="json")).encode()
-                    t = lap("response JSON", t)
-                    continue
-                raw = {f: service.as_samples(body.faces[f], f"faces.{f}") for f in earth.FACES}
-                t = lap("arrays (lists -> numpy)", t)
-                result = core_cal.six_face(raw, body.rate_hz).to_dict()
-                t = lap("compute (core six_face + checks)", t)
-                prep = service.Prepared("accel", result, {"rate_hz": body.rate_hz, "units": body.units},
-                                        [service.RawCapture(f, raw[f], body.units, body.rate_hz) for f in earth.FACES])
-                t = lap("pack captures + inputs digest", t)
-                unit = units_repo.get_by_serial(s, "PROFILE", for_update=True)
-                cal = service.store(s, unit, kind="accel", result=prep.result, conditions=prep.conditions,
-                                    raw=prep.raw, principal=principal, packed=prep.packed, digest=prep.digest)
-                s.flush()
-                t = lap("store (insert, flush)", t)
-                public = readmodel.to_public(s, cal, unit)
-                t = lap("response model", t)
-                content = render(public)
-                t = lap("response JSON", t)
+            if s.scalar(sa_select_unit(Unit, "PROFILE")) is None:
+                s.add(Unit(serial="PROFILE", model="3DM-GX3-25"))
                 s.commit()
-                t = lap("commit", t)
+        for kind, payload in (("accel", sixface_body(7)), ("gyro", ratetable_body(8))):
+            results = {name: _profile_one(factory, kind, payload, p, repeat) for name, p in parsers.items()}
+            names = list(results)
+            print(f"\none {'six-face' if kind == 'accel' else 'rate-table'} request in process "
+                  f"({len(payload) / 1e6:.2f} MB body, {results[names[-1]][1]} B answer, {url.split(':')[0]}), "
+                  f"median of {repeat} (CPU ms):")
+            print(f"  {'stage':<44s}" + "".join(f"{n:>12s}" for n in names))
+            for stage in results[names[0]][0]:
+                print(f"  {stage:<44s}" + "".join(f"{results[n][0][stage]:12.1f}" for n in names))
+            print(f"  {'total':<44s}" + "".join(f"{sum(results[n][0].values()):12.1f}" for n in names))
         eng.dispose()
-    print(f"one six-face request in process ({len(payload) / 1e6:.2f} MB body, {len(content)} B answer), "
-          f"median of {repeat} (ms):")
-    for name, v in stages.items():
-        print(f"  {name:<52s} {np.median(v[1:]):8.1f}")
-    print(f"  {'total':<52s} {sum(np.median(v[1:]) for v in stages.values()):8.1f}")
+    print(f"(load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)")
+
+
+def sa_select_unit(Unit, serial: str):
+    import sqlalchemy as sa
+
+    return sa.select(Unit.id).where(Unit.serial == serial)
 
 
 def main():
@@ -368,7 +475,7 @@ def main():
     ap.add_argument("--profile", action="store_true", help="only profile one six-face request in process")
     args = ap.parse_args()
     if args.profile:
-        profile()
+        profile(database=args.database)
     elif args.database:
         run_line(args, database=args.database)
     else:

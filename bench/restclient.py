@@ -35,12 +35,14 @@ def live_server():
 
 
 @contextlib.contextmanager
-def server(database: str | None = None, *, demos: bool = False, workers: int = 1):
+def server(database: str | None = None, *, demos: bool = False, workers: int = 1, with_pid: bool = False,
+           log: str | None = None):
     """Yield (base_url, headers, database_url) of a server on ``database`` (default: a temporary SQLite file).
 
     ``demos``: let ``imulab serve`` queue its two demo replays (off: they would
     compete for the CPU with what is measured). ``workers``: ``imulab serve
-    --workers N`` (N server processes on the port; PostgreSQL).
+    --workers N`` (N server processes on the port; PostgreSQL). ``with_pid``: the server's process id
+    is yielded fourth (bench/line.py counts its CPU). ``log``: a file for the server's log (else discarded).
     """
     from imulab.app.auth.service import create_token
     from imulab.app.db import make_engine, make_sessionmaker, upgrade
@@ -58,7 +60,8 @@ def server(database: str | None = None, *, demos: bool = False, workers: int = 1
         cmd = [sys.executable, "-m", "imulab.cli", "serve", "--port", str(port), "--database", url]
         if workers > 1:
             cmd += ["--workers", str(workers)]
-        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+        err = open(log, "wb") if log else subprocess.DEVNULL
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err, env=env)
         base = f"http://127.0.0.1:{port}"
         try:
             ready, deadline = 0, time.monotonic() + 180
@@ -71,10 +74,13 @@ def server(database: str | None = None, *, demos: bool = False, workers: int = 1
                 if time.monotonic() > deadline:
                     raise RuntimeError("server did not start")
                 time.sleep(0.1 if not ok else 0.5 if workers > 1 else 0.0)
-            yield base, {"Authorization": f"Bearer {token}", "Content-Type": "application/json"}, url
+            headers = {"Authorization": f"Bearer {token}", "Content-Type": "application/json"}
+            yield (base, headers, url, proc.pid) if with_pid else (base, headers, url)
         finally:
             proc.terminate()
             proc.wait(10)
+            if log:
+                err.close()
 
 
 def time_posts(base, headers, path, body: dict, n: int = 50, warmup: int = 3):

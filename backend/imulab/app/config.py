@@ -93,6 +93,9 @@ class Settings(BaseSettings):
     #: Relay mode (``imulab serve --workers N``, ``--relay``): the devices and the procedures' live side
     #: belong to ``imulab station`` processes; this server relays them (PostgreSQL only).
     relay: bool = Field(False, json_schema_extra=_NOT_FROM_ENV)
+    #: One of several processes on one listening socket (``serve --workers N``): large uploads end their
+    #: connection, so the next one goes to the least busy process (:mod:`imulab.app.balance`).
+    shares_socket: bool = Field(False, json_schema_extra=_NOT_FROM_ENV)
 
     @property
     def job_runner(self) -> str:

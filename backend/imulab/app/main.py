@@ -21,6 +21,7 @@ from . import security
 from .devices import service as devices
 from .db import ROOT, make_engine, make_sessionmaker
 from .jobs import make_runner
+from .balance import CloseAfterUpload
 from .limits import BodySizeLimit, ReadOnlyGets
 from .procedures import runtime as procedures
 from .replays import demo
@@ -149,6 +150,8 @@ def create_app(settings: Settings | None = None, *, session_factory: sessionmake
     http_errors.document(app)  # the 4xx of every operation in the OpenAPI
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
     app.add_middleware(ReadOnlyGets)
+    if settings.shares_socket:
+        app.add_middleware(CloseAfterUpload)
     # Security headers on every response, the offline /docs (FastAPI's own docs pages use a CDN and
     # inline script, hence docs_url=None above), token redaction in the logs: see security.py.
     security.install(app, FRONTEND)

@@ -92,7 +92,7 @@ def check_options(*, database: str, workers: int, relay: bool, simulate: bool) -
 def app_from_environment():
     """The app of one uvicorn worker process (``--workers N``): settings from the parent's environment."""
     env = get_settings()  # what the parent passed on (pass_to_children)
-    return create_app(Settings(database_url=env.database_url, relay=True, seed_demos=env.demos))
+    return create_app(Settings(database_url=env.database_url, relay=True, seed_demos=env.demos, shares_socket=True))
 
 
 def _start_station(database: str) -> subprocess.Popen:

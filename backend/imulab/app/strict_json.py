@@ -123,15 +123,33 @@ def _paused_gc():
                 gc.enable()
 
 
+class WholeBody:
+    """A body parsed as one document (:func:`loads`), its repeated keys found first."""
+
+    def __init__(self, body: bytes):
+        self.body = body
+
+    def duplicate_key(self) -> InputError | None:
+        return duplicate_key_error(self.body)
+
+    def value(self):
+        return loads(self.body)
+
+
 class StrictJSONRequest(Request):
+    parsed = None  # the route's body parser, set before the handler runs
+
     async def json(self):
         if not hasattr(self, "_json"):
-            self._json = loads(await self.body())
+            self._json = self.parsed.value() if self.parsed is not None else loads(await self.body())
         return self._json
 
 
 class StrictJSONRoute(APIRoute):
-    """Routes whose JSON bodies go through :func:`loads`."""
+    """Routes whose JSON bodies go through :func:`loads` (``body_parser``: :class:`WholeBody`, or
+    :class:`imulab.app.json_matrices.Parsed` for bodies of sample matrices)."""
+
+    body_parser = WholeBody
 
     def get_route_handler(self) -> Callable:
         handler = super().get_route_handler()
@@ -141,12 +159,11 @@ class StrictJSONRoute(APIRoute):
             if request.method not in ("POST", "PUT", "PATCH"):
                 return await handler(request)
             body = await request.body()
-            err = duplicate_key_error(body)
-            if err is not None:
-                return input_error_response(err)
-            if len(body) < BIG_BODY:
-                return await handler(request)
-            with _paused_gc():
+            with _paused_gc() if len(body) >= BIG_BODY else contextlib.nullcontext():
+                request.parsed = self.body_parser(body)
+                err = request.parsed.duplicate_key()
+                if err is not None:
+                    return input_error_response(err)
                 return await handler(request)
 
         return route

@@ -3,7 +3,7 @@ from __future__ import annotations
 from fastapi import APIRouter, Query, Response
 
 from ..errors import error
-from ..strict_json import StrictJSONRoute
+from ..json_matrices import MatrixJSONRoute
 from ..params import IdPath
 from ..auth.deps import AnyRole, SessionDep, Writer
 from ..exports import formats as export_formats
@@ -14,7 +14,7 @@ from ..units.service import get as get_unit
 from . import service
 from .schemas import AccelCalibrationCreate, CalibrationPublic, GyroCalibrationCreate, ThermalCalibrationCreate
 
-router = APIRouter(tags=["calibrations"], route_class=StrictJSONRoute)
+router = APIRouter(tags=["calibrations"], route_class=MatrixJSONRoute)
 
 
 @router.post("/api/units/{serial}/accel-calibrations", status_code=201, response_model=CalibrationPublic,

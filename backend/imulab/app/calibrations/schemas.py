@@ -1,13 +1,25 @@
 from __future__ import annotations
 
 from datetime import datetime
-from typing import Literal
+from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidatorFunctionWrapHandler, WrapValidator
 
 Vector = list[float]
 Matrix = list[list[float]]
-Samples = list[list[float]]
+
+
+def _matrix_as_is(value, handler: ValidatorFunctionWrapHandler):
+    """A float64 (rows, k) array (a matrix the request parser read straight into numpy,
+    :mod:`imulab.app.json_matrices`) passes as it is; anything else is validated as a list of lists."""
+    if isinstance(value, np.ndarray) and value.ndim == 2 and value.dtype == np.float64:
+        return value
+    return handler(value)
+
+
+#: ``[[x, y, z], ...]``: in the schema a list of lists of numbers; in Python a list of lists or an array.
+Samples = Annotated[list[list[float]], WrapValidator(_matrix_as_is)]
 
 
 class AccelCalibrationCreate(BaseModel):
