@@ -4,6 +4,7 @@ Run as ``python tests/app/job_worker.py MODE -- <imulab worker arguments>``:
 
 * ``slow:S``: the real handler, after S seconds of progress reports (0.1 s
   apart), so a test can surely kill or stop the worker mid-job;
+* ``slow-pdf:S``: the same for the certificate PDF handler;
 * ``fail``: the handler raises, as a bug would.
 
 Anything else about the worker is the real command (imulab.cli).
@@ -18,9 +19,10 @@ import time
 def _patch(mode: str) -> None:
     from imulab.app import jobs
 
-    model, work = jobs.load_handlers()["noise-analysis"]
+    kind = "certificate-pdf" if mode.startswith("slow-pdf:") else "noise-analysis"
+    model, work = jobs.load_handlers()[kind]
 
-    if mode.startswith("slow:"):
+    if mode.startswith(("slow:", "slow-pdf:")):
         seconds = float(mode.split(":", 1)[1])
 
         def slow(session, row, progress):
@@ -30,7 +32,7 @@ def _patch(mode: str) -> None:
                 time.sleep(0.1)
             return work(session, row, progress)
 
-        jobs._HANDLERS["noise-analysis"] = (model, slow)
+        jobs._HANDLERS[kind] = (model, slow)
     elif mode == "fail":
         def fail(session, row, progress):
             raise RuntimeError("simulated fault in the analysis")

@@ -1,4 +1,4 @@
-"""Background jobs for long analyses (noise analyses, replays, the demo drives).
+"""Background jobs for long analyses (noise analyses, replays, the demo drives) and certificate PDFs.
 
 Work functions must end their read transaction (``session.rollback()``)
 before the long computation: on SQLite every transaction holds the write lock
@@ -51,7 +51,7 @@ STATUS_RETRY_S = 60.0
 #: The statuses after which a job's row never changes again.
 FINISHED = ("done", "failed")
 #: The modules whose import registers the job handlers (a worker imports them all).
-HANDLER_MODULES = ("imulab.app.analyses.service", "imulab.app.replays.job")
+HANDLER_MODULES = ("imulab.app.analyses.service", "imulab.app.replays.job", "imulab.app.records.certificate_pdf")
 
 #: job kind -> (ORM model, work function(session, row, progress) -> result dict); one kind per model.
 _HANDLERS: dict[str, tuple[type, Callable]] = {}

@@ -10,7 +10,7 @@ from .devices.models import StationDevice
 from .exports.models import SigningKey
 from .idempotency import IdempotencyKey
 from .lab.models import LabSettings
-from .records.models import CalibrationApproval, ModelLimits
+from .records.models import CalibrationApproval, CertificatePdf, ModelLimits
 from .procedures.models import Procedure, ProcedureCapture, ProcedureEvent
 from .recordings.models import Recording, RecordingChunk
 from .replays.models import Replay
@@ -18,6 +18,6 @@ from .units.models import Unit
 from .users.models import LoginFailure, User, UserSession
 from .vehicles.models import VehicleWrite
 
-__all__ = ["AuditEvent", "ApiToken", "Base", "Calibration", "CalibrationApproval", "Capture", "IdempotencyKey", "LabSettings", "ModelLimits",
+__all__ = ["AuditEvent", "ApiToken", "Base", "Calibration", "CalibrationApproval", "Capture", "CertificatePdf", "IdempotencyKey", "LabSettings", "ModelLimits",
            "NoiseAnalysis", "Procedure", "ProcedureCapture", "ProcedureEvent", "Recording", "RecordingChunk",
            "Replay", "SigningKey", "StationDevice", "Unit", "User", "UserSession", "LoginFailure", "VehicleWrite"]

@@ -5,6 +5,7 @@ from datetime import datetime
 import sqlalchemy as sa
 from sqlalchemy.orm import Mapped, mapped_column
 
+from ..analyses.models import JOB_STATUSES
 from ..db import Base, JSONType, UTCDateTime, utcnow
 from ..users import models as _users_models  # noqa: F401  (users, which user_id refers to)
 
@@ -65,3 +66,34 @@ from ..calibrations.models import Calibration  # noqa: E402
 #: At most one approved (in force) revision per unit and kind, enforced by the database.
 ONE_APPROVED = sa.Index("ix_calibrations_approved_unit_kind", Calibration.unit_id, Calibration.kind, unique=True,
                         postgresql_where=sa.text("status = 'approved'"), sqlite_where=sa.text("status = 'approved'"))
+
+
+class CertificatePdf(Base):
+    """A certificate printed to PDF by a background job, then served from here.
+
+    One row per calibration and certificate content: ``content_sha256`` is the
+    SHA-256 of the certificate's HTML with its issue line left out
+    (:func:`imulab.app.records.certificate_pdf.content_key`), so the PDF is
+    printed again when what it certifies changes (an approval, an annotation,
+    the lab's letterhead), and otherwise served as first printed. ``html`` is
+    the job's input (the page as issued, issue line included); ``result`` the
+    PDF, written once with the status ``done`` by the run that finishes first
+    (:mod:`imulab.app.jobs`).
+    """
+
+    __tablename__ = "certificate_pdfs"
+    __table_args__ = (sa.CheckConstraint(sa.column("status").in_(JOB_STATUSES), name="status"),
+                      sa.UniqueConstraint("calibration_id", "content_sha256",
+                                          name="uq_certificate_pdfs_calibration_id_content_sha256"))
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    calibration_id: Mapped[int] = mapped_column(sa.ForeignKey("calibrations.id", ondelete="RESTRICT"), index=True)
+    content_sha256: Mapped[str] = mapped_column(sa.String(64))
+    html: Mapped[str] = mapped_column(sa.Text)
+    status: Mapped[str] = mapped_column(sa.String(16), default="queued")
+    progress: Mapped[float] = mapped_column(sa.Float, default=0.0)
+    result: Mapped[bytes | None] = mapped_column(sa.LargeBinary, nullable=True)
+    error: Mapped[dict | None] = mapped_column(JSONType, nullable=True)
+    created_by: Mapped[str] = mapped_column(sa.String(120))
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
+    finished_at: Mapped[datetime | None] = mapped_column(UTCDateTime, nullable=True)

@@ -3,7 +3,7 @@ from __future__ import annotations
 import hashlib
 from typing import Literal
 
-from fastapi import APIRouter, Body, Query
+from fastapi import APIRouter, Body, Query, Request
 from fastapi.responses import HTMLResponse, Response
 
 from ..security import csp_allowing
@@ -12,7 +12,7 @@ from ..errors import error
 from ..params import IdPath
 from ..auth.deps import Admin, AnyRole, SessionDep, Supervisor, Writer
 from ..calibrations.schemas import CalibrationPublic
-from . import certificate, service
+from . import certificate, certificate_pdf, service
 from .schemas import ApproveRequest, CalibrationAnnotate, FleetStats, LimitsPublic, LimitsSet, ModelSummary, UnitHistory
 
 router = APIRouter(tags=["records"], route_class=StrictJSONRoute)
@@ -41,20 +41,22 @@ def annotate(calibration_id: IdPath, body: CalibrationAnnotate, session: Session
 
 
 @router.get("/api/calibrations/{calibration_id}/certificate", summary="Printable calibration certificate",
-            description="HTML with a print stylesheet (A4), or `format=pdf` rendered by headless Chromium. Unit, "
+            description="HTML with a print stylesheet (A4), or `format=pdf` printed by headless Chromium in a background "
+                        "job (the job engine's workers on PostgreSQL) and served from storage afterwards. Unit, "
                         "method and procedure, equipment, environment (local gravity and its source, latitude, "
                         "temperature), results with standard and expanded uncertainties, checks, verdict, approver.",
             response_class=HTMLResponse,
             responses={200: {"content": {"text/html": {}, "application/pdf": {}}},
-                       503: {"description": "no Chromium to render the PDF"}})
-def get_certificate(calibration_id: IdPath, session: SessionDep, principal: AnyRole,
+                       503: {"description": "no Chromium to render the PDF, or the PDF still being printed "
+                                            "(Retry-After)"}})
+def get_certificate(calibration_id: IdPath, session: SessionDep, principal: AnyRole, request: Request,
                     format: Literal["html", "pdf"] = Query("html", description="html or pdf")):
     ctx = service.certificate_context(session, calibration_id, principal)
     html = certificate.render_html(ctx)
     cal = ctx["cal"]
     name = certificate.certificate_number(cal)
     if format == "pdf":
-        pdf = certificate.html_to_pdf(html)  # or PdfUnavailable: 503 saying what to install
+        pdf = certificate_pdf.pdf(session, request.app.state.jobs, ctx, html, principal)  # or a 503 saying why
         service.audit_certificate(session, cal, principal, "pdf", hashlib.sha256(pdf).hexdigest())
         return Response(pdf, media_type="application/pdf",
                         headers={"Content-Disposition": f'inline; filename="{_safe(name)}.pdf"'})
