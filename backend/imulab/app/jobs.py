@@ -30,10 +30,12 @@ from __future__ import annotations
 
 import importlib
 import logging
+import queue
 import threading
 import time
 from collections.abc import Callable
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import Future
+from concurrent.futures import wait as wait_for
 
 import sqlalchemy as sa
 from sqlalchemy.engine import make_url
@@ -48,6 +50,8 @@ log = logging.getLogger("imulab.jobs")
 
 #: How long a job's status write is retried while the database is busy, s.
 STATUS_RETRY_S = 60.0
+#: How long a stopping server waits for its running jobs to hand back (at their next progress report), s.
+HANDBACK_WAIT_S = 20.0
 #: The statuses after which a job's row never changes again.
 FINISHED = ("done", "failed")
 #: The modules whose import registers the job handlers (a worker imports them all).
@@ -139,19 +143,60 @@ def make_runner(factory: sessionmaker[Session], database_url: str, jobs_mode: st
 
 
 class JobRunner:
-    """Runs jobs in this process (a thread pool, or inline); :meth:`run` is also what a worker calls."""
+    """Runs jobs in this process (daemon threads, or inline); :meth:`run` is also what a worker calls.
+
+    The threads are daemon threads fed from a queue, not a ``ThreadPoolExecutor``: a stopping server
+    waits a bounded time for its running job to hand back (:meth:`shutdown`), and then must be able to
+    exit even if the job computes on without a progress report, which an executor's threads (joined
+    at exit) do not allow. The job's row is queued again then; the next start runs it.
+    """
 
     def __init__(self, factory: sessionmaker[Session], *, mode: str = "thread", workers: int = 1):
         self.factory = factory
         self.mode = mode
-        self._pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="imulab-job") if mode == "thread" else None
         self._lock = threading.Lock()
+        self._stopping = threading.Event()
+        self._todo: queue.Queue = queue.Queue()
+        self._running: dict[Future, tuple[str, int]] = {}
+        self._threads = [threading.Thread(target=self._serve, name=f"imulab-job-{i}", daemon=True)
+                         for i in range(workers)] if mode == "thread" else []
+        for t in self._threads:
+            t.start()
 
     def submit(self, kind: str, row_id: int) -> Future | None:
         if self.mode == "inline":
             self.run(kind, row_id)
             return None
-        return self._pool.submit(self.run, kind, row_id)
+        future: Future = Future()
+        self._todo.put((future, kind, row_id))
+        return future
+
+    def _serve(self) -> None:
+        """A job thread: run queued jobs until the runner stops."""
+        while not self._stopping.is_set():
+            try:
+                future, kind, row_id = self._todo.get(timeout=0.5)
+            except queue.Empty:
+                continue
+            if not future.set_running_or_notify_cancel():
+                continue
+            with self._lock:
+                self._running[future] = (kind, row_id)
+            try:
+                future.set_result(self._run_until_stopped(kind, row_id))
+            except BaseException as exc:  # the future carries it (run() has already written the row)
+                future.set_exception(exc)
+            finally:
+                with self._lock:
+                    self._running.pop(future, None)
+
+    def _run_until_stopped(self, kind: str, row_id: int) -> str:
+        """:meth:`run` on a job thread: a stopping server hands the job back (queued again) at its next
+        progress report; :meth:`resume` at the next start runs it again."""
+        try:
+            return self.run(kind, row_id, should_stop=self._stopping.is_set)
+        except HandBack:
+            return "handed back"
 
     def _set(self, model: type, row_id: int, **values) -> bool:
         """Write a job's status in its own short transaction, retried while the database is busy.
@@ -207,6 +252,12 @@ class JobRunner:
                 self._set(model, row_id, status="failed", error=exc.to_dict(), finished_at=utcnow())
                 return "failed"
             except Exception as exc:  # a bug (or a busy database) must not leave the job "running" forever
+                if should_stop is not None and should_stop():  # the stop's doing (its connections closing)
+                    s.rollback()
+                    self._set(model, row_id, status="queued", progress=0.0)
+                    log.info("job %s %s stopped with the runner (%s); handed back to the queue", kind, row_id,
+                             type(exc).__name__)
+                    raise HandBack(f"job {row_id} stopped with the runner") from exc
                 log.exception("job %s %s failed", kind, row_id)
                 s.rollback()
                 self._set(model, row_id, status="failed", finished_at=utcnow(),
@@ -235,5 +286,27 @@ class JobRunner:
         return n
 
     def shutdown(self, wait: bool = True) -> None:
-        if self._pool is not None:
-            self._pool.shutdown(wait=wait, cancel_futures=not wait)
+        """Stop: jobs not started stay queued (the next start resumes them); a running job is handed back
+        at its next progress report. ``wait``: wait for that, at most :data:`HANDBACK_WAIT_S`; a job still
+        running then is queued again in the database (its thread dies with the process; should it still
+        finish first, its conditional write stores the one result)."""
+        self._stopping.set()
+        while True:
+            try:
+                self._todo.get_nowait()[0].cancel()
+            except queue.Empty:
+                break
+        with self._lock:
+            running = dict(self._running)
+        if not wait or not running:
+            return
+        _, late = wait_for(list(running), timeout=HANDBACK_WAIT_S)
+        for future in late:
+            kind, row_id = running[future]
+            model = _HANDLERS[kind][0]
+            with self.factory() as s:
+                s.execute(sa.update(model).where(model.id == row_id, model.status == "running")
+                          .values(status="queued", progress=0.0))
+                s.commit()
+            log.warning("job %s %s still running at shutdown (no progress report within %.0f s): queued again, "
+                        "the next start runs it", kind, row_id, HANDBACK_WAIT_S)

@@ -23,6 +23,7 @@ from .db import ROOT, make_engine, make_sessionmaker
 from .jobs import make_runner
 from .balance import CloseAfterUpload
 from .limits import BodySizeLimit, ReadOnlyGets
+from .procedure_handback import hand_back
 from .procedures import runtime as procedures
 from .replays import demo
 from .requestlog import RequestLog
@@ -105,9 +106,13 @@ def create_app(settings: Settings | None = None, *, session_factory: sessionmake
         devices.startup(app)  # recordings a killed server left; --simulate's devices
         procedures.startup(app)  # procedures a stopped server left active (after the devices)
         yield
+        # Shutdown (uvicorn has let the requests in flight finish): hand back what runs in this process.
+        running = [] if settings.relay else app.state.procedures.runner_ids()
         procedures.shutdown(app)  # runners first, then the devices they read
+        hand_back(app.state.procedures, app.state.sessionmaker, running, action="server-stop",
+                  message="The server stopped during the capture; it starts again when the server is back.")
         devices.shutdown(app)
-        app.state.jobs.shutdown(wait=False)
+        app.state.jobs.shutdown(wait=True)  # a running job goes back to the queue at its next progress report
         if app.state.engine is not None:
             app.state.engine.dispose()
 

@@ -13,13 +13,18 @@
   load balancer, docker-compose.yml).
 
 Shutdown (SIGTERM / SIGINT): uvicorn stops accepting, lets requests in flight
-finish (at most :data:`GRACEFUL_S`), then the app stops its runners and
-devices (the database holds every finished step; see procedures/engine.py).
+finish (at most :data:`GRACEFUL_S`), then the app hands back what runs in it:
+a procedure capturing goes back to positioning of its step, a running job
+back to the queue at its next progress report (jobs not started stay queued),
+and the next start resumes both (main.py's lifespan; the database holds every
+finished step, see procedures/engine.py).
 """
 
 from __future__ import annotations
 
+import contextlib
 import copy
+import signal
 import socket
 import subprocess
 import sys
@@ -120,7 +125,8 @@ def serve(*, host: str, port: int, database: str, simulate: bool, workers: int =
         print(f"imulab workbench on http://{host}:{port}/  (API docs: /docs, database: {database}"
               f"{', relay mode' if relay else ''})", file=sys.stderr)
         try:
-            uvicorn.run(app, **common)
+            with _stopping_exits_0():
+                uvicorn.run(app, **common)
         finally:
             _stop(station)
         return 0
@@ -133,6 +139,22 @@ def serve(*, host: str, port: int, database: str, simulate: bool, workers: int =
     finally:
         _stop(station)
     return 0
+
+
+@contextlib.contextmanager
+def _stopping_exits_0():
+    """A SIGTERM / SIGINT that uvicorn handled (a graceful stop) ends ``imulab serve`` with status 0.
+
+    After its graceful shutdown uvicorn raises the signal again for the handler that was there before it;
+    the default one would end the process as killed by the signal (status -15), as if the stop had failed.
+    The stop was asked for and done, as ``imulab worker`` and ``imulab station`` report with status 0.
+    """
+    before = {sig: signal.signal(sig, lambda *_: None) for sig in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        yield
+    finally:
+        for sig, handler in before.items():
+            signal.signal(sig, handler)
 
 
 def _stop(proc: subprocess.Popen | None) -> None:

@@ -60,7 +60,7 @@ from .devices.service import connect_simulated_vehicle as connect_vehicle
 from .procedures import repository, service
 from .procedures.engine import ProcedureEngine
 from .procedures.models import ACTIVE_STATES
-from .procedures.transitions import SYSTEM, load, move
+from .procedure_handback import hand_back
 from .pubsub import PgBus
 from .recordings.recorder import Recorder
 from .vehicles import relay as vehicles_relay
@@ -321,19 +321,11 @@ class Station:
         self.engine.dispose()
 
     def _hand_back(self, ids) -> None:
-        for pid in ids:
-            try:
-                with self.procedures.lock(pid), self.factory() as s:
-                    proc = load(s, pid, for_update=True)
-                    if proc.state == "capturing":
-                        move(s, proc, "positioning", actor=SYSTEM, action="station-stop",
-                             message=f"The station {self.name} stopped during the capture; it starts "
-                                     "again when the station is back.", detail={"was": "capturing"})
-                        s.commit()
-                        self.bus.publish("imulab_progress", {"type": "key", "id": pid,
-                                                             "key": [proc.state, proc.step_index, proc.attempt]})
-            except Exception:
-                log.exception("handing back procedure %s failed", pid)
+        hand_back(self.procedures, self.factory, ids, action="station-stop",
+                  message=f"The station {self.name} stopped during the capture; it starts again when the station "
+                          "is back.",
+                  notify=lambda proc: self.bus.publish("imulab_progress", {
+                      "type": "key", "id": proc.id, "key": [proc.state, proc.step_index, proc.attempt]}))
 
 
 def run_station(*, database: str, name: str | None, simulate: bool, imus: list[str], gps: list[str],
