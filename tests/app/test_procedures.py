@@ -400,8 +400,10 @@ def test_restart_resumes_at_the_step_it_was_on(bench):
         assert p["state"] in ("positioning", "capturing", "reviewing") and p["step"]["index"] == 2
         assert p["steps"][0]["status"] == p["steps"][1]["status"] == "accepted"
         ev = c.get(f"/api/procedures/{pid}/events", headers=a.h()).json()
-        resumed = [i for i, e in enumerate(ev) if e["action"] == "resume"]
-        assert resumed and ev[resumed[0]]["step_index"] == 2 and ev[resumed[0]]["detail"]["was"] == "capturing"
+        # Handed back at the stop (one process, as a station does), then resumed at the start.
+        back = [i for i, e in enumerate(ev) if e["action"] in ("server-stop", "resume")]
+        assert back and ev[back[0]]["step_index"] == 2 and ev[back[0]]["detail"]["was"] == "capturing"
+        assert ev[back[0]]["action"] == "server-stop" and any(e["action"] == "resume" for e in ev[back[0]:])
         p = a.wait(pid, "reviewing", step=2)  # re-placed and captured by itself
         a.act(pid, "ready")
         a.wait(pid, "reviewing", step=3)
