@@ -225,24 +225,39 @@ def _db_backends(url: str) -> list[int]:
 
 
 class CpuShares:
-    """CPU seconds used during a pass by the server processes, the database's backends and this client."""
+    """CPU seconds used during a pass by the server processes, the database's backends and this client.
+
+    The database's backends come and go with the server's connection pool, so they are sampled every
+    half second (a backend that closes between two samples loses at most its last half second)."""
 
     def __init__(self, server_pid: int):
         self.server_pid = server_pid
         self.start: dict[int, float] = {}
+        self.seen: dict[int, float] = {}
+        self._stop = threading.Event()
 
     def begin(self, url: str) -> None:
-        self.pids = {"server": _descendants(self.server_pid), "database": _db_backends(url)}
-        self.start = {p: _proc_cpu(p) for ps in self.pids.values() for p in ps}
+        self.url = url
+        self.server0 = {p: _proc_cpu(p) for p in _descendants(self.server_pid)}
+        self.db0 = {p: _proc_cpu(p) for p in _db_backends(url)}
         self.client0 = time.process_time()
+        self._sampler = threading.Thread(target=self._sample, daemon=True)
+        self._sampler.start()
+
+    def _sample(self) -> None:
+        while not self._stop.wait(0.5):
+            for p in _db_backends(self.url):
+                self.seen[p] = max(self.seen.get(p, 0.0), _proc_cpu(p))
 
     def end(self, url: str) -> dict[str, float]:
         client = time.process_time() - self.client0
-        now = {"server": _descendants(self.server_pid), "database": _db_backends(url)}
-        out = {k: sum(_proc_cpu(p) - self.start.get(p, 0.0) for p in set(v) | set(self.pids[k]))
-               for k, v in now.items()}
-        out["client"] = client
-        return out
+        self._stop.set()
+        self._sampler.join()
+        for p in _db_backends(url):
+            self.seen[p] = max(self.seen.get(p, 0.0), _proc_cpu(p))
+        server = sum(_proc_cpu(p) - self.server0.get(p, 0.0) for p in _descendants(self.server_pid))
+        database = sum(cpu - self.db0.get(p, 0.0) for p, cpu in self.seen.items())
+        return {"server": server, "database": database, "client": client}
 
 
 def run_line(args, bodies=None, digests=None, *, database=None, workers: int = 1) -> dict:

@@ -78,7 +78,11 @@ def server(database: str | None = None, *, demos: bool = False, workers: int = 1
             yield (base, headers, url, proc.pid) if with_pid else (base, headers, url)
         finally:
             proc.terminate()
-            proc.wait(10)
+            try:
+                proc.wait(60)  # a graceful stop (several processes on a loaded machine take a while)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(10)
             if log:
                 err.close()
 
