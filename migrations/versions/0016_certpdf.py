@@ -24,7 +24,7 @@ from alembic import op
 from sqlalchemy.dialects.postgresql import JSONB
 
 revision = "0016_certpdf"
-down_revision = "0014_thermalproc"
+down_revision = "0015_batches"
 branch_labels = None
 depends_on = None
 
