@@ -24,7 +24,7 @@ from .db import ROOT, make_engine, make_sessionmaker
 from .jobs import make_runner
 from .balance import CloseAfterUpload
 from .limits import BodySizeLimit, ReadOnlyGets
-from .procedure_handback import hand_back
+from .procedures.handback import hand_back
 from .procedures import runtime as procedures
 from .replays import demo
 from .requestlog import RequestLog

@@ -61,7 +61,7 @@ from .devices.service import connect_simulated_vehicle as connect_vehicle
 from .procedures import repository, service
 from .procedures.engine import ProcedureEngine
 from .procedures.models import ACTIVE_STATES
-from .procedure_handback import hand_back
+from .procedures.handback import hand_back
 from .pubsub import PgBus
 from .recordings.recorder import Recorder
 from .vehicles import relay as vehicles_relay

@@ -11,7 +11,7 @@ from __future__ import annotations
 import logging
 from collections.abc import Callable, Iterable
 
-from .procedures.transitions import SYSTEM, load, move
+from .transitions import SYSTEM, load, move
 
 log = logging.getLogger(__name__)
 
