@@ -12,9 +12,23 @@
    measurements. Target: ours at least 3x faster; accuracy printed for both.
    (python-ins needs about a minute for these 220 s, so longer drives are left out.)
 
+3. ``--rest``: a 300 s drive at 200 Hz with 1 Hz RMC + GGA posted to a real
+   ``imulab serve`` (uvicorn, temporary SQLite) at ``POST /api/replays``: the
+   body JSON-encoded once as a fixture would, the time from the request to the
+   whole 201 answer (parse, validate, replay, store, respond), p50 and best of 5,
+   against python-ins' feedback filter on the same drive in the same run (one
+   run after a warm-up). Target: python-ins / REST >= 20x.
+4. ``--upload-browser``: bench/replay_upload_browser.py (a 1 h drive uploaded
+   as files in Chromium, upload end to first plot).
+
 Timings are the best of 3 runs after a warm-up that loads the numba cache.
+Run: .venv/bin/python bench/replay.py [--rest] [--upload-browser]
 """
 
+import argparse
+import json
+import os
+import sys
 import time
 from dataclasses import replace
 
@@ -93,7 +107,76 @@ def run_pyins(d, settings, res_ours):
                                        measurements=meas, time_step=s.propagation_s, with_altitude=True)
 
 
+def pyins_warm(settings):
+    """python-ins' numba is not cached: compile it on a 30 s slice of the loop first."""
+    short = drives.demo_drive("loop", grade=GRADE, seed=0)
+    k = int(30 * short.fs)
+    short = replace(short, t=short.t[:k], gyro=short.gyro[:k], accel=short.accel[:k],
+                    nmea=[x for x in short.nmea if x[0] <= short.t[k - 1]])
+    run_pyins(short, settings, run_ours(short, settings))
+
+
+def rest_main(n_posts=5):
+    """POST /api/replays of a 300 s drive to a real server vs python-ins' filter on the same drive."""
+    import httpx
+
+    sys.path.insert(0, os.path.dirname(__file__))
+    from restclient import server
+
+    settings = fusion.FilterSettings.for_grade(GRADE)
+    d = long_drive(5)
+    body = d.to_request(with_yaw=True)
+    t0 = time.perf_counter()
+    payload = json.dumps(body).encode()  # once, as a fixture would
+    t_encode = time.perf_counter() - t0
+    print(f"REST replay: {len(d.t)} IMU samples at {d.fs:.0f} Hz ({d.t[-1] - d.t[0]:.0f} s), {len(d.nmea)} NMEA lines "
+          f"(RMC + GGA at 1 Hz), body {len(payload) / 1e6:.1f} MB (client encode {t_encode * 1e3:.0f} ms, not counted); "
+          f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+    times, decode = [], []
+    with server() as (base, headers, _):
+        with httpx.Client(base_url=base, headers=headers, timeout=300) as c:
+            for i in range(n_posts + 1):  # the first loads the numba cache into the server
+                t0 = time.perf_counter()
+                r = c.post("/api/replays", content=payload)
+                dt = time.perf_counter() - t0
+                if r.status_code != 201:
+                    raise RuntimeError(f"{r.status_code} {r.text[:300]}")
+                t1 = time.perf_counter()
+                res = r.json()
+                decode.append(time.perf_counter() - t1)
+                if i:
+                    times.append(dt)
+            answer_mb = len(r.content) / 1e6
+            t0 = time.perf_counter()
+            g = c.get(f"/api/replays/{res['id']}", params={"max_points": 4000})
+            t_get = time.perf_counter() - t0
+    rest = float(np.median(times))
+    ours = best_of(lambda: run_ours(d, settings))[0]
+    pyins_warm(settings)
+    r_o = run_ours(d, settings)
+    t_p, _ = best_of(lambda: run_pyins(d, settings, r_o), n=1)
+    print(f"  POST /api/replays -> 201: p50 {rest:.3f} s, best {min(times):.3f} s over {n_posts} (answer "
+          f"{answer_mb:.1f} MB, client decode {np.median(decode) * 1e3:.0f} ms not counted); GET ?max_points=4000 "
+          f"{t_get * 1e3:.0f} ms ({len(g.content) / 1e6:.2f} MB)")
+    print(f"  the replay alone (fusion.replay in this process): {ours:.3f} s, best of 3; the REST path costs "
+          f"{rest / ours:.1f}x the computation")
+    print(f"  python-ins feedback filter, same drive: {t_p:.1f} s (one run after a warm-up)")
+    print(f"  python-ins / REST: {t_p / rest:.0f}x p50, {t_p / min(times):.0f}x best (target >= 20x); load average "
+          f"now {os.getloadavg()[0]:.1f}")
+
+
 def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--rest", action="store_true", help="only the REST replay vs python-ins (section 3)")
+    ap.add_argument("--upload-browser", action="store_true", help="only the 1 h upload in Chromium (section 4)")
+    args = ap.parse_args()
+    if args.rest:
+        return rest_main()
+    if args.upload_browser:
+        sys.path.insert(0, os.path.dirname(__file__))
+        from replay_upload_browser import main as upload_main
+
+        return upload_main()
     settings = fusion.FilterSettings.for_grade(GRADE)
 
     # 1. One hour, ours only -------------------------------------------------------
@@ -113,11 +196,7 @@ def main():
     # 2. Same data through both filters ---------------------------------------------
     d = drives.demo_drive("loop", grade=GRADE, seed=0)
     t_o, r_o = best_of(lambda: run_ours(d, settings))
-    short = drives.demo_drive("loop", grade=GRADE, seed=0)
-    k = int(30 * short.fs)
-    short = replace(short, t=short.t[:k], gyro=short.gyro[:k], accel=short.accel[:k],
-                    nmea=[x for x in short.nmea if x[0] <= short.t[k - 1]])
-    run_pyins(short, settings, run_ours(short, settings))  # warm-up (pyins' numba is not cached)
+    pyins_warm(settings)
     t_p, r_p = best_of(lambda: run_pyins(d, settings, r_o), n=1)  # ~1 min per run
     ho, yo = accuracy(d.t, r_o.ins_gps.lat_deg, r_o.ins_gps.lon_deg, r_o.ins_gps.alt_m, r_o.ins_gps.rph_deg,
                       d.truth)

@@ -35,12 +35,12 @@ def live_server():
 
 
 @contextlib.contextmanager
-def server(database: str | None = None, *, demos: bool = False, workers: int = 1):
+def server(database: str | None = None, *, demos: bool = False, workers: int = 1, role: str = "fixture"):
     """Yield (base_url, headers, database_url) of a server on ``database`` (default: a temporary SQLite file).
 
     ``demos``: let ``imulab serve`` queue its two demo replays (off: they would
     compete for the CPU with what is measured). ``workers``: ``imulab serve
-    --workers N`` (N server processes on the port; PostgreSQL).
+    --workers N`` (N server processes on the port; PostgreSQL). ``role``: of the token.
     """
     from imulab.app.auth.service import create_token
     from imulab.app.db import make_engine, make_sessionmaker, upgrade
@@ -50,7 +50,7 @@ def server(database: str | None = None, *, demos: bool = False, workers: int = 1
         upgrade(url)
         eng = make_engine(url)
         with make_sessionmaker(eng)() as s:
-            _, token = create_token(s, role="fixture", name="bench")
+            _, token = create_token(s, role=role, name="bench")
             s.commit()
         eng.dispose()
         port = _free_port()

@@ -27,6 +27,8 @@ DEFAULT_DATABASE_URL = "sqlite:///var/imulab.db"
 #: JSON and 24 rate-table cases ~3 MB; an hour of 6-channel 200 Hz data ~90 MB
 #: (that goes through a capture upload, not one JSON body).
 DEFAULT_MAX_BODY = 32 * 1024 * 1024
+#: Files of a replay upload: a 1 h drive at 200 Hz is a 63 MB capture CSV.
+DEFAULT_MAX_UPLOAD = 256 * 1024 * 1024
 #: Seed of the simulated unit when ``IMULAB_SIMULATE_SEED`` is unset.
 DEFAULT_SIMULATE_SEED = 1
 #: Longest wait for a lock or a connection, s (``IMULAB_DB_BUSY_TIMEOUT_S``).
@@ -58,6 +60,8 @@ class Settings(BaseSettings):
         "longest wait for a busy database (a lock, a pooled connection), s; then 503 with Retry-After"))
     max_body_bytes: int = Field(DEFAULT_MAX_BODY, gt=0, description=(
         "largest request body accepted, bytes (larger: 413)"))
+    max_upload_bytes: int = Field(DEFAULT_MAX_UPLOAD, gt=0, description=(
+        "largest file upload accepted (a replay's capture CSV and NMEA log), bytes (larger: 413)"))
     simulate_seed: int | None = Field(DEFAULT_SIMULATE_SEED, description=(
         "seed of the simulated IMU's errors with `--simulate`; fixed by default so `make run` finds the same "
         "simulated unit after a restart (a procedure in progress resumes on the unit it started with)"))
@@ -125,8 +129,8 @@ def _default_text(f: FieldInfo) -> str:
         return "unset"
     if d is True or d is False:
         return "`1`" if d else "`0`"
-    if d == DEFAULT_MAX_BODY:
-        return f"`{d}` (32 MiB)"
+    if d in (DEFAULT_MAX_BODY, DEFAULT_MAX_UPLOAD):
+        return f"`{d}` ({d // 1048576} MiB)"
     return f"`{d}`"
 
 

@@ -87,6 +87,8 @@ def render(content: Any) -> bytes:
     """The JSON body of an answer, as FastAPI would render it (pydantic models through pydantic)."""
     if isinstance(content, BaseModel):
         return content.model_dump_json().encode()
+    if isinstance(content, bytes):  # already rendered (e.g. a replay's arrays by orjson)
+        return content
     return json.dumps(content, ensure_ascii=False, allow_nan=False, separators=(",", ":")).encode()
 
 

@@ -147,7 +147,7 @@ def create_app(settings: Settings | None = None, *, session_factory: sessionmake
     app.mount("/static", NoCacheStatic(directory=FRONTEND), name="static")
 
     http_errors.document(app)  # the 4xx of every operation in the OpenAPI
-    app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
+    app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes, max_upload_bytes=settings.max_upload_bytes)
     app.add_middleware(ReadOnlyGets)
     # Security headers on every response, the offline /docs (FastAPI's own docs pages use a CDN and
     # inline script, hence docs_url=None above), token redaction in the logs: see security.py.

@@ -853,13 +853,21 @@ class ReplayResult:
     def solutions(self) -> dict:
         return {"ins": self.ins, "ins_gps": self.ins_gps}
 
-    def to_dict(self, step=1) -> dict:
-        """JSON-ready; ``step`` > 1 keeps every step-th sample of the trajectories."""
+    def to_dict(self, step=1, *, arrays=False) -> dict:
+        """JSON-ready; ``step`` > 1 keeps every step-th sample of the trajectories. ``arrays``: the solutions'
+        columns as the (read-only) arrays themselves, for a caller that encodes them in one pass."""
         sl = slice(None, None, max(1, int(step)))
         fu = self.fusion
+
+        def traj(tr):
+            if tr is None:
+                return None
+            tr = tr.take(sl)
+            return {k: getattr(tr, k) for k in ("t", "lat_deg", "lon_deg", "alt_m", "velocity_ned", "rph_deg")} \
+                if arrays else tr.to_dict()
+
         return {
-            "solutions": {"ins": self.ins.take(sl).to_dict(),
-                          "ins_gps": None if self.ins_gps is None else self.ins_gps.take(sl).to_dict()},
+            "solutions": {"ins": traj(self.ins), "ins_gps": traj(self.ins_gps)},
             "uncertainty": None if fu is None else {
                 "t": fu.t_sd.tolist(), "sd": fu.sd.tolist(), "state_names": list(STATE_NAMES),
                 "rph_sd_deg": fu.rph_sd_deg.tolist(), "gyro_bias": fu.gyro_bias.tolist(),

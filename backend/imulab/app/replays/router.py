@@ -1,6 +1,6 @@
 from __future__ import annotations
 
-from fastapi import APIRouter, File, Form, Query, Request, UploadFile
+from fastapi import APIRouter, File, Form, Query, Request, Response, UploadFile
 
 from ..params import IdPath
 from ..auth.deps import AnyRole, SessionDep, Writer
@@ -54,7 +54,9 @@ def list_replays(session: SessionDep, principal: AnyRole) -> list[ReplaySummary]
     return service.list_replays(session)
 
 
-@router.get("/api/replays/{replay_id:int}", summary="One replay (trajectories decimated to max_points for display)")
+@router.get("/api/replays/{replay_id:int}", summary="One replay (trajectories decimated to max_points for display)",
+            response_model=ReplayPublic)
 def get_replay(replay_id: IdPath, session: SessionDep, principal: AnyRole,
-               max_points: int | None = Query(None, ge=100, le=200_000)) -> ReplayPublic:
-    return service.get(session, replay_id, max_points=max_points)
+               max_points: int | None = Query(None, ge=100, le=200_000)):
+    # Rendered by the service from the stored arrays in one pass (replays/packed.py), not through the model.
+    return Response(service.get(session, replay_id, max_points=max_points), media_type="application/json")

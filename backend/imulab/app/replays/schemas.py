@@ -13,17 +13,15 @@ from typing import Annotated, Literal
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field
 
+from ..jsonarrays import float_rows
 from ..text import Serial, one_line
-
-Samples = list[list[float]]
-
 
 class ReplayImu(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     rate_hz: float | None = Field(None, gt=0, le=100_000, description="Declared IMU rate, Hz (checked against t)")
-    samples: Samples = Field(description="[[t, ax, ay, az, gx, gy, gz], ...]: t on the IMU clock (s), specific force "
-                                         "(m/s^2) and rate (rad/s), calibrated")
+    samples: float_rows(7) = Field(description="[[t, ax, ay, az, gx, gy, gz], ...]: t on the IMU clock (s), specific "
+                                               "force (m/s^2) and rate (rad/s), calibrated")
 
 
 class ReplayInitial(BaseModel):

@@ -16,7 +16,6 @@ from ...core import fusion
 from ...core.errors import InputError
 from ...core import earth
 from ..audit.repository import record
-from ..calibrations.service import as_samples
 from ..captures import repository as captures
 from ..db import utcnow
 from ..errors import NotFound
@@ -25,10 +24,10 @@ from ..idempotency import Idempotency
 from ..jobs import submit_after_commit
 from ..units import repository as units_repo
 from . import gps as gps_input
-from . import repository
+from . import packed, repository
 from .calibration import apply as apply_calibration, stored_calibration
 from .models import Replay
-from .schemas import ReplayCreate, ReplayPublic, ReplaySummary
+from .schemas import ReplayCreate, ReplaySummary
 
 #: Up to ~8 minutes at 200 Hz is replayed within the request (about a second).
 INLINE_MAX_SAMPLES = 100_000
@@ -109,7 +108,7 @@ def run(samples: np.ndarray, nmea: list, params: dict, progress=None) -> dict:
     if progress:
         progress(0.4)
     step = _step(len(samples), STORE_POINTS)
-    result = main.to_dict(step=step)
+    result = main.to_dict(step=step, arrays=True)
     result["step"] = step
     result["nmea_rejected"] = gps.rejected
     result["checks"] = [c.to_dict() for c in gps.checks] + result["checks"]
@@ -125,9 +124,13 @@ def run(samples: np.ndarray, nmea: list, params: dict, progress=None) -> dict:
         if opts.get("mounting") is not None:
             plan.append(("denoised_mounting", {**opts, "denoise": study_filter}))
         for i, (name, o) in enumerate(plan):
-            r = fusion.replay(samples[:, 0], samples[:, 4:7], samples[:, 1:4], gps.fixes, initial=params["initial"],
-                              static_s=params["static_s"], rate_hz=params.get("rate_hz"), fuse=False, **o)
-            variants[name] = r.ins.take(slice(None, None, step)).to_dict()
+            if o == opts:  # the same options as the main run (e.g. "raw" when it has no filter or mounting):
+                ins = main.ins  # the free INS does not depend on the filter, so it is the main run's, exactly
+            else:
+                ins = fusion.replay(samples[:, 0], samples[:, 4:7], samples[:, 1:4], gps.fixes,
+                                    initial=params["initial"], static_s=params["static_s"],
+                                    rate_hz=params.get("rate_hz"), fuse=False, **o).ins
+            variants[name] = packed.trajectory_dict(ins.take(slice(None, None, step)))
             if progress:
                 progress(0.4 + 0.5 * (i + 1) / len(plan))
     result["variants"] = variants
@@ -137,15 +140,12 @@ def run(samples: np.ndarray, nmea: list, params: dict, progress=None) -> dict:
              "ins_gps": _drift(result["solutions"]["ins_gps"], truth, result["gps"])}
     drift.update({name: _drift(v, truth, result["gps"]) for name, v in variants.items()})
     result["drift"] = drift
+    # Stored compact: every trajectory as packed float64 columns (packed.py).
+    result["solutions"] = {k: None if v is None else packed.pack(v) for k, v in result["solutions"].items()}
+    result["variants"] = {k: packed.pack(v) for k, v in variants.items()}
+    if truth is not None:
+        result["truth"] = packed.pack(truth)
     return result
-
-
-def _decimate(traj: dict, max_points: int) -> dict:
-    n = len(traj["t"])
-    k = _step(n, max_points)
-    if k == 1:
-        return traj
-    return {key: (v[::k] if isinstance(v, list) and len(v) == n else v) for key, v in traj.items()}
 
 
 def _params(body: ReplayCreate) -> dict:
@@ -168,7 +168,7 @@ def create(session: Session, body: ReplayCreate, principal, runner, idem: Idempo
     idem = idem or Idempotency()
     idem.lookup(session)
     if samples is None:
-        samples = as_samples(body.imu.samples, "imu.samples", width=7)
+        samples = body.imu.samples  # (n, 7) float64, validated (jsonarrays.float_rows)
     nmea = [[float(t), s] for t, s in body.nmea]
     unit_id = None
     if body.unit:
@@ -206,7 +206,8 @@ def create(session: Session, body: ReplayCreate, principal, runner, idem: Idempo
     return response
 
 
-def get(session: Session, replay_id: int, *, max_points: int | None = None) -> ReplayPublic:
+def get(session: Session, replay_id: int, *, max_points: int | None = None) -> bytes:
+    """The JSON of one replay (:func:`to_public`)."""
     row = repository.get(session, replay_id)
     if row is None:
         raise NotFound(f"replay {replay_id}")
@@ -225,15 +226,20 @@ def summary(row, drift=None) -> ReplaySummary:
                          drift=drift, error=row.error)
 
 
-def to_public(row: Replay, *, max_points: int | None = None) -> ReplayPublic:
-    out = summary(row).model_dump()
+def to_public(row: Replay, *, max_points: int | None = None) -> bytes:
+    """The JSON of a replay (:class:`ReplayPublic`'s shape) as bytes: the stored trajectories unpacked to arrays,
+    decimated to ``max_points`` when given, and encoded in one pass (packed.dumps)."""
+    out = summary(row).model_dump(mode="json")
     out["params"] = {k: v for k, v in row.params.items() if k != "truth"}
     if row.result:
         res = dict(row.result)
-        if max_points:
-            res["solutions"] = {k: _decimate(v, max_points) for k, v in res["solutions"].items()}
-            res["variants"] = {k: _decimate(v, max_points) for k, v in res.get("variants", {}).items()}
-            if "truth" in res:
-                res["truth"] = _decimate(res["truth"], max_points)
+
+        def view(stored):
+            return None if stored is None else packed.decimate(packed.unpack(stored), max_points)
+
+        res["solutions"] = {k: view(v) for k, v in res["solutions"].items()}
+        res["variants"] = {k: view(v) for k, v in res.get("variants", {}).items()}
+        if "truth" in res:
+            res["truth"] = view(res["truth"])
         out.update(res)
-    return ReplayPublic.model_construct(**out)
+    return packed.dumps(out)
