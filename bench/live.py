@@ -153,8 +153,12 @@ def server_main(args):
         with httpx.Client(base_url=base, headers=h, timeout=30) as c:
             ids, recs = [], []
             for i, link in enumerate(links):
-                r = c.post("/api/devices", json={"port": link, "rate_hz": args.rate})
-                r.raise_for_status()
+                for _ in range(5):  # a loaded machine may miss the driver's 0.5 s reply timeout: ask again
+                    r = c.post("/api/devices", json={"port": link, "rate_hz": args.rate})
+                    if r.status_code != 422 or "device_timeout" not in r.text:
+                        break
+                if r.status_code != 201:
+                    raise RuntimeError(f"POST /api/devices {link}: {r.status_code} {r.text[:300]}")
                 ids.append(r.json()["id"])
                 serial = f"BENCH-{i}"
                 c.post("/api/units", json={"serial": serial, "model": "3DM-GX3-25"}).raise_for_status()

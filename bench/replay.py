@@ -151,15 +151,15 @@ def rest_main(n_posts=5):
             g = c.get(f"/api/replays/{res['id']}", params={"max_points": 4000})
             t_get = time.perf_counter() - t0
     rest = float(np.median(times))
+    print(f"  POST /api/replays -> 201: p50 {rest:.3f} s, best {min(times):.3f} s over {n_posts} (answer "
+          f"{answer_mb:.1f} MB, client decode {np.median(decode) * 1e3:.0f} ms not counted); GET ?max_points=4000 "
+          f"{t_get * 1e3:.0f} ms ({len(g.content) / 1e6:.2f} MB)", flush=True)
     ours = best_of(lambda: run_ours(d, settings))[0]
+    print(f"  the replay alone (fusion.replay in this process): {ours:.3f} s, best of 3; the REST path costs "
+          f"{rest / ours:.1f}x the computation", flush=True)
     pyins_warm(settings)
     r_o = run_ours(d, settings)
     t_p, _ = best_of(lambda: run_pyins(d, settings, r_o), n=1)
-    print(f"  POST /api/replays -> 201: p50 {rest:.3f} s, best {min(times):.3f} s over {n_posts} (answer "
-          f"{answer_mb:.1f} MB, client decode {np.median(decode) * 1e3:.0f} ms not counted); GET ?max_points=4000 "
-          f"{t_get * 1e3:.0f} ms ({len(g.content) / 1e6:.2f} MB)")
-    print(f"  the replay alone (fusion.replay in this process): {ours:.3f} s, best of 3; the REST path costs "
-          f"{rest / ours:.1f}x the computation")
     print(f"  python-ins feedback filter, same drive: {t_p:.1f} s (one run after a warm-up)")
     print(f"  python-ins / REST: {t_p / rest:.0f}x p50, {t_p / min(times):.0f}x best (target >= 20x); load average "
           f"now {os.getloadavg()[0]:.1f}")

@@ -11,7 +11,7 @@ Times, all on the page's clock (``performance.now()``; no polling of the page
 from here): the upload request's start and end (Resource Timing of
 ``POST /api/replays/upload``: the files are read, sent and parsed, the capture
 stored, the replay queued), the first figure drawn (the trajectory figure's
-Plotly graph in the page) and the last of the four. "Upload end" is taken at the
+Plotly graph in the page) and the last (the error figure only with a truth). "Upload end" is taken at the
 request's *start* (Resource Timing has no end-of-body mark), so the figure given
 for the target bounds it from above. Target: upload end -> first plot <= 5 s.
 
@@ -80,7 +80,9 @@ def one_upload(page, base, drive, csv, log, name) -> dict:
     if up.value.status not in (201, 202):
         raise RuntimeError(f"upload: {up.value.status} {up.value.text()[:300]}")
     page.wait_for_selector('[data-testid="trajectory-figure"].js-plotly-plot', timeout=600_000)
-    page.wait_for_function(f"() => {list(FIGURES)}.every((id) => id in window.__marks)", timeout=600_000)
+    page.wait_for_selector('[data-testid="uncertainty"]', timeout=600_000)  # the last card of a done replay
+    page.wait_for_function(f"() => {list(FIGURES)}.every((id) => id in window.__marks"
+                           " || !document.querySelector(`[data-testid='${id}']`))", timeout=600_000)
     res = page.evaluate("""() => {
       const e = performance.getEntriesByType('resource').find((r) => r.name.endsWith('/api/replays/upload'));
       return { start: e.requestStart || e.startTime, end: e.responseEnd, marks: window.__marks,
@@ -118,7 +120,7 @@ def main(argv=None):
                 ms = lambda a, b: (r[b] - r[a]) / 1e3  # noqa: E731
                 print(f"  run {i + 1} ({r['status']}): click -> upload request start {ms('click', 'start'):.2f} s, "
                       f"request {ms('start', 'end'):.2f} s (send, parse, store, queue), answer -> first plot "
-                      f"{ms('end', 'first'):.2f} s, all four {ms('end', 'last'):.2f} s; {r['polls']} looks at the "
+                      f"{ms('end', 'first'):.2f} s, all {ms('end', 'last'):.2f} s; {r['polls']} looks at the "
                       f"replay, {r['gl']} WebGL canvases; wall {time.monotonic() - w0:.1f} s")
                 print(f"  upload end -> first plot <= {ms('start', 'first'):.2f} s (from the request's start; "
                       f"target <= 5 s); load average now {os.getloadavg()[0]:.1f}")

@@ -46,7 +46,7 @@ export const POLL_MS = {
   procedure: 250, // at least this long between two reads of an active procedure (a long poll)
   procedureIdle: 3000,
   replays: 1500,
-  replay: 1000,
+  replay: 500, // a long replay: the figures appear within half a second of the job ending
   noise: 500,
   thermal: 1000, // a chamber run: temperatures move slowly
   thermalIdle: 30_000, // a finished or aborted run

@@ -76,7 +76,7 @@ def write(fh: TextIO, rows: np.ndarray | None = None, *, header: bool = True) ->
         fh.write(format_rows(rows))
 
 
-def read(data: bytes | str, *, field: str = "file", allow_no_t: bool = False) -> CaptureTable:
+def read(data: bytes | str, *, field: str = "file", allow_no_t: bool = False, fast_rows=None) -> CaptureTable:
     """Parse a capture CSV; every problem is an :class:`InputError` on ``field`` saying what to fix.
 
     Parameters
@@ -87,6 +87,10 @@ def read(data: bytes | str, *, field: str = "file", allow_no_t: bool = False) ->
         The name of the input in the error messages (``"file"``, ``"imu"``).
     allow_no_t : bool
         Also accept ``ax,ay,az,gx,gy,gz`` (no t column).
+    fast_rows : callable, optional
+        ``fast_rows(body, width)`` -> the rows as an ``(n, width)`` array, or None when it cannot tell (then
+        ``numpy.loadtxt`` reads them, with its messages); the checks below apply either way. The app passes a
+        JSON parser's (an hour at 200 Hz in a fraction of loadtxt's time).
 
     Returns
     -------
@@ -104,10 +108,12 @@ def read(data: bytes | str, *, field: str = "file", allow_no_t: bool = False) ->
     body = text.split("\n", 1)[1] if "\n" in text else ""
     if not body.strip():
         raise InputError(field, "the file has a header but no rows of samples")
-    try:
-        rows = np.loadtxt(io.StringIO(text), delimiter=",", skiprows=1, ndmin=2)
-    except ValueError as exc:
-        raise InputError(field, f"could not read the CSV: {exc}") from None
+    rows = fast_rows(body, len(header)) if fast_rows is not None else None
+    if rows is None:
+        try:
+            rows = np.loadtxt(io.StringIO(text), delimiter=",", skiprows=1, ndmin=2)
+        except ValueError as exc:
+            raise InputError(field, f"could not read the CSV: {exc}") from None
     if rows.shape[1] != len(header):
         raise InputError(field, f"expected {len(header)} columns, got {rows.shape[1]}")
     bad = np.argwhere(~np.isfinite(rows))
