@@ -153,10 +153,11 @@ def server_main(args):
         with httpx.Client(base_url=base, headers=h, timeout=30) as c:
             ids, recs = [], []
             for i, link in enumerate(links):
-                for _ in range(5):  # a loaded machine may miss the driver's 0.5 s reply timeout: ask again
+                for _ in range(5):  # a loaded machine may miss the driver's reply timeouts: ask again
                     r = c.post("/api/devices", json={"port": link, "rate_hz": args.rate})
-                    if r.status_code != 422 or "device_timeout" not in r.text:
+                    if r.status_code != 422:
                         break
+                    time.sleep(1.0)
                 if r.status_code != 201:
                     raise RuntimeError(f"POST /api/devices {link}: {r.status_code} {r.text[:300]}")
                 ids.append(r.json()["id"])
@@ -173,7 +174,9 @@ def server_main(args):
             cpu0, w0 = _cpu_s(proc.pid), time.monotonic()
             asyncio.run(_ws_clients(base, token, ids, args.seconds, got))
             cpu1, w1 = _cpu_s(proc.pid), time.monotonic()
-            stopped = [c.post(f"/api/recordings/{r}/stop").json() for r in recs]
+            stopped = [c.post(f"/api/recordings/{r}/stop", timeout=120).json() for r in recs]
+            stopped = [r if "samples" in r else {"samples": 0, "chunks": 0, "missing": 0, "gaps": 0,
+                                                  "status": f"stop refused: {str(r)[:80]}"} for r in stopped]
             stats = [c.get(f"/api/devices/{d}").json()["stats"] for d in ids]
     finally:
         parent.send("stop")
