@@ -121,7 +121,7 @@ def main(argv=None):
                 print(f"  run {i + 1} ({r['status']}): click -> upload request start {ms('click', 'start'):.2f} s, "
                       f"request {ms('start', 'end'):.2f} s (send, parse, store, queue), answer -> first plot "
                       f"{ms('end', 'first'):.2f} s, all {ms('end', 'last'):.2f} s; {r['polls']} looks at the "
-                      f"replay, {r['gl']} WebGL canvases; wall {time.monotonic() - w0:.1f} s")
+                      f"replay, wall {time.monotonic() - w0:.1f} s")
                 print(f"  upload end -> first plot <= {ms('start', 'first'):.2f} s (from the request's start; "
                       f"target <= 5 s); load average now {os.getloadavg()[0]:.1f}")
             browser.close()

@@ -73,36 +73,14 @@ export const CONFIG = {
   toImageButtonOptions: { format: "png", scale: 2 },
 };
 
-/** Points from which a scatter trace is drawn with WebGL (scattergl), where the browser has it. */
-export const GL_MIN_POINTS = 2000;
-let webgl = null;
-
-/** Whether this browser gives a WebGL context (checked once; without one every trace stays SVG). */
-export function hasWebGL() {
-  if (webgl === null) {
-    try {
-      const canvas = document.createElement("canvas");
-      webgl = !!(canvas.getContext("webgl") || canvas.getContext("experimental-webgl"));
-    } catch {
-      webgl = false;
-    }
-  }
-  return webgl;
-}
-
 /**
  * The traces as drawn: long lines decimated keeping their extremes
- * (plots/decimate.js), and long scatter traces as WebGL (scattergl) where the
- * browser has it, so figures of hour-long records stay interactive.
+ * (plots/decimate.js), so figures of hour-long records stay interactive as SVG.
+ * Not WebGL (scattergl): Plotly's WebGL traces compile their shaders with eval,
+ * which the Content-Security-Policy (script-src 'self') refuses.
  */
 export function drawable(traces) {
-  const gl = hasWebGL();
-  return traces.map((trace) => {
-    const t = decimateTrace(trace);
-    const n = Array.isArray(t?.x) || ArrayBuffer.isView(t?.x) ? t.x.length : 0;
-    if (gl && n >= GL_MIN_POINTS && (t.type === "scatter" || t.type === undefined)) return { ...t, type: "scattergl" };
-    return t;
-  });
+  return traces.map((trace) => decimateTrace(trace));
 }
 
 /** Draw (or redraw) a figure into `el`. Returns the Plotly graph div. */
