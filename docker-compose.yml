@@ -106,6 +106,14 @@ configs:
       server {
         listen 8000;
         client_max_body_size 32m;
+        # A replay upload may be an hour of capture (IMULAB_MAX_UPLOAD_BYTES).
+        location /api/replays/upload {
+          client_max_body_size 256m;
+          proxy_pass http://imulab_api;
+          proxy_http_version 1.1;
+          proxy_set_header Host $$host;
+          proxy_set_header X-Request-ID $$request_id;
+        }
         location / {
           proxy_pass http://imulab_api;
           proxy_http_version 1.1;

@@ -133,6 +133,9 @@ def test_proxy_reaches_the_api_and_its_websockets(compose):
     assert "proxy_set_header Upgrade $http_upgrade;" in conf
     assert "proxy_set_header Connection $connection_upgrade;" in conf
     assert "client_max_body_size 32m;" in conf  # the app's own limit (IMULAB_MAX_BODY_BYTES)
+    from imulab.app.config import DEFAULT_MAX_UPLOAD  # the upload route's own limit (IMULAB_MAX_UPLOAD_BYTES)
+    upload = re.search(r"location /api/replays/upload \{(.*?)\}", conf, re.S).group(1)
+    assert f"client_max_body_size {DEFAULT_MAX_UPLOAD // 2**20}m;" in upload
     listen = re.search(r"listen\s+(\d+);", conf).group(1)
     assert f"8000:{listen}" in s["proxy"]["ports"]
     assert "$" not in compose["configs"][conf_name]["content"].replace("$$", "")  # every literal $ escaped

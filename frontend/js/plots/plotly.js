@@ -6,6 +6,7 @@
 // no fonts from the network. Views call plot(el, traces, layout) and purge(el).
 
 import { INK } from "../constants.js";
+import { decimateTrace } from "./decimate.js";
 
 const SRC = "/vendor/plotly.min.js";
 let loading = null;
@@ -72,10 +73,20 @@ export const CONFIG = {
   toImageButtonOptions: { format: "png", scale: 2 },
 };
 
+/**
+ * The traces as drawn: long lines decimated keeping their extremes
+ * (plots/decimate.js), so figures of hour-long records stay interactive as SVG.
+ * Not WebGL (scattergl): Plotly's WebGL traces compile their shaders with eval,
+ * which the Content-Security-Policy (script-src 'self') refuses.
+ */
+export function drawable(traces) {
+  return traces.map((trace) => decimateTrace(trace));
+}
+
 /** Draw (or redraw) a figure into `el`. Returns the Plotly graph div. */
 export async function plot(el, traces, layout = {}, config = {}) {
   const Plotly = await loadPlotly();
-  return Plotly.react(el, traces, themed(layout), { ...CONFIG, ...config });
+  return Plotly.react(el, drawable(traces), themed(layout), { ...CONFIG, ...config });
 }
 
 /** Free a figure's listeners (call when its page goes away). */
