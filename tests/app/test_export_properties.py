@@ -35,7 +35,8 @@ import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from imulab.app.exports import formats, signing
+from imulab.app.exports import formats
+from imulab.app.signing import service as signing
 from imulab.app.exports.formats import ExportRecord, render_record
 
 # --------------------------------------------------------------------------- records
