@@ -87,6 +87,9 @@ class Settings(BaseSettings):
         "or ran its procedure may not approve it; `0` turns it off"))
     simulate_autopilot: Literal["px4", "ardupilot", "none"] = Field("px4", description=(
         "the simulated flight controller `--simulate` connects: `px4`, `ardupilot` or `none`"))
+    simulate_vehicle_in_chamber: bool = Field(True, description=(
+        "`--simulate` puts the simulated flight controller in the simulated temperature chamber (its IMUs take "
+        "a thermal procedure); `0` leaves it outside"))
 
     simulate: bool = Field(False, json_schema_extra=_NOT_FROM_ENV)
     #: Simulated IMUs ``--simulate`` connects on the one fixture, table and chamber (``--imus N``).

@@ -6,8 +6,10 @@ chamber implements :class:`Chamber`; most speak SCPI-like text lines over a
 serial port or TCP (:class:`ScpiChamber`, with the command strings in a
 dialect table so a vendor's variant is a dict, not a new driver).
 :class:`SimulatedChamber` drives the air around one or more
-:class:`~imulab.devices.simulators.SimulatedGX3` (their case and sensor
-temperatures lag it), optionally faster than real time.
+:class:`~imulab.devices.simulators.SimulatedGX3` or simulated flight
+controllers (:class:`~imulab.devices.sim_fc.SimulatedFlightController`; their
+case and sensor temperatures lag it, :mod:`~imulab.devices.thermal_sim`),
+optionally faster than real time.
 
 Stability (:class:`StabilityCriterion`): the air is within ``band_c`` of the
 setpoint and its peak-to-peak over the last ``window_s`` is below
@@ -263,8 +265,8 @@ class SimulatedChamber(Chamber):
 
     Parameters
     ----------
-    imus : list of SimulatedGX3
-        Units inside (their :attr:`ambient` becomes this chamber's air).
+    imus : list of SimulatedGX3 or SimulatedFlightController
+        Units inside (the ambient of their thermal lags becomes this chamber's air).
     speed : float
         Thermal seconds per real second (60: a 1 C/min ramp takes a second per degree).
     start_c : float
@@ -295,13 +297,21 @@ class SimulatedChamber(Chamber):
         for imu in imus:
             self.attach(imu)
 
-    def attach(self, imu):
-        """Put a simulated unit inside: its air is this chamber's (noise-free) air."""
-        with imu._lock:
-            imu._thermal_at(imu.clock())  # integrate the old air up to now
-            imu.ambient = lambda t, _s=self: _s._air_at_clock(t)
-            imu.thermal_speed = self.speed
-        self.imus.append(imu)
+    def attach(self, unit):
+        """Put a simulated unit inside (a SimulatedGX3, or a simulated flight controller with its IMUs).
+
+        Each of its :meth:`thermal_lags` gets this chamber's (noise-free) air and speed-up.
+        """
+        with unit._lock:
+            for lag in unit.thermal_lags():
+                lag.at(unit.clock())  # integrate the old air up to now
+                lag.ambient = lambda t, _s=self: _s._air_at_clock(t)
+                lag.speed = self.speed
+        self.imus.append(unit)
+
+    def holds(self, sim) -> bool:
+        """Is the simulator ``sim`` inside (itself, or the vehicle ``sim.fc`` whose IMU instance it is)?"""
+        return any(x is sim or x is getattr(sim, "fc", None) for x in self.imus)
 
     def now(self) -> float:
         return (self.clock() - self._t0) * self.speed
@@ -319,9 +329,10 @@ class SimulatedChamber(Chamber):
     def set_setpoint(self, celsius: float, ramp_c_min: float | None = None) -> dict:
         self.validate(celsius, ramp_c_min)
         now = self.now()
-        for imu in self.imus:  # the air before the change is integrated with the old profile
-            with imu._lock:
-                imu._thermal_at(imu.clock())
+        for unit in self.imus:  # the air before the change is integrated with the old profile
+            with unit._lock:
+                for lag in unit.thermal_lags():
+                    lag.at(unit.clock())
         cur = self._air_at_thermal(now)
         with self._lock:
             self._from_c, self._from_t = cur, now

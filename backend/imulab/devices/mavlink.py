@@ -31,6 +31,7 @@ URL: a serial device path, ``udpout:HOST:PORT``, ``udpin:HOST:PORT``,
 
 from __future__ import annotations
 
+import collections
 import logging
 import os
 import socket
@@ -87,6 +88,8 @@ def decode_imu(msg) -> dict:
 #: Socket receive buffer asked for on UDP/TCP links: ~10 s of three 100 Hz HIGHRES_IMU streams
 #: (a datagram costs ~1 kB of kernel buffer), so a reader thread held up on a busy host loses nothing.
 RECEIVE_BUFFER_BYTES = 4 * 1024 * 1024
+#: Seconds between the entries of a vehicle IMU's temperature history (the messages carry it at the IMU rate).
+TEMPERATURE_EVERY_S = 0.05
 
 
 def _deepen_receive_buffer(conn) -> None:
@@ -126,6 +129,10 @@ class VehicleImu:
         self.blocks = Hub(on_change=link._streams_changed)
         self.settings = None
         self.temperature: dict | None = None
+        #: (host monotonic time, C) of the IMU's temperature, every TEMPERATURE_EVERY_S (a thermal run's record).
+        self.temperature_history: collections.deque = collections.deque(maxlen=100_000)
+        #: Kept for the thermal runner, which sets it on every IMU stream: the temperature comes with each sample.
+        self.temperature_hz = 1.0
         self.records = 0
         self.gaps = 0
         self.missing = 0
@@ -169,7 +176,10 @@ class VehicleImu:
         self._buf.append((t, d["accel"], d["gyro"]))
         self._last_t = t
         if d.get("temperature_c") is not None:
-            self.temperature = {"imu_c": d["temperature_c"], "host_time": time.monotonic()}
+            now = time.monotonic()
+            if not self.temperature_history or now - self.temperature_history[-1][0] >= TEMPERATURE_EVERY_S:
+                self.temperature_history.append((now, d["temperature_c"]))
+            self.temperature = {"imu_c": d["temperature_c"], "host_time": now}
 
     def flush(self):
         if not self._buf:

@@ -17,7 +17,11 @@ It answers what a ground station uses, with the real message definitions
 
 Each IMU instance has hidden errors drawn from the seed
 (:meth:`imulab.core.sim.ImuModel.gx3_25`, a MEMS unit of that class), the
-truth of docs/conventions.md §3. HIGHRES_IMU and RAW_IMU carry the sensor
+truth of docs/conventions.md §3, and a thermal model (bias(T) polynomials of
+:class:`~imulab.core.sim.ThermalModel`, a die temperature that follows the air
+through the lags of :mod:`~imulab.devices.thermal_sim`, reported in every IMU
+message's temperature field); a :class:`~imulab.devices.chamber.SimulatedChamber`
+can hold the vehicle. HIGHRES_IMU and RAW_IMU carry the sensor
 before the autopilot's calibration (what a calibration must estimate);
 SCALED_IMU* carry it after the calibration parameters the firmware would apply
 (PX4 ``corrected = (raw - CAL_ACCn_xOFF) * CAL_ACCn_xSCALE`` when
@@ -32,6 +36,7 @@ a link that goes silent after N parameter writes.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import select
@@ -48,6 +53,7 @@ from ..core import sim as coresim
 from .mavproto import AUTOPILOTS, decode, encode, f32, mav, param_id
 from .serialio import PtyLink
 from .simulators import SimPose, SimulatedFixture, _Noise
+from .thermal_sim import ThermalLag, apply_thermal
 
 __all__ = ["SimulatedFlightController", "default_parameters", "instance_names"]
 
@@ -255,16 +261,30 @@ class _Pty:
 
 
 class _Instance:
-    """One IMU of the vehicle: its errors, noise and stream bookkeeping."""
+    """One IMU of the vehicle: its errors, its thermal model and lag, noise and stream bookkeeping.
 
-    def __init__(self, index: int, devid: int, model: coresim.ImuModel, rng_a, rng_g, temperature_c: float):
+    The die runs ``self_heat_c`` above what it would be unpowered (the board's own heat):
+    ``T_die = lag(air) + self_heat_c``, with the case and die lags of ``thermal``
+    (:class:`~imulab.devices.thermal_sim.ThermalLag`). The thermal model's
+    ``reference_c`` is the die temperature in a room at ``room_c``, so at rest in
+    the room the errors are the truth's bias and matrix exactly.
+    """
+
+    def __init__(self, index: int, devid: int, model: coresim.ImuModel, rng_a, rng_g, *,
+                 thermal: coresim.ThermalModel, t0: float, self_heat_c: float, room_c: float = 25.0):
         self.index, self.devid, self.model = index, devid, model
         self.rng_a, self.rng_g = rng_a, rng_g
-        self.temperature_c = temperature_c
+        self.self_heat_c = float(self_heat_c)
+        self.thermal = dataclasses.replace(thermal, reference_c=float(room_c) + self.self_heat_c)
+        self.lag = ThermalLag(self.thermal, t0, room_c)
         self.noise: tuple | None = None
         self.fs = 0.0
         self.k = 0
         self.t0 = 0.0
+
+    def die_c(self, t_clock) -> np.ndarray:
+        """The die temperature (C, what the IMU messages report) at clock times ``t_clock``."""
+        return self.lag.at(t_clock)[1] + self.self_heat_c
 
 
 class SimulatedFlightController:
@@ -305,9 +325,12 @@ class SimulatedFlightController:
         self.uid = int(np.random.default_rng([self.seed, 0x01D]).integers(1, 2**63))
         # Sensor chips of a typical board (SPI, bus 1..3; device types of ICM-42688 / BMI088 / ICM-20602 class).
         devtypes = (0x26, 0x2B, 0x22)
+        # Each die runs 15-19 C above its air; its bias(T) is a MEMS unit's (ThermalModel.gx3_25).
         self.instances = [
             _Instance(i, _devid(2, i + 1, 0, devtypes[i]),
-                      coresim.ImuModel.gx3_25([self.seed, i]), rngs[2 + 2 * i], rngs[3 + 2 * i], 40.0 + 2.0 * i)
+                      coresim.ImuModel.gx3_25([self.seed, i]), rngs[2 + 2 * i], rngs[3 + 2 * i],
+                      thermal=coresim.ThermalModel.gx3_25([self.seed, i, 0x7E]), t0=self._t_boot,
+                      self_heat_c=15.0 + 2.0 * i)
             for i in range(int(imus))]
         self.pose = SimPose(self.device_time, gravity=gravity, latitude_deg=latitude_deg)
         self.fixture = SimulatedFixture(self, placement_error_deg=placement_error_deg)
@@ -348,8 +371,21 @@ class SimulatedFlightController:
         return self.clock() - self._t_boot
 
     def truth(self, i: int) -> dict:
-        """Instance ``i``'s errors as HIGHRES_IMU shows them (docs/conventions.md §3, SI)."""
-        return self.instances[i].model.truth()
+        """Instance ``i``'s errors as HIGHRES_IMU shows them (docs/conventions.md §3, SI), with ``thermal``
+        (bias(T) polynomials about the die's room temperature, as a SimulatedGX3's)."""
+        x = self.instances[i]
+        t = x.model.truth()
+        t["thermal"] = x.thermal.bias_poly(x.model)
+        return t
+
+    def thermal_lags(self) -> list[ThermalLag]:
+        """What a simulated chamber holding the vehicle puts in its air: every IMU instance's lag."""
+        return [x.lag for x in self.instances]
+
+    def temperatures(self, i: int) -> dict:
+        """Instance ``i``'s true die temperature now (C)."""
+        with self._lock:
+            return {"sensor_c": float(self.instances[i].die_c(self.clock())[0])}
 
     def corrected_truth(self, i: int) -> dict:
         """Instance ``i``'s errors after the calibration parameters the firmware applies now (SCALED_IMU*)."""
@@ -587,12 +623,15 @@ class SimulatedFlightController:
                 self._stream_scaled(msg_id, t)
 
     def _samples(self, x: _Instance, ts: np.ndarray):
-        """Raw (before calibration) accel and gyro of instance x at device times ts."""
+        """Raw (before calibration) accel and gyro of instance x at device times ts, and its die temperature."""
         f, w = self.pose.inputs(ts)
         n = len(ts)
         a = x.model.accel.deterministic(f) + x.noise[0].draw(n)
         g = x.model.gyro.deterministic(w, specific_force=f) + x.noise[1].draw(n)
-        return a, g
+        with self._lock:  # a chamber may be changing the lag's air
+            die = x.die_c(ts + self._t_boot)
+        a, g = apply_thermal(x.model, x.thermal, die, a, g, f, w)
+        return a, g, die
 
     def _stream_highres(self):
         t = self.device_time()
@@ -605,34 +644,39 @@ class SimulatedFlightController:
             ks = np.arange(x.k, min(k_end, x.k + 200))
             x.k = int(ks[-1]) + 1
             ts = x.t0 + ks / x.fs
-            a, g = self._samples(x, ts)
+            a, g, die = self._samples(x, ts)
             for j in range(len(ks)):
                 self._send(mav.MAVLink_highres_imu_message(
                     int(round(ts[j] * 1e6)), *a[j].tolist(), *g[j].tolist(), 0.21, 0.0, 0.42, 1013.25, 0.0, 0.0,
-                    x.temperature_c, 0x103F, x.index))
+                    float(die[j]), 0x103F, x.index))
 
     def _stream_scaled(self, msg_id: int, t: float):
         ids = {mav.MAVLINK_MSG_ID_SCALED_IMU: 0, mav.MAVLINK_MSG_ID_SCALED_IMU2: 1, mav.MAVLINK_MSG_ID_SCALED_IMU3: 2}
         if msg_id == mav.MAVLINK_MSG_ID_RAW_IMU:
             for x in self.instances:
-                a, g = self._one(x, t)
+                a, g, die = self._one(x, t)
                 self._send(mav.MAVLink_raw_imu_message(int(t * 1e6), *_mg(a), *_mrad(g), 0, 0, 0, x.index,
-                                                       int(round(x.temperature_c * 100))))
+                                                       int(round(die * 100))))
             return
         i = ids.get(msg_id)
         if i is None or i >= len(self.instances):
             return
         x = self.instances[i]
-        a, g = self._one(x, t)
+        a, g, die = self._one(x, t)
         off_a, sc_a, off_g = self._calibration(i)
         a, g = (a - off_a) * sc_a, g - off_g
         cls = {0: mav.MAVLink_scaled_imu_message, 1: mav.MAVLink_scaled_imu2_message,
                2: mav.MAVLink_scaled_imu3_message}[i]
-        self._send(cls(int(t * 1e3) & 0xFFFFFFFF, *_mg(a), *_mrad(g), 0, 0, 0, int(round(x.temperature_c * 100))))
+        self._send(cls(int(t * 1e3) & 0xFFFFFFFF, *_mg(a), *_mrad(g), 0, 0, 0, int(round(die * 100))))
 
     def _one(self, x: _Instance, t: float):
+        """Noise-free accel, gyro (with the thermal errors) and die temperature of instance x at device time t."""
         f, w = self.pose.inputs(np.array([t]))
-        return x.model.accel.deterministic(f)[0], x.model.gyro.deterministic(w, specific_force=f)[0]
+        a, g = x.model.accel.deterministic(f), x.model.gyro.deterministic(w, specific_force=f)
+        with self._lock:
+            die = x.die_c(np.array([t + self._t_boot]))
+        a, g = apply_thermal(x.model, x.thermal, die, a, g, f, w)
+        return a[0], g[0], float(die[0])
 
 
 def _mg(a) -> list[int]:

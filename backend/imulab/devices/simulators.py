@@ -40,6 +40,7 @@ from ..core import sim as coresim
 from ..core.errors import InputError
 from . import gx3
 from .serialio import PtyLink
+from .thermal_sim import ThermalLag, apply_thermal
 
 __all__ = ["SimulatedGX3", "SimPose", "SimulatedFixture", "run_imu_simulator", "FAULTS"]
 
@@ -337,7 +338,7 @@ class SimulatedGX3:
     thermal : ThermalModel, optional
         Bias and scale against temperature and the thermal lags (default
         ``ThermalModel.gx3_25`` drawn from the seed). The air around the unit
-        is :attr:`ambient` (a function of the clock, 25 C unless a
+        is ``lag.ambient`` (:class:`~imulab.devices.thermal_sim.ThermalLag`, a function of the clock, 25 C unless a
         :class:`~imulab.devices.chamber.SimulatedChamber` holds the unit); the
         case follows it with ``tau_case_s``, the sensor die follows the case
         with ``tau_sensor_s``. Biases follow the die; the 0xD1 codes read the
@@ -370,14 +371,8 @@ class SimulatedGX3:
         self.strings = {0: "6225-4220", 1: self.serial, 2: model_name, 3: "5g 300dps", 4: "SIM"}
         self._t_boot = clock()
         self.thermal = thermal if thermal is not None else coresim.ThermalModel.gx3_25([self.seed, 0x7E])
-        #: Air temperature around the unit, C, as a function of ``clock()`` time.
-        self.ambient = lambda t, _c=float(ambient_c): _c
-        #: Thermal seconds per clock second (a simulated chamber speeds its runs up).
-        self.thermal_speed = 1.0
-        c0 = float(ambient_c)
-        self._th_t = [self._t_boot]
-        self._th_case = [c0]
-        self._th_die = [c0]
+        #: Case and die temperatures following the air (:attr:`ThermalLag.ambient`, 25 C unless in a chamber).
+        self.lag = ThermalLag(self.thermal, self._t_boot, ambient_c)
         self.pose = SimPose(self.device_time, gravity=gravity, latitude_deg=latitude_deg)
         self.fixture = SimulatedFixture(self, placement_error_deg=placement_error_deg)
         self.fixture.set_face("-z")
@@ -437,30 +432,12 @@ class SimulatedGX3:
         self._scheduled: list = []
 
     def _thermal_at(self, t_clock) -> tuple[np.ndarray, np.ndarray]:
-        """Case and die temperatures (C) at ``clock()`` times (advancing the lags as needed).
+        """Case and die temperatures (C) at ``clock()`` times (:meth:`ThermalLag.at`)."""
+        return self.lag.at(t_clock)
 
-        First-order lags stepped at 50 ms of clock time with the exact
-        exponential factor ``1 - exp(-h speed / tau)`` and the air sampled
-        mid-step (the air changes slowly: ramps of a few C per minute).
-        """
-        t = np.atleast_1d(np.asarray(t_clock, dtype=float))
-        tm = self.thermal
-        h_max = 0.05
-        end = float(t.max())
-        tt, cc, dd = self._th_t, self._th_case, self._th_die
-        while tt[-1] < end:
-            h = min(h_max, end - tt[-1])
-            air = float(self.ambient(tt[-1] + h / 2))
-            ks = h * self.thermal_speed
-            case = cc[-1] + (air - cc[-1]) * (1.0 - math.exp(-ks / tm.tau_case_s))
-            die = dd[-1] + (case - dd[-1]) * (1.0 - math.exp(-ks / tm.tau_sensor_s))
-            tt.append(tt[-1] + h)
-            cc.append(case)
-            dd.append(die)
-        if len(tt) > 20000:  # keep the last ~10 min of clock time
-            del tt[:-10000], cc[:-10000], dd[:-10000]
-        ta = np.asarray(tt)
-        return np.interp(t, ta, np.asarray(cc)), np.interp(t, ta, np.asarray(dd))
+    def thermal_lags(self) -> list[ThermalLag]:
+        """What a simulated chamber puts in its air: this unit's one lag."""
+        return [self.lag]
 
     def temperatures(self) -> dict:
         """True case and die temperatures now (C)."""
@@ -669,10 +646,7 @@ class SimulatedGX3:
             knots = tc[::100] if len(tc) > 1 else tc
             _, die_k = self._thermal_at(np.append(knots, tc[-1]))
             die = np.interp(tc, np.append(knots, tc[-1]), die_k)
-            da, dg = self.thermal.offsets(die)
-            sa, sg = self.thermal.scale_change(die)
-            a = a + da + sa * (f @ acc.matrix.T)
-            g = g + dg + sg * (w @ gyr.matrix.T)
+            a, g = apply_thermal(self.model, self.thermal, die, a, g, f, w)
             a, g = _saturate_quantize(acc, a), _saturate_quantize(gyr, g)
             if self._capture is not None:
                 c0, c1 = self._capture["m0"], self._capture["m1"]

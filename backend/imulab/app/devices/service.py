@@ -161,15 +161,23 @@ def startup(app) -> None:
 
 
 def connect_simulated_vehicle(dm, seed, device_id: str = "vehicle-1") -> None:
-    """``--simulate``'s flight controller (docs/vehicles.md): PX4; IMULAB_SIMULATE_AUTOPILOT=ardupilot or none."""
+    """``--simulate``'s flight controller (docs/vehicles.md): PX4; IMULAB_SIMULATE_AUTOPILOT=ardupilot or none.
+
+    It goes into the first simulated chamber (IMULAB_SIMULATE_VEHICLE_IN_CHAMBER=0: it stays outside)."""
     autopilot = get_settings().simulate_autopilot
     if autopilot == "none":  # the bench without a vehicle
         return
     try:
-        devs, _ = mavlink.connect_simulated(dm, seed=seed, autopilot=autopilot, device_id=device_id)
+        devs, fc = mavlink.connect_simulated(dm, seed=seed, autopilot=autopilot, device_id=device_id)
     except (DeviceError, ValueError) as e:  # the bench still serves its other devices
         log.warning("the simulated flight controller did not connect: %s", e)
         return
+    if get_settings().simulate_vehicle_in_chamber:  # its IMUs follow the chamber's air (a thermal procedure)
+        for d in dm.devices():
+            if d["kind"] == "chamber" and d["simulated"]:
+                dm.chamber(d["id"]).attach(fc)
+                log.info("simulated vehicle %s is in the chamber %s", device_id, d["id"])
+                break
     log.info("simulated vehicle: %s", ", ".join(f"{d['id']} ({d['model']})" for d in devs))
 
 

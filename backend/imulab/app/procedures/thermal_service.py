@@ -90,23 +90,21 @@ def positioning_message(proc) -> str:
 def _require_held(dm, drv, body, devices, resolved, field) -> None:
     """A simulated chamber heats only the simulated units put in it: refuse another (422 on the slot's IMU).
 
-    Without this a thermal run on, say, a simulated vehicle's IMU would visit every setpoint
-    while that IMU stays at one temperature, and fail only at the end.
+    Without this a thermal run on an IMU outside it would visit every setpoint while that IMU
+    stays at one temperature, and fail only at the end. ``serve --simulate`` puts its GX3-25s and
+    its simulated vehicle (every IMU instance) in the chamber (:meth:`SimulatedChamber.holds`).
     """
-    held = getattr(drv, "imus", None)
-    if held is None or not getattr(drv, "simulated", False):
+    if getattr(drv, "imus", None) is None or not getattr(drv, "simulated", False):
         return  # a real chamber: the operator puts the unit in it
-    inside = [d["id"] for d in devices if d["kind"] == "imu" and any(dm.simulator(d["id"]) is x for x in held)]
+    inside = [d["id"] for d in devices if d["kind"] == "imu" and drv.holds(dm.simulator(d["id"]))]
     for i, r in enumerate(resolved):
         imu = r.device["id"]
-        sim = dm.simulator(imu)
-        if any(sim is x for x in held):
+        if drv.holds(dm.simulator(imu)):
             continue
         name = "chamber" if len(resolved) == 1 else field(i, "imu")
         raise InputError(name, f"the simulated chamber {body.chamber} does not hold the IMU {imu}: it heats "
                                f"only {', '.join(inside) or 'no unit'}, so {imu} would stay at one "
-                               "temperature. Run the thermal procedure on a unit in that chamber (simulated "
-                               "vehicles' IMUs have no thermal model)")
+                               "temperature. Run the thermal procedure on a unit in that chamber")
 
 
 def _thermal_settings(body, chamber: dict, dev: dict) -> dict:
