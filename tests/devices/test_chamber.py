@@ -1,7 +1,8 @@
-"""0xD1 temperatures on the real pty simulator, the simulated chamber, the SCPI chamber driver."""
+"""0xD1 temperatures on the real pty simulator, the simulated chamber (GX3-25s, a vehicle), the SCPI chamber driver."""
 
 from __future__ import annotations
 
+import dataclasses
 import socketserver
 import threading
 import time
@@ -11,8 +12,9 @@ import pytest
 
 from imulab.core import sim as coresim
 from imulab.core.errors import InputError
-from imulab.devices import gx3
+from imulab.devices import gx3, mavlink
 from imulab.devices.chamber import ScpiChamber, SimulatedChamber, SoakMonitor, StabilityCriterion
+from imulab.devices.manager import DeviceManager
 
 from .conftest import stream
 
@@ -86,6 +88,50 @@ def test_simulated_chamber_heats_the_unit_and_its_bias_follows(make_sim):
     assert th["reference_c"] == 25.0
     np.testing.assert_allclose(np.array(th["accel_bias_poly"])[:, 1], [2e-3, -1e-3, 3e-3])
     np.testing.assert_allclose(np.array(th["accel_bias_poly"])[:, 0], s.truth()["accel"]["bias"])
+
+
+def _mean_accel(sub, n_min=100):
+    blocks, n = [], 0
+    while n < n_min:
+        b = sub.queue.get(timeout=10)
+        blocks.append(b)
+        n += len(b)
+    return np.vstack([b.accel for b in blocks]).mean(axis=0), n
+
+
+def test_simulated_chamber_heats_a_simulated_vehicles_imus_and_their_bias_follows():
+    """The chamber holds the simulated flight controller: each IMU instance's die follows the air (plus its
+    self-heating) and is what HIGHRES_IMU reports; the bias moves by the truth's polynomial. Tolerance on the
+    mean of n samples: 5 N sqrt(fs / n) twice (before and after) plus the in-run bias instability."""
+    with DeviceManager() as dm:
+        devs, fc = mavlink.connect_simulated(dm, seed=7, imus=2, table=False)
+        x = fc.instances[0]
+        with fc._lock:
+            x.thermal = dataclasses.replace(_strong_thermal(), reference_c=x.thermal.reference_c)
+            x.lag.model = x.thermal
+        imu = devs[1]["id"]
+        th = dm.get(imu)["truth"]["thermal"]
+        assert th["reference_c"] == pytest.approx(40.0)  # the die in a 25 C room: 15 C of the board's heat
+        np.testing.assert_allclose(np.array(th["accel_bias_poly"])[:, 1], [2e-3, -1e-3, 3e-3])
+        ch = SimulatedChamber([], speed=600.0, ramp_c_min=20.0, noise_c=0.0)
+        ch.attach(fc)
+        assert ch.holds(dm.simulator(imu)) and ch.holds(fc) and not ch.holds(object())
+        sub = dm.subscribe_queue(imu)
+        before, n0 = _mean_accel(sub)
+        t0 = dm.stream(imu).temperature["imu_c"]
+        ch.set_setpoint(45.0, ramp_c_min=20.0)
+        time.sleep(2.0)  # 20 thermal minutes: ramp 1 min, then ~10 case time constants
+        while not sub.queue.empty():
+            sub.queue.get_nowait()
+        after, n1 = _mean_accel(sub)
+        t1 = dm.stream(imu).temperature["imu_c"]
+        die = fc.temperatures(0)["sensor_c"]
+    assert t0 == pytest.approx(40.0, abs=0.1)
+    assert t1 == pytest.approx(60.0, abs=0.3) and die == pytest.approx(60.0, abs=0.3)
+    da, _ = x.thermal.offsets([t1])
+    m = x.model.accel
+    tol = 5 * m.white * np.sqrt(100.0) * (1 / np.sqrt(n0) + 1 / np.sqrt(n1)) + 5 * m.bias_instability
+    np.testing.assert_allclose(after - before, da[0], atol=tol)
 
 
 class _Clock:
