@@ -3,9 +3,12 @@
 The app runs ``--simulate --imus 3`` (three simulated 3DM-GX3-25s, seeds
 SEED..SEED+2, each with its own truth) on a fresh database of the backend
 under test, as tests/app/test_procedures.py does for one unit. Each slot's
-result is held against its own unit's truth within Z_MAX of its stated
-1-sigma uncertainty: 3 slots x 12 parameters, so a bound of 4.5 sigma is
-passed by a correct estimate with probability > 0.999 (normal errors).
+result is held against its own unit's truth within the bound the server states
+for it (``simulator_truth.bound``, procedures.service.agreement_bound): a
+correct result stays inside with probability 0.999 over its 12 values, from
+the Student-t tails of sigmas with few degrees of freedom (about 5 for six
+faces, where a flat 4.5 sigma would fail a correct slot about once in 30).
+Z_MAX stays as a floor-free fallback for results that state no bound.
 """
 
 from __future__ import annotations
@@ -77,6 +80,11 @@ def _run(api, pid, retakes: int = 2):
         api.act(pid, "ready")
 
 
+def _bound(slot: dict) -> float:
+    """The server's bound for this slot's |error| / sigma (follows the sigma's degrees of freedom)."""
+    return float(((slot.get("result") or {}).get("simulator_truth") or {}).get("bound") or Z_MAX)
+
+
 def _against_truth(cal: dict, truth: dict) -> float:
     """max |estimate - truth| / sigma over bias and matrix."""
     z = 0.0
@@ -108,8 +116,8 @@ def test_six_face_batch_one_calibration_per_unit_against_its_truth(api):
         assert cal["unit"] == serials[k]
         assert cal["conditions"]["batch"] == {"procedure_id": p["id"], "slot": k, "slots": N}
         assert cal["conditions"]["imu_device"] == f"imu-{k + 1}"
-        zs.append(_against_truth(cal, truths[k]))
-    assert max(zs) <= Z_MAX, zs
+        zs.append(_against_truth(cal, truths[k]) / _bound(p["slots"][k]))
+    assert max(zs) <= 1.0, zs
     listed = api.c.get(f"/api/units/{serials[2]}/procedures", headers=api.h()).json()
     assert [q["id"] for q in listed] == [p["id"]] and listed[0]["serials"] == serials
 
@@ -201,8 +209,8 @@ def test_vehicle_imus_are_a_batch_of_three(api):
         assert s["state"] == "done"
         cal = api.c.get(f"/api/calibrations/{s['calibration_id']}", headers=api.h()).json()
         assert cal["unit"] == imu["serial"]
-        zs.append(_against_truth(cal, imu["truth"]["accel"]))
-    assert max(zs) <= Z_MAX, zs
+        zs.append(_against_truth(cal, imu["truth"]["accel"]) / _bound(s))
+    assert max(zs) <= 1.0, zs
 
 
 def test_thermal_batch_one_fit_per_unit_against_its_truth(hot):
@@ -237,8 +245,9 @@ def test_rate_table_batch_two_units_on_one_table(api):
                 table="rate-table-1")
     assert p["step"]["total"] == 24 and p["step"]["positioner"] == "simulated rate table"
     p = _run(api, p["id"])
-    zs = [max(s["result"]["simulator_truth"][k]["max_abs_z"] for k in ("bias", "matrix")) for s in p["slots"]]
-    assert max(zs) <= Z_MAX, zs
+    zs = [max(s["result"]["simulator_truth"][k]["max_abs_z"] for k in ("bias", "matrix")) / _bound(s)
+          for s in p["slots"]]
+    assert max(zs) <= 1.0, zs
     done = api.act(p["id"], "accept")
     assert [s["state"] for s in done["slots"]] == ["done", "done"]
     for k, s in enumerate(done["slots"]):

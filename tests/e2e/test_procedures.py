@@ -161,15 +161,18 @@ def test_six_face_by_clicking_with_a_retake_and_a_reload(browser, sim_server):
     page.screenshot(path=SHOT.format("sixface-done"))
     page.locator("[data-testid=open-calibration]").click()
     page.wait_for_selector("[data-testid=result]", timeout=STEP_TIMEOUT_MS)
-    # The stored calibration (via the API) agrees with the simulator's truth within 4 sigma.
+    # The stored calibration (via the API) agrees with the simulator's truth within the bound that the
+    # sigma's degrees of freedom give (about 5 for six faces: Student-t tails; procedures.service.agreement_bound).
     with sim_server.client() as c:
         cal = c.get(f"/api/units/{serial}/calibrations").json()[0]
         truth = c.get("/api/devices/imu-1").json()["truth"]["accel"]
         procs = c.get(f"/api/units/{serial}/procedures").json()
+        bound = c.get(f"/api/procedures/{procs[0]['id']}").json()["result"]["simulator_truth"]["bound"]
     assert cal["kind"] == "accel" and cal["created_by"] == "Ann Technician"
+    assert 3.5 < bound < 12, bound
     for key in ("bias", "matrix"):
         err = np.array(cal[key]) - np.array(truth[key])
-        assert np.all(np.abs(err) <= 4 * np.array(cal["uncertainty"][key])), (key, err)
+        assert np.all(np.abs(err) <= bound * np.array(cal["uncertainty"][key])), (key, err, bound)
     assert procs[0]["state"] == "done" and procs[0]["calibration_id"] == cal["id"]
     assert errors == [], errors
     ctx.close()

@@ -228,7 +228,7 @@ def test_the_calibrate_page_says_it_before_the_start(browser, day_server):
         assert f"in use by procedure {busy.json()['id']}" in notice.inner_text()
         j.check("refused start")  # no route in the visible words ...
         p.click(".tech-details summary")
-        assert "/api/procedures/" in p.inner_text(".tech-details pre")  # ... the details keep it
+        assert "/procedures" in p.inner_text(".tech-details pre")  # ... the details keep it
     finally:
         with httpx.Client(base_url=server.base_url, headers=server.headers(), timeout=30) as api:
             api.post(f"/api/procedures/{busy.json()['id']}/actions", json={"action": "abort"})

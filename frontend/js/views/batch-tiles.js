@@ -7,7 +7,7 @@ import { h, replace } from "../dom.js";
 import { num } from "../format.js";
 import { plainText } from "../plain.js";
 import { checksText } from "../widgets/checks.js";
-import { checkList, detectionLine } from "../widgets/procedure-parts.js";
+import { agrees, checkList, detectionLine } from "../widgets/procedure-parts.js";
 
 /** A slot's state in words: [symbol and word, colour class, a line under it]. */
 export function slotVerdict(s, p) {
@@ -39,8 +39,8 @@ function glance(s, kind) {
   const worst = t ? Math.max((t.bias && t.bias.max_abs_z) || 0, (t.matrix && t.matrix.max_abs_z) || 0) : null;
   return h("div", { class: "batch-glance", "data-testid": "slot-result" },
     h("span", {}, `Bias x ${num(r.bias[0] * factor, 2)}, y ${num(r.bias[1] * factor, 2)}, z ${num(r.bias[2] * factor, 2)} ${unit}`),
-    worst === null ? null : h("span", { class: worst <= 4 ? "batch-note-ok" : "batch-note-bad", "data-testid": "slot-truth" },
-      worst <= 4 ? " \u00b7 agrees with the simulated unit" : " \u00b7 off the simulated unit's true values"));
+    worst === null ? null : h("span", { class: agrees(t, worst) ? "batch-note-ok" : "batch-note-bad", "data-testid": "slot-truth" },
+      agrees(t, worst) ? " \u00b7 agrees with the simulated unit" : " \u00b7 off the simulated unit's true values"));
 }
 
 /**

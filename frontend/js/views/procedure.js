@@ -22,7 +22,7 @@ import { badge } from "../widgets/badges.js";
 import { plainText } from "../plain.js";
 import { errorNotice, plainWithDetails } from "../widgets/notice.js";
 import { captureBar as captureBox, checkList, chime, confirmDialog, DEFAULT_CAPTURE, loadProcedureCss as loadCss, detectionLine as detection, duration, KIND_TEXT,
-  problem, soundSwitch, STATE_TEXT, tiltText, unlockAudio, upVector } from "../widgets/procedure-parts.js";
+  agrees, problem, soundSwitch, STATE_TEXT, tiltText, unlockAudio, upVector } from "../widgets/procedure-parts.js";
 import { breadcrumbs, pageHead } from "../widgets/page.js";
 
 const enc = encodeURIComponent;
@@ -256,10 +256,12 @@ function truthNote(p) {
   if (!t) return null;
   const zb = t.bias.max_abs_z, zm = t.matrix.max_abs_z;
   const worst = Math.max(zb || 0, zm || 0);
-  const ok = worst <= 4;
+  const ok = agrees(t, worst);
+  const bound = t.bound ?? 4;
   return h("p", { class: `notice ${ok ? "notice-ok" : "notice-error"}`, "data-testid": "truth-check" },
     `Simulated unit: the result ${ok ? "agrees with" : "is off"} the simulator's true parameters `,
-    `(largest |error| / \u03c3: bias ${num(zb, 2)}, matrix ${num(zm, 2)}; ${ok ? "within" : "beyond"} 4\u03c3).`);
+    `(largest |error| / \u03c3: bias ${num(zb, 2)}, matrix ${num(zm, 2)}; ${ok ? "within" : "beyond"} ${num(bound, 1)}\u03c3, `,
+    `the bound for the \u03c3's degrees of freedom).`);
 }
 
 export const procedureRun = {

@@ -163,3 +163,8 @@ export function confirmDialog(dialog, { title, text, confirm, cancel = "Keep goi
         h("button", { type: "submit", class: "button", autofocus: true, "data-testid": cancelTestid }, cancel))));
   dialog.showModal();
 }
+
+/** The server's verdict on a simulated unit's result (its bound follows the sigma's degrees of freedom). */
+export function agrees(t, worst) {
+  return typeof t.agrees === "boolean" ? t.agrees : worst <= (t.bound ?? 4);
+}

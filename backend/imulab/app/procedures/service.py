@@ -43,6 +43,7 @@ import logging
 import math
 
 import numpy as np
+from scipy import stats
 from sqlalchemy.orm import Session
 
 from ...core import calibration as core_cal
@@ -672,7 +673,7 @@ def _truth_comparison(proc: Procedure, result: dict | None, truth: dict | None) 
     if key == "gyro" and r.get("g_sensitivity") is None and r.get("bias_up") is not None and "g_sensitivity" in t:
         # The cases determine the bias with 1 g along bias_up (ratetable.rate_table): compare like with like.
         tb = tb + np.asarray(t["g_sensitivity"], float) @ (proc.conditions["gravity"] * np.asarray(r["bias_up"]))
-    out = {"sensor": key}
+    out = {"sensor": key, "bound": agreement_bound(r.get("dof"), n_values=tb.size + tm.size)}
     for name, true in (("bias", tb), ("matrix", tm)):
         est = np.asarray(r[name], float)
         sig = np.asarray(r["uncertainty"][name], float)
@@ -681,7 +682,43 @@ def _truth_comparison(proc: Procedure, result: dict | None, truth: dict | None) 
         out[name] = {"truth": true.tolist(), "error": (est - true).tolist(),
                      "z": [None if not math.isfinite(v) else float(v) for v in np.ravel(z)],
                      "max_abs_z": float(np.nanmax(np.abs(z))) if np.isfinite(z).any() else None}
+    worst = max((out[n]["max_abs_z"] or 0.0) for n in ("bias", "matrix"))
+    out["agrees"] = bool(worst <= out["bound"])
     return out
+
+
+#: Chance that a correct estimate is called "off" the simulator's truth (per result, all its values).
+FALSE_ALARM = 1e-3
+
+
+def _numbers(x) -> list[float]:
+    """The numbers of a nested list (None and text left out)."""
+    if isinstance(x, (list, tuple)):
+        return [v for e in x for v in _numbers(e)]
+    return [float(x)] if isinstance(x, (int, float)) and not isinstance(x, bool) else []
+
+
+def agreement_bound(dof, n_values: int, false_alarm: float = FALSE_ALARM) -> float:
+    """Largest |error| / sigma a correct result shows with probability 1 - ``false_alarm`` over ``n_values``.
+
+    The stated sigma of a value with ``nu`` degrees of freedom is the Student-t
+    standard deviation s sqrt(nu / (nu - 2)) (core.calibration ``_NU_MIN``), so
+    error / sigma = t_nu sqrt((nu - 2) / nu), and with a Bonferroni split of
+    ``false_alarm`` over the values the bound is
+
+        z_max = t_nu^-1(1 - false_alarm / (2 n_values)) sqrt((nu - 2) / nu),
+
+    the normal quantile when nu is infinite. The smallest nu of the result is
+    used (the widest tails). A six-face on six faces has nu near 5: its bound is
+    about 8, where a flat 4 sigma would call one correct batch slot in ten "off".
+    """
+    vals = [v for v in _numbers(dof) if math.isfinite(v)]
+    nu = min(vals) if vals else math.inf
+    q = 1.0 - false_alarm / (2.0 * max(int(n_values), 1))
+    if not math.isfinite(nu) or nu > 1e6:
+        return float(stats.norm.ppf(q))
+    nu = max(nu, 2.5)
+    return float(stats.t.ppf(q, nu) * math.sqrt((nu - 2.0) / nu))
 
 
 def _step_records(proc: Procedure, caps) -> list[StepRecord]:
