@@ -198,6 +198,9 @@ def test_sigterm_hands_the_running_job_back_and_the_next_worker_finishes_it(engi
     with worker(url, tmp_path, "worker-u") as (_, log_u):
         done = _wait(lambda: (j := _get(client, headers, aid))["status"] in ("done", "failed") and j,
                      "the next worker to finish the job", logs=[log_u])
+        # The analysis row is done inside the handler; the engine records the job after it returns.
+        _wait(lambda: [j[1] for j in _jobs(url, aid)] == ["succeeded"], "the engine to record the success",
+              logs=[log_u])
     assert done["status"] == "done" and done["taus"], done
     assert _rows(url, serial) == 1
     assert [j[1] for j in _jobs(url, aid)] == ["succeeded"]
