@@ -13,6 +13,7 @@ It fails on any console error, any failed request or HTTP error answer, and on a
 from __future__ import annotations
 
 import re
+import time
 
 import httpx
 import pytest
@@ -198,7 +199,11 @@ def test_the_calibrate_page_says_it_before_the_start(browser, day_server):
 
     server = day_server
     with httpx.Client(base_url=server.base_url, headers=server.headers(), timeout=30) as api:
-        devices = api.get("/api/devices").json()
+        for _ in range(120):  # a fresh server's simulated GPS gives its first fix within a few seconds
+            devices = api.get("/api/devices").json()
+            if any(d["kind"] == "gps" and d.get("last_fix") for d in devices):
+                break
+            time.sleep(0.25)
         imu = next(d for d in devices if d["kind"] == "imu")
         gps = next(d for d in devices if d["kind"] == "gps" and d.get("last_fix"))
         api.post("/api/units", json={"serial": imu["serial"], "model": "3DM-GX3-25"})  # 409 if the day registered it
