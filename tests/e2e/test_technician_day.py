@@ -26,16 +26,8 @@ pytestmark = pytest.mark.e2e
 
 SEED = 515
 PASSWORDS = {"ada": "first light at dawn 1", "tina": "turns the tables 2", "sam": "signs it off 3"}
-#: The page's own list (frontend/js/plain.js JARGON): what a technician must never read.
-JARGON = [
-    re.compile(r"\b(GET|POST|PUT|PATCH|DELETE)\s+/\S*"),
-    re.compile(r"/api/\S*"),
-    re.compile(r"\b[\w-]+\.(md|py|js|json|yaml|yml|toml|ts)\b", re.I),
-    re.compile(r"\b[a-z][a-z0-9]*(?:_[a-z0-9]+)+\b"),
-    re.compile(r"\b[a-z][a-z0-9_]+\.[a-z_+\-][a-z0-9_]*(?:\[\d+\])?"),
-    re.compile(r"\b[a-z_]+\[\d+\]"),
-    re.compile(r'[{}]|"\w+"\s*:'),
-]
+#: The page's own list (frontend/js/plain.js JARGON): what a technician must never read; one copy.
+from tests.test_message_words import JARGON  # noqa: E402
 
 
 @pytest.fixture(scope="module")
