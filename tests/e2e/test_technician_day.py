@@ -40,6 +40,14 @@ def day_server(tmp_path_factory):
             yield server
 
 
+def _on(request, page) -> bool:
+    """The request is the page's own (a request of a closed frame or a worker has none)."""
+    try:
+        return request.frame.page == page
+    except Exception:  # noqa: BLE001 - Playwright raises its own error for a frameless request
+        return False
+
+
 class Journey:
     """One browser context with the day's strict watch."""
 
@@ -48,6 +56,7 @@ class Journey:
         self.allow_status = set(allow_status)  # answers a test causes on purpose
         self.ctx = browser.new_context(viewport={"width": 1280, "height": 900})
         self.problems: list[str] = []
+        self.pending: set = set()
         self.ctx.on("page", self._watch)
         self.page = self.ctx.new_page()
 
@@ -60,12 +69,42 @@ class Journey:
                 if "ERR_ABORTED" not in (r.failure or "") else None)
         page.on("response", lambda r: self.problems.append(f"HTTP {r.status}: {r.request.method} {r.url}")
                 if r.status >= 400 and r.status not in self.allow_status else None)
+        # Requests in flight, long polls left out (a procedure page always has one open).
+        page.on("request", lambda r: self.pending.add(r) if "wait_s=" not in r.url else None)
+        page.on("requestfinished", self.pending.discard)
+        page.on("requestfailed", self.pending.discard)
+
+    def settled(self, page, timeout_s: float = 30.0):
+        """The page has loaded what it loads: no request in flight (long polls aside) for 0.3 s.
+
+        Playwright's "networkidle" (no connection for 0.5 s) never comes on a page that long-polls
+        with a quarter-second pause between reads, as the procedure and batch pages do.
+        """
+        page.wait_for_load_state("load")
+        deadline = time.monotonic() + timeout_s
+        quiet_since = None
+        while time.monotonic() < deadline:
+            busy = any(_on(r, page) for r in list(self.pending))
+            if busy:
+                quiet_since = None
+            elif quiet_since is None:
+                quiet_since = time.monotonic()
+            elif time.monotonic() - quiet_since >= 0.3:
+                return
+            page.wait_for_timeout(50)
+        raise AssertionError(f"the page still loads after {timeout_s:.0f} s: "
+                             + ", ".join(sorted(r.url for r in self.pending))[:500])
 
     def check(self, where: str, page=None):
         """No problem so far, and no jargon in what the page shows."""
         page = page or self.page
-        page.wait_for_load_state("networkidle")
-        text = page.inner_text("body")
+        self.settled(page)
+        # Values shown as values (<code>: a token's first characters, a serial) are data the
+        # technician copies, not words addressed to them: they are left out of the jargon watch.
+        text = page.evaluate("""() => {
+          let t = document.body.innerText;
+          for (const c of document.querySelectorAll("body code")) if (c.innerText) t = t.split(c.innerText).join(" ");
+          return t; }""")
         jargon = [f"{rx.pattern!r} matches {m.group(0)!r} in ...{text[max(0, m.start() - 60):m.end() + 60]!r}..."
                   for rx in JARGON for m in [rx.search(text)] if m]
         assert not jargon, f"{where}: API jargon in the visible text:\n" + "\n".join(jargon)
