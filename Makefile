@@ -47,11 +47,12 @@ postgres:
 test: setup chromium postgres test-sqlite test-postgres
 
 test-sqlite: setup
-	IMULAB_TEST_DATABASE=sqlite $(BIN)/python -m pytest -q
+	IMULAB_TEST_DATABASE=sqlite $(BIN)/python -m pytest -q --durations=20
 
-# Second pass: everything that touches the database, against PostgreSQL.
+# Second pass: everything that touches the database, against PostgreSQL; browser journeys
+# whose storage the API tests cover run once, in the first pass (tests/e2e/conftest.py ONCE).
 test-postgres: setup postgres
-	IMULAB_TEST_DATABASE=$(PG_URL) $(BIN)/python -m pytest -q -m "not slow" tests/app tests/e2e
+	IMULAB_TEST_DATABASE=$(PG_URL) $(BIN)/python -m pytest -q --durations=20 -m "not slow and not browser_once" tests/app tests/e2e
 
 bench: setup
 	for f in bench/*.py; do echo "== $$f"; $(BIN)/python $$f || exit 1; done

@@ -226,8 +226,24 @@ def _no_console_problems(request):
         pytest.fail("the browser reported:\n" + "\n".join(problems[:20]), pytrace=False)
 
 
+#: Browser journeys that run once, in the SQLite pass (Makefile ``test-postgres`` leaves out
+#: ``browser_once``): what they store goes through the same API routes that tests/app runs on
+#: PostgreSQL, procedures across two processes included (tests/app/test_multiprocess.py). The
+#: pages whose server work runs on the job engine with a worker on PostgreSQL (noise analyses,
+#: replays, certificate PDFs) and the technician's whole day run in both passes.
+ONCE = {"test_batch_page", "test_browser", "test_frontend_helpers", "test_gyro_page", "test_live_page",
+        "test_procedures", "test_security_page", "test_thermal_page", "test_vehicle_page"}
+
+
 def pytest_configure(config):
     config.addinivalue_line("markers", "console_errors_expected: the test causes console errors on purpose")
+    config.addinivalue_line("markers", "browser_once: a browser journey run in the SQLite pass only (ONCE)")
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if item.module.__name__.rsplit(".", 1)[-1] in ONCE:
+            item.add_marker(pytest.mark.browser_once)
 
 
 def pytest_terminal_summary(terminalreporter):
