@@ -7,13 +7,18 @@ it was written and verified; the vehicle then holds the export's values.
 
 from __future__ import annotations
 
+import json
+import time
+
 import numpy as np
 import pytest
 
 from imulab.core import earth
 
 from .conftest import migrated_with_token, running_server
+from .test_batch_page import STATE_IS, TILES, _at_review, _check, _wait
 from .test_browser import _context, _watch
+from .test_technician_day import Journey
 
 pytestmark = pytest.mark.e2e
 
@@ -107,3 +112,57 @@ def test_vehicle_page_lists_imus_and_writes_an_approved_calibration(vehicle_serv
     errors = [e for e in seen["errors"] + seen2["errors"] if "status of 404" not in e]
     assert errors == [] and seen["external"] == [] and seen2["external"] == []
     ctx.close()
+
+
+def test_the_vehicles_three_imus_as_a_batch_from_the_batch_page(vehicle_server, browser):
+    """Issue 18 in the browser: the vehicle's three IMUs are one batch (they share its fixture). The
+    technician puts vehicle-1-imu0..2 in three slots, takes the serials the IMUs report (the autopilot's
+    uid and each sensor's id), ticks "register", starts a six-face run of 1 s captures, presses Ready six
+    times and sees one result per IMU, each agreeing with its own simulated truth."""
+    server, _ = vehicle_server
+    t0 = time.monotonic()
+    with server.client() as c:
+        deadline = time.monotonic() + 60
+        while True:
+            imus = [d for d in c.get("/api/devices").json() if d["kind"] == "imu" and d.get("vehicle") == "vehicle-1"]
+            if len(imus) == 3 and all(d["status"] == "streaming" for d in imus):
+                break
+            assert time.monotonic() < deadline, [(d["id"], d["status"]) for d in imus]
+            time.sleep(0.5)
+    ids = [d["id"] for d in sorted(imus, key=lambda d: d["instance"])]
+    j = Journey(browser, server)
+    j.ctx.add_init_script(f"window.localStorage.setItem('imulab.token', {json.dumps(server.token)})")
+    p = j.page
+    p.goto(f"{server.base_url}/#/batch")
+    p.wait_for_selector("[data-testid=start]:not([disabled])")
+    while p.locator("[data-testid=slots] tbody tr").count() < 3:
+        p.click("[data-testid=slot-add]")
+    for i, imu_id in enumerate(ids):
+        p.select_option(f"#slot-imu-{i}", imu_id)
+    p.locator("[data-kind=six-face]").click()
+    p.fill("#batch-capture", "1")
+    p.fill("#batch-settle", "0.25")
+    p.click("[data-testid=use-reported]")
+    assert [p.input_value(f"#slot-serial-{i}") for i in range(3)] == [d["serial"] for d in
+                                                                      sorted(imus, key=lambda d: d["instance"])]
+    p.check("#batch-register")
+    _check(j, "vehicle batch start form")
+    p.click("[data-testid=start]")
+    _wait(p, "start", STATE_IS, ["awaiting_operator", None])
+    assert p.locator("[data-testid=slot]").count() == 3
+    p.click("[data-testid=action-ready]")
+    for k in range(1, 7):
+        _at_review(p, k)
+        p.click("[data-testid=action-ready]")
+    _wait(p, "results", STATE_IS, ["awaiting_acceptance", None])
+    assert p.evaluate(TILES) == ["awaiting_acceptance"] * 3
+    truths = [t.inner_text() for t in p.locator("[data-testid=slot-truth]").all()]
+    assert len(truths) == 3 and all("agrees" in t for t in truths), truths
+    p.screenshot(path="/tmp/imulab-vehicle-batch.png", full_page=True)
+    _check(j, "vehicle batch results")
+    proc_id = int(p.url.rsplit("/", 1)[1])
+    with server.client() as c:
+        slots = c.get(f"/api/procedures/{proc_id}").json()["slots"]
+    assert [s["imu"] for s in slots] == ids and all(s.get("result") for s in slots), slots
+    print(f"vehicle batch of 3 IMUs in the browser: {time.monotonic() - t0:.1f} s")
+    j.ctx.close()

@@ -21,12 +21,17 @@ truth of docs/conventions.md §3, and a thermal model (bias(T) polynomials of
 :class:`~imulab.core.sim.ThermalModel`, a die temperature that follows the air
 through the lags of :mod:`~imulab.devices.thermal_sim`, reported in every IMU
 message's temperature field); a :class:`~imulab.devices.chamber.SimulatedChamber`
-can hold the vehicle. HIGHRES_IMU and RAW_IMU carry the sensor
-before the autopilot's calibration (what a calibration must estimate);
-SCALED_IMU* carry it after the calibration parameters the firmware would apply
-(PX4 ``corrected = (raw - CAL_ACCn_xOFF) * CAL_ACCn_xSCALE`` when
-``CAL_ACCn_ID`` matches the sensor; ArduPilot ``INS_ACCnOFFS`` /
-``INS_ACCnSCAL``), so a write is visible in the data.
+can hold the vehicle. The IMU messages carry the sensor data as each firmware
+publishes it, after its calibration parameters (:mod:`~imulab.devices.fc_firmware`:
+PX4 ``CAL_ACCn_*`` / ``CAL_GYROn_*`` for the sensor whose id they name and
+``TC_An_*`` / ``TC_Gn_*`` when ``TC_A_ENABLE`` / ``TC_G_ENABLE``; ArduPilot
+``INS_ACCnOFFS`` / ``INS_ACCnSCAL`` / ``INS_GYRnOFFS`` and ``INS_TCALn_*``),
+in float32 as on the vehicle: HIGHRES_IMU and SCALED_IMU* on both, RAW_IMU on
+ArduPilot (PX4's RAW_IMU is the sensor before its calibration). With the
+parameters of a fresh vehicle (offsets 0, scales 1, thermal off) that is the
+bare sensor, whose errors ``truth`` reports: what a calibration estimates. A
+write is visible in the data, so a procedure run again after it measures what
+is left.
 
 All instances sit in one vehicle: one pose (:class:`~imulab.devices.simulators.SimPose`),
 one six-face fixture, one rate table. Faults for tests: dropped packets,
@@ -50,6 +55,7 @@ import numpy as np
 
 from ..core import earth
 from ..core import sim as coresim
+from . import fc_firmware
 from .mavproto import AUTOPILOTS, decode, encode, f32, mav, param_id
 from .serialio import PtyLink
 from .simulators import SimPose, SimulatedFixture, _Noise
@@ -388,27 +394,33 @@ class SimulatedFlightController:
             return {"sensor_c": float(self.instances[i].die_c(self.clock())[0])}
 
     def corrected_truth(self, i: int) -> dict:
-        """Instance ``i``'s errors after the calibration parameters the firmware applies now (SCALED_IMU*)."""
-        off_a, sc_a, off_g = self._calibration(i)
-        m = self.instances[i].model
-        s = np.diag(sc_a)
-        return {"accel": {"bias": (s @ (m.accel.bias - off_a)).tolist(), "matrix": (s @ m.accel.matrix).tolist()},
-                "gyro": {"bias": (m.gyro.bias - off_g).tolist(), "matrix": m.gyro.matrix.tolist()}}
+        """Instance ``i``'s errors after the calibration parameters the firmware applies now, at its die
+        temperature now (what HIGHRES_IMU and SCALED_IMU* carry): ``S (b(T) - c(T))`` and ``S (1 + s(T)) M``
+        (:func:`~imulab.devices.fc_firmware.correction`; ``b(T)``, ``s(T)`` the thermal model's)."""
+        x = self.instances[i]
+        die = x.die_c(np.array([self.clock()]))
+        c_a, sc_a, c_g = self._correction(x, die)
+        da, dg = x.thermal.offsets(die)
+        sa, sg = x.thermal.scale_change(die)
+        m = x.model
+        s = np.diag(sc_a.astype(float))
+        return {"accel": {"bias": (s @ (m.accel.bias + da[0] - c_a[0])).tolist(),
+                          "matrix": (s @ ((1.0 + sa[0])[:, None] * m.accel.matrix)).tolist()},
+                "gyro": {"bias": (m.gyro.bias + dg[0] - c_g[0]).tolist(),
+                         "matrix": ((1.0 + sg[0])[:, None] * m.gyro.matrix).tolist()}}
 
-    def _calibration(self, i: int):
-        n = instance_names(self.autopilot, i)
-        p = self.params
+    def _correction(self, x: _Instance, die_c):
+        """The firmware's (c_a, s_a, c_g) for instance ``x`` at die temperatures ``die_c`` (fc_firmware)."""
         with self._lock:
-            off_a = np.array([p[n["acc_off"].format(a=a)][0] for a in "XYZ"], dtype=float)
-            sc_a = np.array([p[n["acc_scale"].format(a=a)][0] for a in "XYZ"], dtype=float)
-            off_g = np.array([p[n["gyro_off"].format(a=a)][0] for a in "XYZ"], dtype=float)
-            if self.autopilot == "px4":  # PX4 uses a calibration only for the sensor whose id it names
-                did = self.instances[i].devid
-                if int(p[n["acc_id"]][0]) != did:
-                    off_a, sc_a = np.zeros(3), np.ones(3)
-                if int(p[n["gyro_id"]][0]) != did:
-                    off_g = np.zeros(3)
-        return off_a, sc_a, off_g
+            values = {k: v[0] for k, v in self.params.items()}
+        return fc_firmware.correction(self.autopilot, values, x.index, x.devid, die_c)
+
+    def _corrected(self, x: _Instance, a, g, die):
+        """Samples as the firmware publishes them: ``(a - c_a) s_a``, ``g - c_g`` in float32."""
+        c_a, sc_a, c_g = self._correction(x, die)
+        a = (np.asarray(a, dtype=np.float32) - c_a) * sc_a
+        g = np.asarray(g, dtype=np.float32) - c_g
+        return a.astype(float), g.astype(float)
 
     def value(self, name: str):
         with self._lock:
@@ -645,6 +657,7 @@ class SimulatedFlightController:
             x.k = int(ks[-1]) + 1
             ts = x.t0 + ks / x.fs
             a, g, die = self._samples(x, ts)
+            a, g = self._corrected(x, a, g, die)  # PX4's and ArduPilot's HIGHRES_IMU: after the calibration
             for j in range(len(ks)):
                 self._send(mav.MAVLink_highres_imu_message(
                     int(round(ts[j] * 1e6)), *a[j].tolist(), *g[j].tolist(), 0.21, 0.0, 0.42, 1013.25, 0.0, 0.0,
@@ -655,6 +668,8 @@ class SimulatedFlightController:
         if msg_id == mav.MAVLINK_MSG_ID_RAW_IMU:
             for x in self.instances:
                 a, g, die = self._one(x, t)
+                if self.autopilot == "ardupilot":  # ArduPilot's RAW_IMU is the corrected sensor; PX4's is raw
+                    a, g = (v[0] for v in self._corrected(x, a[None], g[None], np.array([die])))
                 self._send(mav.MAVLink_raw_imu_message(int(t * 1e6), *_mg(a), *_mrad(g), 0, 0, 0, x.index,
                                                        int(round(die * 100))))
             return
@@ -663,8 +678,7 @@ class SimulatedFlightController:
             return
         x = self.instances[i]
         a, g, die = self._one(x, t)
-        off_a, sc_a, off_g = self._calibration(i)
-        a, g = (a - off_a) * sc_a, g - off_g
+        a, g = (v[0] for v in self._corrected(x, a[None], g[None], np.array([die])))
         cls = {0: mav.MAVLink_scaled_imu_message, 1: mav.MAVLink_scaled_imu2_message,
                2: mav.MAVLink_scaled_imu3_message}[i]
         self._send(cls(int(t * 1e3) & 0xFFFFFFFF, *_mg(a), *_mrad(g), 0, 0, 0, int(round(die * 100))))
