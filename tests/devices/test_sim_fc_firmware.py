@@ -79,11 +79,13 @@ def _thermal(autopilot: str, x, range_c) -> dict:
 
 def _heat(fc, x, air_c: float):
     """The vehicle's air to ``air_c`` at once (the lags run 1e6 times faster), until the die has followed."""
-    x.lag.ambient = lambda t, _c=float(air_c): _c
-    x.lag.speed = 1e6
-    x.lag.at([fc.clock() + 1.0])  # settles within the first 0.05 s step
-    time.sleep(0.2)  # past the step the air changed in (interpolated)
-    return float(x.die_c([fc.clock()])[0])
+    with fc._lock:  # as a simulated chamber does: the stream thread reads the lag too
+        x.lag.at([fc.clock()])  # the old air up to now
+        x.lag.ambient = lambda t, _c=float(air_c): _c
+        x.lag.speed = 1e6
+    time.sleep(0.2)  # past the 0.05 s step the air changed in (interpolated)
+    with fc._lock:
+        return float(x.die_c([fc.clock()])[0])
 
 
 def _expected(fc, x, sc, die_c: float, with_bias: bool):
@@ -106,7 +108,7 @@ def test_written_offsets_scales_and_thermal_terms_flatten_the_published_data(aut
         devs, fc = mavlink.connect_simulated(dm, seed=11, autopilot=autopilot, imus=1, table=False)
         ln, imu_id, x = dm.stream(devs[0]["id"]), devs[1]["id"], fc.instances[0]
         tol_a, tol_g = _tol(x.model)
-        die0 = float(x.die_c([fc.clock()])[0])
+        die0 = fc.temperatures(0)["sensor_c"]
         # Before any write: the bare sensor (its bias is many times the tolerance).
         a, g = _mean(dm, imu_id)
         ea, eg = _expected(fc, x, 1.0, die0, with_bias=True)

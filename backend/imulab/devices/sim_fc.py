@@ -398,7 +398,8 @@ class SimulatedFlightController:
         temperature now (what HIGHRES_IMU and SCALED_IMU* carry): ``S (b(T) - c(T))`` and ``S (1 + s(T)) M``
         (:func:`~imulab.devices.fc_firmware.correction`; ``b(T)``, ``s(T)`` the thermal model's)."""
         x = self.instances[i]
-        die = x.die_c(np.array([self.clock()]))
+        with self._lock:  # the lag's history is advanced by whoever asks first (the stream thread too)
+            die = x.die_c(np.array([self.clock()]))
         c_a, sc_a, c_g = self._correction(x, die)
         da, dg = x.thermal.offsets(die)
         sa, sg = x.thermal.scale_change(die)
