@@ -2,7 +2,8 @@
 
 A technician sees the vehicle, its three IMUs and its parameters, but no write button; a
 supervisor writes an approved calibration of IMU 0 after a confirmation, and the page says
-it was written and verified; the vehicle then holds the export's values.
+it was written and verified; the vehicle then holds the export's values. The vehicle's three
+IMUs are calibrated as one six-face batch from the Batch page (one result per IMU).
 """
 
 from __future__ import annotations
