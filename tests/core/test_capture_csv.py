@@ -39,6 +39,14 @@ def test_header_without_t_only_when_allowed():
     assert e.value.field == "imu"
 
 
+def test_a_wrong_header_is_quoted_as_written():
+    """The message quotes the first line with its spaces and case (issue 15: a message lost its spaces)."""
+    with pytest.raises(InputError) as e:
+        capture_csv.read("\ufeffTime Stamp, AX, AY, AZ, GX, GY, GZ\r\n0,0,0,-9.8,0,0,0\n", field="imu")
+    assert e.value.message.endswith("got 'Time Stamp, AX, AY, AZ, GX, GY, GZ'")
+    assert capture_csv.read(" T, AX ,ay,az,gx,gy,GZ\n0,0,0,-9.8,0,0,0\n").samples.shape == (1, 6)  # as before
+
+
 @pytest.mark.parametrize("body,match", [
     ("", "no rows"),
     ("0,1,2\n", "expected 7 columns"),

@@ -258,10 +258,14 @@ def test_the_calibrate_page_says_it_before_the_start(browser, day_server):
         p.locator("[data-kind=six-face]").click()
         assert not p.is_visible("[data-testid=capture-short]")
 
-        p.click("[data-testid=start]")  # the IMU is busy with the procedure started above
+        with p.expect_response(lambda r: r.url.endswith("/procedures") and r.request.method == "POST") as answer:
+            p.click("[data-testid=start]")  # the IMU is busy with the procedure started above
         notice = p.locator("[data-testid=error]")
         notice.wait_for()
         assert f"in use by procedure {busy.json()['id']}" in notice.inner_text()
+        # The refusal's words as the server wrote them, with their spaces (the page adds its heading).
+        assert not _lost_spaces(notice.inner_text(), answer.value.json()["detail"],
+                                "Starting the procedure: not possible now. Technical details"), notice.inner_text()
         j.check("refused start")  # no route in the visible words ...
         p.click(".tech-details summary")
         assert "/procedures" in p.inner_text(".tech-details pre")  # ... the details keep it
@@ -298,4 +302,68 @@ def test_a_recording_goes_to_the_noise_analysis_in_one_step(browser, day_server)
         a = api.get(f"/api/noise-analyses/{analysis}").json()
     assert a["status"] == "done" and a["unit"] == imu["serial"] and a["n_samples"] >= 300
     j.check("noise analysis of a recording")
+    j.ctx.close()
+
+
+def _lost_spaces(shown: str, *sources: str) -> list[str]:
+    """Words of ``shown`` that none of ``sources`` has: two words run together where a space was lost
+    ("timestamp" from "time stamp", "Retakeit" from "Retake it")."""
+    known = {w.lower() for s in sources for w in re.findall(r"[A-Za-z0-9]+", s)}
+    return [w for w in re.findall(r"[A-Za-z0-9]+", shown) if w.lower() not in known]
+
+
+def _file(name: str, text: str) -> dict:
+    return {"name": name, "mimeType": "text/csv", "buffer": text.encode()}
+
+
+def test_error_messages_keep_their_spaces(browser, day_server):
+    """Issue 15 "an error message loses its spaces": the replay form quoted a wrong first line with every
+    space taken out ("timestamp,ax,ay..."). Three kinds of error on one form, each shown text held word by word
+    to what it quotes: a file the page reads, the server's parse error of an upload, the server's 422."""
+    import json
+
+    server = day_server
+    j = Journey(browser, server, allow_status={422})
+    j.ctx.add_init_script(f"window.localStorage.setItem('imulab.token', {json.dumps(server.token)})")
+    p = j.page
+    p.goto(f"{server.base_url}/#/replays")
+    p.wait_for_selector("#replay-imu")
+    p.fill("#replay-lat_deg", "45.07")
+    p.fill("#replay-lon_deg", "7.69")
+    p.fill("#replay-static_s", "1")
+
+    # The page's own check of the first line quotes it as written.
+    line = "time stamp, ax, ay, az, gx, gy, gz"
+    p.set_input_files("#replay-imu", _file("drive.csv", f"{line}\n0,0,0,-9.8,0,0,0\n"))
+    p.click("[data-testid=upload-submit]")
+    shown = p.locator("#replay-imu-error")
+    shown.wait_for()
+    assert f"\u201c{line}\u201d" in shown.inner_text()
+    assert not _lost_spaces(shown.inner_text(), line, "The first line is expected t ax ay az gx gy gz Export it "
+                                                      "with imulab capture")
+
+    def server_says(content: str, unit: str = "") -> str:
+        p.set_input_files("#replay-imu", _file("drive.csv", content))
+        p.fill("#replay-unit", unit)
+        with p.expect_response(lambda r: r.url.endswith("/api/replays/upload")) as answer:
+            p.click("[data-testid=upload-submit]")
+        assert answer.value.status == 422
+        return answer.value.json()["detail"]
+
+    # The server's parse error of the upload, echoing the bad value: under the file field, in words.
+    detail = server_says("t,ax,ay,az,gx,gy,gz\n0,0,0,-9.8,0,0,0\n0.01,0,0,nine point eight,0,0,0\n")
+    p.wait_for_function("() => document.getElementById('replay-imu-error').innerText.includes('nine point eight')")
+    text = shown.inner_text()
+    assert not _lost_spaces(text, detail[0]["msg"]), (text, detail)
+
+    # A 422 of the form (a serial with a space): the error notice lists the field in words.
+    rows = "t,ax,ay,az,gx,gy,gz\n" + "".join(f"{k / 50:.2f},0,0,-9.8,0,0,0\n" for k in range(100))
+    detail = server_says(rows, unit="GX3 0042")
+    notice = p.locator("[data-testid=upload-status] [data-testid=error]")
+    notice.wait_for()
+    text = notice.inner_text()
+    assert "GX3 0042" in text
+    wrapper = "Uploading the drive: Some input needs fixing Technical details " + " ".join(d["field"] for d in detail)
+    assert not _lost_spaces(text, wrapper, *(d["msg"] for d in detail)), (text, detail)
+    j.check("replay form errors")
     j.ctx.close()

@@ -99,12 +99,13 @@ def read(data: bytes | str, *, field: str = "file", allow_no_t: bool = False, fa
     """
     text = data.decode("utf-8", errors="replace") if isinstance(data, bytes | bytearray) else data
     text = text.lstrip("\ufeff")
-    header = [h.strip().lower() for h in text.split("\n", 1)[0].split(",")]
+    first = text.split("\n", 1)[0].strip()
+    header = [h.strip().lower() for h in first.split(",")]
     with_t = header == list(COLUMNS)
     if not with_t and not (allow_no_t and header == list(COLUMNS[1:])):
         also = f" or {HEADER_NO_T}" if allow_no_t else ""
         raise InputError(field, f"the first line must be the header {HEADER} (as `imulab capture` writes){also}; "
-                                f"got {','.join(header)[:60]!r}")
+                                f"got {first[:60]!r}")  # as written: its spaces and case are what to fix
     body = text.split("\n", 1)[1] if "\n" in text else ""
     if not body.strip():
         raise InputError(field, "the file has a header but no rows of samples")

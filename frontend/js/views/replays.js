@@ -131,9 +131,10 @@ function uploadForm(ctx) {
     if (!imuFile) { setError("imu", "Choose the capture CSV of the drive."); bad = true; }
     else {
       // Check the header before sending megabytes.
-      const first = (await imuFile.slice(0, 256).text()).split(/\r?\n/, 1)[0].trim().toLowerCase().replace(/\s+/g, "");
-      if (first !== CSV_HEADER) {
-        setError("imu", `The first line is \u201c${first.slice(0, 40)}\u201d; expected ${CSV_HEADER}. Export it with imulab capture.`);
+      // As the server reads it (spaces around a name and case ignored); the message quotes the line as written.
+      const line = (await imuFile.slice(0, 256).text()).split(/\r?\n/, 1)[0].trim();
+      if (line.split(",").map((s) => s.trim().toLowerCase()).join(",") !== CSV_HEADER) {
+        setError("imu", `The first line is \u201c${line.slice(0, 40)}\u201d; expected ${CSV_HEADER}. Export it with imulab capture.`);
         bad = true;
       }
     }
