@@ -247,10 +247,14 @@ def test_denoise_page_filters_and_compares_wavelets(live_server, browser, tmp_pa
     assert nr == f'{api_res["noise_reduction"]["noise_reduction_db"]:.1f} dB'
 
     # Wavelet comparison without a reference: one row per family, the measured noise reduction.
-    page.locator('[data-testid="run-compare"]').click()
+    with page.expect_response(lambda r: r.url.endswith("/api/denoise/compare-wavelets")) as resp:
+        page.locator('[data-testid="run-compare"]').click()
     page.locator('[data-testid="wavelet-table"] tbody tr').first.wait_for()
     rows = page.locator('[data-testid="wavelet-table"] tbody tr')
     assert rows.evaluate_all("els => els.map(e => e.dataset.wavelet)") == STUDY_WAVELETS
+    # Issue 15: a filter removes noise, never adds it (the power transfer is clipped at 1): no negative dB shown.
+    shown = rows.evaluate_all("els => els.map(e => Number(e.querySelector('td.strong').innerText))")
+    assert all(v >= 0 for v in shown) and all(r["noise_reduction_db"] >= 0 for r in resp.value.json()["rows"]), shown
     page.locator('[data-testid="wavelet-figure"].js-plotly-plot').wait_for()
 
     # With the clean column: output SNR per wavelet beside the study's.

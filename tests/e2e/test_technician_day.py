@@ -318,8 +318,9 @@ def _file(name: str, text: str) -> dict:
 
 def test_error_messages_keep_their_spaces(browser, day_server):
     """Issue 15 "an error message loses its spaces": the replay form quoted a wrong first line with every
-    space taken out ("timestamp,ax,ay..."). Three kinds of error on one form, each shown text held word by word
-    to what it quotes: a file the page reads, the server's parse error of an upload, the server's 422."""
+    space taken out ("timestamp,ax,ay..."). Kinds of error on one form, each shown text held word by word
+    to what it quotes: a file the page reads, the server's parse error of an upload, the server's 422s (a bad
+    serial; no GPS and no heading, which named the API field). Then the drive without GPS counts 0 fixes."""
     import json
 
     server = day_server
@@ -365,5 +366,25 @@ def test_error_messages_keep_their_spaces(browser, day_server):
     assert "GX3 0042" in text
     wrapper = "Uploading the drive: Some input needs fixing Technical details " + " ".join(d["field"] for d in detail)
     assert not _lost_spaces(text, wrapper, *(d["msg"] for d in detail)), (text, detail)
+
+    # No GPS log and no heading: the words go under the GPS field, without the API's field name.
+    detail = server_says(rows)
+    assert [d["field"] for d in detail] == ["nmea"] and "initial.yaw_deg" in detail[0]["msg"], detail
+    nmea = p.locator("#replay-nmea-error")
+    p.wait_for_function("() => document.getElementById('replay-nmea-error').innerText.includes('heading')")
+    assert "yaw_deg" not in nmea.inner_text() and not _lost_spaces(nmea.inner_text(), detail[0]["msg"])
     j.check("replay form errors")
+
+    # With the heading it replays; without GPS the page counts fixes, not filter updates.
+    p.fill("#replay-yaw_deg", "30")
+    p.fill("#replay-name", "Yard test without GPS")  # else the file's name, which the jargon watch takes for one
+    with p.expect_response(lambda r: r.url.endswith("/api/replays/upload"), timeout=STEP_TIMEOUT_MS) as answer:
+        p.click("[data-testid=upload-submit]")
+    assert answer.value.status in (201, 202), answer.value.text()
+    p.wait_for_function("() => /^#\\/replays\\/\\d+$/.test(location.hash)")
+    p.wait_for_function("() => document.body.innerText.includes('fixes reached the filter')", timeout=STEP_TIMEOUT_MS)
+    main = p.inner_text("main")
+    assert "0 fixes reached the filter" in main and not re.search(r"[1-9]\d* GPS updates", main), main
+    j.check("replay without GPS")
     j.ctx.close()
+
