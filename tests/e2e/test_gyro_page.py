@@ -188,6 +188,11 @@ def test_gyro_calibration_page_shows_the_api_numbers(live_server, browser):
     assert re.fullmatch(rf"{re.escape(SERIAL)}-gyro-r{cal['revision']}\.json", download.suggested_filename)
     exported = json.loads(open(download.path(), encoding="utf-8").read())
     assert exported["id"] == cal["id"]
+    # The ArduPilot file warns that the firmware re-measures gyro offsets at boot (issue 15).
+    page.select_option("#export-format", "ardupilot")
+    with page.expect_download(timeout=10_000) as dl:
+        page.locator('[data-testid="export"]').click()
+    assert "set INS_GYRO_CAL = 0 to keep them" in open(dl.value.path(), encoding="utf-8").read()
 
     assert seen["external"] == [], f"the page asked outside the server: {seen['external']}"
     assert seen["errors"] == [], f"errors in the page: {seen['errors']}"
