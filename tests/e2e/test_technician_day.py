@@ -3,8 +3,8 @@ the four-eyes rule on (the product's default):
 
 first start (the first admin is created in the browser) -> users and lab branding on the Admin
 page -> the technician signs in, registers the unit, runs the six-face procedure by clicking and
-accepts it -> a supervisor (the second person) approves -> the certificate names the lab and says
-SIMULATED DATA.
+accepts it -> a supervisor (the second person) approves -> the certificate names the lab, the procedure
+and its devices and says SIMULATED DATA -> the approved export verifies as intact and in force.
 
 It fails on any console error, any failed request or HTTP error answer, and on any API jargon
 (a route, a file name, a field path, JSON) in the visible text of a page it passes through.
@@ -54,7 +54,7 @@ class Journey:
     def __init__(self, browser, server, *, allow_status=()):
         self.server = server
         self.allow_status = set(allow_status)  # answers a test causes on purpose
-        self.ctx = browser.new_context(viewport={"width": 1280, "height": 900})
+        self.ctx = browser.new_context(viewport={"width": 1280, "height": 900}, accept_downloads=True)
         self.problems: list[str] = []
         self.pending: set = set()
         self.ctx.on("page", self._watch)
@@ -189,6 +189,8 @@ def test_the_technicians_day(browser, day_server):
     j.check("procedure, first step")
     p.click("[data-testid=action-ready]")
     _state(p, "reviewing")
+    # The review names the button under it ("Next step"), not a Ready button that is not there.
+    assert p.inner_text("[data-testid=action-ready]").startswith("Next step") and "Press Ready" not in p.inner_text("main")
     for k in range(1, 7):
         _next(p, k, 6)
     j.check("procedure result")
@@ -214,7 +216,42 @@ def test_the_technicians_day(browser, day_server):
     for want in ("Acme Inertial Lab", "DAkkS D-K-12345-01-00", "Dr. Sam Supervisor", "SIMULATED DATA", "APPROVED",
                  serial):
         assert want in text, want
+    # The guided procedure and its devices by name, serial and firmware, never "not recorded".
+    named = cert.evaluate("""() => Object.fromEntries([...document.querySelectorAll('dt')].map(
+        (dt) => [dt.innerText.trim(), dt.nextElementSibling ? dt.nextElementSibling.innerText : '']))""")
+    assert "six-face" in named["Procedure"].lower(), named["Procedure"]
+    assert f"serial {serial}" in named["Equipment"] and "firmware" in named["Equipment"], named["Equipment"]
+    assert "SIMULATED" in named["Equipment"] and "not recorded" not in named["Procedure"] + named["Equipment"]
     j.check("certificate", cert)
+    cert.close()
+
+    # The approved export, then the Verify page: intact and the revision in force (not a draft).
+    p.select_option("#export-format", "json")
+    with p.expect_download() as dl:
+        p.click("[data-testid=export]")
+    exported = dl.value.path()
+    p.goto(f"{server.base_url}/#/verify")
+    p.set_input_files("#verify-file", exported)
+    p.click("[data-testid=verify-submit]")
+    result = p.locator("[data-testid=verify-result]")
+    result.wait_for()
+    assert result.get_attribute("data-code") == "valid" and result.get_attribute("data-standing") not in (
+        "draft", "superseded", "unknown"), result.inner_text()
+    j.check("verify page")
+
+    # A drive of this unit replayed with its approved calibration applied: the replay names which.
+    p.goto(f"{server.base_url}/#/replays")
+    rows = "t,ax,ay,az,gx,gy,gz\n" + "".join(f"{k / 50:.2f},0,0,-9.8,0,0,0\n" for k in range(100))
+    p.set_input_files("#replay-imu", {"name": "drive.csv", "mimeType": "text/csv", "buffer": rows.encode()})
+    for field, value in (("lat_deg", "45.07"), ("lon_deg", "7.69"), ("static_s", "1"), ("yaw_deg", "30"),
+                         ("name", "Yard test calibrated"), ("unit", serial)):
+        p.fill(f"#replay-{field}", value)
+    p.check("#replay-apply-cal")
+    p.click("[data-testid=upload-submit]")
+    p.wait_for_function("() => /^#\\/replays\\/\\d+$/.test(location.hash)", timeout=STEP_TIMEOUT_MS)
+    p.wait_for_selector("[data-testid=inputs]", timeout=STEP_TIMEOUT_MS)
+    assert f"accelerometer #{cal_id}" in p.inner_text("[data-testid=inputs]")
+    j.check("replay with the calibration applied")
     with httpx.Client(base_url=server.base_url, headers=server.headers(), timeout=30) as api:
         cal = api.get(f"/api/calibrations/{cal_id}").json()
     assert cal["status"] == "approved" and cal["created_by"] == "tina" and cal["approved_by"] == "sam"

@@ -77,6 +77,13 @@ export function driftCell(value, decimals, unit, { testid, className = "num mono
 
 // ---- processing descriptions -------------------------------------------------
 
+/** Which stored calibrations corrected the raw samples (frozen into the replay at its upload), or none. */
+function calibrationText(c) {
+  const used = [["accel", "accelerometer"], ["gyro", "gyroscope"]].filter(([k]) => c && c[k])
+    .map(([k, name]) => `${name} #${c[k].id} (revision ${c[k].revision})`);
+  return used.length ? `applied: ${used.join(", ")}` : "none: the samples as recorded";
+}
+
 function denoiseText(spec) {
   if (!spec) return "no filter";
   const method = spec.method || "butterworth";
@@ -198,6 +205,7 @@ function inputsCard(r) {
       ["Mounting", mountText],
       ["Lever arm", Array.isArray(p.lever_arm) ? `(${p.lever_arm.map((v) => num(v, 3)).join(", ")}) m` : "none"],
       ["Study sequence", p.compare ? "raw / denoised / denoised + mounting replayed" : "not asked (compare off)"],
+      ["Calibration", calibrationText(p.calibration)],
       ["GPS", `${(r.gps || []).length} fixes reached the filter \u00b7 ${rejected.length} NMEA line${rejected.length === 1 ? "" : "s"} rejected`],
     ], { testid: "inputs" }),
   ];
