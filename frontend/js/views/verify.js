@@ -100,7 +100,7 @@ export default {
           h("dt", {}, "Algorithm"), h("dd", {}, key.algorithm),
           h("dt", {}, "Key id"), h("dd", {}, h("code", {}, key.key_id)),
           h("dt", {}, "Public key"), h("dd", {}, h("code", { class: "mono small", style: "word-break: break-all" }, key.public_key_base64))),
-        h("p", { class: "muted small" }, "Offline: save the PEM below as imulab-signing-key.pem and run ",
+        h("p", { class: "muted small" }, "Offline: save the PEM below as ", h("code", {}, "imulab-signing-key.pem"), " and run ",
           h("code", {}, "imulab verify FILE --key imulab-signing-key.pem"), "."),
         h("pre", { class: "mono small", style: "white-space: pre-wrap; overflow-wrap: anywhere" }, key.public_key_pem));
     } catch (err) {
