@@ -3,8 +3,8 @@ the four-eyes rule on (the product's default):
 
 first start (the first admin is created in the browser) -> users and lab branding on the Admin
 page -> the technician signs in, registers the unit, runs the six-face procedure by clicking and
-accepts it -> a supervisor (the second person) approves -> the certificate names the lab and says
-SIMULATED DATA.
+accepts it -> a supervisor (the second person) approves -> the certificate names the lab, the procedure
+and its devices and says SIMULATED DATA -> the approved export verifies as intact and in force.
 
 It fails on any console error, any failed request or HTTP error answer, and on any API jargon
 (a route, a file name, a field path, JSON) in the visible text of a page it passes through.
@@ -54,7 +54,7 @@ class Journey:
     def __init__(self, browser, server, *, allow_status=()):
         self.server = server
         self.allow_status = set(allow_status)  # answers a test causes on purpose
-        self.ctx = browser.new_context(viewport={"width": 1280, "height": 900})
+        self.ctx = browser.new_context(viewport={"width": 1280, "height": 900}, accept_downloads=True)
         self.problems: list[str] = []
         self.pending: set = set()
         self.ctx.on("page", self._watch)
@@ -189,6 +189,8 @@ def test_the_technicians_day(browser, day_server):
     j.check("procedure, first step")
     p.click("[data-testid=action-ready]")
     _state(p, "reviewing")
+    # The review names the button under it ("Next step"), not a Ready button that is not there.
+    assert p.inner_text("[data-testid=action-ready]").startswith("Next step") and "Press Ready" not in p.inner_text("main")
     for k in range(1, 7):
         _next(p, k, 6)
     j.check("procedure result")
@@ -214,7 +216,42 @@ def test_the_technicians_day(browser, day_server):
     for want in ("Acme Inertial Lab", "DAkkS D-K-12345-01-00", "Dr. Sam Supervisor", "SIMULATED DATA", "APPROVED",
                  serial):
         assert want in text, want
+    # The guided procedure and its devices by name, serial and firmware, never "not recorded".
+    named = cert.evaluate("""() => Object.fromEntries([...document.querySelectorAll('dt')].map(
+        (dt) => [dt.innerText.trim(), dt.nextElementSibling ? dt.nextElementSibling.innerText : '']))""")
+    assert "six-face" in named["Procedure"].lower(), named["Procedure"]
+    assert f"serial {serial}" in named["Equipment"] and "firmware" in named["Equipment"], named["Equipment"]
+    assert "SIMULATED" in named["Equipment"] and "not recorded" not in named["Procedure"] + named["Equipment"]
     j.check("certificate", cert)
+    cert.close()
+
+    # The approved export, then the Verify page: intact and the revision in force (not a draft).
+    p.select_option("#export-format", "json")
+    with p.expect_download() as dl:
+        p.click("[data-testid=export]")
+    exported = dl.value.path()
+    p.goto(f"{server.base_url}/#/verify")
+    p.set_input_files("#verify-file", exported)
+    p.click("[data-testid=verify-submit]")
+    result = p.locator("[data-testid=verify-result]")
+    result.wait_for()
+    assert result.get_attribute("data-code") == "valid" and result.get_attribute("data-standing") not in (
+        "draft", "superseded", "unknown"), result.inner_text()
+    j.check("verify page")
+
+    # A drive of this unit replayed with its approved calibration applied: the replay names which.
+    p.goto(f"{server.base_url}/#/replays")
+    rows = "t,ax,ay,az,gx,gy,gz\n" + "".join(f"{k / 50:.2f},0,0,-9.8,0,0,0\n" for k in range(100))
+    p.set_input_files("#replay-imu", {"name": "drive.csv", "mimeType": "text/csv", "buffer": rows.encode()})
+    for field, value in (("lat_deg", "45.07"), ("lon_deg", "7.69"), ("static_s", "1"), ("yaw_deg", "30"),
+                         ("name", "Yard test calibrated"), ("unit", serial)):
+        p.fill(f"#replay-{field}", value)
+    p.check("#replay-apply-cal")
+    p.click("[data-testid=upload-submit]")
+    p.wait_for_function("() => /^#\\/replays\\/\\d+$/.test(location.hash)", timeout=STEP_TIMEOUT_MS)
+    p.wait_for_selector("[data-testid=inputs]", timeout=STEP_TIMEOUT_MS)
+    assert f"accelerometer #{cal_id}" in p.inner_text("[data-testid=inputs]")
+    j.check("replay with the calibration applied")
     with httpx.Client(base_url=server.base_url, headers=server.headers(), timeout=30) as api:
         cal = api.get(f"/api/calibrations/{cal_id}").json()
     assert cal["status"] == "approved" and cal["created_by"] == "tina" and cal["approved_by"] == "sam"
@@ -258,10 +295,14 @@ def test_the_calibrate_page_says_it_before_the_start(browser, day_server):
         p.locator("[data-kind=six-face]").click()
         assert not p.is_visible("[data-testid=capture-short]")
 
-        p.click("[data-testid=start]")  # the IMU is busy with the procedure started above
+        with p.expect_response(lambda r: r.url.endswith("/procedures") and r.request.method == "POST") as answer:
+            p.click("[data-testid=start]")  # the IMU is busy with the procedure started above
         notice = p.locator("[data-testid=error]")
         notice.wait_for()
         assert f"in use by procedure {busy.json()['id']}" in notice.inner_text()
+        # The refusal's words as the server wrote them, with their spaces (the page adds its heading).
+        assert not _lost_spaces(notice.inner_text(), answer.value.json()["detail"],
+                                "Starting the procedure: not possible now. Technical details"), notice.inner_text()
         j.check("refused start")  # no route in the visible words ...
         p.click(".tech-details summary")
         assert "/procedures" in p.inner_text(".tech-details pre")  # ... the details keep it
@@ -299,3 +340,88 @@ def test_a_recording_goes_to_the_noise_analysis_in_one_step(browser, day_server)
     assert a["status"] == "done" and a["unit"] == imu["serial"] and a["n_samples"] >= 300
     j.check("noise analysis of a recording")
     j.ctx.close()
+
+
+def _lost_spaces(shown: str, *sources: str) -> list[str]:
+    """Words of ``shown`` that none of ``sources`` has: two words run together where a space was lost
+    ("timestamp" from "time stamp", "Retakeit" from "Retake it")."""
+    known = {w.lower() for s in sources for w in re.findall(r"[A-Za-z0-9]+", s)}
+    return [w for w in re.findall(r"[A-Za-z0-9]+", shown) if w.lower() not in known]
+
+
+def _file(name: str, text: str) -> dict:
+    return {"name": name, "mimeType": "text/csv", "buffer": text.encode()}
+
+
+def test_error_messages_keep_their_spaces(browser, day_server):
+    """Issue 15 "an error message loses its spaces": the replay form quoted a wrong first line with every
+    space taken out ("timestamp,ax,ay..."). Kinds of error on one form, each shown text held word by word
+    to what it quotes: a file the page reads, the server's parse error of an upload, the server's 422s (a bad
+    serial; no GPS and no heading, which named the API field). Then the drive without GPS counts 0 fixes."""
+    import json
+
+    server = day_server
+    j = Journey(browser, server, allow_status={422})
+    j.ctx.add_init_script(f"window.localStorage.setItem('imulab.token', {json.dumps(server.token)})")
+    p = j.page
+    p.goto(f"{server.base_url}/#/replays")
+    p.wait_for_selector("#replay-imu")
+    p.fill("#replay-lat_deg", "45.07")
+    p.fill("#replay-lon_deg", "7.69")
+    p.fill("#replay-static_s", "1")
+
+    # The page's own check of the first line quotes it as written.
+    line = "time stamp, ax, ay, az, gx, gy, gz"
+    p.set_input_files("#replay-imu", _file("drive.csv", f"{line}\n0,0,0,-9.8,0,0,0\n"))
+    p.click("[data-testid=upload-submit]")
+    shown = p.locator("#replay-imu-error")
+    shown.wait_for()
+    assert f"\u201c{line}\u201d" in shown.inner_text()
+    assert not _lost_spaces(shown.inner_text(), line, "The first line is expected t ax ay az gx gy gz Export it "
+                                                      "with imulab capture")
+
+    def server_says(content: str, unit: str = "") -> str:
+        p.set_input_files("#replay-imu", _file("drive.csv", content))
+        p.fill("#replay-unit", unit)
+        with p.expect_response(lambda r: r.url.endswith("/api/replays/upload")) as answer:
+            p.click("[data-testid=upload-submit]")
+        assert answer.value.status == 422
+        return answer.value.json()["detail"]
+
+    # The server's parse error of the upload, echoing the bad value: under the file field, in words.
+    detail = server_says("t,ax,ay,az,gx,gy,gz\n0,0,0,-9.8,0,0,0\n0.01,0,0,nine point eight,0,0,0\n")
+    p.wait_for_function("() => document.getElementById('replay-imu-error').innerText.includes('nine point eight')")
+    text = shown.inner_text()
+    assert not _lost_spaces(text, detail[0]["msg"]), (text, detail)
+
+    # A 422 of the form (a serial with a space): the error notice lists the field in words.
+    rows = "t,ax,ay,az,gx,gy,gz\n" + "".join(f"{k / 50:.2f},0,0,-9.8,0,0,0\n" for k in range(100))
+    detail = server_says(rows, unit="GX3 0042")
+    notice = p.locator("[data-testid=upload-status] [data-testid=error]")
+    notice.wait_for()
+    text = notice.inner_text()
+    assert "GX3 0042" in text
+    wrapper = "Uploading the drive: Some input needs fixing Technical details " + " ".join(d["field"] for d in detail)
+    assert not _lost_spaces(text, wrapper, *(d["msg"] for d in detail)), (text, detail)
+
+    # No GPS log and no heading: the words go under the GPS field, without the API's field name.
+    detail = server_says(rows)
+    assert [d["field"] for d in detail] == ["nmea"] and "initial.yaw_deg" in detail[0]["msg"], detail
+    nmea = p.locator("#replay-nmea-error")
+    p.wait_for_function("() => document.getElementById('replay-nmea-error').innerText.includes('heading')")
+    assert "yaw_deg" not in nmea.inner_text() and not _lost_spaces(nmea.inner_text(), detail[0]["msg"])
+    j.check("replay form errors")
+
+    # With the heading it replays; without GPS the page counts fixes, not filter updates.
+    p.fill("#replay-yaw_deg", "30")
+    p.fill("#replay-name", "Yard test without GPS")  # else the file's name, which the jargon watch takes for one
+    with p.expect_response(lambda r: r.url.endswith("/api/replays/upload"), timeout=STEP_TIMEOUT_MS) as answer:
+        p.click("[data-testid=upload-submit]")
+    assert answer.value.status in (201, 202), answer.value.text()
+    p.wait_for_function("() => /^#\\/replays\\/\\d+$/.test(location.hash)")
+    p.wait_for_function("() => document.body.innerText.includes('fixes reached the filter')", timeout=STEP_TIMEOUT_MS)
+    main = p.inner_text("main")
+    assert "0 fixes reached the filter" in main and not re.search(r"[1-9]\d* GPS updates", main), main
+    j.check("replay without GPS")
+    j.ctx.close()
+
