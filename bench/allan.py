@@ -53,21 +53,27 @@ def peak_ratio(fn, nbytes):
     return peak / nbytes
 
 
-def compare(n, taus, repeats_ours=3, repeats_theirs=1):
+def compare(n, taus, repeats_ours=3, repeats_theirs=1, label=None):
     x = np.random.default_rng(n).standard_normal(n) * 0.01 + 0.3  # rate noise with a bias
     load = os.getloadavg()[0]
     t_ours, c_ours, ours = best_time(lambda: allan_deviation(x, FS, taus), repeats_ours)
+    t_ci, c_ci, _ = best_time(lambda: allan_deviation(x, FS, taus).adev_hi, repeats_ours)
     t_at, c_at, at = best_time(lambda: allantools.oadev(x, rate=FS, data_type="freq", taus=taus), repeats_theirs)
     assert np.array_equal(ours.taus, at[0])
     rel = float(np.max(np.abs(ours.adev / at[1] - 1.0)))
     m_ours = peak_ratio(lambda: allan_deviation(x, FS, taus), x.nbytes)
+    m_ci = peak_ratio(lambda: allan_deviation(x, FS, taus).adev_hi, x.nbytes)
     m_at = peak_ratio(lambda: allantools.oadev(x, rate=FS, data_type="freq", taus=taus), x.nbytes) \
         if n <= 10**6 else float("nan")
-    print(f"n = {n:>10,d}  taus = {taus:<6s} ({len(ours.taus)} taus), load average {load:.1f}")
-    print(f"   imulab     {t_ours * 1e3:9.1f} ms wall {c_ours * 1e3:9.1f} ms CPU   peak memory {m_ours:4.2f} x input")
-    print(f"   allantools {t_at * 1e3:9.1f} ms wall {c_at * 1e3:9.1f} ms CPU   peak memory {m_at:4.2f} x input")
-    print(f"   speed ratio {t_at / t_ours:6.1f} x wall, {c_at / c_ours:6.1f} x CPU (target >= 20)   "
-          f"max |ours / allantools - 1| = {rel:.2e}")
+    load1 = os.getloadavg()[0]
+    print(f"n = {n:>10,d}  taus = {label or taus:<6s} ({len(ours.taus)} taus), load average {load:.1f} .. {load1:.1f}")
+    print(f"   imulab adev  {t_ours * 1e3:9.1f} ms wall {c_ours * 1e3:9.1f} ms CPU   peak memory {m_ours:4.2f} x input")
+    print(f"   imulab + CI  {t_ci * 1e3:9.1f} ms wall {c_ci * 1e3:9.1f} ms CPU   peak memory {m_ci:4.2f} x input"
+          "   (EDF and chi-squared interval too)")
+    print(f"   allantools   {t_at * 1e3:9.1f} ms wall {c_at * 1e3:9.1f} ms CPU   peak memory {m_at:4.2f} x input"
+          "   (oadev: no EDF or interval)")
+    print(f"   speed ratio adev {t_at / t_ours:6.1f} x wall, {c_at / c_ours:6.1f} x CPU (target >= 20); "
+          f"with CI {t_at / t_ci:6.1f} x wall, {c_at / c_ci:6.1f} x CPU   max |ours / allantools - 1| = {rel:.2e}")
 
 
 FIRST = """
@@ -115,6 +121,8 @@ def main():
     # all-tau spacing is compared at 1e5 samples. Its result arrays (8 of n/2) alone are 4x the
     # input there: the "memory <= 2x the input" bar applies to the octave and decade lists.
     compare(10**5, "all", repeats_ours=2)
+    # The all-tau spacing at 1e7 samples: the start of the "all" list (m = 1 .. 64).
+    compare(10**7, np.arange(1, 65) / FS, repeats_ours=2, label="1..64")
     first_call()
 
 

@@ -152,6 +152,24 @@ def test_edf_equals_allantools_greenhall(alpha):
             assert edf_greenhall(alpha, m, N) == pytest.approx(ref, rel=1e-12)
 
 
+@pytest.mark.parametrize("alpha", [0, -1, -2])
+def test_edf_array_equals_the_scalar_algorithm_on_long_taus(alpha):
+    # The compiled basic sum of the long taus of an "all" list (r <= 3, J > J_MAX)
+    # and the table branches against edf_greenhall tau by tau.
+    N = 20_001
+    m = np.array([1, 7, 40, 3000, 3999, 4000, 4001, 5000, 6667, 8000, 9999, 10_000])
+    ours = allan._edf_array(np.full(m.size, alpha), m, N)
+    ref = [edf_greenhall(alpha, int(k), N) for k in m]
+    np.testing.assert_allclose(ours, ref, rtol=1e-12, atol=0)
+
+
+def test_interval_is_computed_on_first_use_and_kept():
+    r = allan_deviation(np.random.default_rng(6).standard_normal(4000), 1.0, "octave")
+    assert "edf" not in vars(r)
+    lo = r.adev_lo
+    assert r.adev_lo is lo and np.all(lo < r.adev) and np.all(r.adev < r.adev_hi)
+    assert r.edf.shape == r.adev.shape
+
 def test_interval_equals_allantools_confidence_interval():
     x = np.random.default_rng(2).standard_normal(3000)
     r = allan_deviation(x, 1.0, "octave", alpha=0)
@@ -264,7 +282,7 @@ def test_threaded_and_serial_kernels_equal_the_direct_sums(n, taus):
     phase = np.empty(n + 1)
     allan._phase_into(x, phase, allan._BLOCK)
     ms, _ = allan._cluster_sizes(taus, n, 1.0)
-    gstart, gsize = allan._doubling_groups(ms)
+    gstart, gsize = allan._tau_groups(ms)
     direct = np.array([np.sum((phase[2 * m:] - 2.0 * phase[m:-m] + phase[:-2 * m]) ** 2) for m in ms])
     threaded = np.zeros((8, ms.size))
     allan._second_difference_sums(phase, ms, gstart, gsize, allan._BLOCK, threaded)

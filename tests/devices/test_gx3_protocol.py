@@ -243,3 +243,71 @@ def test_compiled_c2_decode_equals_the_structured_fields(little_endian):
     assert np.array_equal(timer, rec["timer"].astype(np.int64))
     block = gx3.SampleDecoder(period_ticks=312.5).decode(rec)
     assert np.array_equal(block.accel, accel) and np.array_equal(block.timer, values["timer"])
+
+
+def _garbled(n, seed):
+    """n 200 Hz records (the timer crossing its rollover) with garbage bursts rich in header bytes,
+    records with one flipped bit, dropped records and records cut short; returns the stream and the
+    indices of the records that arrive intact."""
+    rng = np.random.default_rng(seed)
+    blob, values = c2_stream(n, timer0=gx3.TIMER_MODULUS - 62_500 * 3, seed=seed)
+    parts, intact = [], []
+    for k in range(n):
+        rec = bytearray(blob[31 * k:31 * (k + 1)])
+        r = rng.random()
+        if r < 0.02:
+            rec[int(rng.integers(0, 31))] ^= 1 << int(rng.integers(0, 8))  # any byte, the header included
+        elif r < 0.03:
+            continue  # dropped
+        elif r < 0.04:
+            rec = rec[:int(rng.integers(1, 31))]  # cut short: the rest is garbage for the parser
+        else:
+            intact.append(k)
+        parts.append(bytes(rec))
+        if rng.random() < 0.03:
+            parts.append(rng.choice(np.array([0xC2, 0x00, 0xFF, 0x13], np.uint8), int(rng.integers(1, 64))).tobytes())
+    return b"".join(parts), values, np.array(intact)
+
+
+@pytest.mark.parametrize("chunk", [17, 4096, 65536])
+def test_a_garbled_stream_yields_exactly_the_intact_records(chunk):
+    # Property test on a fixed seed, through the small-buffer numpy path (17 B, 4 KiB reads) and
+    # the compiled one (64 KiB): every intact record comes out once, in order, with its values,
+    # no damaged one ever does, and the decoder's gap count equals the records that did not arrive.
+    n = 6000
+    data, values, intact = _garbled(n, seed=20261217)
+    p = gx3.StreamParser((0xC2,))
+    dec = gx3.SampleDecoder(period_ticks=gx3.TICK_HZ / 200)
+    blocks = []
+    for i in range(0, len(data), chunk):
+        r = p.feed(data[i:i + chunk]).get(0xC2)
+        if r is not None:
+            blocks.append(dec.decode(r))
+    timer = np.concatenate([b.timer for b in blocks])
+    np.testing.assert_array_equal(timer, values["timer"][intact])
+    accel = np.concatenate([b.accel for b in blocks])
+    np.testing.assert_array_equal(accel, values["accel"][intact].astype(np.float32).astype(np.float64) * gx3.G)
+    assert dec.missing == n - intact.size and dec.restarts == 0
+    t = np.concatenate([b.t for b in blocks])
+    np.testing.assert_allclose(t, (intact - intact[0]) * 0.005, atol=1.5 / gx3.TICK_HZ)  # across the rollover
+
+
+def test_compiled_clock_equals_the_numpy_clock():
+    # Large blocks go through the compiled unwrap + gap pass, small ones through numpy:
+    # the same ticks, times, gaps (by sample number) and restarts whatever the blocking.
+    data, values, intact = _garbled(3000, seed=5)
+    rec = gx3.StreamParser((0xC2,)).feed(data).get(0xC2).copy()
+    rec["timer"][1500] = 12345  # a timer that jumps back: a restart
+    out = {}
+    for size in (3000, 700, 40):  # 700 and 3000 records: compiled; 40: numpy
+        dec = gx3.SampleDecoder(period_ticks=gx3.TICK_HZ / 200)
+        bl = [dec.decode(rec[i:i + size], host_time=0.0) for i in range(0, len(rec), size)]
+        out[size] = (np.concatenate([b.ticks for b in bl]), np.concatenate([b.t for b in bl]),
+                     [(b.seq + g.index, g.missing, g.t_before, g.t_after) for b in bl for g in b.gaps],
+                     [b.seq + i for b in bl for i in b.restarts], dec.missing)
+    for size in (700, 40):
+        np.testing.assert_array_equal(out[size][0][:1500], out[3000][0][:1500])
+        np.testing.assert_array_equal(out[size][1][:1500], out[3000][1][:1500])
+        assert out[size][3] == out[3000][3] == [1500]
+        gaps = [g for g in out[size][2] if g[0] != 1500]
+        assert gaps == [g for g in out[3000][2] if g[0] != 1500] and len(gaps) > 20

@@ -62,6 +62,7 @@ from __future__ import annotations
 import os
 import threading
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numba
 import numpy as np
@@ -177,20 +178,63 @@ def _sum_d2_triple(p0, p1, p2, p4, p8):
     return a0, a1, a2
 
 
-def _doubling_groups(ms):
-    """Runs of up to three taus that double (m, 2m, 4m: octave lists, and 1, 2, 4 x 10^k of decade
-    lists), as (first index, size) arrays: their streams phase[i + k m] are shared, so a run is
-    summed in one loop."""
-    start, size = [], []
+#: Group size that marks a run of consecutive taus (m, m + 1, ..., m + 7; doubling runs have <= 3).
+_RUN = 8
+
+
+@numba.njit(cache=True, fastmath=True, nogil=True)
+def _sum_d2_run8(p0, p1, p2):
+    """The sums of the consecutive taus m .. m + 7 from p0 = phase[i], p1 = phase[i + m + q],
+    p2 = phase[i + 2 (m + q)]: phase[i] is loaded once for the eight terms (17 loads, not 24),
+    and the eight accumulators keep the vector units busy (an "all" list is compute-bound)."""
+    a0 = a1 = a2 = a3 = a4 = a5 = a6 = a7 = 0.0
+    for i in range(p0.shape[0]):
+        c = p0[i]
+        d = p2[i] - 2.0 * p1[i] + c
+        a0 += d * d
+        d = p2[i + 2] - 2.0 * p1[i + 1] + c
+        a1 += d * d
+        d = p2[i + 4] - 2.0 * p1[i + 2] + c
+        a2 += d * d
+        d = p2[i + 6] - 2.0 * p1[i + 3] + c
+        a3 += d * d
+        d = p2[i + 8] - 2.0 * p1[i + 4] + c
+        a4 += d * d
+        d = p2[i + 10] - 2.0 * p1[i + 5] + c
+        a5 += d * d
+        d = p2[i + 12] - 2.0 * p1[i + 6] + c
+        a6 += d * d
+        d = p2[i + 14] - 2.0 * p1[i + 7] + c
+        a7 += d * d
+    return a0, a1, a2, a3, a4, a5, a6, a7
+
+
+@numba.njit(cache=True, nogil=True)
+def _tau_groups(ms):
+    """Groups of taus summed in one loop, as (first index, size) arrays (ms ascending, unique).
+
+    A run of eight consecutive m (an "all" list, or a user's range) shares
+    phase[i] (size :data:`_RUN`); otherwise a run of up to three doubling taus
+    (m, 2m, 4m: octave lists, and 1, 2, 4 x 10^k of decade lists) shares its
+    streams phase[i + k m]; any other tau is a group of one.
+    """
+    n = ms.shape[0]
+    start = np.empty(n, np.int64)
+    size = np.empty(n, np.int64)
+    g = 0
     j = 0
-    while j < len(ms):
-        g = 1
-        while g < 3 and j + g < len(ms) and ms[j + g] == 2 * ms[j + g - 1]:
-            g += 1
-        start.append(j)
-        size.append(g)
-        j += g
-    return np.array(start, dtype=np.int64), np.array(size, dtype=np.int64)
+    while j < n:
+        if j + _RUN <= n and ms[j + _RUN - 1] - ms[j] == _RUN - 1:
+            k = _RUN
+        else:
+            k = 1
+            while k < 3 and j + k < n and ms[j + k] == 2 * ms[j + k - 1]:
+                k += 1
+        start[g] = j
+        size[g] = k
+        g += 1
+        j += k
+    return start[:g], size[:g]
 
 
 @numba.njit(cache=True, nogil=True)
@@ -211,7 +255,11 @@ def _block_into(phase, ms, gstart, gsize, s, block, acc):
         e = min(s + block, big - 2 * ms[j + size - 1])
         lo = s
         if e > s:
-            if size == 3:
+            if size == _RUN:
+                r8 = _sum_d2_run8(phase[s:e], phase[s + m:e + m + 7], phase[s + 2 * m:e + 2 * m + 14])
+                for q in range(_RUN):
+                    acc[j + q] += r8[q]
+            elif size == 3:
                 r3 = _sum_d2_triple(phase[s:e], phase[s + m:e + m], phase[s + 2 * m:e + 2 * m],
                                     phase[s + 4 * m:e + 4 * m], phase[s + 8 * m:e + 8 * m])
                 acc[j] += r3[0]
@@ -240,7 +288,7 @@ def _second_difference_sums(phase, ms, gstart, gsize, block, partial):
     on, so the block's data is read from memory once and the tau streams that
     coincide (offset 2m of tau m is offset m of tau 2m in an octave list) are
     cache hits; runs of doubling taus (``gstart``, ``gsize`` from
-    :func:`_doubling_groups`) share their loads in one loop (the kernel is bound
+    :func:`_tau_groups`) share their loads in one loop (the kernel is bound
     by loads, not arithmetic: 5 loads for 3 terms instead of 9 made it ~30 %
     faster). Blocks are dealt to the chunks c round-robin, which balances
     the work whatever the tau list; the chunks (four per thread) go to the
@@ -302,7 +350,7 @@ def warm_up(background: bool = False):
     phase = np.empty(x.size + 1)
     _phase_into(x, phase, _BLOCK)
     ms = np.array([1, 2, 4], dtype=np.int64)
-    gstart, gsize = _doubling_groups(ms)
+    gstart, gsize = _tau_groups(ms)
     _second_difference_sums(phase, ms, gstart, gsize, _BLOCK, np.zeros((2, ms.size)))
     _second_difference_sums_serial(phase, ms, gstart, gsize, _BLOCK, np.zeros((1, ms.size)))
     return None
@@ -425,6 +473,34 @@ def edf_greenhall(alpha, m, N):
     return float(1.0 / ((a0 - a1 / r) / M))
 
 
+@numba.njit(cache=True, nogil=True)
+def _sw_inf(t, a):
+    """Greenhall eq. (7) at alpha + 2, i.e. eq. (8) with F = inf, for alpha = 0, -1, -2."""
+    at = abs(t)
+    if a == 0:
+        return -at
+    if a == -2:
+        return at * at * at
+    return t * t * np.log(at) if at > 0.0 else 0.0
+
+
+@numba.njit(cache=True, nogil=True)
+def _edf_mid(r, a, sz0, jmax):
+    """EDF of the long taus (J > J_MAX, r <= 3, alpha <= 0): Greenhall eq. (10) with
+    J = M = J_MAX, S = J_MAX / r, F = inf:
+    J_MAX sz0^2 / (sz0^2 + sum_{j<J_MAX} 2 (1 - j / J_MAX) sz(j r / J_MAX)^2), sz of eq. (9)."""
+    out = np.empty(r.shape[0])
+    for k in range(r.shape[0]):
+        third = 0.0
+        for j in range(1, jmax):
+            t = j / (jmax / r[k])
+            sz = (6.0 * _sw_inf(t, a) - 4.0 * _sw_inf(t - 1.0, a) - 4.0 * _sw_inf(t + 1.0, a)
+                  + _sw_inf(t - 2.0, a) + _sw_inf(t + 2.0, a))
+            third += 2.0 * (1.0 - j / jmax) * sz * sz
+        out[k] = (sz0 * sz0 * jmax) / (sz0 * sz0 + third)
+    return out
+
+
 def _edf_array(alpha, m, N):
     """edf_greenhall over arrays of alpha and m (same shape), N phase points.
 
@@ -445,24 +521,14 @@ def _edf_array(alpha, m, N):
     sel2 = (alpha == 2) & (np.ceil(r) > 2)
     out[sel2] = M[sel2] / (70.0 / 36.0 - 1.0 / r[sel2])
     # The long taus of an "all" list (r <= 3, J > J_MAX, alpha <= 0): the basic
-    # sum with J = M = J_MAX, S = J_MAX / r, F = inf, as a (taus x J_MAX) array
-    # expression in row blocks (one by one this was 90 % of an "all" analysis).
+    # sum with J = M = J_MAX, S = J_MAX / r, F = inf, compiled (as a numpy array
+    # expression it was a third of an "all" analysis at 1e5 samples).
     mid = np.isnan(out) & (J > _J_MAX) & ~(r > 3.0) & (alpha <= 0)
-    j = np.arange(1, _J_MAX, dtype=float)
-    wj = 2.0 * (1.0 - j / _J_MAX)
     for a in (0, -1, -2):
         idx = np.flatnonzero((mid & (alpha == a)).ravel())
-        if idx.size == 0:
-            continue
-        sz0 = float(_sz(0.0, np.inf, a))
-        flat_r = r.ravel()
-        vals = np.empty(idx.size)
-        for b in range(0, idx.size, 256):
-            sub = idx[b:b + 256]
-            mp = _J_MAX / flat_r[sub]
-            third = np.sum(wj * _sz(j[None, :] / mp[:, None], np.inf, a) ** 2, axis=1)
-            vals[b:b + 256] = (sz0 * sz0 * _J_MAX) / (sz0 * sz0 + third)
-        out.ravel()[idx] = vals  # out is a fresh contiguous array: ravel is a view
+        if idx.size:
+            sz0 = float(_sz(0.0, np.inf, a))
+            out.ravel()[idx] = _edf_mid(r.ravel()[idx], a, sz0, _J_MAX)  # out is fresh and contiguous: a view
     rest = np.isnan(out)
     for idx in zip(*np.nonzero(rest)):
         out[idx] = edf_greenhall(int(alpha[idx]), m[idx], N)
@@ -587,20 +653,52 @@ class AllanResult:
         Number of rate samples.
     notes : tuple of str
         What was done to the request (tau rounding, merging).
+    alpha_from_curve : bool
+        alpha was read from the curve ("auto"): the EDF is then kept non-increasing in tau.
+
+    ``edf``, ``adev_lo`` and ``adev_hi`` are computed on first access and kept.
     """
 
     taus: np.ndarray
     adev: np.ndarray
     m: np.ndarray
     n_clusters: np.ndarray
-    edf: np.ndarray
-    adev_lo: np.ndarray
-    adev_hi: np.ndarray
     alpha: np.ndarray
     confidence: float
     fs: float
     n_samples: int
     notes: tuple = field(default_factory=tuple)
+    #: Whether alpha was read from the curve (then the EDF is kept non-increasing in tau).
+    alpha_from_curve: bool = False
+
+    # The EDF and the interval are computed on first use (then kept): the
+    # chi-squared quantiles cost ~3 us each, more than the deviation itself for
+    # a long "all" list, and a caller that plots adev alone need not pay them.
+    @cached_property
+    def edf(self) -> np.ndarray:
+        """Equivalent degrees of freedom, like adev (Greenhall & Riley 2003)."""
+        alph = np.asarray(self.alpha).reshape(len(self.m), -1)
+        edf = _edf_array(alph, np.broadcast_to(self.m[:, None], alph.shape), self.n_samples + 1)
+        if self.alpha_from_curve:
+            # With the noise type read from the curve, never let the EDF rise with
+            # tau (it falls with m for any fixed type): a conservative guard
+            # against a misread slope.
+            edf = np.minimum.accumulate(edf, axis=0)
+        return edf.reshape(np.shape(self.alpha))
+
+    @cached_property
+    def _bounds(self) -> tuple:
+        return _interval(self.adev, self.edf, self.confidence)
+
+    @property
+    def adev_lo(self) -> np.ndarray:
+        """Lower bound of the chi-squared confidence interval at ``confidence``, like adev."""
+        return self._bounds[0]
+
+    @property
+    def adev_hi(self) -> np.ndarray:
+        """Upper bound of the chi-squared confidence interval at ``confidence``, like adev."""
+        return self._bounds[1]
 
     @property
     def avar(self) -> np.ndarray:
@@ -748,7 +846,7 @@ def allan_deviation(x, fs, taus="octave", *, alpha="auto", confidence=ONE_SIGMA)
     nchunk = max(1, min(4 * numba.get_num_threads(), n // max(len(ms), 1)))
     partial = np.empty((nchunk, len(ms)), dtype=np.float64)
     nterms = (n + 1 - 2 * ms).astype(np.float64)
-    gstart, gsize = _doubling_groups(ms)
+    gstart, gsize = _tau_groups(ms)
     adev = np.empty((len(ms), k))
     for j in range(k):
         # The phase kernel's sum of the column is the finiteness check (no pass of its own);
@@ -772,13 +870,6 @@ def allan_deviation(x, fs, taus="octave", *, alpha="auto", confidence=ONE_SIGMA)
 
     taus_s = ms / fs
     alph = _noise_types(alpha, taus_s, adev)
-    edf = _edf_array(alph, np.broadcast_to(ms[:, None], alph.shape), n + 1)
-    if isinstance(alpha, str):
-        # With the noise type read from the curve, never let the EDF rise with
-        # tau (it falls with m for any fixed type): a conservative guard
-        # against a misread slope.
-        edf = np.minimum.accumulate(edf, axis=0)
-    lo, hi = _interval(adev, edf, confidence)
 
     def shape(a):
         return a[:, 0].copy() if arr.ndim == 1 else a
@@ -788,12 +879,10 @@ def allan_deviation(x, fs, taus="octave", *, alpha="auto", confidence=ONE_SIGMA)
         adev=shape(adev),
         m=ms.copy(),
         n_clusters=(n + 1 - 2 * ms).astype(np.int64),
-        edf=shape(edf),
-        adev_lo=shape(lo),
-        adev_hi=shape(hi),
         alpha=shape(alph),
         confidence=float(confidence),
         fs=fs,
         n_samples=int(n),
         notes=tuple(notes),
+        alpha_from_curve=isinstance(alpha, str),
     )

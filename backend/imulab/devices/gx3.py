@@ -566,10 +566,17 @@ def _valid_offsets(buf, cand, lens):
         L = lens[buf[i]]
         if i + L > n:
             continue  # cut off (a shorter reply of another kind may still fit later)
+        w = buf[i:i + L]
         s = 0
-        for j in range(i, i + L - 2):
-            s += buf[j]
-        rx = (np.int64(buf[i + L - 2]) << 8) | np.int64(buf[i + L - 1])
+        if L == 31:
+            # 0xC2, the streamed record: a constant trip count lets LLVM unroll and
+            # vectorise the sum (3x faster than the variable-length loop below)
+            for j in range(29):
+                s += w[j]
+        else:
+            for j in range(L - 2):
+                s += w[j]
+        rx = (np.int64(w[L - 2]) << 8) | np.int64(w[L - 1])
         if (s & 0xFFFF) == rx:
             if i < reach:
                 overlap = True
@@ -628,6 +635,45 @@ def _c2_decode(rec: np.ndarray):
     timer = np.empty(n, np.int64)
     _jit(_c2_fields)(rows, little, accel, gyro, timer)
     return accel, gyro, timer
+
+
+def _c2_clock(timer, last_raw, last, restart_step, t0, first, period, ticks, t, gaps, restarts):
+    """:meth:`TimerUnwrapper.unwrap` and :func:`find_gaps` fused into one pass (compiled).
+
+    last_raw / last: the unwrapper's state (last_raw < 0: none yet); t0: the
+    decoder's first tick (< 0: this block's first); first: no record decoded
+    before (the first step is then not a gap). Fills ticks, t (s from t0),
+    gaps (rows: index, records missing, step in ticks) and the restart indices; returns (t0, number of gaps, number of restarts).
+    The same arithmetic as the numpy path: steps modulo 2**32, a step of half
+    the modulus or more is a restart (replaced by restart_step), ``missing =
+    rint(step / period) - 1`` where that is >= 1.
+    """
+    n = timer.shape[0]
+    prev = timer[0] if last_raw < 0 else last_raw
+    acc = timer[0] if last < 0 else last
+    ng = 0
+    nr = 0
+    for i in range(n):
+        st = (timer[i] - prev) % 4294967296
+        prev = timer[i]
+        if st >= 2147483648:
+            st = restart_step
+            restarts[nr] = i
+            nr += 1
+        acc += st
+        ticks[i] = acc
+        if period > 0.0 and not (first and i == 0):
+            k = np.rint(st / period)
+            if k >= 2.0:
+                gaps[ng, 0] = i
+                gaps[ng, 1] = np.int64(k) - 1
+                gaps[ng, 2] = st
+                ng += 1
+    if t0 < 0:
+        t0 = ticks[0]
+    for i in range(n):
+        t[i] = (ticks[i] - t0) / 62500.0
+    return t0, ng, nr
 
 
 def warm_up():
@@ -886,6 +932,37 @@ class SampleDecoder:
     def set_rate(self, rate_hz: float):
         self.period_ticks = TICK_HZ / float(rate_hz)
 
+    def _decode_compiled(self, fields, period, restart_step, discarded_bytes, host_time) -> SampleBlock:
+        """:meth:`decode` of a large block: timer unwrapping and the gap search in one compiled pass."""
+        accel, gyro, timer = fields
+        n = timer.size
+        u = self.unwrapper
+        ticks = np.empty(n, np.int64)
+        t = np.empty(n)
+        gaps = np.empty((n, 3), np.int64)
+        restarts = np.empty(n, np.int64)
+        t0, ng, nr = _jit(_c2_clock)(
+            timer, -1 if u.last_raw is None else u.last_raw, -1 if u.last is None else u.last, restart_step,
+            -1 if self.t0_ticks is None else self.t0_ticks, self.count == 0, float(period), ticks, t,
+            gaps, restarts)
+        u.last_raw = int(timer[-1])
+        u.last = int(ticks[-1])
+        self.t0_ticks = int(t0)
+        found = tuple(Gap(i, m, float(t[i] - st / TICK_HZ), float(t[i])) for i, m, st in gaps[:ng].tolist())
+        return self._block(t, accel, gyro, timer, ticks, found, restarts[:nr], discarded_bytes, host_time)
+
+    def _block(self, t, accel, gyro, timer, ticks, gaps, restarts, discarded_bytes, host_time) -> SampleBlock:
+        block = SampleBlock(
+            seq=self.count, t=t,
+            accel=accel, gyro=gyro, timer=timer, ticks=ticks, gaps=gaps,
+            restarts=tuple(int(i) for i in restarts), discarded_bytes=int(discarded_bytes),
+            host_time=time.time() if host_time is None else host_time)
+        self.count += len(block)
+        self.gaps += len(gaps)
+        self.missing += block.missing
+        self.restarts += len(restarts)
+        return block
+
     def decode(self, rec: np.ndarray, *, discarded_bytes: int = 0, host_time: float | None = None) -> SampleBlock:
         period = self.period_ticks or 0.0
         now = time.monotonic()
@@ -893,6 +970,8 @@ class SampleDecoder:
         restart_step = int(round(max(period, (now - self._last_host) * TICK_HZ if self._last_host else 0.0)))
         self._last_host = now
         fields = _c2_decode(rec)
+        if fields is not None and rec.size:
+            return self._decode_compiled(fields, period, restart_step, discarded_bytes, host_time)
         if fields is None:
             fields = (rec["accel"].astype(np.float64) * G, rec["rate"].astype(np.float64),
                       rec["timer"].astype(np.int64))
@@ -908,16 +987,7 @@ class SampleDecoder:
                 st[0] = 0
             idx, miss = find_gaps(st, period)
             gaps = tuple(Gap(int(i), int(m), float(t[i] - steps[i] / TICK_HZ), float(t[i])) for i, m in zip(idx, miss))
-        block = SampleBlock(
-            seq=self.count, t=t,
-            accel=accel, gyro=gyro, timer=timer, ticks=ticks, gaps=gaps,
-            restarts=tuple(int(i) for i in restarts), discarded_bytes=int(discarded_bytes),
-            host_time=time.time() if host_time is None else host_time)
-        self.count += len(block)
-        self.gaps += len(gaps)
-        self.missing += block.missing
-        self.restarts += len(restarts)
-        return block
+        return self._block(t, accel, gyro, timer, ticks, gaps, restarts, discarded_bytes, host_time)
 
 
 # --------------------------------------------------------------------------- driver
