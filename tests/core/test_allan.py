@@ -255,8 +255,8 @@ def test_kernels_load_from_the_disk_cache_in_a_new_process(tmp_path):
         "from imulab.core import allan\n"
         "x = np.random.default_rng(0).standard_normal(1000)\n"
         "allan.allan_deviation(x, 10.0)\n"
-        "allan.allan_deviation(np.column_stack([x, x]), 10.0, 'all')\n"
-        "ks = (allan._phase_into, allan._second_difference_sums_serial)\n"
+        "allan.allan_deviation(np.column_stack([x, x]), 10.0, 'all').adev_hi\n"
+        "ks = (allan._phase_into, allan._second_difference_sums_serial, allan._tau_groups, allan._edf_mid)\n"
         "print(json.dumps([[sum(k.stats.cache_hits.values()), sum(k.stats.cache_misses.values())] for k in ks]))\n"
     )
     out = subprocess.run([sys.executable, "-c", code], env=env, check=True, capture_output=True, text=True,

@@ -28,7 +28,9 @@ block (1024 samples): each block is read from memory once for every tau and
 the coinciding streams of an octave list hit the cache, and a run of doubling
 taus (m, 2m, 4m: octave lists, 1-2-4 of decade lists) is summed in one loop
 over its shared streams phase[i + k m] (the kernel is bound by loads: 5 for 3
-terms instead of 9); blocks are shared out over the threads (``prange``) when the problem is large (n x taus >= 4e7)
+terms instead of 9), and a run of twelve consecutive taus (an "all" list) in one loop that
+loads phase[i] once for its twelve terms (25 loads for 12 terms, not 36; that list is
+compute-bound, its streams stay in L1); blocks are shared out over the threads (``prange``) when the problem is large (n x taus >= 4e7)
 and the machine has a core free, else computed on the calling thread. Sums of squares are accumulated per
 block.
 ``bench/allan.py`` prints the speed and peak memory against allantools.
@@ -179,15 +181,16 @@ def _sum_d2_triple(p0, p1, p2, p4, p8):
 
 
 #: Group size that marks a run of consecutive taus (m, m + 1, ..., m + 7; doubling runs have <= 3).
-_RUN = 8
+_RUN = 12
 
 
 @numba.njit(cache=True, fastmath=True, nogil=True)
-def _sum_d2_run8(p0, p1, p2):
-    """The sums of the consecutive taus m .. m + 7 from p0 = phase[i], p1 = phase[i + m + q],
-    p2 = phase[i + 2 (m + q)]: phase[i] is loaded once for the eight terms (17 loads, not 24),
-    and the eight accumulators keep the vector units busy (an "all" list is compute-bound)."""
-    a0 = a1 = a2 = a3 = a4 = a5 = a6 = a7 = 0.0
+def _sum_d2_run(p0, p1, p2):
+    """The sums of the consecutive taus m .. m + 11 from p0 = phase[i], p1 = phase[i + m + q],
+    p2 = phase[i + 2 (m + q)]: phase[i] is loaded once for the 12 terms (25 loads, not 36),
+    and the accumulators keep the vector units busy (an "all" list is bound by loads and FMAs;
+    12 measured 6 % faster than 8, 16 spills registers)."""
+    a0 = a1 = a2 = a3 = a4 = a5 = a6 = a7 = a8 = a9 = a10 = a11 = 0.0
     for i in range(p0.shape[0]):
         c = p0[i]
         d = p2[i] - 2.0 * p1[i] + c
@@ -206,14 +209,22 @@ def _sum_d2_run8(p0, p1, p2):
         a6 += d * d
         d = p2[i + 14] - 2.0 * p1[i + 7] + c
         a7 += d * d
-    return a0, a1, a2, a3, a4, a5, a6, a7
+        d = p2[i + 16] - 2.0 * p1[i + 8] + c
+        a8 += d * d
+        d = p2[i + 18] - 2.0 * p1[i + 9] + c
+        a9 += d * d
+        d = p2[i + 20] - 2.0 * p1[i + 10] + c
+        a10 += d * d
+        d = p2[i + 22] - 2.0 * p1[i + 11] + c
+        a11 += d * d
+    return a0, a1, a2, a3, a4, a5, a6, a7, a8, a9, a10, a11
 
 
 @numba.njit(cache=True, nogil=True)
 def _tau_groups(ms):
     """Groups of taus summed in one loop, as (first index, size) arrays (ms ascending, unique).
 
-    A run of eight consecutive m (an "all" list, or a user's range) shares
+    A run of :data:`_RUN` consecutive m (an "all" list, or a user's range) shares
     phase[i] (size :data:`_RUN`); otherwise a run of up to three doubling taus
     (m, 2m, 4m: octave lists, and 1, 2, 4 x 10^k of decade lists) shares its
     streams phase[i + k m]; any other tau is a group of one.
@@ -241,8 +252,9 @@ def _tau_groups(ms):
 def _block_into(phase, ms, gstart, gsize, s, block, acc):
     """acc[j] += the terms i in [s, s + block) of tau ms[j], for every tau (see _second_difference_sums).
 
-    A run of doubling taus (m, 2m, 4m) is summed in one loop over the shared streams
-    up to where its longest tau's terms end; the shorter taus' remaining terms of the
+    A group of taus (a doubling run m, 2m, 4m or a run of consecutive taus, see
+    :func:`_tau_groups`) is summed in one loop over the shared streams up to where its
+    longest tau's terms end; the shorter taus' remaining terms of the
     block (near the end of the record) are summed one tau at a time.
     """
     big = phase.shape[0]
@@ -256,9 +268,10 @@ def _block_into(phase, ms, gstart, gsize, s, block, acc):
         lo = s
         if e > s:
             if size == _RUN:
-                r8 = _sum_d2_run8(phase[s:e], phase[s + m:e + m + 7], phase[s + 2 * m:e + 2 * m + 14])
+                rr = _sum_d2_run(phase[s:e], phase[s + m:e + m + _RUN - 1],
+                                 phase[s + 2 * m:e + 2 * m + 2 * _RUN - 2])
                 for q in range(_RUN):
-                    acc[j + q] += r8[q]
+                    acc[j + q] += rr[q]
             elif size == 3:
                 r3 = _sum_d2_triple(phase[s:e], phase[s + m:e + m], phase[s + 2 * m:e + 2 * m],
                                     phase[s + 4 * m:e + 4 * m], phase[s + 8 * m:e + 8 * m])
@@ -345,7 +358,8 @@ def warm_up(background: bool = False):
         th.start()
         return th
     x = np.sin(np.arange(64.0))
-    allan_deviation(x, 1.0)  # contiguous column
+    allan_deviation(x, 1.0).adev_hi  # contiguous column; the interval computed on first use
+    _edf_mid(np.array([2.0]), 0, 1.0, _J_MAX)  # the long taus' EDF (only long "all" lists reach it)
     allan_deviation(np.column_stack([x, x]), 1.0)  # strided columns of a 2-D record
     phase = np.empty(x.size + 1)
     _phase_into(x, phase, _BLOCK)
@@ -592,7 +606,7 @@ def _cluster_sizes(taus, n, fs):
             ms = (np.array([1, 2, 4])[None, :] * 10 ** np.arange(k + 1)[:, None]).ravel()
         else:
             ms = np.arange(1, m_max + 1)
-        ms = np.unique(ms[ms <= m_max]).astype(np.int64)
+        ms = ms[ms <= m_max].astype(np.int64)  # ascending and unique already (np.unique's hash: ~20 ms for 'all')
         return ms, notes
     req = np.atleast_1d(np.asarray(taus, dtype=float)).ravel()
     if req.size == 0:
