@@ -309,5 +309,6 @@ def test_compiled_clock_equals_the_numpy_clock():
         np.testing.assert_array_equal(out[size][0][:1500], out[3000][0][:1500])
         np.testing.assert_array_equal(out[size][1][:1500], out[3000][1][:1500])
         assert out[size][3] == out[3000][3] == [1500]
-        gaps = [g for g in out[size][2] if g[0] != 1500]
-        assert gaps == [g for g in out[3000][2] if g[0] != 1500] and len(gaps) > 20
+        # after the restart the times carry the host-clock step, which differs between runs
+        gaps = [g if g[0] < 1500 else g[:2] for g in out[size][2] if g[0] != 1500]
+        assert gaps == [g if g[0] < 1500 else g[:2] for g in out[3000][2] if g[0] != 1500] and len(gaps) > 20
