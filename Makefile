@@ -10,7 +10,7 @@ PG_URL  ?= postgresql+psycopg://postgres@127.0.0.1:5432/test
 
 .PHONY: setup run test test-sqlite test-postgres bench chromium postgres clean
 
-KERNELS := backend/imulab/core/allan.py backend/imulab/core/nav.py backend/imulab/devices/gx3.py
+KERNELS := backend/imulab/core/allan.py backend/imulab/core/nav.py backend/imulab/devices/gx3.py backend/imulab/core/fastcsv.py
 WARM    := $(VENV)/.warm
 
 setup: $(STAMP) $(WARM)
@@ -18,7 +18,7 @@ setup: $(STAMP) $(WARM)
 # Compile the numba kernels once into their on-disk cache (__pycache__) so that no
 # request of a server pays the compilation (~1 s); redone when a kernel changes.
 $(WARM): $(STAMP) $(KERNELS)
-	$(BIN)/python -c "from imulab.core import allan, nav; from imulab.devices import gx3; allan.warm_up(); nav.warm_up(); gx3.warm_up()"
+	$(BIN)/python -c "from imulab.core import allan, fastcsv, nav; from imulab.devices import gx3; allan.warm_up(); nav.warm_up(); gx3.warm_up(); fastcsv.warm_up()"
 	touch $(WARM)
 
 $(STAMP): pyproject.toml

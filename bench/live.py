@@ -44,6 +44,7 @@ import threading
 import time
 
 import numpy as np
+import orjson
 
 
 def _sim_host(links, conn):
@@ -113,10 +114,29 @@ def _start_server(tmp: str):
     raise RuntimeError(f"the server did not start; see {tmp}/server.log")
 
 
+class _SchedProbe(threading.Thread):
+    """How late this machine wakes a sleeping thread of this (niced) process: sleeps of 1 ms, the overshoot
+    of each (ms). What every thread of the path (reader, event loop, client) pays per wake-up under load,
+    none of it our code's."""
+
+    def __init__(self):
+        super().__init__(daemon=True)
+        self.late: list[float] = []
+        self.stop = threading.Event()
+
+    def run(self):
+        while not self.stop.is_set():
+            t0 = time.monotonic()
+            time.sleep(0.001)
+            self.late.append((time.monotonic() - t0 - 0.001) * 1e3)
+
+
 async def _ws_clients(base: str, token: str, ids: list[str], seconds: float, out: list[list]):
-    """One WebSocket per device for ``seconds``; ``out[i]`` gets (recv monotonic, message) of device i."""
+    """One WebSocket per device for ``seconds``; ``out[i]`` gets (recv monotonic, message) of device i.
+
+    The receive loop only timestamps and keeps the frame; it is parsed afterwards, so the client's own
+    JSON work does not delay the next receipt."""
     import asyncio
-    import json
 
     from websockets.asyncio.client import connect
 
@@ -126,7 +146,7 @@ async def _ws_clients(base: str, token: str, ids: list[str], seconds: float, out
         async with connect(f"{ws_base}/api/devices/{did}/live?hz=50", max_size=None,
                            additional_headers={"Authorization": f"Bearer {token}"}) as ws:
             async for raw in ws:
-                out[i].append((time.monotonic(), json.loads(raw)))
+                out[i].append((time.monotonic(), raw))
 
     tasks = [asyncio.create_task(client(i, d)) for i, d in enumerate(ids)]
     await asyncio.sleep(seconds)
@@ -171,9 +191,18 @@ def server_main(args):
                   f"REST, each recorded into the database and watched over a WebSocket, {args.seconds:g} s "
                   f"(load average at start {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)")
             got = [[] for _ in ids]
+            probe = _SchedProbe()
+            probe.start()
+            load0 = os.getloadavg()[0]
+            me0 = resource.getrusage(resource.RUSAGE_SELF)
             cpu0, w0 = _cpu_s(proc.pid), time.monotonic()
             asyncio.run(_ws_clients(base, token, ids, args.seconds, got))
             cpu1, w1 = _cpu_s(proc.pid), time.monotonic()
+            me1 = resource.getrusage(resource.RUSAGE_SELF)
+            probe.stop.set()
+            load1 = os.getloadavg()[0]
+            got = [[(t, orjson.loads(raw)) for t, raw in g] for g in got]
+            wall_offset = time.time() - time.monotonic()  # host_time and sent_at are time.time()
             stopped = [c.post(f"/api/recordings/{r}/stop", timeout=120).json() for r in recs]
             stopped = [r if "samples" in r else {"samples": 0, "chunks": 0, "missing": 0, "gaps": 0,
                                                   "status": f"stop refused: {str(r)[:80]}"} for r in stopped]
@@ -187,7 +216,7 @@ def server_main(args):
         shutil.rmtree(tmp, ignore_errors=True)
 
     lost = covered = sent_n = msgs = breaks = dropped = 0
-    newest, oldest = [], []
+    newest, oldest, per_record, to_read, to_send, to_client = [], [], [], [], [], []
     for i, (st, stime, _) in enumerate(logs):
         data = [(t, m) for t, m in got[i] if m["type"] == "data"]
         dropped += max([m.get("dropped", 0) for _, m in got[i] if m["type"] == "stats"], default=0)
@@ -206,8 +235,23 @@ def server_main(args):
             return np.where(ok, stt[idx], np.nan)
 
         recv = np.array([t for t, _ in data])
-        newest.append(recv - sent_at(np.array([m["timer_last"] for _, m in data])))
+        sent_last = sent_at(np.array([m["timer_last"] for _, m in data]))
+        newest.append(recv - sent_last)
         oldest.append(recv - sent_at(np.array([m["timer_first"] for _, m in data])))
+        # Where the newest record's time went: pty write -> block decoded (reader: the block's wait and the
+        # thread's wake-up), -> frame sent (hub, event loop, message batching, JSON), -> client's receipt.
+        host = np.array([m["host_time"] for _, m in data]) - wall_offset
+        sent = np.array([m["sent_at"] for _, m in data]) - wall_offset
+        to_read.append(host - sent_last)
+        to_send.append(sent - host)
+        to_client.append(recv - sent)
+        # Every record's own latency: the records a message covers are those the unit sent from its
+        # first to its last timer (in send order).
+        where = {int(v): j for j, v in enumerate(st)}
+        for t_recv, m in data:
+            a, b = where.get(int(m["timer_first"])), where.get(int(m["timer_last"]))
+            if a is not None and b is not None and b >= a:
+                per_record.append(t_recv - stime[a:b + 1])
         # Records the unit sent between the first and the last record the client saw, vs. covered.
         first = np.flatnonzero(st == data[0][1]["timer_first"])
         last = np.flatnonzero(st == data[-1][1]["timer_last"])
@@ -224,9 +268,27 @@ def server_main(args):
     print(f"  WebSocket: {msgs} data messages ({msgs / dur / len(ids):.1f} per second per unit), records covered "
           f"{covered} of {sent_n} sent in their span, lost {lost} (target 0), seq breaks {breaks}, "
           f"display-skipped {dropped}")
-    print(f"  latency pty write -> browser message: newest record p50 {np.percentile(newest, 50):.1f} ms, "
+    rec = np.concatenate(per_record) * 1e3 if per_record else np.zeros(1)
+    rec = rec[np.isfinite(rec)]
+    pct = lambda a: f"p50 {np.percentile(a, 50):.1f} / p95 {np.percentile(a, 95):.1f} ms"  # noqa: E731
+    print(f"  latency pty write -> client receipt, every record: p50 {np.percentile(rec, 50):.1f} ms, "
+          f"p95 {np.percentile(rec, 95):.1f} ms, p99 {np.percentile(rec, 99):.1f} ms, max {rec.max():.1f} ms "
+          f"(target p95 <= 50 ms; {len(rec)} records)")
+    print(f"    per message: newest record p50 {np.percentile(newest, 50):.1f} ms, "
           f"p95 {np.percentile(newest, 95):.1f} ms; oldest record p50 {np.percentile(oldest, 50):.1f} ms, "
-          f"p95 {np.percentile(oldest, 95):.1f} ms, max {oldest.max():.1f} ms (target p95 <= 100 ms)")
+          f"p95 {np.percentile(oldest, 95):.1f} ms, max {oldest.max():.1f} ms")
+    from imulab.app.devices.live import MAX_MESSAGES_HZ
+    from imulab.devices.manager import DeviceManager
+
+    dm_block_s, MAX_HZ = DeviceManager().block_s, MAX_MESSAGES_HZ
+    parts = [np.concatenate(x) * 1e3 if x else np.zeros(1) for x in (to_read, to_send, to_client)]
+    parts = [x[np.isfinite(x)] for x in parts]
+    print(f"    newest record's stages: pty write -> block decoded {pct(parts[0])} (block {dm_block_s * 1e3:.0f} ms), "
+          f"-> frame sent {pct(parts[1])} (frames at most {MAX_HZ:g}/s), -> client {pct(parts[2])}")
+    late = np.array(probe.late) if probe.late else np.zeros(1)
+    print(f"    this machine's wake-up delay (a 1 ms sleep in the client, niced as run): p50 "
+          f"{np.percentile(late, 50):.2f} ms, p95 {np.percentile(late, 95):.2f} ms, p99 "
+          f"{np.percentile(late, 99):.2f} ms; load average {load0:.1f} -> {load1:.1f} on {os.cpu_count()} cores")
     print(f"  recordings: samples {[r['samples'] for r in stopped]}, chunks {[r['chunks'] for r in stopped]}, "
           f"missing {sum(r['missing'] for r in stopped)}, gaps {sum(r['gaps'] for r in stopped)}, statuses "
           f"{sorted({r['status'] for r in stopped})}")
@@ -234,13 +296,16 @@ def server_main(args):
           f"{sum(s['discarded_bytes'] for s in stats)}, reconnects {sum(s['reconnects'] for s in stats)}, stalls "
           f"{sum(s['stalls'] for s in stats)}")
     cpu = (cpu1 - cpu0) / dur * 100
-    print(f"  CPU: server {cpu:.1f} % of one core ({cpu / len(ids):.2f} % per unit: reader, recorder, WebSocket); "
-          f"simulators {sim_cpu / dur * 100:.1f} % (whole life); this client process not counted")
+    rate = args.units * args.rate
+    me = (me1.ru_utime + me1.ru_stime - me0.ru_utime - me0.ru_stime) / dur * 100
+    print(f"  CPU: server {cpu:.1f} % of one core ({cpu / len(ids):.2f} % per unit: reader, recorder, WebSocket; "
+          f"{(cpu1 - cpu0) / (rate * dur) * 1e6:.1f} us per record at {rate:g} records/s), simulators "
+          f"{sim_cpu / dur * 100:.1f} % (whole life), this client {me:.1f} % (receipt only)")
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--units", type=int, default=8)
+    ap.add_argument("--units", type=int, default=32)
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--rate", type=float, default=200.0)
     ap.add_argument("--server", action="store_true", help="through imulab serve: REST, recording and WebSockets")

@@ -84,14 +84,53 @@ def one_upload(page, base, drive, csv, log, name) -> dict:
     page.wait_for_function(f"() => {list(FIGURES)}.every((id) => id in window.__marks"
                            " || !document.querySelector(`[data-testid='${id}']`))", timeout=600_000)
     res = page.evaluate("""() => {
+      const timing = (e) => Object.fromEntries((e.serverTiming || []).map((x) => [x.name, x.duration]));
       const e = performance.getEntriesByType('resource').find((r) => r.name.endsWith('/api/replays/upload'));
-      return { start: e.requestStart || e.startTime, end: e.responseEnd, marks: window.__marks,
-               gl: document.querySelectorAll('.js-plotly-plot .gl-container canvas').length,
-               polls: performance.getEntriesByType('resource').filter((r) => /\\/api\\/replays\\/\\d+\\?/.test(r.name)).length };
+      const looks = performance.getEntriesByType('resource').filter((r) => /\\/api\\/replays\\/\\d+(\\?|$)/.test(r.name))
+        .map((r) => ({ start: r.startTime, first_byte: r.responseStart, end: r.responseEnd, server: timing(r),
+                       bytes: r.encodedBodySize }));
+      return { start: e.requestStart || e.startTime, end: e.responseEnd, sent: e.responseStart, server: timing(e),
+               marks: window.__marks, looks,
+               gl: document.querySelectorAll('.js-plotly-plot .gl-container canvas').length };
     }""")
     first = min(res["marks"].values())
+    rid = up.value.json()["id"]
     return {"status": up.value.status, "click": t_click, "start": res["start"], "end": res["end"], "first": first,
-            "last": max(res["marks"].values()), "marks": res["marks"], "gl": res["gl"], "polls": res["polls"]}
+            "last": max(res["marks"].values()), "marks": res["marks"], "gl": res["gl"], "looks": res["looks"],
+            "server": res["server"], "id": rid, "polls": len(res["looks"])}
+
+
+def stages(r: dict, job_s: float | None) -> str:
+    """Where the time from the click to the first plot went (page clock; server stages from Server-Timing)."""
+    ms = lambda a, b: (b - a) / 1e3  # noqa: E731
+    sv = r["server"]
+    done = r["looks"][-1] if r["looks"] else None
+    lines = [f"    upload request {ms(r['start'], r['end']):.2f} s: body sent and multipart form parsed "
+             f"{sv.get('form', float('nan')) / 1e3:.2f} s, files read {sv.get('read', float('nan')) / 1e3:.2f} s, "
+             f"CSV + NMEA parsed and checked {sv.get('parse', float('nan')) / 1e3:.2f} s, capture stored and job "
+             f"queued {sv.get('store', float('nan')) / 1e3:.2f} s"]
+    if done is not None:
+        first_look = r["looks"][0]
+        lines.append(f"    answer -> first look at the replay {ms(r['end'], first_look['start']):.2f} s; job (queued -> "
+                     f"done, server clock) {job_s if job_s is not None else float('nan'):.2f} s; {len(r['looks'])} "
+                     f"looks; done -> the look that saw it <= {ms(r['end'], done['start']) - (job_s or 0):.2f} s")
+        lines.append(f"    the look that saw it done: {ms(done['start'], done['end']):.2f} s (render "
+                     f"{done['server'].get('render', float('nan')) / 1e3:.2f} s, {done['bytes'] / 1e6:.2f} MB), "
+                     f"then decode + figures -> first plot {ms(done['end'], r['first']):.2f} s")
+    return "\n".join(lines)
+
+
+def job_seconds(base, headers, rid) -> float | None:
+    """The replay's created -> finished (server clock): the job's queue wait, computation and storing."""
+    import datetime
+
+    import httpx
+
+    r = httpx.get(f"{base}/api/replays/{rid}", params={"max_points": 100}, headers=headers, timeout=60).json()
+    if not r.get("finished_at"):
+        return None
+    t = [datetime.datetime.fromisoformat(r[k].replace("Z", "+00:00")) for k in ("created_at", "finished_at")]
+    return (t[1] - t[0]).total_seconds()
 
 
 def main(argv=None):
@@ -124,6 +163,7 @@ def main(argv=None):
                       f"replay, wall {time.monotonic() - w0:.1f} s")
                 print(f"  upload end -> first plot <= {ms('start', 'first'):.2f} s (from the request's start; "
                       f"target <= 5 s); load average now {os.getloadavg()[0]:.1f}")
+                print(stages(r, job_seconds(base, headers, r["id"])))
             browser.close()
 
 

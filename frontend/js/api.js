@@ -309,7 +309,7 @@ export const api = {
   compareWavelets: (body, opts) => request("/api/denoise/compare-wavelets", { method: "POST", body, ...opts }),
   // navigation replays
   replays: (opts) => request("/api/replays", opts),
-  replay: (id, { max_points } = {}, opts) => request(`/api/replays/${enc(id)}${q({ max_points })}`, opts),
+  replay: (id, { max_points, wait_s } = {}, opts) => request(`/api/replays/${enc(id)}${q({ max_points, wait_s })}`, opts),
   /** A drive from files (FormData: capture CSV, NMEA log, start); `onProgress(fraction)` while it uploads. */
   uploadReplay: (form, opts) => upload("/api/replays/upload", form, opts),
 };

@@ -80,13 +80,14 @@ class NoCacheStatic(StaticFiles):
 def _warm_kernels() -> None:
     try:
         # imported here, in the warm-up thread: loading numba and its kernels is what it takes off the start
-        from ..core import allan, nav
+        from ..core import allan, fastcsv, nav
         # (gx3's decoder is a numba kernel too)
         from ..devices import gx3
 
         allan.warm_up()
         nav.warm_up()
         gx3.warm_up()
+        fastcsv.warm_up()  # the capture CSV reader of the uploads
     except Exception:  # a cold cache only costs the first request its compilation
         logging.getLogger(__name__).warning("numba kernels not warmed", exc_info=True)
 

@@ -38,6 +38,7 @@ class RequestLog:
         scope.setdefault("state", {})["request_id"] = rid
         token = REQUEST_ID.set(rid)
         t0 = time.perf_counter()
+        scope["state"]["started"] = t0  # a handler's Server-Timing counts the body's receipt from here
         status = [None]
 
         async def send_with_id(message):

@@ -25,6 +25,7 @@ from typing import TextIO
 
 import numpy as np
 
+from . import fastcsv
 from .errors import InputError
 
 __all__ = ["COLUMNS", "HEADER", "CaptureTable", "format_rows", "write", "read"]
@@ -76,8 +77,12 @@ def write(fh: TextIO, rows: np.ndarray | None = None, *, header: bool = True) ->
         fh.write(format_rows(rows))
 
 
-def read(data: bytes | str, *, field: str = "file", allow_no_t: bool = False, fast_rows=None) -> CaptureTable:
+def read(data: bytes | str, *, field: str = "file", allow_no_t: bool = False) -> CaptureTable:
     """Parse a capture CSV; every problem is an :class:`InputError` on ``field`` saying what to fix.
+
+    The rows are read by :func:`imulab.core.fastcsv.parse_rows` (one compiled pass, the doubles nearest
+    the decimals); a file it refuses (``nan``, spaces, a ragged row, 17-digit values) is read by
+    ``numpy.loadtxt``, whose messages name the problem. The checks below apply either way.
 
     Parameters
     ----------
@@ -87,30 +92,27 @@ def read(data: bytes | str, *, field: str = "file", allow_no_t: bool = False, fa
         The name of the input in the error messages (``"file"``, ``"imu"``).
     allow_no_t : bool
         Also accept ``ax,ay,az,gx,gy,gz`` (no t column).
-    fast_rows : callable, optional
-        ``fast_rows(body, width)`` -> the rows as an ``(n, width)`` array, or None when it cannot tell (then
-        ``numpy.loadtxt`` reads them, with its messages); the checks below apply either way. The app passes a
-        JSON parser's (an hour at 200 Hz in a fraction of loadtxt's time).
 
     Returns
     -------
     CaptureTable
         With t strictly increasing and every value finite.
     """
-    text = data.decode("utf-8", errors="replace") if isinstance(data, bytes | bytearray) else data
-    text = text.lstrip("\ufeff")
-    header = [h.strip().lower() for h in text.split("\n", 1)[0].split(",")]
+    raw = bytes(data) if isinstance(data, bytes | bytearray) else data.encode("utf-8")
+    raw = raw[3:] if raw.startswith(b"\xef\xbb\xbf") else raw  # a byte-order mark
+    first, _, body = raw.partition(b"\n")
+    header = [h.strip().lower() for h in first.decode("utf-8", errors="replace").split(",")]
     with_t = header == list(COLUMNS)
     if not with_t and not (allow_no_t and header == list(COLUMNS[1:])):
         also = f" or {HEADER_NO_T}" if allow_no_t else ""
         raise InputError(field, f"the first line must be the header {HEADER} (as `imulab capture` writes){also}; "
                                 f"got {','.join(header)[:60]!r}")
-    body = text.split("\n", 1)[1] if "\n" in text else ""
     if not body.strip():
         raise InputError(field, "the file has a header but no rows of samples")
-    rows = fast_rows(body, len(header)) if fast_rows is not None else None
+    rows = fastcsv.parse_rows(body, len(header))
     if rows is None:
         try:
+            text = raw.decode("utf-8", errors="replace")
             rows = np.loadtxt(io.StringIO(text), delimiter=",", skiprows=1, ndmin=2)
         except ValueError as exc:
             raise InputError(field, f"could not read the CSV: {exc}") from None

@@ -103,6 +103,9 @@ G = G0
 BAUDS = (115200, 230400, 460800, 921600)
 #: Maximum continuous output rate for a 31-byte record at each baud (manual).
 MAX_RATE_HZ_31B = {115200: 250.0, 230400: 333.0, 460800: 500.0, 921600: 1000.0}
+#: Longest pause of :meth:`GX3Driver.read_records` between two reads while a block gathers, s (2.3 KB at
+#: 921600 baud, well inside a UART's 4 KiB kernel buffer).
+GATHER_S = 0.025
 #: Mode numbers of 0xD4.
 MODES = {1: "active", 2: "continuous", 3: "idle", 4: "sleep", 5: "deep sleep"}
 
@@ -1362,20 +1365,29 @@ class GX3Driver:
         self._pending.clear()
         self._pending_discard = 0
         end = time.monotonic() + duration
+        chunks = []
         while True:
             data = self._read_raw()
             if data:
-                p = self.parser.feed(data)
-                discarded += p.discarded
-                self._garbage_since_valid += p.discarded
-                r = p.records.get(self.streaming)
-                if r is not None:
-                    parts.append(r)
-                    self._last_valid = time.monotonic()
-                    self._garbage_since_valid = 0
+                chunks.append(data)
             now = time.monotonic()
             if now >= end:
                 break
+            if data:
+                # Let the block's bytes gather: a few reads and one parse per block, not a read and a parser
+                # call per record (at 32 units x 200 Hz those kept the GIL busy). At most GATHER_S at a time:
+                # a real UART's 4 KiB kernel buffer holds ~0.35 s at 115200 baud, 44 ms at 921600,
+                # and it drops, not blocks.
+                time.sleep(min(end - now, GATHER_S))
+        if chunks:
+            p = self.parser.feed(b"".join(chunks))
+            discarded += p.discarded
+            self._garbage_since_valid += p.discarded
+            r = p.records.get(self.streaming)
+            if r is not None:
+                parts.append(r)
+                self._last_valid = time.monotonic()
+                self._garbage_since_valid = 0
         if not parts:
             stalled = time.monotonic() - self._last_valid
             if stalled > self.stall_s:

@@ -83,10 +83,22 @@ export function drawable(traces) {
   return traces.map((trace) => decimateTrace(trace));
 }
 
-/** Draw (or redraw) a figure into `el`. Returns the Plotly graph div. */
-export async function plot(el, traces, layout = {}, config = {}) {
-  const Plotly = await loadPlotly();
-  return Plotly.react(el, drawable(traces), themed(layout), { ...CONFIG, ...config });
+/** The figures waiting to be drawn, one after the other (see plot). */
+let drawing = Promise.resolve();
+const nextTask = () => new Promise((resolve) => { setTimeout(resolve, 0); });
+
+/**
+ * Draw (or redraw) a figure into `el`. Returns the Plotly graph div.
+ *
+ * Figures are drawn one per task, in the order asked, so the browser can
+ * show the first (a page's main figure) before it draws the next: a replay's
+ * four figures of an hour would otherwise all appear only once the last is done.
+ */
+export function plot(el, traces, layout = {}, config = {}) {
+  const done = drawing.then(nextTask).then(loadPlotly)
+    .then((Plotly) => Plotly.react(el, drawable(traces), themed(layout), { ...CONFIG, ...config }));
+  drawing = done.catch(() => {});
+  return done;
 }
 
 /** Free a figure's listeners (call when its page goes away). */

@@ -9,7 +9,8 @@
 // fixes); the alignment (levelling eq. 28-29, heading), the mounting estimate
 // (eq. 23-25), the checks and the NMEA lines that never reached the filter.
 //
-// A queued or running replay shows a progress bar and is polled until done.
+// A queued or running replay shows a progress bar and is long-polled until done
+// (GET ?wait_s: the answer comes when the job ends, or after a second for the progress).
 // Trajectories are fetched decimated (?max_points=MAX_POINTS, every k-th
 // sample), which keeps the lines' shape; the drift table is the server's, from
 // every stored sample.
@@ -25,12 +26,15 @@ import { breadcrumbs, card, pageHead } from "../widgets/page.js";
 import { progressBar } from "../widgets/progress.js";
 import { propsCard, summaryItem } from "../widgets/props.js";
 import { fieldLabel } from "../plain.js";
+import { loadPlotly } from "../plots/plotly.js";
 import {
   SOLUTIONS, attitudeFigure, errorFigure, hasVariants, trajectoryFigure, uncertaintyFigure,
 } from "../plots/nav.js";
 
 /** Points per line asked of the API for display (GET ?max_points). */
 export const MAX_POINTS = 4000;
+/** Longest wait of one look at a pending replay (GET ?wait_s: answered at once when the job ends). */
+const WAIT_S = 1;
 import { POLL_MS, RAD_TO_DEG_H } from "../constants.js";
 import { poll, STOP, transient } from "../poll.js";
 /** The study's filter, what the server uses for the "denoised" variants unless the replay asked for another. */
@@ -368,6 +372,8 @@ function drawDone(body, r, ctx) {
 }
 
 function drawPending(body, r) {
+  // The plotting library (~5 MB of script) loads while the job runs, not after it.
+  loadPlotly().catch(() => {}); // a failure shows on the figures themselves
   const queued = r.status === "queued";
   const pct = Math.round((r.progress || 0) * 100);
   replace(body,
@@ -403,13 +409,16 @@ export default {
     let drawnPending = false;
 
     async function look() {
-      const r = await api.replay(id, { max_points: MAX_POINTS }, { signal: ctx.signal });
+      // Once it is known to be pending, each look is a long poll: the server answers as soon as the job
+      // ends (or after WAIT_S, for the progress), so the figures come within a tenth of a second of it.
+      const wait = drawnPending ? WAIT_S : undefined;
+      const r = await api.replay(id, { max_points: MAX_POINTS, wait_s: wait }, { signal: ctx.signal });
       if (!ctx.isCurrent()) return STOP;
       replace(crumbs, breadcrumbs([["Replays", "#/replays"], [r.name || `Replay ${r.id}`]]));
       if (isPending(r)) {
         drawPending(body, r);
         drawnPending = true;
-        return undefined;
+        return 0; // the next look is a long poll: at once
       }
       if (r.status === "failed") {
         drawFailed(body, r);

@@ -14,6 +14,7 @@ import { card, pageHead } from "../widgets/page.js";
 import { progressBar } from "../widgets/progress.js";
 import { M_DECIMALS, hasTruthDrift, isPending, replayStatus, solutionLabel } from "./replay.js";
 import { plainText } from "../plain.js";
+import { loadPlotly } from "../plots/plotly.js";
 
 import { CSV_HEADER, POLL_MS } from "../constants.js";
 import { poll, STOP } from "../poll.js";
@@ -173,6 +174,7 @@ function uploadForm(ctx) {
     }
 
     submit.disabled = true;
+    loadPlotly().catch(() => {}); // the replay's figures need it: load it while the files go up
     const sizeMb = (imuFile.size + (nmeaFile ? nmeaFile.size : 0)) / 1e6;
     const text = h("p", { class: "muted small" }, `Uploading ${num(sizeMb, 1)} MB\u2026`);
     const bar = progressBar(0, { label: "Upload progress", testid: "upload-progress" });

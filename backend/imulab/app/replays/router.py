@@ -1,8 +1,12 @@
 from __future__ import annotations
 
+import time
+
 from fastapi import APIRouter, File, Form, Query, Request, Response, UploadFile
+from starlette.concurrency import run_in_threadpool
 
 from ..params import IdPath
+from ..timing import server_timing
 from ..auth.deps import AnyRole, Idem, SessionDep, Writer
 from ..strict_json import StrictJSONRoute
 from . import demo, job, service, uploads  # noqa: F401  (job registers the replay job)
@@ -40,12 +44,23 @@ async def upload_replay(request: Request, session: SessionDep, principal: Writer
                         yaw_deg: float | None = Form(None), static_s: float = Form(...),
                         compare: bool = Form(False), name: str | None = Form(None),
                         unit: str | None = Form(None), apply_calibration: bool = Form(False)):
-    body, samples = uploads.body_from_files(await imu.read(), await nmea.read() if nmea is not None else b"",
-                                            lat_deg=lat_deg, lon_deg=lon_deg, alt_m=alt_m, yaw_deg=yaw_deg,
-                                            static_s=static_s, compare=compare,
-                                            name=name or (imu.filename or "")[:120] or None,
-                                            unit=unit or None, apply_calibration=apply_calibration)
-    return service.create(session, body, principal, request.app.state.jobs, samples=samples)
+    marks = [getattr(request.state, "started", None), time.perf_counter()]  # the form received and parsed
+    imu_bytes, nmea_bytes = await imu.read(), await nmea.read() if nmea is not None else b""
+    marks.append(time.perf_counter())
+
+    def parse_and_store():  # CPU and database work: on a worker thread, not the event loop
+        body, samples = uploads.body_from_files(imu_bytes, nmea_bytes,
+                                                lat_deg=lat_deg, lon_deg=lon_deg, alt_m=alt_m, yaw_deg=yaw_deg,
+                                                static_s=static_s, compare=compare,
+                                                name=name or (imu.filename or "")[:120] or None,
+                                                unit=unit or None, apply_calibration=apply_calibration)
+        marks.append(time.perf_counter())
+        return service.create(session, body, principal, request.app.state.jobs, samples=samples)
+
+    response = await run_in_threadpool(parse_and_store)
+    marks.append(time.perf_counter())
+    response.headers["Server-Timing"] = server_timing(marks, ("form", "read", "parse", "store"))
+    return response
 
 
 @router.get("/api/replays", summary="Replays, newest first (summaries)")
@@ -56,6 +71,15 @@ def list_replays(session: SessionDep, principal: AnyRole) -> list[ReplaySummary]
 @router.get("/api/replays/{replay_id:int}", summary="One replay (trajectories decimated to max_points for display)",
             response_model=ReplayPublic)
 def get_replay(replay_id: IdPath, session: SessionDep, principal: AnyRole,
-               max_points: int | None = Query(None, ge=100, le=200_000)):
+               max_points: int | None = Query(None, ge=100, le=200_000),
+               wait_s: float = Query(0.0, ge=0.0, le=service.MAX_WAIT_S,
+                                     description="A long poll: answer when the replay is done or failed, or "
+                                                 "after this many seconds (at most 5)")):
     # Rendered by the service from the stored arrays in one pass (replays/packed.py), not through the model.
-    return Response(service.get(session, replay_id, max_points=max_points), media_type="application/json")
+    marks = [time.perf_counter()]
+    service.wait_finished(session, replay_id, wait_s)
+    marks.append(time.perf_counter())
+    body = service.get(session, replay_id, max_points=max_points)
+    marks.append(time.perf_counter())
+    return Response(body, media_type="application/json",
+                    headers={"Server-Timing": server_timing(marks, ("wait", "render"))})

@@ -33,6 +33,9 @@ from .schemas import ReplayCreate, ReplaySummary
 INLINE_MAX_SAMPLES = 100_000
 #: Trajectory samples kept per solution in the stored result.
 STORE_POINTS = 20_000
+#: Longest wait of a long poll (GET ?wait_s), and how often the row's status is read meanwhile, s.
+MAX_WAIT_S = 5.0
+WAIT_POLL_S = 0.1
 OPTION_KEYS = ("denoise", "mounting", "lever_arm", "heading", "declination_deg", "speed_threshold")
 
 
@@ -204,6 +207,13 @@ def create(session: Session, body: ReplayCreate, principal, runner, idem: Idempo
     if not inline:
         submit_after_commit(runner, "replay", row.id)
     return response
+
+
+def wait_finished(session: Session, replay_id: int, wait_s: float) -> None:
+    """Return once the replay is finished, or after ``wait_s`` (at most MAX_WAIT_S): a long poll, so a page
+    sees a job's end within WAIT_POLL_S rather than at its next look."""
+    if wait_s > 0:
+        repository.wait_finished(session, replay_id, min(float(wait_s), MAX_WAIT_S), WAIT_POLL_S)
 
 
 def get(session: Session, replay_id: int, *, max_points: int | None = None) -> bytes:

@@ -9,12 +9,11 @@ from pydantic import ValidationError
 
 from ...core import capture_csv
 from ...core.errors import InputError
-from ..jsonarrays import csv_rows
 from .schemas import ReplayCreate
 
 def parse_capture_csv(data: bytes) -> np.ndarray:
     """``(n, 7)`` rows t, ax..gz of a capture CSV (:mod:`imulab.core.capture_csv`), errors naming ``imu``."""
-    return capture_csv.read(data, field="imu", fast_rows=csv_rows).rows
+    return capture_csv.read(data, field="imu").rows
 
 
 def parse_nmea_log(data: bytes) -> list[list]:
