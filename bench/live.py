@@ -181,6 +181,10 @@ def server_main(args):
                 if r.status_code != 201:
                     raise RuntimeError(f"POST /api/devices {link}: {r.status_code} {r.text[:300]}")
                 ids.append(r.json()["id"])
+                for _ in range(300):  # a loaded machine may take a while to the first streamed block
+                    if c.get(f"/api/devices/{ids[-1]}").json().get("status") == "streaming":
+                        break
+                    time.sleep(0.1)
                 serial = f"BENCH-{i}"
                 c.post("/api/units", json={"serial": serial, "model": "3DM-GX3-25"}).raise_for_status()
                 r = c.post(f"/api/units/{serial}/recordings",

@@ -73,6 +73,12 @@ def one_upload(page, base, drive, csv, log, name) -> dict:
         page.fill(f"#replay-{key}", f"{init[key]}")
     page.fill("#replay-static_s", f"{drive.static_s}")
     page.fill("#replay-name", name)
+    server_pid = getattr(page, "_bench_server_pid", None)
+    browsers = _descendants(os.getpid()) - ({server_pid} | _descendants(server_pid or -1))
+    cpu0 = (_cpu_s([server_pid]), _cpu_s(browsers))
+    cdp = page.context.new_cdp_session(page)
+    cdp.send("Performance.enable")
+    task0 = {m["name"]: m["value"] for m in cdp.send("Performance.getMetrics")["metrics"]}
     page.evaluate("() => { window.__marks = {}; performance.clearResourceTimings(); }")
     t_click = page.evaluate("() => performance.now()")
     with page.expect_response(lambda r: r.url.endswith("/api/replays/upload"), timeout=600_000) as up:
@@ -93,11 +99,47 @@ def one_upload(page, base, drive, csv, log, name) -> dict:
                marks: window.__marks, looks,
                gl: document.querySelectorAll('.js-plotly-plot .gl-container canvas').length };
     }""")
+    task1 = {m["name"]: m["value"] for m in cdp.send("Performance.getMetrics")["metrics"]}
+    cpu = {"server": _cpu_s([server_pid]) - cpu0[0], "browser": _cpu_s(browsers) - cpu0[1]}
     first = min(res["marks"].values())
     rid = up.value.json()["id"]
     return {"status": up.value.status, "click": t_click, "start": res["start"], "end": res["end"], "first": first,
             "last": max(res["marks"].values()), "marks": res["marks"], "gl": res["gl"], "looks": res["looks"],
-            "server": res["server"], "id": rid, "polls": len(res["looks"])}
+            "server": res["server"], "id": rid, "polls": len(res["looks"]),
+            "cpu": cpu, "page_cpu": {k: task1[k] - task0[k] for k in ("TaskDuration", "ScriptDuration", "LayoutDuration")}}
+
+
+def _cpu_s(pids) -> float:
+    """User + system CPU seconds of the processes ``pids`` (Linux /proc; gone ones count 0)."""
+    total = 0.0
+    for pid in pids:
+        try:
+            with open(f"/proc/{pid}/stat") as f:
+                fields = f.read().rsplit(")", 1)[1].split()
+            total += (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+        except (OSError, IndexError):
+            pass
+    return total
+
+
+def _descendants(root: int) -> set[int]:
+    """Process ids below ``root`` (Linux /proc)."""
+    parent = {}
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                with open(f"/proc/{d}/stat") as f:
+                    parent[int(d)] = int(f.read().rsplit(")", 1)[1].split()[1])
+            except (OSError, IndexError):
+                pass
+    out, todo = set(), [root]
+    while todo:
+        p = todo.pop()
+        for c, pp in parent.items():
+            if pp == p and c not in out:
+                out.add(c)
+                todo.append(c)
+    return out
 
 
 def stages(r: dict, job_s: float | None) -> str:
@@ -111,12 +153,20 @@ def stages(r: dict, job_s: float | None) -> str:
              f"queued {sv.get('store', float('nan')) / 1e3:.2f} s"]
     if done is not None:
         first_look = r["looks"][0]
-        lines.append(f"    answer -> first look at the replay {ms(r['end'], first_look['start']):.2f} s; job (queued -> "
-                     f"done, server clock) {job_s if job_s is not None else float('nan'):.2f} s; {len(r['looks'])} "
-                     f"looks; done -> the look that saw it <= {ms(r['end'], done['start']) - (job_s or 0):.2f} s")
+        lines.append(f"    answer -> first look at the replay {ms(r['end'], first_look['start']):.2f} s; job (created -> "
+                     f"finished, server clock) {job_s if job_s is not None else float('nan'):.2f} s; {len(r['looks'])} "
+                     f"looks (long polls); the one that saw it done had waited "
+                     f"{done['server'].get('wait', float('nan')) / 1e3:.2f} s of its 1 s")
         lines.append(f"    the look that saw it done: {ms(done['start'], done['end']):.2f} s (render "
                      f"{done['server'].get('render', float('nan')) / 1e3:.2f} s, {done['bytes'] / 1e6:.2f} MB), "
                      f"then decode + figures -> first plot {ms(done['end'], r['first']):.2f} s")
+    c = r["page_cpu"]
+    lines.append(f"    the page's main thread, click to the last figure (Chromium's task times, wall): tasks "
+                 f"{c['TaskDuration']:.2f} s (script {c['ScriptDuration']:.2f} s, layout {c['LayoutDuration']:.2f} s)")
+    cpu = r["cpu"]
+    lines.append(f"    CPU, click to the last figure: server {cpu['server']:.2f} s, Chromium (all its processes) "
+                 f"{cpu['browser']:.2f} s: on a quiet machine with a core for each, the wall time is about the "
+                 f"larger of the two plus the transfers")
     return "\n".join(lines)
 
 
@@ -146,13 +196,14 @@ def main(argv=None):
         print(f"{args.minutes:g} min drive: {len(drive.t)} samples at {drive.fs:.0f} Hz, capture CSV "
               f"{csv.stat().st_size / 1e6:.1f} MB, NMEA log {log.stat().st_size / 1e6:.2f} MB ({len(drive.nmea)} "
               f"lines); load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
-        with server(role="technician") as (base, headers, _), sync_playwright() as p:
+        with server(role="technician", with_pid=True) as (base, headers, _, pid), sync_playwright() as p:
             browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS, headless=True)
             ctx = browser.new_context(viewport={"width": 1280, "height": 800})
             token = headers["Authorization"].split(" ", 1)[1]
             ctx.add_init_script(f"window.localStorage.setItem('imulab.token', {token!r})")
             ctx.add_init_script(MARKS)
             page = ctx.new_page()
+            page._bench_server_pid = pid
             for i in range(args.runs):
                 w0 = time.monotonic()
                 r = one_upload(page, base, drive, csv, log, f"bench 1 h upload {i + 1}")

@@ -55,6 +55,12 @@ def test_long_replay_runs_as_job(client, auth, drive, monkeypatch):
     assert r.status_code == 202, r.text
     got = client.get(f"/api/replays/{r.json()['id']}", headers=auth()).json()
     assert got["status"] == "done" and TRAJ_KEYS <= set(got["solutions"]["ins_gps"])
+    # The page's long poll: a finished replay answers at once, with where the time went.
+    waited = client.get(f"/api/replays/{r.json()['id']}", params={"wait_s": 1, "max_points": 100}, headers=auth())
+    assert waited.status_code == 200 and waited.json()["status"] == "done"
+    assert [p.split(";")[0] for p in waited.headers["server-timing"].split(", ")] == ["wait", "render"]
+    too_long = client.get(f"/api/replays/{r.json()['id']}", params={"wait_s": 60}, headers=auth())
+    assert too_long.status_code == 422 and "wait_s" in too_long.text
 
 
 def test_upload_files(client, auth, drive):
@@ -68,6 +74,8 @@ def test_upload_files(client, auth, drive):
                           "yaw_deg": init["yaw_deg"], "static_s": drive.static_s})
     assert r.status_code == 201, r.text
     assert r.json()["drift"]["ins_gps"]["vs_gps_rms_m"] < 10
+    stages = [p.split(";")[0] for p in r.headers["server-timing"].split(", ")]
+    assert stages[-3:] == ["read", "parse", "store"]  # ("form" too behind the request log middleware)
 
 
 def _bad(client, auth, body, field):

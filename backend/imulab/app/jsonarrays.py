@@ -20,7 +20,6 @@ import itertools
 from typing import Annotated, Any
 
 import numpy as np
-import orjson
 from pydantic import PlainSerializer, PlainValidator, WithJsonSchema
 
 def _first_bad_row(rows: list, width: int) -> str:
@@ -88,18 +87,3 @@ def float_rows(width: int, *, min_rows: int = 0):
         schema["minItems"] = min_rows
     return Annotated[Any, PlainValidator(validate), PlainSerializer(lambda a: np.asarray(a).tolist()),
                      WithJsonSchema(schema)]
-
-
-def csv_rows(body: str, width: int) -> np.ndarray | None:
-    """Rows of a CSV of plain numbers (no header) as an ``(n, width)`` array, read by the JSON parser: the lines
-    joined as ``[[...],[...]]`` (C string operations) and parsed by orjson, about 10x numpy.loadtxt on an hour
-    of 200 Hz samples. None for anything that is not JSON numbers in rows of ``width`` (``nan``, ``+1``, ``.5``,
-    a blank line inside, a ragged row): the caller's general reader then says what is wrong."""
-    text = body.replace("\r", "").strip()
-    if not text:
-        return None
-    try:
-        rows = orjson.loads("[[" + text.replace("\n", "],[") + "]]")
-        return rows_to_array(rows, width)
-    except (orjson.JSONDecodeError, ValueError):
-        return None
