@@ -25,18 +25,15 @@ from __future__ import annotations
 
 import itertools
 import logging
-import math
-import queue
 import threading
 import time
 from dataclasses import dataclass
-from datetime import datetime, timezone
 
 import numpy as np
 
 from . import detect, repository, service, thermal_runner
 from .models import ACTIVE_STATES
-from .slot_runner import SlotFeed, SlotPhase, SlotRunner, slot_phases
+from .slot_runner import SlotFeed, SlotRunner, StepPhase, slot_phases
 
 log = logging.getLogger("imulab.procedures")
 
@@ -46,77 +43,23 @@ PLACE_SKIP_S = 0.06
 
 
 @dataclass(frozen=True)
-class Phase:
+class Phase(StepPhase):
     """What a runner needs to know about its procedure's current state."""
 
     version: int
-    state: str
     kind: str
-    step_index: int
-    attempt: int
-    step: dict
-    settle_s: float
-    rate_hz: float
-    slots: tuple[SlotPhase, ...]
     table: str | None
-    simulated: bool
-    place: bool
-
-    @property
-    def key(self) -> tuple:
-        return (self.state, self.step_index, self.attempt)
-
-    @property
-    def capture_n(self) -> int:
-        return max(1, int(math.ceil(self.step["capture_s"] * self.rate_hz - 1e-9)))
-
-    @property
-    def settle_n(self) -> int:
-        return max(3, int(math.ceil(self.settle_s * self.rate_hz - 1e-9)))
-
-    @property
-    def capturing(self) -> list[SlotPhase]:
-        return [sl for sl in self.slots if sl.capture]
 
 
 class Runner(SlotRunner):
     """The live side of one six-face or rate-table procedure (a daemon thread): every slot at once."""
 
-    # ------------------------------------------------------------ thread
-    def _run(self):
-        phase = None
-        try:
-            while not self._stop.is_set():
-                with self._plock:
-                    fresh, self._fresh = self._fresh, False
-                    prev, phase = phase, self._phase
-                if fresh:
-                    self._enter(phase, prev)
-                if not self._subscribe_missing(phase):
-                    self._stop.wait(1.0)
-                    continue
-                if not self._placed:
-                    self._place(phase)
-                got = self._next_block(phase, 0.25)
-                if got is None:
-                    continue
-                try:
-                    self._on_block(phase, *got)
-                except Exception:  # a bug here must not kill the procedure's live side
-                    log.exception("procedure %s: processing a block failed", self.pid)
-                    self._slot_live(got[0], device="internal error while reading the IMU's data (see the server "
-                                                   "log)")
-                    self._stop.wait(0.5)
-        finally:
-            self._close_feeds()
+    def _prepare(self, phase: Phase) -> bool:
+        if not self._placed:
+            self._place(phase)
+        return True
 
-    def _enter(self, phase: Phase, prev: Phase | None):
-        self._sync_feeds(phase)
-        if prev is not None and prev.key == phase.key and not phase.place:
-            return  # a slot dropped: the others go on where they are
-        for f in self._feeds.values():
-            f.reset()
-            f.live["captured_s"] = 0.0 if phase.state == "capturing" else None
+    def _entered(self, phase: Phase):
         self._placed = not phase.place
         self._set_live(captured_s=0.0 if phase.state == "capturing" else None, phase=phase.state)
 

@@ -1,7 +1,8 @@
 """What every procedure runner shares: its thread, its phase under a lock, stop, and the live snapshot.
 
 The six-face/rate-table runner (:mod:`.engine`) and the thermal runner
-(:mod:`.thermal_runner`) differ in what their thread does (``_run``), not in
+(:mod:`.thermal_runner`) differ in the middle of their thread (the hooks of
+:class:`.slot_runner.SlotRunner`, whose ``_run`` is the one outline), not in
 how the engine starts, re-phases, stops and reads them.
 """
 
@@ -11,7 +12,7 @@ import threading
 
 
 class RunnerControl:
-    """The engine's interface of a runner; subclasses define ``_run`` (the thread's body)."""
+    """The engine's interface of a runner; a subclass defines ``_run`` (the thread's body)."""
 
     def __init__(self, engine, procedure_id: int, phase):
         self.engine = engine

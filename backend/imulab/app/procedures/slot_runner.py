@@ -12,6 +12,8 @@ taken (:class:`SlotFeed`). The live hint holds every slot's
 
 from __future__ import annotations
 
+import logging
+import math
 import queue
 import time
 from dataclasses import dataclass
@@ -22,6 +24,8 @@ from sqlalchemy.orm import object_session
 
 from . import slots
 from .runner_control import RunnerControl
+
+log = logging.getLogger("imulab.procedures")
 
 #: No block for this long while the device says streaming: tell the operator.
 STALL_S = 2.0
@@ -35,6 +39,38 @@ class SlotPhase:
     imu: str
     imu_serial: str | None
     capture: bool
+
+
+@dataclass(frozen=True)
+class StepPhase:
+    """What every runner needs to know about its procedure's current step (the base of
+    :class:`.engine.Phase` and :class:`.thermal_runner.ThermalPhase`, which add their kind's fields)."""
+
+    state: str
+    step_index: int
+    attempt: int
+    step: dict
+    settle_s: float
+    rate_hz: float
+    slots: tuple[SlotPhase, ...]
+    simulated: bool
+    place: bool
+
+    @property
+    def key(self) -> tuple:
+        return (self.state, self.step_index, self.attempt)
+
+    @property
+    def capture_n(self) -> int:
+        return max(1, int(math.ceil(self.step["capture_s"] * self.rate_hz - 1e-9)))
+
+    @property
+    def settle_n(self) -> int:
+        return max(3, int(math.ceil(self.settle_s * self.rate_hz - 1e-9)))
+
+    @property
+    def capturing(self) -> list[SlotPhase]:
+        return [sl for sl in self.slots if sl.capture]
 
 
 def slot_phases(proc) -> tuple[SlotPhase, ...]:
@@ -127,14 +163,77 @@ class SlotRunner(RunnerControl):
     Each slot's IMU is subscribed with a callback that tags its blocks with the
     slot (the reader threads of N IMUs run concurrently; the queue is
     unbounded, so no block is lost); the thread takes them in arrival order.
+
+    The thread's outline is here once (:meth:`_run`); a kind fills in its
+    middle: :meth:`_reset_feed` and :meth:`_entered` (a new phase), :meth:`_prepare` (before each
+    block: place the units, drive the chamber), :meth:`_on_block` and
+    :meth:`_finish` (when the thread ends).
     """
 
     what = "procedure"
+    #: How long the thread waits for the next block before it runs :meth:`_prepare` again (s).
+    block_wait_s = 0.25
 
     def __init__(self, engine, procedure_id: int, phase):
         super().__init__(engine, procedure_id, phase)
         self._queue: queue.Queue = queue.Queue()
         self._feeds: dict[int, SlotFeed] = {}
+
+    # ------------------------------------------------------------ thread
+    def _run(self):
+        phase = None
+        try:
+            while not self._stop.is_set():
+                with self._plock:
+                    fresh, self._fresh = self._fresh, False
+                    prev, phase = phase, self._phase
+                if fresh:
+                    self._enter(phase, prev)
+                if not self._subscribe_missing(phase):
+                    self._stop.wait(1.0)
+                    continue
+                if not self._prepare(phase):
+                    continue
+                got = self._next_block(phase, self.block_wait_s)
+                if got is None:
+                    continue
+                try:
+                    self._on_block(phase, *got)
+                except Exception:  # a bug here must not kill the procedure's live side
+                    log.exception("procedure %s: processing a block failed", self.pid)
+                    self._slot_live(got[0], device="internal error while reading the IMU's data (see the server "
+                                                   "log)")
+                    self._stop.wait(0.5)
+        finally:
+            self._close_feeds()
+            self._finish()
+
+    def _enter(self, phase, prev) -> None:
+        """A new phase: every feed starts afresh (unless only a slot was dropped)."""
+        self._sync_feeds(phase)
+        if prev is not None and prev.key == phase.key and not phase.place:
+            return  # a slot dropped: the others go on where they are
+        for f in self._feeds.values():
+            f.reset()
+            f.live["captured_s"] = 0.0 if phase.state == "capturing" else None
+            self._reset_feed(f, phase)
+        self._entered(phase)
+
+    def _reset_feed(self, feed: SlotFeed, phase) -> None:
+        """A kind's own per-slot state, afresh for a new phase."""
+
+    def _entered(self, phase) -> None:  # pragma: no cover - every kind has its own
+        raise NotImplementedError
+
+    def _prepare(self, phase) -> bool:
+        """Work before the next block (True: go on to read it; False: start the loop again)."""
+        return True
+
+    def _on_block(self, phase, feed: SlotFeed, block) -> None:  # pragma: no cover - every kind has its own
+        raise NotImplementedError
+
+    def _finish(self) -> None:
+        """The thread ends (after the feeds closed)."""
 
     def _set_live(self, **kw):
         with self._plock:

@@ -34,7 +34,7 @@ import numpy as np
 
 from ...devices.chamber import SoakMonitor
 from . import detect, thermal_service
-from .slot_runner import SlotPhase, SlotRunner, slot_phases
+from .slot_runner import SlotRunner, StepPhase, slot_phases
 
 log = logging.getLogger("imulab.procedures")
 
@@ -50,40 +50,15 @@ CHANNEL_TRACE_POINTS = 100
 
 
 @dataclass(frozen=True)
-class ThermalPhase:
+class ThermalPhase(StepPhase):
     """What the thermal runner needs to know about its procedure's current state."""
 
-    state: str
-    step_index: int
-    attempt: int
-    step: dict
     prev_face: str | None
-    settle_s: float
-    rate_hz: float
-    slots: tuple[SlotPhase, ...]
     chamber: str
-    simulated: bool
-    place: bool
     ramp_c_min: float
     soak_window_s: float
     soak_rate_c_min: float
     max_soak_s: float
-
-    @property
-    def key(self) -> tuple:
-        return (self.state, self.step_index, self.attempt)
-
-    @property
-    def capture_n(self) -> int:
-        return max(1, int(math.ceil(self.step["capture_s"] * self.rate_hz - 1e-9)))
-
-    @property
-    def settle_n(self) -> int:
-        return max(3, int(math.ceil(self.settle_s * self.rate_hz - 1e-9)))
-
-    @property
-    def capturing(self) -> list[SlotPhase]:
-        return [sl for sl in self.slots if sl.capture]
 
 
 def thermal_phase(engine, proc, place: bool = False) -> ThermalPhase:
@@ -148,6 +123,7 @@ class ThermalRunner(SlotRunner):
     """
 
     what = "run"
+    block_wait_s = 0.05  # the chamber and the temperatures are polled between blocks
 
     def __init__(self, engine, procedure_id: int, phase: ThermalPhase):
         super().__init__(engine, procedure_id, phase)
@@ -196,54 +172,30 @@ class ThermalRunner(SlotRunner):
                 self._restore_hz[sl.index] = old = (stream, float(getattr(stream, "temperature_hz", 1.0)))
             stream.temperature_hz = float(min(MAX_TEMPERATURE_HZ, max(old[1], want, 1.0)))
 
-    # ------------------------------------------------------------ thread
-    def _run(self):
-        phase = None
+    # ------------------------------------------------------------ the thread's middle (SlotRunner._run)
+    def _prepare(self, phase: ThermalPhase) -> bool:
         try:
-            while not self._stop.is_set():
-                with self._plock:
-                    fresh, self._fresh = self._fresh, False
-                    prev, phase = phase, self._phase
-                if fresh:
-                    self._enter(phase, prev)
-                if not self._subscribe_missing(phase):
-                    self._stop.wait(1.0)
-                    continue
-                try:
-                    if not self._started:
-                        self._start_step(phase)
-                    self._tick(phase)
-                except Exception as e:  # a chamber that does not answer must not end the run
-                    log.warning("procedure %s: chamber or temperature poll failed: %s", self.pid, e)
-                    self._set_live(device=f"The chamber or the unit's temperature could not be read "
-                                          f"({getattr(e, 'message', e)}); the run waits and tries again.")
-                    self._stop.wait(2.0)
-                    continue
-                got = self._next_block(phase, 0.05)
-                if got is None:
-                    continue
-                try:
-                    self._on_block(phase, *got)
-                except Exception:
-                    log.exception("procedure %s: processing a block failed", self.pid)
-                    self._slot_live(got[0], device="internal error while reading the IMU's data (see the server "
-                                                   "log)")
-                    self._stop.wait(0.5)
-        finally:
-            self._close_feeds()
-            for stream, hz in self._restore_hz.values():
-                stream.temperature_hz = hz
+            if not self._started:
+                self._start_step(phase)
+            self._tick(phase)
+        except Exception as e:  # a chamber that does not answer must not end the run
+            log.warning("procedure %s: chamber or temperature poll failed: %s", self.pid, e)
+            self._set_live(device=f"The chamber or the unit's temperature could not be read "
+                                  f"({getattr(e, 'message', e)}); the run waits and tries again.")
+            self._stop.wait(2.0)
+            return False
+        return True
 
-    def _enter(self, phase: ThermalPhase, prev: ThermalPhase | None):
-        self._sync_feeds(phase)
-        if prev is not None and prev.key == phase.key and not phase.place:
-            return  # a slot dropped: the others go on where they are
-        for f in self._feeds.values():
-            f.reset()
-            f.monitor = SoakMonitor(phase.soak_window_s, phase.soak_rate_c_min)
-            f.last_reading = None
-            f.imu_c = None
-            f.live["captured_s"] = 0.0 if phase.state == "capturing" else None
+    def _finish(self) -> None:
+        for stream, hz in self._restore_hz.values():
+            stream.temperature_hz = hz
+
+    def _reset_feed(self, feed, phase: ThermalPhase):
+        feed.monitor = SoakMonitor(phase.soak_window_s, phase.soak_rate_c_min)
+        feed.last_reading = None
+        feed.imu_c = None
+
+    def _entered(self, phase: ThermalPhase):
         self._started = False
         self._next_tick = 0.0
         self._pos_started = None   # chamber time when positioning began
