@@ -990,6 +990,9 @@ class GX3Driver:
     stall_s : float
         While streaming, no valid record for this long raises (a timeout when
         no bytes arrive, a baud mismatch when only garbage arrives).
+    pump : bool
+        Read the port in its own thread (:class:`serialio.PortPump`), so a
+        starved caller loses no byte; False reads it in the caller's thread.
 
     Examples
     --------
@@ -1003,7 +1006,8 @@ class GX3Driver:
     MODEL = "3DM-GX3-25"
 
     def __init__(self, port: str, baud: int = 115200, *, timeout: float = 0.5,
-                 expected_model: str | None = MODEL, stall_s: float = 3.0, exclusive: bool = True):
+                 expected_model: str | None = MODEL, stall_s: float = 3.0, exclusive: bool = True,
+                 pump: bool = True):
         self.port = str(port)
         self.baud = int(baud)
         self.timeout = float(timeout)
@@ -1011,6 +1015,8 @@ class GX3Driver:
         self.stall_s = float(stall_s)
         self.exclusive = exclusive
         self._ser = None
+        self.pump = pump
+        self._pump: serialio.PortPump | None = None
         self.parser = StreamParser(())
         self.streaming: int | None = None
         self.settings: SamplingSettings | None = None
@@ -1027,6 +1033,7 @@ class GX3Driver:
     def open(self) -> "GX3Driver":
         """Open the port and quiet the unit (stop continuous mode, flush input)."""
         self._ser = serialio.open_serial(self.port, self.baud, exclusive=self.exclusive)
+        self._pump = self._start_pump(self._ser)
         self.parser = StreamParser((), little_endian=False)
         self.streaming = None
         self._pending.clear()
@@ -1035,6 +1042,17 @@ class GX3Driver:
         self._flush_input()
         return self
 
+    def _start_pump(self, ser):
+        """A reader thread of the port's descriptor (:class:`serialio.PortPump`); None for a port without one
+        (a pyserial URL such as ``loop://``: it is read directly)."""
+        if not self.pump:
+            return None
+        try:
+            fd = ser.fileno()
+        except Exception:  # pyserial raises its own kinds for ports without a descriptor
+            return None
+        return serialio.PortPump(fd, name=f"gx3-pump-{self.port}")
+
     def close(self):
         if self._ser is not None:
             try:
@@ -1042,6 +1060,9 @@ class GX3Driver:
                     self._ser.write(cmd_stop())
             except Exception:
                 pass
+            if self._pump is not None:
+                self._pump.close()
+                self._pump = None
             try:
                 self._ser.close()
             except Exception:
@@ -1078,8 +1099,11 @@ class GX3Driver:
         """Whatever is waiting, or block up to the port timeout for one byte."""
         ser = self._require()
         try:
-            n = ser.in_waiting
-            data = ser.read(n if n else 1)
+            if self._pump is not None:
+                data = self._pump.read(ser.timeout or 0.02)
+            else:
+                n = ser.in_waiting
+                data = ser.read(n if n else 1)
         except (serial.SerialException, OSError) as e:
             raise DeviceDisconnected(self.port, f"port {self.port} disappeared ({e}); "
                                      "the cable was probably pulled; plug it back in") from e
@@ -1099,6 +1123,8 @@ class GX3Driver:
             ser.reset_input_buffer()
         except Exception:
             pass
+        if self._pump is not None:
+            self._pump.clear()
         while time.monotonic() < end:
             if self._read_raw():
                 quiet_since = time.monotonic()

@@ -3,6 +3,10 @@
 * :func:`open_serial` opens a real port, a pty (or a symlink to one) or a
   pyserial URL with one set of options, and turns pyserial's failures into
   messages for the technician.
+* :class:`PortPump` is a port's own reader thread: it only moves bytes from
+  the port into memory (large reads, no parsing), so a host too loaded to
+  run the parser for a while loses nothing: the kernel's tty buffer (a pty's
+  holds ~20 kB, 3 s of a 200 Hz GX3 stream) never fills.
 * :class:`PtyLink` is the simulators' end of a "cable": a raw pty pair whose
   slave is published under a stable symlink; :meth:`PtyLink.unplug` closes it
   (the host sees the port vanish, as when a USB cable is pulled) and
@@ -14,6 +18,7 @@ from __future__ import annotations
 import errno
 import fcntl
 import os
+import select
 import termios
 import threading
 import tty
@@ -22,7 +27,7 @@ import serial
 
 from .errors import DeviceError, PortNotFound
 
-__all__ = ["open_serial", "PtyLink", "termios_baud"]
+__all__ = ["open_serial", "PortPump", "PtyLink", "termios_baud"]
 
 _SPEEDS = {}
 for _b in (1200, 2400, 4800, 9600, 19200, 38400, 57600, 115200, 230400, 460800, 500000, 576000,
@@ -72,6 +77,118 @@ def open_serial(port: str, baud: int, *, timeout: float = 0.02, exclusive: bool 
         raise DeviceError(port, f"cannot open {port}: {text}") from e
     except ValueError as e:
         raise DeviceError(port, f"cannot open {port} at {baud} baud: {e}") from e
+
+
+class PortPump:
+    """A thread that drains an open port's file descriptor into memory, nothing else.
+
+    Parameters
+    ----------
+    fd : int
+        The port's descriptor (pyserial's ``Serial.fileno()``); the port stays
+        the caller's (writes, termios), this only reads it.
+    name : str
+        The thread's name.
+    limit : int
+        Bytes kept when nobody takes them (the oldest go first, counted in
+        :attr:`overflow`): 8 MiB is ~20 min of a 200 Hz 0xC2 stream.
+
+    Notes
+    -----
+    The loop is ``select`` + one ``os.read`` of up to 64 KiB + an append under
+    a lock; it holds the GIL for microseconds per wake-up, so it keeps up on a
+    host where the thread that parses and hands out the samples is starved
+    for seconds. A read error (the port vanished) is kept and raised by the
+    next :meth:`read` once the bytes before it are taken.
+    """
+
+    CHUNK = 65536
+
+    def __init__(self, fd: int, name: str = "port-pump", limit: int = 8 << 20):
+        self.fd = fd
+        self.limit = int(limit)
+        self.overflow = 0
+        self.received = 0
+        self._buf = bytearray()
+        self._cv = threading.Condition()
+        self._error: OSError | None = None
+        self._closing = False
+        self._wake_r, self._wake_w = os.pipe()
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+        self._thread.start()
+
+    def _run(self):
+        try:
+            while not self._closing:
+                r, _, _ = select.select([self.fd, self._wake_r], [], [], 1.0)
+                if self._closing:
+                    break
+                if self.fd not in r:
+                    continue
+                try:
+                    data = os.read(self.fd, self.CHUNK)
+                except BlockingIOError:  # pyserial opens the port non-blocking; select woke for nothing
+                    continue
+                if not data:  # readable but empty: the other end is gone (pyserial says the same)
+                    raise OSError(errno.EIO, "the device reports readiness to read but returned no data")
+                with self._cv:
+                    self._buf += data
+                    self.received += len(data)
+                    if len(self._buf) > self.limit:
+                        cut = len(self._buf) - self.limit
+                        del self._buf[:cut]
+                        self.overflow += cut
+                    self._cv.notify_all()
+        except (OSError, ValueError) as e:  # ValueError: select on a descriptor closed under it
+            with self._cv:
+                self._error = e if isinstance(e, OSError) else OSError(errno.EBADF, str(e))
+                self._cv.notify_all()
+
+    def read(self, timeout: float) -> bytes:
+        """Every byte received so far, waiting up to ``timeout`` s for the first (b"" if none).
+
+        Raises
+        ------
+        OSError
+            The port failed (and every byte before the failure was taken).
+        """
+        with self._cv:
+            if not self._buf and self._error is None and not self._closing:
+                self._cv.wait(timeout)
+            if self._buf:
+                data = bytes(self._buf)
+                self._buf.clear()
+                return data
+            if self._error is not None:
+                raise self._error
+            return b""
+
+    @property
+    def waiting(self) -> int:
+        with self._cv:
+            return len(self._buf)
+
+    def clear(self) -> None:
+        """Forget the bytes not taken yet (a flush of the input)."""
+        with self._cv:
+            self._buf.clear()
+
+    def close(self, timeout: float = 2.0) -> None:
+        """Stop the thread (before the port is closed, so it never reads a reused descriptor)."""
+        self._closing = True
+        try:
+            os.write(self._wake_w, b"x")
+        except OSError:
+            pass
+        if self._thread is not threading.current_thread():
+            self._thread.join(timeout)
+        for fd in (self._wake_r, self._wake_w):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+        with self._cv:
+            self._cv.notify_all()
 
 
 class PtyLink:

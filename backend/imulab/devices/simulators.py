@@ -161,6 +161,11 @@ def _rz(yaw):
     return m
 
 
+#: A knocked unit's jolt (SimPose.set_knock): m/s^2 and rad/s on every axis, far above the stillness limits.
+KNOCK_ACCEL = 1.0
+KNOCK_RATE = 0.3
+
+
 class SimPose:
     """Attitude and motion of the simulated unit.
 
@@ -185,6 +190,7 @@ class SimPose:
         self._yaw_rate = 0.0
         self._state = {"mount": "fixture", "face": "-z", "roll_deg": 0.0, "pitch_deg": 0.0,
                        "rpm": 0.0, "direction": "ccw", "placement_error_deg": 0.0}
+        self._knock: tuple | None = None  # (t0, period_s, width_s): a loose unit rattling (set_knock)
 
     def _earth_n(self):
         if self.latitude_deg is None:
@@ -201,7 +207,14 @@ class SimPose:
             t = self._clock_s()
             m = np.asarray(mat_ns, dtype=float)
             self._A, self._yaw0, self._t0, self._yaw_rate = m, 0.0, t, 0.0
+            self._knock = None
             self._state.update(mount="fixture", rpm=0.0, **state)
+
+    def set_knock(self, period_s: float = 0.6, width_s: float = 0.1):
+        """Rattle where it is until the next placement: ``width_s`` of a jolt every ``period_s``
+        (KNOCK_ACCEL and KNOCK_RATE on every axis), still in between."""
+        with self._lock:
+            self._knock = (self._clock_s(), float(period_s), float(width_s))
 
     def set_table(self, roll_deg: float, pitch_deg: float, rpm: float, direction: str,
                   placement=None, **state):
@@ -235,6 +248,11 @@ class SimPose:
             else:
                 rz_t = np.swapaxes(_rz(self._yaw_now(t)), -1, -2)
                 w = w_tab + (rz_t @ e_n) @ self._A  # (A^T Rz^T e)^T = e^T Rz A
+            if self._knock is not None:
+                t0, period, width = self._knock
+                jolt = (t >= t0) & (np.mod(t - t0, period) < width)
+                f[jolt] += KNOCK_ACCEL  # f and w are fresh arrays (np.tile, sums)
+                w[jolt] += KNOCK_RATE
             return f, w
 
     def mat_ns(self, t) -> np.ndarray:
@@ -261,6 +279,14 @@ class SimulatedFixture:
     def __init__(self, imu: "SimulatedGX3", *, placement_error_deg: float = 0.05):
         self.imu = imu
         self.placement_error_deg = float(placement_error_deg)
+        self._knocks: dict[str, int] = {}
+
+    def knock_on(self, face: str, times: int = 1):
+        """The next ``times`` times the unit is turned ``face`` up it rattles there (SimPose.set_knock) until
+        it is turned again: every capture of that face fails its stillness check; a retake turns it again."""
+        if face not in earth.FACE_UP:
+            raise InputError("face", f"{face!r} is not a face; use one of {' '.join(earth.FACES)}")
+        self._knocks[face] = int(times)
 
     def set_face(self, label: str, *, yaw_deg: float = 0.0):
         """Put the unit with ``label`` (``+x -x +y -y +z -z``) up."""
@@ -272,6 +298,9 @@ class SimulatedFixture:
         err = _angle_between(m, nominal)
         self.imu.pose.set_static(m, face=label, roll_deg=coresim.FACE_RP[label][0],
                                  pitch_deg=coresim.FACE_RP[label][1], placement_error_deg=err)
+        if self._knocks.get(label, 0) > 0:
+            self._knocks[label] -= 1
+            self.imu.pose.set_knock()
 
     def set_attitude(self, roll_deg: float, pitch_deg: float, yaw_deg: float = 0.0):
         """Hold the unit at an arbitrary roll/pitch/yaw (no placement error)."""
@@ -343,6 +372,10 @@ class SimulatedGX3:
         case follows it with ``tau_case_s``, the sensor die follows the case
         with ``tau_sensor_s``. Biases follow the die; the 0xD1 codes read the
         boards (the case), so ramps show lag and hysteresis.
+    line_buffer : int
+        Bytes kept for a host that does not read (beyond the pty's own ~20 kB);
+        older ones are lost on the wire (``stats["bytes_overflow"]``). A real
+        serial port's kernel buffer holds ~4 kB.
     """
 
     #: Fixed offsets (C) of the four temperature sensors from the case temperature
@@ -354,7 +387,8 @@ class SimulatedGX3:
                  timer_start: int = 0, latitude_deg: float | None = None, gravity: float = earth.G0,
                  model_name: str = "3DM-GX3-25", serial: str | None = None, firmware: int = 1127,
                  placement_error_deg: float = 0.05, clock=time.monotonic,
-                 thermal: coresim.ThermalModel | None = None, ambient_c: float = 25.0):
+                 thermal: coresim.ThermalModel | None = None, ambient_c: float = 25.0,
+                 line_buffer: int = 65536):
         if seed is None:
             seed = int(np.random.SeedSequence().entropy % (2**31))
         self.seed = int(seed)
@@ -383,6 +417,7 @@ class SimulatedGX3:
                         "mag_window": 17, "up_comp": 10, "north_comp": 10, "baud": int(baud),
                         "accel_bias_g": np.zeros(3), "gyro_bias": np.zeros(3)}
         self._timer_start = int(timer_start) % gx3.TIMER_MODULUS
+        self.line_buffer = int(line_buffer)
         self._lock = threading.RLock()
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
@@ -771,8 +806,9 @@ class SimulatedGX3:
             n = max(1, int(len(data) * host / self.baud))
             data = self._rng_fault.integers(0, 256, n, dtype=np.uint8).tobytes()
         self._out += data
-        if len(self._out) > 65536:  # nobody reads: the oldest bytes are lost on the wire
-            cut = len(self._out) - 65536
+        self._flush()  # what the host's buffer takes first (a starved thread's catch-up comes in one burst)
+        if len(self._out) > self.line_buffer:  # nobody reads: the oldest bytes are lost on the wire
+            cut = len(self._out) - self.line_buffer
             del self._out[:cut]
             self.stats["bytes_overflow"] += cut
 
@@ -828,9 +864,14 @@ class SimulatedGX3:
             if rec != 0 and rec not in gx3.DATA_RECORDS:
                 self._send(b"\x21\x00\x21")
                 return
+            # A real unit sent every record due before the command in its time: a simulator thread that
+            # was starved sends them now, before it restarts the stream (else they would be lost).
+            self._stream_due(m)
             self._reply(0xC4, {"record": rec, "timer": self.timer_at(m)})
             if rec == 0:
                 self._stop_stream()
+            elif self.streaming and rec == self.continuous:
+                pass  # already streaming this record: it goes on at its cadence (no step in the timer)
             else:
                 self.continuous = rec
                 self._start_stream(m)
@@ -940,6 +981,10 @@ class SimulatedGX3:
             item[1](item[0])
         if self._inbuf and self.clock() - self._in_time > 0.25:
             self._parse_commands()
+        self._stream_due(m_now)
+
+    def _stream_due(self, m_now: int):
+        """Send the stream's records due up to device time ``m_now`` (ms) not sent yet."""
         if not self.streaming:
             return
         k_last = (m_now - self._m_stream0) // self.decimation
