@@ -16,6 +16,7 @@ Screenshots: /tmp/imulab-batch-e2e-*.png.
 
 from __future__ import annotations
 
+import contextlib
 import json
 
 import httpx
@@ -34,11 +35,18 @@ STEP_TIMEOUT_MS = 60_000  # a step of four units on a loaded 2-core box
 SHOT = "/tmp/imulab-batch-e2e-{}.png"
 
 
+@contextlib.contextmanager
+def _bench(database, workdir, imus: int, **env):
+    """``imulab serve --simulate --imus <imus>`` with the seed and any other IMULAB_* settings."""
+    token = migrated_with_token(database, name="Ann Technician")
+    with running_server(database, token, workdir, simulate=True, args=["--imus", str(imus)],
+                        env={"IMULAB_SIMULATE_SEED": str(SEED), **env}) as server:
+        yield server
+
+
 @pytest.fixture()
 def batch_server(fresh_database, tmp_path):
-    token = migrated_with_token(fresh_database, name="Ann Technician")
-    with running_server(fresh_database, token, tmp_path, simulate=True, args=["--imus", str(N)],
-                        env={"IMULAB_SIMULATE_SEED": str(SEED)}) as server:
+    with _bench(fresh_database, tmp_path, N) as server:
         yield server
 
 
@@ -79,10 +87,10 @@ STATE_IS = """([state, text]) => {
 TILES = "() => [...document.querySelectorAll('[data-testid=slot]')].map((t) => t.dataset.state)"
 
 
-def _at_review(page, k):
+def _at_review(page, k, total=6):
     """Reviewing step k (1-based) with no slot failed: a failed one is retaken (the simulator may knock one)."""
     for _ in range(3):
-        _wait(page, f"step-{k}", STATE_IS, ["reviewing", f"Step {k} of 6"])
+        _wait(page, f"step-{k}", STATE_IS, ["reviewing", f"Step {k} of {total}"])
         failed = [i for i, s in enumerate(page.evaluate(TILES)) if s == "failed"]
         if not failed:
             return
@@ -244,9 +252,7 @@ def test_a_four_unit_six_face_batch(browser, batch_server):
 
 @pytest.fixture()
 def hot_server(fresh_database, tmp_path):
-    token = migrated_with_token(fresh_database, name="Ann Technician")
-    with running_server(fresh_database, token, tmp_path, simulate=True, args=["--imus", "2"],
-                        env={"IMULAB_SIMULATE_SEED": str(SEED), "IMULAB_SIMULATE_CHAMBER_SPEED": "900"}) as server:
+    with _bench(fresh_database, tmp_path, 2, IMULAB_SIMULATE_CHAMBER_SPEED="900") as server:
         yield server
 
 
@@ -292,4 +298,160 @@ def test_a_two_unit_thermal_batch(browser, hot_server):
     assert p.locator("[data-testid=work-order] tbody tr").count() == 2
     assert "Thermal" in p.inner_text(".page-head")
     _check(j, "thermal work order")
+    j.ctx.close()
+
+
+KNOCKED = 2  # slot 3 (imu-3) rattles the first time it is turned +z up: step 2's capture of it fails
+EIGHT = [f"B8-{k:04d}" for k in range(1, 9)]
+
+
+@pytest.fixture()
+def eight_server(fresh_database, tmp_path):
+    with _bench(fresh_database, tmp_path, 8, IMULAB_SIMULATE_KNOCK=f"imu-{KNOCKED + 1}:+z") as server:
+        yield server
+
+
+def _attempts(server, proc_id, step):
+    with server.client() as c:
+        return [s["steps"][step]["attempts"] for s in c.get(f"/api/procedures/{proc_id}").json()["slots"]]
+
+
+def test_eight_tiles_a_step_retaken_for_all_and_a_knocked_unit(browser, eight_server):
+    """Eight units on one fixture at 1280 px: eight tiles side by side and readable, each live figure inside
+    its tile, nothing cut off. Then (three of the units, so that the steps stay short on a loaded machine)
+    step 1 is retaken for every slot ("Retake the step"); at step 2 the knocked unit fails alone, in words on
+    its tile, and its own retake passes while the others keep their capture; the batch is aborted."""
+    server = eight_server
+    imus = _streaming(server, 8)
+    j = Journey(browser, server)
+    j.ctx.add_init_script(f"window.localStorage.setItem('imulab.token', {json.dumps(server.token)})")
+    p = j.page
+    with server.client() as c:
+        for serial in EIGHT:
+            assert c.post("/api/units", json={"serial": serial, "model": "3DM-GX3-25"}).status_code == 201
+
+        def start(n):
+            r = c.post("/api/procedures", json={"kind": "six-face", "capture_s": 1, "settle_s": 0.25, "slots": [
+                {"serial": s, "imu": d["id"]} for s, d in zip(EIGHT[:n], imus[:n])]})
+            assert r.status_code == 201, r.text
+            p.goto(f"{server.base_url}/#/batches/{r.json()['id']}")
+            _wait(p, "start", STATE_IS, ["awaiting_operator", None])
+            return r.json()["id"]
+
+        # ---- eight tiles at 1280 px: no sideways scrolling, no overlap, nothing (a figure, a word) cut off
+        proc_id = start(8)
+        assert [t.inner_text() for t in p.locator("[data-testid=slot-serial]").all()] == EIGHT
+        _wait(p, "figures", "(n) => document.querySelectorAll('[data-testid=slot-live] .main-svg').length >= n", 8)
+        layout = p.evaluate("""() => {
+          const tiles = [...document.querySelectorAll('[data-testid=slot]')];
+          const box = (el) => el.getBoundingClientRect();
+          const cut = tiles.flatMap((t) => [...t.querySelectorAll('[data-testid=slot-serial], [data-testid=slot-word], '
+                                                                  + '[data-testid=slot-live] .main-svg')]
+            .filter((el) => el.scrollWidth > el.clientWidth + 1 || box(el).right > box(t).right + 1)).length;
+          const r = tiles.map(box);
+          const overlap = r.some((a, i) => r.some((b, k) => k > i && a.left < b.right - 1 && b.left < a.right - 1
+                                                          && a.top < b.bottom - 1 && b.top < a.bottom - 1));
+          return {scroll: document.documentElement.scrollWidth, view: window.innerWidth, cut, overlap,
+                  widths: r.map((t) => Math.round(t.width)), rows: new Set(r.map((t) => Math.round(t.top))).size,
+                  sizes: ['slot-serial', 'slot-word'].map((t) =>
+                    parseFloat(getComputedStyle(document.querySelector(`[data-testid=${t}]`)).fontSize))};
+        }""")
+        assert layout["view"] == 1280 and layout["scroll"] <= layout["view"], layout
+        assert not layout["overlap"] and layout["cut"] == 0, layout
+        assert min(layout["widths"]) >= 280 and layout["rows"] <= 4, layout  # >= 2 tiles a row, each wide enough
+        assert layout["sizes"][0] >= 24 and layout["sizes"][1] >= 28, layout
+        p.screenshot(path=SHOT.format("eight"), full_page=True)
+        _check(j, "eight tiles")
+        assert c.post(f"/api/procedures/{proc_id}/actions", json={"action": "abort"}).status_code == 200
+        proc_id = start(KNOCKED + 1)
+    p.click("[data-testid=action-ready]")
+
+    # ---- step 1: "Retake the step" captures every slot again (nothing failed)
+    _at_review(p, 1)
+    before = _attempts(server, proc_id, 0)
+    p.click("[data-testid=action-retake-all]")
+    _wait(p, "retake-all", "() => document.querySelector('[data-testid=state]').dataset.state !== 'reviewing'")
+    _at_review(p, 1)
+    after = _attempts(server, proc_id, 0)
+    assert all(a > b for a, b in zip(after, before)), (before, after)
+    p.click("[data-testid=action-ready]")
+
+    # ---- step 2: the knocked unit fails alone; its own retake passes, the others keep their capture
+    _wait(p, "step-2", STATE_IS, ["reviewing", "Step 2 of 6"])
+    states = p.evaluate(TILES)
+    assert states[KNOCKED] == "failed", states
+    tile = p.locator(f"[data-testid=slot][data-slot='{KNOCKED}']")
+    assert "Failed" in tile.locator("[data-testid=slot-word]").inner_text()
+    assert "failed" in tile.locator("[data-testid=slot-checks]").inner_text().lower()
+    assert "1 slot failed" in p.inner_text("[data-testid=hint]")
+    assert p.inner_text("[data-testid=action-retake]") == "Retake the 1 failed slot"
+    p.screenshot(path=SHOT.format("knocked"), full_page=True)
+    _check(j, "a knocked unit")
+    others = [i for i, st in enumerate(states) if st != "failed"]
+    tile.locator("[data-testid=slot-retake]").click()
+    _wait(p, "retake-knocked", "() => document.querySelector('[data-testid=state]').dataset.state !== 'reviewing'")
+    _at_review(p, 2)
+    attempts = _attempts(server, proc_id, 1)
+    assert attempts[KNOCKED] >= 2 and all(attempts[i] == 1 for i in others), attempts
+    assert p.evaluate(TILES) == ["captured"] * (KNOCKED + 1)
+
+    # ---- abort: asked first, then every tile says so
+    p.click("[data-testid=action-abort]")
+    p.click("[data-testid=confirm-abort]")
+    _wait(p, "aborted", STATE_IS, ["aborted", None])
+    assert p.evaluate(TILES) == ["aborted"] * (KNOCKED + 1)
+    _check(j, "batch aborted")
+    j.ctx.close()
+
+
+@pytest.mark.slow  # 24 cases (~1-2 min); the page is the six-face one's, a rate-table batch is tests/app/test_batches.py's
+def test_a_two_unit_rate_table_batch(browser, hot_server):
+    """Two units on the one simulated rate table, 1 s captures: the table's instruction once, every case by
+    Ready, a gyro calibration per unit against its own truth, the work order."""
+    server = hot_server
+    serials = ["RT-0001", "RT-0002"]
+    imus = _streaming(server, 2)
+    with server.client() as c:
+        for serial in serials:
+            assert c.post("/api/units", json={"serial": serial, "model": "3DM-GX3-25"}).status_code == 201
+    j = Journey(browser, server)
+    j.ctx.add_init_script(f"window.localStorage.setItem('imulab.token', {json.dumps(server.token)})")
+    p = j.page
+    p.goto(f"{server.base_url}/#/batch")
+    p.wait_for_selector("[data-testid=start]:not([disabled])")
+    p.locator("[data-kind=rate-table]").click()
+    assert p.is_visible("#batch-table") and not p.is_visible("#batch-chamber")
+    p.fill("#batch-capture", "1")
+    p.fill("#batch-settle", "0.25")
+    p.locator("#slot-serial-0").click()
+    for serial in serials:
+        p.keyboard.type(serial)
+        p.keyboard.press("Enter")
+    p.keyboard.press("Enter")  # on Start
+    _wait(p, "table-start", STATE_IS, ["awaiting_operator", "Step 1 of 24"])
+    assert p.locator("[data-testid=slot]").count() == 2 and p.locator("[data-testid=instruction]").count() == 1
+    _check(j, "rate-table batch, ready")
+    p.click("[data-testid=action-ready]")
+    for k in range(1, 25):
+        _at_review(p, k, total=24)
+        if k == 12:
+            p.screenshot(path=SHOT.format("table"), full_page=True)
+            _check(j, "rate-table batch, half-way")
+        p.click("[data-testid=action-ready]")  # Next step / See the results
+    _wait(p, "table-results", STATE_IS, ["awaiting_acceptance", None])
+    truths = [t.inner_text() for t in p.locator("[data-testid=slot-truth]").all()]
+    assert len(truths) == 2 and all("agrees" in t for t in truths), truths
+    p.click("[data-testid=action-accept]")
+    _wait(p, "table-done", STATE_IS, ["done", None])
+    assert "2 of 2 units calibrated" in p.inner_text("[data-testid=summary]")
+    _check(j, "rate-table batch, done")
+    with server.client() as c:
+        slots = c.get(f"/api/procedures/{p.url.rsplit('/', 1)[1]}").json()["slots"]
+        for s, imu in zip(slots, imus):
+            cal = c.get(f"/api/calibrations/{s['calibration_id']}").json()
+            assert cal["kind"] == "gyro" and cal["unit"] == s["serial"] and s["imu"] == imu["id"]
+    p.click("[data-testid=work-order-link]")
+    p.wait_for_selector("[data-testid=work-order]")
+    assert p.locator("[data-testid=work-order] tbody tr").count() == 2
+    _check(j, "rate-table work order")
     j.ctx.close()

@@ -87,6 +87,10 @@ class Settings(BaseSettings):
         "or ran its procedure may not approve it; `0` turns it off"))
     simulate_autopilot: Literal["px4", "ardupilot", "none"] = Field("px4", description=(
         "the simulated flight controller `--simulate` connects: `px4`, `ardupilot` or `none`"))
+    simulate_knock: str | None = Field(None, description=(
+        "`--simulate`: knock units on the fixture, `imu-2:+y` (comma-separated): the first time imu-2 is turned "
+        "+y up it rattles there, so that capture fails its checks (a retake turns it again, still); for "
+        "trying the failed-slot path"))
     simulate_vehicle_in_chamber: bool = Field(True, description=(
         "`--simulate` puts the simulated flight controller in the simulated temperature chamber (its IMUs take "
         "a thermal procedure); `0` leaves it outside"))

@@ -157,7 +157,27 @@ def startup(app) -> None:
                                                    chamber_speed=settings.simulate_chamber_speed,
                                                    imus=settings.simulate_imus)
         log.info("simulated devices: %s", ", ".join(f"{d['id']} ({d['model']})" for d in devs))
+        knock_simulated(app.state.devices, get_settings().simulate_knock)
         connect_simulated_vehicle(app.state.devices, settings.simulate_seed)
+
+
+def knock_simulated(dm, spec: str | None) -> None:
+    """IMULAB_SIMULATE_KNOCK ``imu-2:+y,imu-3:-x``: each named unit rattles the first time it is turned that face up."""
+    for item in filter(None, (x.strip() for x in (spec or "").split(","))):
+        imu, _, face = (x.strip() for x in item.partition(":"))
+        try:
+            fixture = dm.fixture(imu)
+        except KeyError:
+            fixture = None
+        if fixture is None or not face:
+            log.warning("IMULAB_SIMULATE_KNOCK %r: no simulated IMU %r on a fixture, or no face; ignored", item, imu)
+            continue
+        try:
+            fixture.knock_on(face)
+        except InputError as e:
+            log.warning("IMULAB_SIMULATE_KNOCK %r: %s; ignored", item, e)
+            continue
+        log.info("simulated %s rattles the first time it is turned %s up", imu, face)
 
 
 def connect_simulated_vehicle(dm, seed, device_id: str = "vehicle-1") -> None:
