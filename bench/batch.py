@@ -17,6 +17,11 @@ the real driver in its own reader thread.
 3. Accuracy: each slot's accelerometer bias and matrix against its simulator
    truth, max |estimate - truth| / stated 1-sigma over the parameters, then over
    the slots.
+
+``--sweep 1,2,4,8``: instead, one batch of each size in one run (all N units
+streaming throughout), each with its wall time, the process's CPU and that CPU
+by thread group (the simulators, the IMUs' data threads, their port pumps, and
+the rest: server, the procedure's runner, database), and the load.
 """
 
 from __future__ import annotations
@@ -108,6 +113,43 @@ def _stream(dm, ids, seconds: float) -> list[dict]:
     return out
 
 
+def _thread_cpu() -> dict:
+    """CPU seconds so far of this process's simulator, IMU reader and port pump threads (by their names), and
+    of the whole process (``"process"``), from /proc (Linux)."""
+    import collections
+    import threading
+
+    names = {t.native_id: t.name for t in threading.enumerate()}
+    out: dict = collections.Counter()
+    tick = os.sysconf("SC_CLK_TCK")
+    for tid in os.listdir("/proc/self/task"):
+        try:
+            f = open(f"/proc/self/task/{tid}/stat").read().rsplit(")", 1)[1].split()
+        except OSError:  # the thread ended meanwhile
+            continue
+        name = names.get(int(tid), "")
+        group = next((g for p, g in (("sim-gx3", "simulators"), ("gx3-pump", "port pumps"), ("imu-", "IMU readers"))
+                      if name.startswith(p)), None)
+        if group is None:  # the rest is the process's CPU less these (a thread that ended is gone from /proc)
+            continue
+        out[group] += (int(f[11]) + int(f[12])) / tick
+    out["process"] = time.process_time()
+    return out
+
+
+def _sweep(c, h, serials, ids, sizes, capture_s: float, settle_s: float) -> None:
+    for k in sizes:
+        load = os.getloadavg()[0]
+        before = _thread_cpu()
+        wall, done = _run(c, h, [{"serial": s, "imu": i} for s, i in zip(serials[:k], ids[:k])], capture_s, settle_s)
+        after = _thread_cpu()
+        d = {g: after[g] - before.get(g, 0.0) for g in after}
+        d["server, runner, database"] = d.pop("process") - sum(d.values())
+        groups = ", ".join(f"{g} {v:.1f}" for g, v in d.items())
+        print(f"{k} slot{'s' if k > 1 else ''}: machine time {wall:.1f} s, process CPU {done['cpu_s']:.1f} s "
+              f"({groups}), retakes {done['retakes']}, load {load:.1f} -> {os.getloadavg()[0]:.1f}")
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--slots", type=int, default=8)
@@ -115,6 +157,7 @@ def main():
     ap.add_argument("--settle", type=float, default=0.25)
     ap.add_argument("--stream-s", type=float, default=30.0)
     ap.add_argument("--seed", type=int, default=11)
+    ap.add_argument("--sweep", default=None, help="batch sizes to time in one run, e.g. 1,2,4,8 (up to --slots)")
     a = ap.parse_args()
     c, h = _client(a.slots, a.seed)
     with c:
@@ -126,6 +169,9 @@ def main():
             c.post("/api/units", json={"serial": serials[-1], "model": "3DM-GX3-25"}, headers=h).raise_for_status()
         print(f"{a.slots} simulated 3DM-GX3-25 at 200 Hz, six-face, {a.capture:g} s captures, settle {a.settle:g} s "
               f"(load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)")
+        if a.sweep:
+            _sweep(c, h, serials, ids, [int(x) for x in a.sweep.split(",")], a.capture, a.settle)
+            return
         stream = _stream(dm, ids, a.stream_s)
         lost = sum(s["lost"] for s in stream)
         print(f"streaming {a.stream_s:g} s: " + ", ".join(f"{s['id']} {s['records']}/{s['expected']}" for s in stream)
