@@ -2,6 +2,7 @@
 
     .venv/bin/python bench/line.py [--fixtures 50] [--postgres URL [--workers 1,2,4]] [--retries 6] [--profile]
     .venv/bin/python bench/line.py --database URL          # one pass on that database
+    .venv/bin/python bench/line.py --short --postgres URL  # 10 fixtures; PostgreSQL with 1 and 2 processes
 
 Starts a real ``imulab serve`` (uvicorn, bench/restclient.py) on a fresh
 SQLite file, then, with ``--postgres URL``, on PostgreSQL with 1, 2 and 4
@@ -35,9 +36,11 @@ straight into numpy (``--database URL``: on that database, else SQLite).
 from __future__ import annotations
 
 import argparse
+import http.client
 import json
 import os
 import random
+import re
 import sys
 import tempfile
 import threading
@@ -46,8 +49,8 @@ import uuid
 from collections import Counter
 from pathlib import Path
 
-import httpx
 import numpy as np
+import orjson
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
@@ -80,6 +83,36 @@ def ratetable_body(seed: int) -> bytes:
     return json.dumps({"rate_hz": FS, "units": "rad/s", "latitude_deg": LAT, "cases": cases}).encode()
 
 
+class Lean:
+    """A keep-alive HTTP/1.1 connection of the standard library (``http.client``), the bodies sent as they
+    are: the client's CPU per request is a few socket calls (httpx's layers cost several ms per 0.8 MB
+    request, CPU the server processes lose on these 2 cores)."""
+
+    def __init__(self, base: str, headers: dict, timeout: float = 120.0):
+        host, port = base.split("//", 1)[1].rsplit(":", 1)
+        self.addr, self.timeout, self.headers, self.conn = (host, int(port)), timeout, headers, None
+
+    def post(self, path: str, body: bytes, headers: dict) -> tuple[int, dict, bytes]:
+        """(status, lower-cased headers, body) of a POST; ``OSError``/``http.client.HTTPException`` on a reset."""
+        if self.conn is None:
+            self.conn = http.client.HTTPConnection(*self.addr, timeout=self.timeout)
+        try:
+            self.conn.request("POST", path, body=body, headers={**self.headers, **headers})
+            r = self.conn.getresponse()
+            data = r.read()
+        except (OSError, http.client.HTTPException):
+            self.close()  # a fresh connection for the retry
+            raise
+        if r.will_close:
+            self.close()
+        return r.status, {k.lower(): v for k, v in r.getheaders()}, data
+
+    def close(self) -> None:
+        if self.conn is not None:
+            self.conn.close()
+            self.conn = None
+
+
 class Fixture(threading.Thread):
     """One fixture: a unit, then its calibrations, one after the other (as on the line)."""
 
@@ -90,7 +123,7 @@ class Fixture(threading.Thread):
         self.requests: list[dict] = []  # one per logical request
         self.attempt_status: Counter = Counter()
 
-    def post(self, client, path, payload: bytes, kind: str, tag: str):
+    def post(self, client: Lean, path, payload: bytes, kind: str, tag: str):
         key = uuid.uuid4().hex
         rec = {"kind": kind, "tag": tag, "ok": False, "id": None, "attempts": 0, "final": None}
         t0 = time.perf_counter()
@@ -98,22 +131,22 @@ class Fixture(threading.Thread):
             rec["attempts"] = attempt + 1
             wait = min(0.2 * 2 ** attempt, 5.0)
             try:
-                r = client.post(path, content=payload, headers={"Idempotency-Key": key})
-            except httpx.HTTPError as exc:
+                status, headers, data = client.post(path, payload, {"Idempotency-Key": key})
+            except (OSError, http.client.HTTPException) as exc:
                 self.attempt_status[type(exc).__name__] += 1
                 rec["final"] = type(exc).__name__
             else:
-                self.attempt_status[r.status_code] += 1
-                rec["final"] = r.status_code
-                if r.status_code in (200, 201, 202):
-                    rec.update(ok=True, id=r.json().get("id"))
+                self.attempt_status[status] += 1
+                rec["final"] = status
+                if status in (200, 201, 202):
+                    rec.update(ok=True, id=_id_of(data))
                     break
-                if kind == "unit" and r.status_code == 409:  # a retry of a lost answer, without idempotency
+                if kind == "unit" and status == 409:  # a retry of a lost answer, without idempotency
                     rec.update(ok=True)
                     break
-                if r.status_code < 500:
+                if status < 500:
                     break  # the request itself is wrong: retrying will not help
-                ra = r.headers.get("retry-after")
+                ra = headers.get("retry-after")
                 if ra and ra.isdigit():
                     wait = min(float(ra), 10.0)
             time.sleep(wait * random.uniform(0.5, 1.5))
@@ -123,7 +156,8 @@ class Fixture(threading.Thread):
 
     def run(self):
         self.start_evt.wait()
-        with httpx.Client(base_url=self.base, headers=self.headers, timeout=120) as c:
+        c = Lean(self.base, self.headers)
+        try:
             unit = self.post(c, "/api/units", json.dumps({"serial": self.serial, "model": "3DM-GX3-25"}).encode(),
                              "unit", "unit")
             if not unit["ok"]:
@@ -132,6 +166,18 @@ class Fixture(threading.Thread):
                 self.post(c, f"/api/units/{self.serial}/accel-calibrations", body, "accel", f"accel{i}")
             for i, body in enumerate(self.bodies["gyro"]):
                 self.post(c, f"/api/units/{self.serial}/gyro-calibrations", body, "gyro", f"gyro{i}")
+        finally:
+            c.close()
+
+
+_ID = re.compile(rb'"id"\s*:\s*(\d+)')
+
+
+def _id_of(answer: bytes) -> int | None:
+    """The record's ``id`` in a 201 answer: the first top-level ``"id"`` (the answer's first key; not a full
+    parse of a 10-100 kB answer on the client's CPU)."""
+    m = _ID.search(answer, 0, 200)
+    return int(m.group(1)) if m else orjson.loads(answer).get("id")
 
 
 def stored(database: str, prefix: str) -> dict[str, list[tuple[str, int, str]]]:
@@ -437,15 +483,15 @@ def _profile_one(factory, kind: str, payload: bytes, parser, repeat: int) -> tup
 def profile(repeat: int = 5, database: str | None = None) -> None:
     """One six-face and one rate-table request in process, stage by stage (median of ``repeat`` runs, ms):
     the whole body parsed as JSON (lists of lists, as before the matrix parser) beside the matrices read
-    straight into numpy (imulab.app.json_matrices, what the calibration routes use). CPU time of the
+    straight into numpy (imulab.app.jsonarrays, what the calibration routes use). CPU time of the
     request's thread: waits (a commit's fsync) are not in it, and the machine's load hardly changes it."""
     import tempfile
 
-    from imulab.app import json_matrices, strict_json
+    from imulab.app import jsonarrays, strict_json
     from imulab.app.db import make_engine, make_sessionmaker, upgrade
     from imulab.app.units.models import Unit
 
-    parsers = {"whole body": strict_json.WholeBody, "matrices": json_matrices.Parsed}
+    parsers = {"whole body": strict_json.WholeBody, "matrices": jsonarrays.Parsed}
     with tempfile.TemporaryDirectory() as tmp:
         url = database or f"sqlite:///{tmp}/profile.db"
         upgrade(url)
@@ -488,7 +534,12 @@ def main():
     ap.add_argument("--retries", type=int, default=6, help="retries per request on 5xx / connection errors")
     ap.add_argument("--demos", action="store_true", help="let the server queue its two demo replays at start")
     ap.add_argument("--profile", action="store_true", help="only profile one six-face request in process")
+    ap.add_argument("--short", action="store_true", help="a short run: 10 fixtures, PostgreSQL with 1 and 2 "
+                                                         "processes (unless --fixtures / --workers say otherwise)")
     args = ap.parse_args()
+    if args.short:
+        args.fixtures = 10 if args.fixtures == 50 else args.fixtures
+        args.workers = [1, 2] if args.workers == [1, 2, 4] else args.workers
     if args.profile:
         profile(database=args.database)
     elif args.database:

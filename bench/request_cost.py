@@ -10,7 +10,8 @@ validation (``AccelCalibrationCreate``), the arrays, the solve, the captures'
 compression and digests, the insert, the answer (read model, JSON), the commit;
 then the whole request through the ASGI app (``TestClient``). Per phase: the
 median CPU time (``time.process_time``) over ``--repeat`` runs, in ms.
-``--profile`` prints the top of a cProfile of one whole request.
+``--profile`` prints the top of a cProfile of one whole request; ``--statements``
+lists the SQL statements (and transactions) of one whole request.
 
 Run against another checkout (the figures before a change) with
 ``PYTHONPATH=<checkout>/backend``.
@@ -157,11 +158,38 @@ def whole_request(body: bytes, server: InThread, repeat: int) -> float:
     return statistics.median(times)
 
 
+def print_statements(eng, server: InThread, body: bytes) -> None:
+    """The SQL statements one whole request sends (each a round trip), with the transactions' ends."""
+    import sqlalchemy as sa
+
+    seen: list[str] = []
+
+    def on_execute(conn, cursor, statement, parameters, context, executemany):
+        rows = f" x{len(parameters)}" if executemany else ""
+        seen.append(" ".join(statement.split())[:110] + rows)
+
+    events = {"before_cursor_execute": on_execute, "commit": lambda conn: seen.append("COMMIT"),
+              "rollback": lambda conn: seen.append("ROLLBACK")}
+    for name, fn in events.items():
+        sa.event.listen(eng, name, fn)
+    try:
+        server.post("/api/units/BENCH/accel-calibrations", body)
+    finally:
+        for name, fn in events.items():
+            sa.event.remove(eng, name, fn)
+    print(f"SQL of one whole request: {sum(x not in ('COMMIT', 'ROLLBACK') for x in seen)} statements, "
+          f"{seen.count('COMMIT') + seen.count('ROLLBACK')} transaction ends")
+    for x in seen:
+        print(f"  {x}")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=7)
     ap.add_argument("--seconds", type=float, default=10.0, help="seconds per face at 200 Hz (10: the 0.8 MB body)")
     ap.add_argument("--profile", action="store_true", help="print the top of a cProfile of one whole request")
+    ap.add_argument("--statements", action="store_true", help="list the SQL statements of one whole request")
+    ap.add_argument("--database", default=None, help="a database URL (default: a fresh SQLite file)")
     args = ap.parse_args(argv)
 
     import imulab
@@ -173,12 +201,13 @@ def main(argv=None) -> int:
 
     body = sixface_body(7, args.seconds)
     with tempfile.TemporaryDirectory() as tmp:
-        url = f"sqlite:///{tmp}/bench.db"
+        url = args.database or f"sqlite:///{tmp}/bench.db"
         upgrade(url)
         eng = make_engine(url)
         factory = make_sessionmaker(eng)
         with factory() as s:
-            s.add(Unit(serial="BENCH", model="3DM-GX3-25"))
+            if s.query(Unit).filter_by(serial="BENCH").first() is None:
+                s.add(Unit(serial="BENCH", model="3DM-GX3-25"))
             _, token = create_token(s, role="fixture", name="bench")
             s.commit()
         print(f"one six-face request ({len(body) / 1e6:.2f} MB body), {imulab.__file__}")
@@ -191,6 +220,8 @@ def main(argv=None) -> int:
                          session_factory=factory)
         server = InThread(app, token)
         print(f"  {'whole request (ASGI app)':<30} {whole_request(body, server, args.repeat):8.1f}")
+        if args.statements:
+            print_statements(eng, server, body)
         if args.profile:
             prof = cProfile.Profile()
             gc.collect()

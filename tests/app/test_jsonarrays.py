@@ -1,12 +1,18 @@
-"""JSON rows -> float arrays inside the validation (app/jsonarrays.py) and the packed replay trajectories."""
+"""Large JSON arrays of numbers -> float arrays (imulab.app.jsonarrays): the matrices cut out of a body before
+the parse (the same document as a plain parse, bit for bit, and the plain parse with its answers wherever a span
+is not certainly a matrix), the rows validated into arrays, and the packed replay trajectories."""
 
 from __future__ import annotations
+
+import json
 
 import numpy as np
 import orjson
 import pytest
 from pydantic import BaseModel, ValidationError
 
+from imulab.app import jsonarrays as jm
+from imulab.app import strict_json
 from imulab.app.jsonarrays import float_rows, rows_to_array
 from imulab.app.replays import packed
 
@@ -69,3 +75,109 @@ def test_packed_trajectories_round_trip_to_the_bit():
     assert len(shown["t"]) <= 100 and shown["rph_deg"].shape[1] == 3
     doc = orjson.loads(packed.dumps({"x": shown}))
     assert doc["x"]["t"] == shown["t"].tolist() and doc["x"]["rph_deg"][3] == shown["rph_deg"][3].tolist()
+
+
+# The matrices cut out of a body before the parse.
+
+ROWS = 400  # 400 rows of three numbers: well above MIN_BYTES
+
+
+def _plain(doc):
+    """``doc`` with every array as nested lists (what a plain parse gives)."""
+    if isinstance(doc, np.ndarray):
+        return doc.tolist()
+    if isinstance(doc, dict):
+        return {k: _plain(v) for k, v in doc.items()}
+    if isinstance(doc, list):
+        return [_plain(v) for v in doc]
+    return doc
+
+
+def _bits(doc):
+    """The float bits of every number (so 0.0 and -0.0, and every last digit, are told apart)."""
+    if isinstance(doc, np.ndarray):
+        return doc.view(np.int64).tolist()
+    if isinstance(doc, dict):
+        return {k: _bits(v) for k, v in doc.items()}
+    if isinstance(doc, list):
+        return [_bits(v) for v in doc]
+    if isinstance(doc, float):
+        return np.float64(doc).view(np.int64).item()
+    return doc
+
+
+def _same_as_plain(body: bytes) -> dict:
+    parsed = jm.Parsed(body)
+    value, plain = parsed.value(), strict_json.loads(body)
+    assert _plain(value) == plain
+    as_arrays = {k: (np.asarray(v, dtype=float) if isinstance(v, list) and v and isinstance(v[0], list) else v)
+                 for k, v in plain.items()} if isinstance(plain, dict) else plain
+    assert _bits(value) == _bits(as_arrays)
+    return value
+
+
+@pytest.mark.parametrize("dumps", [lambda d: json.dumps(d).encode(), orjson.dumps,
+                                   lambda d: json.dumps(d, indent=2).encode(),
+                                   lambda d: json.dumps(d, separators=(",", ":")).encode()],
+                         ids=["json", "orjson", "indent", "compact"])
+def test_matrices_become_arrays_with_the_exact_values(dumps):
+    rng = np.random.default_rng(3)
+    a = rng.standard_normal((ROWS, 3)) * 10.0 ** rng.integers(-300, 300, size=(ROWS, 3))
+    a[0] = [0.0, -0.0, 5e-324]  # zero, negative zero, the smallest subnormal
+    b = rng.integers(-10 ** 15, 10 ** 15, size=(ROWS, 6)).tolist()  # integers become floats, as pydantic makes them
+    body = dumps({"rate_hz": 200.0, "faces": {"+x": a.tolist()}, "ints": b, "label": "[[1, 2]]"})
+    value = _same_as_plain(body)
+    assert isinstance(value["faces"]["+x"], np.ndarray) and value["faces"]["+x"].shape == (ROWS, 3)
+    assert isinstance(value["ints"], np.ndarray) and value["ints"].dtype == np.float64
+    assert value["label"] == "[[1, 2]]"
+
+
+def _rows(n=ROWS, width=3) -> str:
+    return "[" + ", ".join("[" + ", ".join(f"{i * width + j}.5" for j in range(width)) + "]" for i in range(n)) + "]"
+
+
+@pytest.mark.parametrize("bad", [
+    "[1.5, 2.5]",  # a ragged row
+    "[1.5, 2.5, true]",  # a JSON literal
+    '[1.5, 2.5, "3"]',  # a string
+    "[1.5, 2.5, 01]", "[1.5, 2.5, +1]", "[1.5, 2.5, .5]", "[1.5, 2.5, 1.]", "[1.5, 2.5, 1e]",  # not JSON numbers
+    "[1.5 2.5, 3.5]", "[1.5,, 3.5]", "[1.5, 2.5, 3.5,]", "[]",  # separators
+    "[1.5, 2.5, NaN]",  # Python's NaN literal: the plain path names the field
+])
+def test_anything_but_a_matrix_is_parsed_as_before(bad):
+    rows = _rows()
+    body = ('{"samples": ' + rows[:-1] + ", " + bad + "]}").encode()
+    parsed = jm.Parsed(body)
+    assert parsed.skeleton == body  # nothing cut out: the whole body goes through the plain parse
+    try:
+        plain = strict_json.loads(body)
+    except json.JSONDecodeError:
+        with pytest.raises(json.JSONDecodeError):
+            parsed.value()
+    else:
+        assert _plain(parsed.value()) == plain
+
+
+def test_three_dimensional_arrays_and_matrices_inside_strings():
+    rows = _rows()
+    body = ('{"extra": [' + rows + ", " + rows + '], "faces": {"+x": ' + rows + "}}").encode()
+    value = _same_as_plain(body)
+    assert all(isinstance(m, np.ndarray) for m in value["extra"])
+    # A matrix inside a string: the cut skeleton is not valid JSON, so the whole body takes the plain parse.
+    body = ('{"note": "' + rows + '", "faces": {"+x": ' + rows + "}}").encode()
+    assert jm.Parsed(body).skeleton == body
+    assert _same_as_plain(body)["note"] == rows
+
+
+def test_a_repeated_key_is_found_in_the_skeleton():
+    rows = _rows()
+    body = ('{"faces": {"+x": ' + rows + ', "+x": ' + rows + "}}").encode()
+    err = jm.Parsed(body).duplicate_key()
+    assert err is not None and err.field == "faces.+x"
+
+
+def test_a_body_of_brackets_is_read_once():
+    """No quadratic rescans: a body of 200 000 nested brackets parses (or fails) at the plain parse's speed."""
+    body = b"[" * 100_000 + b"1" + b"]" * 100_000
+    parsed = jm.Parsed(body)
+    assert parsed.skeleton == body

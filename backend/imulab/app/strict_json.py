@@ -147,7 +147,7 @@ class StrictJSONRequest(Request):
 
 class StrictJSONRoute(APIRoute):
     """Routes whose JSON bodies go through :func:`loads` (``body_parser``: :class:`WholeBody`, or
-    :class:`imulab.app.json_matrices.Parsed` for bodies of sample matrices)."""
+    :class:`imulab.app.jsonarrays.Parsed` for bodies of sample matrices)."""
 
     body_parser = WholeBody
 

@@ -3,7 +3,7 @@ from __future__ import annotations
 from fastapi import APIRouter, Query, Response
 
 from ..errors import error
-from ..json_matrices import MatrixJSONRoute
+from ..jsonarrays import MatrixJSONRoute
 from ..params import IdPath
 from ..auth.deps import AnyRole, Idem, SessionDep, Writer
 from ..exports import formats as export_formats

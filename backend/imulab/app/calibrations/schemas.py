@@ -12,7 +12,7 @@ Matrix = list[list[float]]
 
 def _matrix_as_is(value, handler: ValidatorFunctionWrapHandler):
     """A float64 (rows, k) array (a matrix the request parser read straight into numpy,
-    :mod:`imulab.app.json_matrices`) passes as it is; anything else is validated as a list of lists."""
+    :mod:`imulab.app.jsonarrays`) passes as it is; anything else is validated as a list of lists."""
     if isinstance(value, np.ndarray) and value.ndim == 2 and value.dtype == np.float64:
         return value
     return handler(value)

@@ -15,7 +15,6 @@ records build on calibrations, never the other way round.
 from __future__ import annotations
 
 import hashlib
-import itertools
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -32,6 +31,7 @@ from ..captures import repository as captures
 from ..captures.blob import pack
 from ..db import read_only
 from ..idempotency import Idempotency
+from ..jsonarrays import rows_to_array
 from ..errors import NotFound
 from ..units import repository as units_repo
 from ..units.models import Unit
@@ -62,34 +62,15 @@ def inputs_digest(raw: list[RawCapture]) -> str:
     return h.hexdigest()
 
 
-def _rows_fast(rows, width: int) -> np.ndarray | None:
-    """``rows`` (a list of ``width``-long lists of numbers) as an (n, width) array, flattened in one
-    pass (about twice as fast as ``np.asarray`` on nested lists); None for anything else."""
-    if type(rows) is not list or not rows or set(map(type, rows)) != {list} or set(map(len, rows)) != {width}:
-        return None
-    try:
-        return np.fromiter(itertools.chain.from_iterable(rows), dtype=float, count=len(rows) * width
-                           ).reshape(len(rows), width)
-    except (TypeError, ValueError):
-        return None
-
-
 def as_samples(rows, field: str, width: int = 3) -> np.ndarray:
-    """A JSON list of rows -> (n, width) float array, or an InputError naming ``field``."""
-    a = _rows_fast(rows, width)
-    if a is None:
-        try:
-            a = np.asarray(rows, dtype=float)
-        except (TypeError, ValueError):
-            raise InputError(field, f"every sample must be a list of {width} numbers") from None
-    if a.ndim != 2 or a.shape[1] != width:
-        got = "x".join(map(str, a.shape)) if a.ndim else "a scalar"
-        raise InputError(field, f"expected rows of {width} numbers ([[x, y, z], ...]), got an array of shape {got}")
-    bad = ~np.isfinite(a)
-    if bad.any():
-        row = int(np.argwhere(bad)[0][0])
-        raise InputError(field, f"{int(bad.sum())} value(s) are NaN or infinite (first in row {row}); "
-                                "drop those samples or retake the capture")
+    """A JSON list of rows, or an array the body parser read (:mod:`imulab.app.jsonarrays`), -> an (n, width)
+    float array, or an InputError naming ``field``."""
+    try:
+        a = rows_to_array(rows, width)
+    except ValueError as exc:
+        raise InputError(field, str(exc)) from None
+    if not len(a):
+        raise InputError(field, f"no samples: send rows of {width} numbers ([[x, y, z], ...])")
     return a
 
 
