@@ -129,7 +129,10 @@ class InThread:
         self.app, self.token, self.loop = app, token, asyncio.new_event_loop()
 
     def post(self, path: str, body: bytes) -> int:
+        import uuid
+
         headers = [(b"host", b"bench"), (b"content-type", b"application/json"),
+                   (b"idempotency-key", uuid.uuid4().hex.encode()),  # as the line's fixtures send
                    (b"content-length", str(len(body)).encode()), (b"authorization", f"Bearer {self.token}".encode())]
         scope = {"type": "http", "asgi": {"version": "3.0"}, "http_version": "1.1", "method": "POST",
                  "scheme": "http", "path": path, "raw_path": path.encode(), "query_string": b"", "root_path": "",
@@ -148,17 +151,23 @@ class InThread:
         return status[0]
 
 
-def whole_request(body: bytes, server: InThread, repeat: int) -> float:
-    times = []
+def whole_request(body: bytes, server: InThread, repeat: int, path: str, url: str) -> tuple[float, float]:
+    """(median CPU ms of the request in this process, mean CPU ms of the database's backends per request)."""
+    from line import _db_backends, _proc_cpu
+
+    times, db = [], 0.0
     for i in range(repeat + 1):
+        pids = _db_backends(url)
+        before = {p: _proc_cpu(p) for p in pids}
         t = time.process_time()
-        assert server.post("/api/units/BENCH/accel-calibrations", body) == 201
+        assert server.post(path, body) == 201
         if i:
             times.append((time.process_time() - t) * 1e3)
-    return statistics.median(times)
+            db += sum(_proc_cpu(p) - before[p] for p in pids)
+    return statistics.median(times), db / repeat * 1e3
 
 
-def print_statements(eng, server: InThread, body: bytes) -> None:
+def print_statements(eng, server: InThread, body: bytes, path: str) -> None:
     """The SQL statements one whole request sends (each a round trip), with the transactions' ends."""
     import sqlalchemy as sa
 
@@ -173,7 +182,7 @@ def print_statements(eng, server: InThread, body: bytes) -> None:
     for name, fn in events.items():
         sa.event.listen(eng, name, fn)
     try:
-        server.post("/api/units/BENCH/accel-calibrations", body)
+        server.post(path, body)
     finally:
         for name, fn in events.items():
             sa.event.remove(eng, name, fn)
@@ -188,6 +197,8 @@ def main(argv=None) -> int:
     ap.add_argument("--repeat", type=int, default=7)
     ap.add_argument("--seconds", type=float, default=10.0, help="seconds per face at 200 Hz (10: the 0.8 MB body)")
     ap.add_argument("--profile", action="store_true", help="print the top of a cProfile of one whole request")
+    ap.add_argument("--kind", choices=("accel", "gyro"), default="accel",
+                    help="six-face (0.8 MB) or rate-table (3.2 MB) body; the phases are the six-face's only")
     ap.add_argument("--statements", action="store_true", help="list the SQL statements of one whole request")
     ap.add_argument("--database", default=None, help="a database URL (default: a fresh SQLite file)")
     args = ap.parse_args(argv)
@@ -199,7 +210,12 @@ def main(argv=None) -> int:
     from imulab.app.main import create_app
     from imulab.app.units.models import Unit
 
-    body = sixface_body(7, args.seconds)
+    if args.kind == "gyro":
+        from line import ratetable_body
+
+        body, path = ratetable_body(8), "/api/units/BENCH/gyro-calibrations"
+    else:
+        body, path = sixface_body(7, args.seconds), "/api/units/BENCH/accel-calibrations"
     with tempfile.TemporaryDirectory() as tmp:
         url = args.database or f"sqlite:///{tmp}/bench.db"
         upgrade(url)
@@ -212,21 +228,25 @@ def main(argv=None) -> int:
             s.commit()
         print(f"one six-face request ({len(body) / 1e6:.2f} MB body), {imulab.__file__}")
         print(f"CPU ms, median of {args.repeat} (time.process_time):")
-        got = phases(body, factory, args.repeat)
-        for name, ms in got.items():
-            print(f"  {name:<30} {ms:8.1f}")
-        print(f"  {'sum of the phases':<30} {sum(got.values()):8.1f}")
+        if args.kind == "accel":
+            got = phases(body, factory, args.repeat)
+            for name, ms in got.items():
+                print(f"  {name:<30} {ms:8.1f}")
+            print(f"  {'sum of the phases':<30} {sum(got.values()):8.1f}")
         app = create_app(Settings(database_url=url, max_body_bytes=8 * 1024 * 1024, jobs_mode="inline"),
                          session_factory=factory)
         server = InThread(app, token)
-        print(f"  {'whole request (ASGI app)':<30} {whole_request(body, server, args.repeat):8.1f}")
+        ms, db_ms = whole_request(body, server, args.repeat, path, url)
+        print(f"  {'whole request (ASGI app)':<30} {ms:8.1f}")
+        if url.startswith("postgresql"):
+            print(f"  {'database backends (per request)':<30} {db_ms:8.1f}  (clock ticks of 10 ms: use --repeat 20+)")
         if args.statements:
-            print_statements(eng, server, body)
+            print_statements(eng, server, body, path)
         if args.profile:
-            prof = cProfile.Profile()
+            prof = cProfile.Profile(time.process_time)  # CPU, not wall: the load and the waits for the database drop out
             gc.collect()
             prof.enable()
-            server.post("/api/units/BENCH/accel-calibrations", body)
+            server.post(path, body)
             prof.disable()
             out = io.StringIO()
             pstats.Stats(prof, stream=out).sort_stats("tottime").print_stats(25)

@@ -29,6 +29,7 @@ commits, and returns it: nothing that can fail runs after the commit.
 from __future__ import annotations
 
 import json
+import time
 import zlib
 from datetime import datetime, timedelta
 from typing import Any
@@ -99,6 +100,22 @@ def principal_scope(principal) -> str:
     return f"name:{principal.name}"
 
 
+#: Seconds between two sweeps of a caller's expired keys in one process (a sweep is a DELETE; keys are
+#: looked up with their age, so one kept a little longer is never replayed).
+SWEEP_S = 60.0
+_swept: dict[str, float] = {}
+
+
+def _drop_expired(session: Session, principal: str) -> None:
+    """Expired keys of this caller make room (and keep the table small): at most once a :data:`SWEEP_S`."""
+    now = time.monotonic()
+    if now - _swept.get(principal, -SWEEP_S) < SWEEP_S:
+        return
+    _swept[principal] = now
+    session.execute(sa.delete(IdempotencyKey).where(IdempotencyKey.principal == principal,
+                                                    IdempotencyKey.created_at <= utcnow() - RETENTION))
+
+
 class Idempotency:
     """One request's key (or none) and the three steps of a creating POST."""
 
@@ -115,15 +132,22 @@ class Idempotency:
             raise KeyReused()
         raise Replay(row.status_code, zlib.decompress(row.response))
 
-    def lookup(self, session: Session) -> None:
-        """Before the work: raise :class:`Replay` (or :class:`KeyReused`) if the key was used; ends the read."""
-        if self.key is None:
-            return
+    def lookup(self, session: Session, also=None):
+        """Before the work: raise :class:`Replay` (or :class:`KeyReused`) if the key was used; ends the read.
+
+        ``also(session)``: a further read of the caller's, done in the same read transaction (one round trip
+        pair less); its value is returned.
+        """
+        row = found = None
         with read_only():
-            row = self._find(session)
+            if self.key is not None:
+                row = self._find(session)
+            if also is not None:
+                found = also(session)
             session.commit()  # end the read transaction (nothing held during the computation)
         if row is not None:
             self._replay_or_reject(row)
+        return found
 
     def claim(self, session: Session) -> None:
         """First in the write transaction: take the key, or raise :class:`Replay` if another request did.
@@ -138,14 +162,12 @@ class Idempotency:
         if row is not None:
             session.rollback()
             self._replay_or_reject(row)
-        # Expired keys of this caller make room (and keep the table small).
-        session.execute(sa.delete(IdempotencyKey).where(IdempotencyKey.principal == self.principal,
-                                                        IdempotencyKey.created_at <= utcnow() - RETENTION))
+        _drop_expired(session, self.principal)
         self._row = IdempotencyKey(principal=self.principal, key=self.key, request_sha256=self.request_sha256,
                                    status_code=0, response=b"")
-        try:
-            with session.begin_nested():
-                session.add(self._row)
+        session.add(self._row)
+        try:  # no savepoint: a conflict rolls the whole (still empty) transaction back anyway
+            session.flush()
         except IntegrityError:
             session.rollback()
             with read_only():

@@ -29,7 +29,6 @@ from ...core.errors import InputError
 from ..audit.repository import record
 from ..captures import repository as captures
 from ..captures.blob import pack
-from ..db import read_only
 from ..idempotency import Idempotency
 from ..jsonarrays import rows_to_array
 from ..errors import NotFound
@@ -109,21 +108,14 @@ def store(session: Session, unit: Unit, *, kind: str, result: dict, conditions: 
                          status="draft", method=result.get("method", "rate-table" if kind == "gyro" else "six-face"), parameters=params, uncertainty=result["uncertainty"],
                          checks=result["checks"], details=details, conditions=conditions, inputs_sha256=digest,
                          created_by=principal.name)
-    for seq, c in enumerate(raw):
-        captures.add(session, unit_id=unit.id, calibration_id=cal.id, seq=seq, label=c.label, rate_hz=c.rate_hz,
-                     units=c.units, samples=c.samples, packed=packed[seq] if packed else None)
+    captures.add_all(session, [{"unit_id": unit.id, "calibration_id": cal.id, "seq": seq, "label": c.label,
+                                "rate_hz": c.rate_hz, "units": c.units, "samples": c.samples,
+                                "packed": packed[seq] if packed else None} for seq, c in enumerate(raw)])
     record(session, principal, f"calibration.create.{kind}", "calibration", cal.id, unit_serial=unit.serial,
            inputs_sha256=digest, detail={"revision": cal.revision, "method": cal.method})
     return cal
 
 
-def _require_unit(session: Session, serial: str) -> None:
-    """404 for an unknown unit before any work (a read; the write checks again)."""
-    with read_only():
-        found = units_repo.get_by_serial(session, serial) is not None
-        session.commit()
-    if not found:
-        raise NotFound(f"unit {serial!r}")
 
 
 def prepare_accel(body: AccelCalibrationCreate) -> Prepared:
@@ -217,8 +209,9 @@ def create(session: Session, serial: str, prepare, body, principal, idem: Idempo
     """POST .../{accel,gyro,thermal}-calibrations: ``prepare(body)`` outside any transaction,
     then one short write; the 201 answer ``render`` gives (a Response)."""
     idem = idem or Idempotency()
-    idem.lookup(session)
-    _require_unit(session, serial)
+    # 404 for an unknown unit before any work, read with the key's lookup (the write checks again)
+    if not idem.lookup(session, also=lambda s: units_repo.get_by_serial(s, serial) is not None):
+        raise NotFound(f"unit {serial!r}")
     return write(session, serial, prepare(body), principal, idem, render=render)
 
 

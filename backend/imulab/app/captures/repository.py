@@ -4,6 +4,7 @@ import sqlalchemy as sa
 from sqlalchemy.orm import Session
 
 from .blob import pack, unpack
+from ..db import utcnow
 from .models import Capture
 
 
@@ -15,6 +16,21 @@ def add(session: Session, *, unit_id: int, label: str, rate_hz: float, units: st
                   n_samples=n, n_channels=k, data=data, sha256=sha, status=status)
     session.add(cap)
     return cap
+
+
+def add_all(session: Session, rows: list[dict]) -> None:
+    """Capture rows (the columns of :class:`Capture` as dicts, ``packed`` beside the samples or instead)
+    inserted in one executemany (psycopg: one pipelined round trip of one prepared statement), without ORM
+    objects: a calibration's 6-24 captures are written, never read back in the request but by their query."""
+    values = []
+    for r in rows:
+        r = dict(r)
+        data, sha, (n, k) = r.pop("packed", None) or pack(r.pop("samples"))
+        r.pop("samples", None)
+        values.append({"seq": 0, "status": "complete", "created_at": utcnow(), **r, "data": data, "sha256": sha,
+                       "n_samples": n, "n_channels": k})
+    if values:
+        session.execute(sa.insert(Capture), values)
 
 
 def for_calibration(session: Session, calibration_id: int) -> list[Capture]:
