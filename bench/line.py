@@ -414,6 +414,12 @@ def run_all(args) -> None:
               f"{r['lost']:>4d} {r['load']:>5.1f}  {r['cpu_ms']['server']:10.0f} {r['cpu_ms']['database']:3.0f} "
               f"{r['cpu_ms']['client']:6.0f}")
     pgrows = {r["workers"]: r for r in rows if r["backend"].startswith("postgresql")}
+    if 1 in pgrows:
+        c = pgrows[1]["cpu_ms"]
+        srv, other = c["server"], c["database"] + c["client"]
+        print(f"CPU bound of the 2-process ratio on 2 cores (the database and this client take their CPU from the "
+              f"same cores): 2S/(S+O) = 2*{srv:.0f}/({srv:.0f}+{other:.0f}) = {2 * srv / (srv + other):.2f} "
+              "(what an idle machine allows; the measured ratio below is the load's as much as the code's)")
     if 1 in pgrows and 2 in pgrows:
         ratio = pgrows[2]["per_s"] / pgrows[1]["per_s"]
         print(f"bar: PostgreSQL 2 processes / 1 process throughput = {ratio:.2f} (bar >= 1.5: "

@@ -53,37 +53,36 @@ _OPEN = re.compile(rb"\[\s*\[(?=\s*[-0-9])")
 _CLOSE = re.compile(rb"\]\s*\]")
 #: Bytes a matrix of JSON numbers can hold.
 _MATRIX_BYTES = b"0123456789.eE+-,[] \t\r\n"
+#: Bytes of the numbers and the whitespace between them (deleted, the structure is left).
+_NUMBER_BYTES = b"0123456789.eE+- \t\r\n"
 _BRACKETS_TO_SPACES = bytes.maketrans(b"[]", b"  ")
-_COMMA, _LBRACKET, _RBRACKET = 44, 91, 93
 
 
 def matrix(span: bytes) -> np.ndarray | None:
     """``span`` (``[[...], ...]``) as a (rows, width) float64 array, or None if it is anything else.
 
-    The rows are found from the brackets and their widths from the commas
-    inside each (numpy, one pass); the numbers are then read as one flat JSON
-    list ``[n, n, ...]`` (brackets turned into spaces, so that two numbers
-    never run together), whose grammar orjson checks: a missing or doubled
-    comma, an empty row or a malformed number makes that list invalid, and
-    the span is left to the ordinary parse.
+    Two C passes check the shape: the bytes must all be those of numbers,
+    commas, brackets and whitespace, and what remains with the numbers and
+    whitespace deleted must be exactly ``[`` + rows of ``[`` (width - 1)
+    commas ``]`` joined by commas + ``]`` (equally long rows, no nesting). The
+    numbers are then read as one flat JSON list ``[n, n, ...]`` (the inner
+    brackets turned into spaces, so that two numbers never run together),
+    whose grammar orjson checks: a missing or doubled comma, an empty row or a
+    malformed number makes that list invalid (or its count wrong), and the
+    span is left to the ordinary parse.
     """
     if span.translate(None, _MATRIX_BYTES):  # a quote, a letter, a brace: not a matrix of numbers
         return None
-    b = np.frombuffer(span, dtype=np.uint8)
-    opens, closes = np.flatnonzero(b == _LBRACKET), np.flatnonzero(b == _RBRACKET)
-    rows = len(opens) - 1
-    if rows < 1 or len(closes) != rows + 1 or opens[0] != 0 or closes[-1] != len(span) - 1:
+    shape = span.translate(None, _NUMBER_BYTES)  # brackets and commas only
+    first = shape.find(b"]")
+    if not shape.startswith(b"[[") or first < 0:
         return None
-    row_open, row_close = opens[1:], closes[:-1]
-    if not (np.all(row_open < row_close) and np.all(row_close[:-1] < row_open[1:])):
-        return None  # a row inside a row
-    commas = np.flatnonzero(b == _COMMA)
-    per_row = np.searchsorted(commas, row_close) - np.searchsorted(commas, row_open)
-    width = int(per_row[0]) + 1
-    if np.any(per_row != width - 1):
-        return None  # ragged
+    width = shape.count(b",", 2, first) + 1
+    rows, rest = divmod(len(shape) - 1, width + 2)  # "[" + rows x "[,,]" + (rows - 1) x "," + "]"
+    if rest or rows < 1 or shape != b"[" + b",".join([b"[" + b"," * (width - 1) + b"]"] * rows) + b"]":
+        return None  # ragged, nested or not closed as a matrix
     try:
-        flat = orjson.loads(b"[" + span.translate(_BRACKETS_TO_SPACES) + b"]")
+        flat = orjson.loads(b"[" + span[1:-1].translate(_BRACKETS_TO_SPACES) + b"]")
         values = np.array(flat, dtype=np.float64)
     except (orjson.JSONDecodeError, TypeError, ValueError, OverflowError):
         return None
