@@ -60,6 +60,9 @@ class Settings(BaseSettings):
         "longest wait for a busy database (a lock, a pooled connection), s; then 503 with Retry-After"))
     max_body_bytes: int = Field(DEFAULT_MAX_BODY, gt=0, description=(
         "largest request body accepted, bytes (larger: 413)"))
+    compute_slots: int = Field(2, ge=0, description=(
+        "large requests (a calibration's or a replay's body of 256 kB or more) computed at once per server "
+        "process; the others wait their turn, first come first served, without holding a thread (0: no limit)"))
     max_upload_bytes: int = Field(DEFAULT_MAX_UPLOAD, gt=0, description=(
         "largest file upload accepted (a replay's capture CSV and NMEA log), bytes (larger: 413)"))
     simulate_seed: int | None = Field(DEFAULT_SIMULATE_SEED, description=(

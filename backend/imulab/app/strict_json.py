@@ -14,10 +14,12 @@ non-finite field instead of answering "invalid JSON".
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import gc
 import json
 import threading
+import weakref
 from collections.abc import Callable
 
 import numpy as np
@@ -145,6 +147,25 @@ class StrictJSONRequest(Request):
         return self._json
 
 
+_gates: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def compute_gate(request: Request) -> asyncio.Semaphore | contextlib.nullcontext:
+    """The app's turn-taking for large bodies (``compute_slots``, per event loop): a body of 10^5 numbers
+    costs 30-100 ms of CPU under the GIL, and 40 of them at once on the thread pool each take 40 times as
+    long (processor sharing: the slowest kind sets the p99) and contend for the GIL. Taking turns keeps
+    the latency near the mean (first come, first served) and the waiters hold no thread."""
+    settings = getattr(request.app.state, "settings", None)
+    slots = getattr(settings, "compute_slots", 0)
+    if not slots:
+        return contextlib.nullcontext()
+    per_app = _gates.setdefault(asyncio.get_running_loop(), {})
+    gate = per_app.get(id(request.app))
+    if gate is None:
+        gate = per_app[id(request.app)] = asyncio.Semaphore(slots)
+    return gate
+
+
 class StrictJSONRoute(APIRoute):
     """Routes whose JSON bodies go through :func:`loads` (``body_parser``: :class:`WholeBody`, or
     :class:`imulab.app.jsonarrays.Parsed` for bodies of sample matrices)."""
@@ -159,11 +180,17 @@ class StrictJSONRoute(APIRoute):
             if request.method not in ("POST", "PUT", "PATCH"):
                 return await handler(request)
             body = await request.body()
-            with _paused_gc() if len(body) >= BIG_BODY else contextlib.nullcontext():
-                request.parsed = self.body_parser(body)
-                err = request.parsed.duplicate_key()
-                if err is not None:
-                    return input_error_response(err)
-                return await handler(request)
+            if len(body) < BIG_BODY:
+                return await self._parsed(handler, request, body)
+            async with compute_gate(request):
+                with _paused_gc():
+                    return await self._parsed(handler, request, body)
 
         return route
+
+    async def _parsed(self, handler, request, body: bytes):
+        request.parsed = self.body_parser(body)
+        err = request.parsed.duplicate_key()
+        if err is not None:
+            return input_error_response(err)
+        return await handler(request)
