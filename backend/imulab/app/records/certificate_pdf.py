@@ -7,9 +7,6 @@ on PostgreSQL, the server's own job thread on SQLite (:mod:`imulab.app.jobs`).
 The request finds or queues the job of the certificate's current content,
 waits for it (at most :data:`WAIT_S`) and serves the stored PDF; later
 requests for the same content are served from the row without printing.
-The wait holds no server thread (:func:`pdf` is a coroutine: each look at
-the row is a short call on the thread pool, the pause between looks an
-``asyncio.sleep``), so a lab's printing cannot starve the calibrations' threads.
 
 One PDF per content: the row is unique on (calibration, :func:`content_key`),
 so two requests at once make one row and one job, and the PDF is written in
@@ -20,7 +17,6 @@ nothing).
 
 from __future__ import annotations
 
-import asyncio
 import hashlib
 import time
 from datetime import datetime, timezone
@@ -28,7 +24,6 @@ from datetime import datetime, timezone
 import sqlalchemy as sa
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
-from starlette.concurrency import run_in_threadpool
 
 from ...core.errors import InputError
 from ..db import read_only
@@ -40,8 +35,8 @@ from .models import CertificatePdf
 KIND = "certificate-pdf"
 #: Longest wait of a request for its PDF, s (then 503 with Retry-After; the job goes on).
 WAIT_S = 120.0
-#: Poll interval of a waiting request, s (a waiting request costs a short read per look, no thread).
-POLL_S = 0.2
+#: Poll interval of a waiting request, s.
+POLL_S = 0.1
 #: The issue line's stand-in when the content key is computed (so the key does not change every second).
 _KEY_ISSUE = {"issued_at": datetime(2000, 1, 1, tzinfo=timezone.utc), "issued_by": ""}
 
@@ -108,43 +103,27 @@ def _queue(session: Session, runner, calibration_id: int, key: str, html: str, p
     submit_after_commit(runner, KIND, row_id)
 
 
-def start(session: Session, runner, ctx: dict, html: str, principal) -> str:
-    """Queue the print of the certificate's content unless it is stored or queued; its content key."""
+def pdf(session: Session, runner, ctx: dict, html: str, principal, *, wait_s: float = WAIT_S) -> bytes:
+    """The certificate's PDF: stored, or printed by a job this request queues (or another did) and waits for.
+
+    Raises :class:`certificate.PdfUnavailable` (503) when the job failed (no
+    Chromium, say: the message says what to install), :class:`StillPrinting`
+    (503, Retry-After) when it is not done within ``wait_s``.
+    """
     calibration_id, key = ctx["cal"].id, content_key(ctx)
     found = _find(session, calibration_id, key)
     if found is None or found.status == "failed":
         _queue(session, runner, calibration_id, key, html, principal)
-    return key
-
-
-def stored(session: Session, calibration_id: int, key: str) -> bytes | None:
-    """The printed PDF of this content, None while it is printing; :class:`certificate.PdfUnavailable`
-    when its job failed (no Chromium, say: the message says what to install)."""
-    found = _find(session, calibration_id, key)
-    if found is not None and found.status == "done":
-        with read_only():
-            data = session.scalar(sa.select(CertificatePdf.result).where(CertificatePdf.id == found.id))
-            session.commit()
-        return data
-    if found is not None and found.status == "failed":
-        raise certificate.PdfUnavailable((found.error or {}).get("message") or "the PDF could not be printed")
-    return None
-
-
-async def pdf(session: Session, runner, ctx: dict, html: str, principal, *, wait_s: float | None = None) -> bytes:
-    """The certificate's PDF: stored, or printed by a job this request queues (or another did) and waits for.
-
-    A coroutine: the database work runs on the thread pool, a call at a time;
-    the wait between looks holds no thread. Raises
-    :class:`certificate.PdfUnavailable` (503) when the job failed,
-    :class:`StillPrinting` (503, Retry-After) when it is not done within
-    ``wait_s`` (default :data:`WAIT_S`).
-    """
-    wait_s = WAIT_S if wait_s is None else wait_s
-    key = await run_in_threadpool(start, session, runner, ctx, html, principal)
     t0 = time.monotonic()
-    while (data := await run_in_threadpool(stored, session, ctx["cal"].id, key)) is None:
+    while True:
+        found = _find(session, calibration_id, key)
+        if found is not None and found.status == "done":
+            with read_only():
+                data = session.scalar(sa.select(CertificatePdf.result).where(CertificatePdf.id == found.id))
+                session.commit()
+            return data
+        if found is not None and found.status == "failed":
+            raise certificate.PdfUnavailable((found.error or {}).get("message") or "the PDF could not be printed")
         if time.monotonic() - t0 > wait_s:
             raise StillPrinting(time.monotonic() - t0)
-        await asyncio.sleep(POLL_S)
-    return data
+        time.sleep(POLL_S)

@@ -5,7 +5,6 @@ from typing import Literal
 
 from fastapi import APIRouter, Body, Query, Request
 from fastapi.responses import HTMLResponse, Response
-from starlette.concurrency import run_in_threadpool
 
 from ..security import csp_allowing
 from ..strict_json import StrictJSONRoute
@@ -50,26 +49,20 @@ def annotate(calibration_id: IdPath, body: CalibrationAnnotate, session: Session
             responses={200: {"content": {"text/html": {}, "application/pdf": {}}},
                        503: {"description": "no Chromium to render the PDF, or the PDF still being printed "
                                             "(Retry-After)"}})
-async def get_certificate(calibration_id: IdPath, session: SessionDep, principal: AnyRole, request: Request,
-                          format: Literal["html", "pdf"] = Query("html", description="html or pdf")):
-    # async: a PDF still printing is waited for without holding a thread (the database calls go to the pool)
-    ctx, html, name = await run_in_threadpool(_certificate, session, calibration_id, principal)
+def get_certificate(calibration_id: IdPath, session: SessionDep, principal: AnyRole, request: Request,
+                    format: Literal["html", "pdf"] = Query("html", description="html or pdf")):
+    ctx = service.certificate_context(session, calibration_id, principal)
+    html = certificate.render_html(ctx)
+    cal = ctx["cal"]
+    name = certificate.certificate_number(cal)
     if format == "pdf":
-        pdf = await certificate_pdf.pdf(session, request.app.state.jobs, ctx, html, principal)  # or a 503 saying why
-        await run_in_threadpool(service.audit_certificate, session, ctx["cal"], principal, "pdf",
-                                hashlib.sha256(pdf).hexdigest())
+        pdf = certificate_pdf.pdf(session, request.app.state.jobs, ctx, html, principal)  # or a 503 saying why
+        service.audit_certificate(session, cal, principal, "pdf", hashlib.sha256(pdf).hexdigest())
         return Response(pdf, media_type="application/pdf",
                         headers={"Content-Disposition": f'inline; filename="{_safe(name)}.pdf"'})
-    await run_in_threadpool(service.audit_certificate, session, ctx["cal"], principal, "html",
-                            hashlib.sha256(html.encode()).hexdigest())
+    service.audit_certificate(session, cal, principal, "html", hashlib.sha256(html.encode()).hexdigest())
     return HTMLResponse(html, headers={"Content-Disposition": f'inline; filename="{_safe(name)}.html"',
                                        "Content-Security-Policy": csp_allowing(certificate.PRINT_SCRIPT)})
-
-
-def _certificate(session, calibration_id: int, principal) -> tuple[dict, str, str]:
-    """(context, HTML, certificate number) of a calibration's certificate."""
-    ctx = service.certificate_context(session, calibration_id, principal)
-    return ctx, certificate.render_html(ctx), certificate.certificate_number(ctx["cal"])
 
 
 def _safe(name: str) -> str:
