@@ -65,7 +65,7 @@ def server(database: str | None = None, *, demos: bool = False, workers: int = 1
         proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err, env=env)
         base = f"http://127.0.0.1:{port}"
         try:
-            ready, deadline = 0, time.monotonic() + 180
+            ready, deadline = 0, time.monotonic() + 600  # a loaded machine starts N processes slowly
             while ready < 3 * workers:  # answered several times in a row: every worker process is up
                 try:
                     ok = httpx.get(f"{base}/api/health", timeout=2).status_code == 200
