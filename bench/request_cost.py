@@ -10,7 +10,8 @@ validation (``AccelCalibrationCreate``), the arrays, the solve, the captures'
 compression and digests, the insert, the answer (read model, JSON), the commit;
 then the whole request through the ASGI app (``TestClient``). Per phase: the
 median CPU time (``time.process_time``) over ``--repeat`` runs, in ms.
-``--profile`` prints the top of a cProfile of one whole request.
+``--profile`` prints the top of a cProfile of one whole request; ``--statements``
+lists the SQL statements (and transactions) of one whole request.
 
 Run against another checkout (the figures before a change) with
 ``PYTHONPATH=<checkout>/backend``.
@@ -128,7 +129,10 @@ class InThread:
         self.app, self.token, self.loop = app, token, asyncio.new_event_loop()
 
     def post(self, path: str, body: bytes) -> int:
+        import uuid
+
         headers = [(b"host", b"bench"), (b"content-type", b"application/json"),
+                   (b"idempotency-key", uuid.uuid4().hex.encode()),  # as the line's fixtures send
                    (b"content-length", str(len(body)).encode()), (b"authorization", f"Bearer {self.token}".encode())]
         scope = {"type": "http", "asgi": {"version": "3.0"}, "http_version": "1.1", "method": "POST",
                  "scheme": "http", "path": path, "raw_path": path.encode(), "query_string": b"", "root_path": "",
@@ -147,14 +151,45 @@ class InThread:
         return status[0]
 
 
-def whole_request(body: bytes, server: InThread, repeat: int) -> float:
-    times = []
+def whole_request(body: bytes, server: InThread, repeat: int, path: str, url: str) -> tuple[float, float]:
+    """(median CPU ms of the request in this process, mean CPU ms of the database's backends per request)."""
+    from line import _db_backends, _proc_cpu
+
+    times, db = [], 0.0
     for i in range(repeat + 1):
+        pids = _db_backends(url)
+        before = {p: _proc_cpu(p) for p in pids}
         t = time.process_time()
-        assert server.post("/api/units/BENCH/accel-calibrations", body) == 201
+        assert server.post(path, body) == 201
         if i:
             times.append((time.process_time() - t) * 1e3)
-    return statistics.median(times)
+            db += sum(_proc_cpu(p) - before[p] for p in pids)
+    return statistics.median(times), db / repeat * 1e3
+
+
+def print_statements(eng, server: InThread, body: bytes, path: str) -> None:
+    """The SQL statements one whole request sends (each a round trip), with the transactions' ends."""
+    import sqlalchemy as sa
+
+    seen: list[str] = []
+
+    def on_execute(conn, cursor, statement, parameters, context, executemany):
+        rows = f" x{len(parameters)}" if executemany else ""
+        seen.append(" ".join(statement.split())[:110] + rows)
+
+    events = {"before_cursor_execute": on_execute, "commit": lambda conn: seen.append("COMMIT"),
+              "rollback": lambda conn: seen.append("ROLLBACK")}
+    for name, fn in events.items():
+        sa.event.listen(eng, name, fn)
+    try:
+        server.post(path, body)
+    finally:
+        for name, fn in events.items():
+            sa.event.remove(eng, name, fn)
+    print(f"SQL of one whole request: {sum(x not in ('COMMIT', 'ROLLBACK') for x in seen)} statements, "
+          f"{seen.count('COMMIT') + seen.count('ROLLBACK')} transaction ends")
+    for x in seen:
+        print(f"  {x}")
 
 
 def main(argv=None) -> int:
@@ -162,6 +197,10 @@ def main(argv=None) -> int:
     ap.add_argument("--repeat", type=int, default=7)
     ap.add_argument("--seconds", type=float, default=10.0, help="seconds per face at 200 Hz (10: the 0.8 MB body)")
     ap.add_argument("--profile", action="store_true", help="print the top of a cProfile of one whole request")
+    ap.add_argument("--kind", choices=("accel", "gyro"), default="accel",
+                    help="six-face (0.8 MB) or rate-table (3.2 MB) body; the phases are the six-face's only")
+    ap.add_argument("--statements", action="store_true", help="list the SQL statements of one whole request")
+    ap.add_argument("--database", default=None, help="a database URL (default: a fresh SQLite file)")
     args = ap.parse_args(argv)
 
     import imulab
@@ -171,31 +210,43 @@ def main(argv=None) -> int:
     from imulab.app.main import create_app
     from imulab.app.units.models import Unit
 
-    body = sixface_body(7, args.seconds)
+    if args.kind == "gyro":
+        from line import ratetable_body
+
+        body, path = ratetable_body(8), "/api/units/BENCH/gyro-calibrations"
+    else:
+        body, path = sixface_body(7, args.seconds), "/api/units/BENCH/accel-calibrations"
     with tempfile.TemporaryDirectory() as tmp:
-        url = f"sqlite:///{tmp}/bench.db"
+        url = args.database or f"sqlite:///{tmp}/bench.db"
         upgrade(url)
         eng = make_engine(url)
         factory = make_sessionmaker(eng)
         with factory() as s:
-            s.add(Unit(serial="BENCH", model="3DM-GX3-25"))
+            if s.query(Unit).filter_by(serial="BENCH").first() is None:
+                s.add(Unit(serial="BENCH", model="3DM-GX3-25"))
             _, token = create_token(s, role="fixture", name="bench")
             s.commit()
         print(f"one six-face request ({len(body) / 1e6:.2f} MB body), {imulab.__file__}")
         print(f"CPU ms, median of {args.repeat} (time.process_time):")
-        got = phases(body, factory, args.repeat)
-        for name, ms in got.items():
-            print(f"  {name:<30} {ms:8.1f}")
-        print(f"  {'sum of the phases':<30} {sum(got.values()):8.1f}")
+        if args.kind == "accel":
+            got = phases(body, factory, args.repeat)
+            for name, ms in got.items():
+                print(f"  {name:<30} {ms:8.1f}")
+            print(f"  {'sum of the phases':<30} {sum(got.values()):8.1f}")
         app = create_app(Settings(database_url=url, max_body_bytes=8 * 1024 * 1024, jobs_mode="inline"),
                          session_factory=factory)
         server = InThread(app, token)
-        print(f"  {'whole request (ASGI app)':<30} {whole_request(body, server, args.repeat):8.1f}")
+        ms, db_ms = whole_request(body, server, args.repeat, path, url)
+        print(f"  {'whole request (ASGI app)':<30} {ms:8.1f}")
+        if url.startswith("postgresql"):
+            print(f"  {'database backends (per request)':<30} {db_ms:8.1f}  (clock ticks of 10 ms: use --repeat 20+)")
+        if args.statements:
+            print_statements(eng, server, body, path)
         if args.profile:
-            prof = cProfile.Profile()
+            prof = cProfile.Profile(time.process_time)  # CPU, not wall: the load and the waits for the database drop out
             gc.collect()
             prof.enable()
-            server.post("/api/units/BENCH/accel-calibrations", body)
+            server.post(path, body)
             prof.disable()
             out = io.StringIO()
             pstats.Stats(prof, stream=out).sort_stats("tottime").print_stats(25)

@@ -15,7 +15,6 @@ records build on calibrations, never the other way round.
 from __future__ import annotations
 
 import hashlib
-import itertools
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -30,8 +29,8 @@ from ...core.errors import InputError
 from ..audit.repository import record
 from ..captures import repository as captures
 from ..captures.blob import pack
-from ..db import read_only
 from ..idempotency import Idempotency
+from ..jsonarrays import rows_to_array
 from ..errors import NotFound
 from ..units import repository as units_repo
 from ..units.models import Unit
@@ -62,34 +61,15 @@ def inputs_digest(raw: list[RawCapture]) -> str:
     return h.hexdigest()
 
 
-def _rows_fast(rows, width: int) -> np.ndarray | None:
-    """``rows`` (a list of ``width``-long lists of numbers) as an (n, width) array, flattened in one
-    pass (about twice as fast as ``np.asarray`` on nested lists); None for anything else."""
-    if type(rows) is not list or not rows or set(map(type, rows)) != {list} or set(map(len, rows)) != {width}:
-        return None
-    try:
-        return np.fromiter(itertools.chain.from_iterable(rows), dtype=float, count=len(rows) * width
-                           ).reshape(len(rows), width)
-    except (TypeError, ValueError):
-        return None
-
-
 def as_samples(rows, field: str, width: int = 3) -> np.ndarray:
-    """A JSON list of rows -> (n, width) float array, or an InputError naming ``field``."""
-    a = _rows_fast(rows, width)
-    if a is None:
-        try:
-            a = np.asarray(rows, dtype=float)
-        except (TypeError, ValueError):
-            raise InputError(field, f"every sample must be a list of {width} numbers") from None
-    if a.ndim != 2 or a.shape[1] != width:
-        got = "x".join(map(str, a.shape)) if a.ndim else "a scalar"
-        raise InputError(field, f"expected rows of {width} numbers ([[x, y, z], ...]), got an array of shape {got}")
-    bad = ~np.isfinite(a)
-    if bad.any():
-        row = int(np.argwhere(bad)[0][0])
-        raise InputError(field, f"{int(bad.sum())} value(s) are NaN or infinite (first in row {row}); "
-                                "drop those samples or retake the capture")
+    """A JSON list of rows, or an array the body parser read (:mod:`imulab.app.jsonarrays`), -> an (n, width)
+    float array, or an InputError naming ``field``."""
+    try:
+        a = rows_to_array(rows, width)
+    except ValueError as exc:
+        raise InputError(field, str(exc)) from None
+    if not len(a):
+        raise InputError(field, f"no samples: send rows of {width} numbers ([[x, y, z], ...])")
     return a
 
 
@@ -128,21 +108,14 @@ def store(session: Session, unit: Unit, *, kind: str, result: dict, conditions: 
                          status="draft", method=result.get("method", "rate-table" if kind == "gyro" else "six-face"), parameters=params, uncertainty=result["uncertainty"],
                          checks=result["checks"], details=details, conditions=conditions, inputs_sha256=digest,
                          created_by=principal.name)
-    for seq, c in enumerate(raw):
-        captures.add(session, unit_id=unit.id, calibration_id=cal.id, seq=seq, label=c.label, rate_hz=c.rate_hz,
-                     units=c.units, samples=c.samples, packed=packed[seq] if packed else None)
+    captures.add_all(session, [{"unit_id": unit.id, "calibration_id": cal.id, "seq": seq, "label": c.label,
+                                "rate_hz": c.rate_hz, "units": c.units, "samples": c.samples,
+                                "packed": packed[seq] if packed else None} for seq, c in enumerate(raw)])
     record(session, principal, f"calibration.create.{kind}", "calibration", cal.id, unit_serial=unit.serial,
            inputs_sha256=digest, detail={"revision": cal.revision, "method": cal.method})
     return cal
 
 
-def _require_unit(session: Session, serial: str) -> None:
-    """404 for an unknown unit before any work (a read; the write checks again)."""
-    with read_only():
-        found = units_repo.get_by_serial(session, serial) is not None
-        session.commit()
-    if not found:
-        raise NotFound(f"unit {serial!r}")
 
 
 def prepare_accel(body: AccelCalibrationCreate) -> Prepared:
@@ -236,8 +209,9 @@ def create(session: Session, serial: str, prepare, body, principal, idem: Idempo
     """POST .../{accel,gyro,thermal}-calibrations: ``prepare(body)`` outside any transaction,
     then one short write; the 201 answer ``render`` gives (a Response)."""
     idem = idem or Idempotency()
-    idem.lookup(session)
-    _require_unit(session, serial)
+    # 404 for an unknown unit before any work, read with the key's lookup (the write checks again)
+    if not idem.lookup(session, also=lambda s: units_repo.get_by_serial(s, serial) is not None):
+        raise NotFound(f"unit {serial!r}")
     return write(session, serial, prepare(body), principal, idem, render=render)
 
 
