@@ -101,10 +101,13 @@ class _Worker(StatusMixin):
 
     def stop(self, timeout: float = 3.0):
         self._stop.set()
-        if self._thread is not None and self._thread is not threading.current_thread():
-            self._thread.join(timeout)
-        self._thread = None
-        self._close()
+        thread, self._thread = self._thread, None
+        if thread is not None and thread is not threading.current_thread():
+            thread.join(timeout)
+        # A reader still inside a read (a starved host) closes the port itself when the read
+        # returns (the end of _run): closing it under its feet crashed the thread.
+        if thread is None or thread is threading.current_thread() or not thread.is_alive():
+            self._close()
         self._set_status("stopped", "closed")
 
     def _try_connect(self) -> bool:
