@@ -39,6 +39,7 @@ import secrets
 from typing import Annotated, Any
 
 import numpy as np
+import orjson
 from pydantic import PlainSerializer, PlainValidator, WithJsonSchema
 
 from . import strict_json
