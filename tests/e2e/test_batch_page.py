@@ -256,29 +256,39 @@ def hot_server(fresh_database, tmp_path):
         yield server
 
 
-def test_a_two_unit_thermal_batch(browser, hot_server):
-    """A chamber with two units, from the Batch page: Ready, the run goes on by itself to one fit per unit."""
-    server = hot_server
-    serials = ["TB-0001", "TB-0002"]
-    imus = [d for d in _streaming(server, 2)]
+def _start_form(browser, server, serials, kind):
+    """The units registered, a signed-in page on the Batch start form with the procedure's kind chosen."""
     with server.client() as c:
         for serial in serials:
             assert c.post("/api/units", json={"serial": serial, "model": "3DM-GX3-25"}).status_code == 201
     j = Journey(browser, server)
     j.ctx.add_init_script(f"window.localStorage.setItem('imulab.token', {json.dumps(server.token)})")
-    p = j.page
-    p.goto(f"{server.base_url}/#/batch")
-    p.wait_for_selector("[data-testid=start]:not([disabled])")
-    p.locator("[data-kind=thermal]").click()
-    assert p.is_visible("#batch-chamber") and not p.is_visible("#batch-table")
-    p.fill("#batch-setpoints", "0, 15, 30")
-    p.fill("#batch-capture", "3")
-    p.fill("#batch-settle", "0.5")
+    j.page.goto(f"{server.base_url}/#/batch")
+    j.page.wait_for_selector("[data-testid=start]:not([disabled])")
+    j.page.locator(f"[data-kind={kind}]").click()
+    return j, j.page
+
+
+def _scan_and_start(p, serials):
+    """A scanner types each label's serial and Enter (the cursor moves on by itself); Enter on Start."""
     p.locator("#slot-serial-0").click()
     for serial in serials:
         p.keyboard.type(serial)
         p.keyboard.press("Enter")
     p.keyboard.press("Enter")  # on Start
+
+
+def test_a_two_unit_thermal_batch(browser, hot_server):
+    """A chamber with two units, from the Batch page: Ready, the run goes on by itself to one fit per unit."""
+    server = hot_server
+    serials = ["TB-0001", "TB-0002"]
+    imus = [d for d in _streaming(server, 2)]
+    j, p = _start_form(browser, server, serials, "thermal")
+    assert p.is_visible("#batch-chamber") and not p.is_visible("#batch-table")
+    p.fill("#batch-setpoints", "0, 15, 30")
+    p.fill("#batch-capture", "3")
+    p.fill("#batch-settle", "0.5")
+    _scan_and_start(p, serials)
     _wait(p, "thermal-start", STATE_IS, ["awaiting_operator", None])
     assert "/batches/" in p.url and p.locator("[data-testid=slot]").count() == 2
     _check(j, "thermal batch, ready")
@@ -411,23 +421,11 @@ def test_a_two_unit_rate_table_batch(browser, hot_server):
     server = hot_server
     serials = ["RT-0001", "RT-0002"]
     imus = _streaming(server, 2)
-    with server.client() as c:
-        for serial in serials:
-            assert c.post("/api/units", json={"serial": serial, "model": "3DM-GX3-25"}).status_code == 201
-    j = Journey(browser, server)
-    j.ctx.add_init_script(f"window.localStorage.setItem('imulab.token', {json.dumps(server.token)})")
-    p = j.page
-    p.goto(f"{server.base_url}/#/batch")
-    p.wait_for_selector("[data-testid=start]:not([disabled])")
-    p.locator("[data-kind=rate-table]").click()
+    j, p = _start_form(browser, server, serials, "rate-table")
     assert p.is_visible("#batch-table") and not p.is_visible("#batch-chamber")
     p.fill("#batch-capture", "1")
     p.fill("#batch-settle", "0.25")
-    p.locator("#slot-serial-0").click()
-    for serial in serials:
-        p.keyboard.type(serial)
-        p.keyboard.press("Enter")
-    p.keyboard.press("Enter")  # on Start
+    _scan_and_start(p, serials)
     _wait(p, "table-start", STATE_IS, ["awaiting_operator", "Step 1 of 24"])
     assert p.locator("[data-testid=slot]").count() == 2 and p.locator("[data-testid=instruction]").count() == 1
     _check(j, "rate-table batch, ready")
