@@ -103,13 +103,14 @@ def _queue(session: Session, runner, calibration_id: int, key: str, html: str, p
     submit_after_commit(runner, KIND, row_id)
 
 
-def pdf(session: Session, runner, ctx: dict, html: str, principal, *, wait_s: float = WAIT_S) -> bytes:
+def pdf(session: Session, runner, ctx: dict, html: str, principal, *, wait_s: float | None = None) -> bytes:
     """The certificate's PDF: stored, or printed by a job this request queues (or another did) and waits for.
 
     Raises :class:`certificate.PdfUnavailable` (503) when the job failed (no
     Chromium, say: the message says what to install), :class:`StillPrinting`
-    (503, Retry-After) when it is not done within ``wait_s``.
+    (503, Retry-After) when it is not done within ``wait_s`` (default :data:`WAIT_S`, read at the call).
     """
+    wait_s = WAIT_S if wait_s is None else wait_s
     calibration_id, key = ctx["cal"].id, content_key(ctx)
     found = _find(session, calibration_id, key)
     if found is None or found.status == "failed":
