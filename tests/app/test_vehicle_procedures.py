@@ -196,6 +196,7 @@ def _fit(res: dict, grid) -> tuple[np.ndarray, np.ndarray]:
     return b, band
 
 
+@pytest.mark.slow  # two chamber runs (~90 s); its storage is the PX4 thermal test's, which both passes run
 def test_thermal_on_an_ardupilot_imu_written_read_back_and_flat_after_the_write(fast_chamber_ardupilot):
     """Issue 18, ArduPilot: the thermal run on ``vehicle-1-imu0`` of an ArduPilot, held against the truth's
     ``thermal`` within 6 of the stated 1-sigma bands (as the PX4 test), approved and written as the
