@@ -105,14 +105,7 @@ def test_thermal_procedure_on_a_vehicle_imu_against_the_simulators_truth_then_wr
     assert th_truth["reference_c"] == pytest.approx(40.0) and np.shape(th_truth["accel_bias_poly"]) == (3, 4)
     assert api.c.post("/api/units", json={"serial": imu["serial"], "model": imu["model"]},
                       headers=api.h()).status_code == 201
-    r = api.c.post(f"/api/units/{imu['serial']}/procedures", headers=api.h(),
-                   json={"kind": "thermal", "imu": imu_id, "chamber": "chamber-1",
-                         "setpoints_c": [0, 10, 20, 30, 40, 50], "capture_s": 4, "settle_s": 0.5, "ramp_c_min": 10})
-    assert r.status_code == 201, r.text
-    pid = r.json()["id"]
-    api.act(pid, "ready")
-    p = api.wait(pid, "done", "aborted", "awaiting_acceptance", timeout=thermal_wait_s)
-    assert p["state"] == "done", p["message"]
+    p = _thermal_run(api, imu_id, imu["serial"])
     res = p["result"]
     names = {c["name"]: c for c in res["checks"]}
     for name in ("range", "stillness", "gravity", "temperature_rate", "setpoints"):
@@ -130,11 +123,7 @@ def test_thermal_procedure_on_a_vehicle_imu_against_the_simulators_truth_then_wr
           f"{np.rad2deg(np.max(var[3:])) * 3600:.0f}, max |error| {np.rad2deg(np.max(err[:, 3:])) * 3600:.1f} deg/h")
     # the approved thermal calibration written into the PX4 and read back
     cid = p["calibration_id"]
-    assert api.c.post(f"/api/calibrations/{cid}/approve", headers=api.h("supervisor")).status_code == 200
-    r = api.c.post(f"/api/calibrations/{cid}/apply", json={"device": "vehicle-1"}, headers=api.h("supervisor"))
-    assert r.status_code == 200, r.text
-    out = r.json()
-    assert out["verified"] and out["imu"] == imu_id, out
+    out = _approve_and_apply(api, cid, imu_id)
     assert {"TC_A_ENABLE", "TC_A0_ID", "TC_A0_X1_0", "TC_G0_X1_2", "TC_A0_TREF"} <= set(out["written"])
     ch = api.c.get("/api/devices/chamber-1", headers=api.h()).json()
     assert ch["state"]["setpoint_c"] == pytest.approx(25.0)
@@ -174,8 +163,18 @@ def fast_chamber_ardupilot(monkeypatch, bench):  # noqa: F811
         yield Api(c, tokens)
 
 
+def _approve_and_apply(api, cid: int, imu_id: str) -> dict:
+    """A supervisor approves calibration ``cid`` and writes it into vehicle-1; the verified answer."""
+    assert api.c.post(f"/api/calibrations/{cid}/approve", headers=api.h("supervisor")).status_code == 200
+    r = api.c.post(f"/api/calibrations/{cid}/apply", json={"device": "vehicle-1"}, headers=api.h("supervisor"))
+    assert r.status_code == 200, r.text
+    out = r.json()
+    assert out["verified"] and out["imu"] == imu_id, out
+    return out
+
+
 def _thermal_run(api, imu_id: str, serial: str) -> dict:
-    """The thermal procedure of the PX4 test on ``imu_id``, to its end; the procedure."""
+    """The thermal procedure (0-50 C, 4 s captures) on ``imu_id``, run to its end; the procedure."""
     r = api.c.post(f"/api/units/{serial}/procedures", headers=api.h(),
                    json={"kind": "thermal", "imu": imu_id, "chamber": "chamber-1",
                          "setpoints_c": [0, 10, 20, 30, 40, 50], "capture_s": 4, "settle_s": 0.5, "ramp_c_min": 10})
@@ -224,11 +223,7 @@ def test_thermal_on_an_ardupilot_imu_written_read_back_and_flat_after_the_write(
     _, band = _fit(res, st["temperature_c"])
     assert np.all(err <= 6.0 * band), (err / band).max(axis=0)
     cid = p["calibration_id"]
-    assert api.c.post(f"/api/calibrations/{cid}/approve", headers=api.h("supervisor")).status_code == 200
-    r = api.c.post(f"/api/calibrations/{cid}/apply", json={"device": "vehicle-1"}, headers=api.h("supervisor"))
-    assert r.status_code == 200, r.text
-    out = r.json()
-    assert out["verified"] and out["imu"] == imu_id, out
+    out = _approve_and_apply(api, cid, imu_id)
     # The names and values of the ArduPilot export, read back from the vehicle.
     text = api.c.get(f"/api/calibrations/{cid}/export", params={"format": "ardupilot"}, headers=api.h()).text
     exported = {n: float(x) for n, x in (ln.split(",") for ln in text.splitlines() if ln and not ln.startswith("#"))}

@@ -278,6 +278,19 @@ def _scan_and_start(p, serials):
     p.keyboard.press("Enter")  # on Start
 
 
+def _stored_and_ordered(j, server, imus, kind):
+    """A done batch: every slot's calibration stored for its unit and IMU, then its work order of one row a slot."""
+    p = j.page
+    with server.client() as c:
+        slots = c.get(f"/api/procedures/{p.url.rsplit('/', 1)[1]}").json()["slots"]
+        for s, imu in zip(slots, imus):
+            cal = c.get(f"/api/calibrations/{s['calibration_id']}").json()
+            assert cal["kind"] == kind and cal["unit"] == s["serial"] and s["imu"] == imu["id"]
+    p.click("[data-testid=work-order-link]")
+    p.wait_for_selector("[data-testid=work-order]")
+    assert p.locator("[data-testid=work-order] tbody tr").count() == len(imus)
+
+
 def test_a_two_unit_thermal_batch(browser, hot_server):
     """A chamber with two units, from the Batch page: Ready, the run goes on by itself to one fit per unit."""
     server = hot_server
@@ -298,14 +311,7 @@ def test_a_two_unit_thermal_batch(browser, hot_server):
     assert "2 of 2 units calibrated" in p.inner_text("[data-testid=summary]")
     p.screenshot(path=SHOT.format("thermal-done"), full_page=True)
     _check(j, "thermal batch, done")
-    with server.client() as c:
-        slots = c.get(f"/api/procedures/{p.url.rsplit('/', 1)[1]}").json()["slots"]
-        for s, imu in zip(slots, imus):
-            cal = c.get(f"/api/calibrations/{s['calibration_id']}").json()
-            assert cal["kind"] == "thermal" and cal["unit"] == s["serial"] and s["imu"] == imu["id"]
-    p.click("[data-testid=work-order-link]")
-    p.wait_for_selector("[data-testid=work-order]")
-    assert p.locator("[data-testid=work-order] tbody tr").count() == 2
+    _stored_and_ordered(j, server, imus, "thermal")
     assert "Thermal" in p.inner_text(".page-head")
     _check(j, "thermal work order")
     j.ctx.close()
@@ -443,13 +449,6 @@ def test_a_two_unit_rate_table_batch(browser, hot_server):
     _wait(p, "table-done", STATE_IS, ["done", None])
     assert "2 of 2 units calibrated" in p.inner_text("[data-testid=summary]")
     _check(j, "rate-table batch, done")
-    with server.client() as c:
-        slots = c.get(f"/api/procedures/{p.url.rsplit('/', 1)[1]}").json()["slots"]
-        for s, imu in zip(slots, imus):
-            cal = c.get(f"/api/calibrations/{s['calibration_id']}").json()
-            assert cal["kind"] == "gyro" and cal["unit"] == s["serial"] and s["imu"] == imu["id"]
-    p.click("[data-testid=work-order-link]")
-    p.wait_for_selector("[data-testid=work-order]")
-    assert p.locator("[data-testid=work-order] tbody tr").count() == 2
+    _stored_and_ordered(j, server, imus, "gyro")
     _check(j, "rate-table work order")
     j.ctx.close()
