@@ -7,6 +7,8 @@ HOST    ?= 127.0.0.1
 PORT    ?= 8000
 # PostgreSQL used by `make test` for the second pass; empty skips it.
 PG_URL  ?= postgresql+psycopg://postgres@127.0.0.1:5432/test
+# bash for pipefail: a pass's exit status is pytest's, not that of the line prefixer.
+SHELL   := /bin/bash
 
 .PHONY: setup run test test-sqlite test-postgres bench chromium postgres clean
 
@@ -44,15 +46,21 @@ postgres:
 	  pg_ctlcluster --skip-systemctl-redirect $$(ls /etc/postgresql) main start || true; \
 	  for i in 1 2 3 4 5 6 7 8 9 10; do pg_isready -q -h 127.0.0.1 -p 5432 && break; sleep 1; done; }
 
-test: setup chromium postgres test-sqlite test-postgres
+# The two passes run side by side: much of a pass is waiting (browsers, simulated devices
+# paced by their clocks, job workers), so two on 2 cores take ~38 min instead of ~52 in turn.
+# Each line says its pass; `make test-sqlite` / `make test-postgres` run one alone.
+test: setup chromium postgres
+	$(MAKE) --no-print-directory -j2 test-sqlite test-postgres
 
 test-sqlite: setup
-	IMULAB_TEST_DATABASE=sqlite $(BIN)/python -m pytest -q --durations=20
+	set -o pipefail; IMULAB_TEST_DATABASE=sqlite $(BIN)/python -m pytest -q --durations=20 2>&1 \
+	  | sed -u 's/^/[sqlite] /'
 
 # Second pass: everything that touches the database, against PostgreSQL; browser journeys
 # whose storage the API tests cover run once, in the first pass (tests/e2e/conftest.py ONCE).
 test-postgres: setup postgres
-	IMULAB_TEST_DATABASE=$(PG_URL) $(BIN)/python -m pytest -q --durations=20 -m "not slow and not browser_once" tests/app tests/e2e
+	set -o pipefail; IMULAB_TEST_DATABASE=$(PG_URL) $(BIN)/python -m pytest -q --durations=20 \
+	  -m "not slow and not browser_once" tests/app tests/e2e 2>&1 | sed -u 's/^/[postgres] /'
 
 bench: setup
 	for f in bench/*.py; do echo "== $$f"; $(BIN)/python $$f || exit 1; done
