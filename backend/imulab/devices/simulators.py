@@ -48,6 +48,10 @@ FAULTS = ("garbage", "corrupt", "drop", "unplug", "replug", "silent", "identity"
 
 _HIST = 1100  # internal samples kept: the longest window (1000 ms decimation) + margin
 _SKIP_AFTER = 20000  # idle internal samples advanced analytically instead of drawn
+#: Stream records computed ahead of the wire (s): one block of numpy work per AHEAD_S instead of a signal
+#: chain run per record; each record still goes out alone at its due time. A command or a new pose sends
+#: the chain back to where the block began and the records not sent yet are drawn again (_rewind).
+AHEAD_S = 0.1
 _MAG_NED_GAUSS = np.array([0.22, 0.0, 0.42])  # a mid-latitude field (simulator's choice)
 
 
@@ -104,6 +108,14 @@ class _Noise:
         self._pos = need
         return np.concatenate([head, self._buf[:need]])
 
+    def state(self) -> tuple:
+        """What :meth:`restore` needs to draw the same samples again (the buffer is never written in place)."""
+        return self._buf, self._pos, self.gm.copy(), self.walk.copy(), self.rng.bit_generator.state
+
+    def restore(self, st: tuple):
+        self._buf, self._pos, gm, walk, self.rng.bit_generator.state = st
+        self.gm, self.walk = gm.copy(), walk.copy()
+
     def skip(self, n: int):
         """Advance by n samples without drawing them (buffered ones are used up first)."""
         left = len(self._buf) - self._pos
@@ -145,6 +157,14 @@ class _History:
     @property
     def data(self) -> np.ndarray:
         return self._a[max(0, self._n - self.keep): self._n]
+
+    def state(self) -> np.ndarray:
+        return self.data.copy()
+
+    def restore(self, data: np.ndarray):
+        self.clear()
+        if len(data):
+            self.append(data)
 
     def __len__(self) -> int:
         return min(self._n, self.keep)
@@ -191,6 +211,8 @@ class SimPose:
         self._state = {"mount": "fixture", "face": "-z", "roll_deg": 0.0, "pitch_deg": 0.0,
                        "rpm": 0.0, "direction": "ccw", "placement_error_deg": 0.0}
         self._knock: tuple | None = None  # (t0, period_s, width_s): a loose unit rattling (set_knock)
+        #: Counts the changes of pose or motion: records generated ahead for the old one are drawn again.
+        self.version = 0
 
     def _earth_n(self):
         if self.latitude_deg is None:
@@ -209,12 +231,14 @@ class SimPose:
             self._A, self._yaw0, self._t0, self._yaw_rate = m, 0.0, t, 0.0
             self._knock = None
             self._state.update(mount="fixture", rpm=0.0, **state)
+            self.version += 1
 
     def set_knock(self, period_s: float = 0.6, width_s: float = 0.1):
         """Rattle where it is until the next placement: ``width_s`` of a jolt every ``period_s``
         (KNOCK_ACCEL and KNOCK_RATE on every axis), still in between."""
         with self._lock:
             self._knock = (self._clock_s(), float(period_s), float(width_s))
+            self.version += 1
 
     def set_table(self, roll_deg: float, pitch_deg: float, rpm: float, direction: str,
                   placement=None, **state):
@@ -230,6 +254,7 @@ class SimPose:
             self._yaw_rate = -sign * 2.0 * np.pi * rpm / 60.0
             self._state.update(mount="table", roll_deg=float(roll_deg), pitch_deg=float(pitch_deg),
                                rpm=float(rpm), direction=direction, face=None, **state)
+            self.version += 1
 
     def inputs(self, t) -> tuple[np.ndarray, np.ndarray]:
         """True specific force (m/s^2) and rate (rad/s) in the sensor frame at times t (n,)."""
@@ -437,6 +462,7 @@ class SimulatedGX3:
     # ---------------------------------------------------------------- state
     def _boot(self, first=False):
         """Power-up / soft-reset state: stored settings, timer restarted."""
+        self._ahead: dict | None = None  # stream records computed ahead (_fill)
         st = self._stored
         self.decimation, self.flags = st["decimation"], st["flags"]
         self.window, self.mag_window = st["window"], st["mag_window"]
@@ -855,6 +881,7 @@ class SimulatedGX3:
         self._send(self._encode(cmd, values, 1))
 
     def _execute(self, cmd: bytes):
+        self._rewind()  # what the command changes applies from the records not sent yet
         c = cmd[0]
         m = self._m_now()
         if c in gx3.DATA_RECORDS:
@@ -964,12 +991,14 @@ class SimulatedGX3:
         self.baud = new  # the new speed takes effect after the reply
 
     def _start_stream(self, m: int):
+        self._rewind()
         self.streaming = True
         self.mode = 2
         self._m_stream0 = m + self.decimation
         self._k_next = 0
 
     def _stop_stream(self):
+        self._rewind()
         self.streaming = False
         if self.mode == 2:
             self.mode = 1
@@ -990,35 +1019,62 @@ class SimulatedGX3:
         k_last = (m_now - self._m_stream0) // self.decimation
         if k_last < self._k_next:
             return
-        ks = np.arange(self._k_next, k_last + 1)
-        self._k_next = int(k_last) + 1
-        ms = self._m_stream0 + ks * self.decimation
-        if self.link.master is None:
-            self.stats["records_unplugged"] += len(ms)
+        if self.link.master is None or self.silent:
+            if self.link.master is None:
+                self.stats["records_unplugged"] += int(k_last + 1 - self._k_next)
+            self._k_next = int(k_last) + 1
             return
-        if self.silent:
-            return
-        self._emit(self.continuous, ms)
+        L = gx3.SPECS[self.continuous].length
+        while self._k_next <= k_last:
+            a = self._ahead
+            if a is None or a["version"] != self.pose.version or not a["k0"] <= self._k_next < a["k1"]:
+                self._rewind()
+                a = self._fill(int(k_last))
+            hi = min(int(k_last) + 1, a["k1"])
+            i0, i1 = self._k_next - a["k0"], hi - a["k0"]
+            self._k_next = hi
+            self._put(a["blob"][i0 * L:i1 * L], a["timers"][i0:i1], L)
 
-    def _emit(self, kind: int, ms: np.ndarray):
-        # Keep each batch inside the internal history (a long catch-up is split).
-        step = max(1, 900 // self.decimation)
-        if len(ms) > step:
-            for i in range(0, len(ms), step):
-                self._emit(kind, ms[i:i + step])
+    def _fill(self, k_last: int) -> dict:
+        """Compute the stream's records from the next one unsent to ``k_last`` and AHEAD_S beyond (none beyond
+        while a gyro-bias capture sums the samples: it cannot be drawn again)."""
+        ahead = self._capture is None
+        k0 = self._k_next
+        k1 = max(k_last + 1, k0 + (max(1, round(AHEAD_S * self.rate_hz)) if ahead else 1))
+        version = self.pose.version  # read first: a pose set meanwhile makes this block stale at once
+        snap = (self._m_gen, self._hist_start, self._hist_a.state(), self._hist_w.state(),
+                self._noise_a.state(), self._noise_g.state()) if ahead else None
+        ms = self._m_stream0 + np.arange(k0, k1, dtype=np.int64) * self.decimation
+        step = max(1, 900 // self.decimation)  # each part inside the internal history (a long catch-up)
+        parts = [self._outputs(self.continuous, ms[i:i + step]) for i in range(0, len(ms), step)]
+        blob = b"".join(self._encode(self.continuous, v, len(v["timer"])) for v in parts)
+        self._ahead = {"k0": k0, "k1": k1, "version": version, "snap": snap, "blob": blob,
+                       "timers": np.concatenate([v["timer"] for v in parts])}
+        return self._ahead
+
+    def _rewind(self):
+        """Forget the records computed ahead; if some were not sent, the signal chain goes back to where their
+        block began (the same noise is drawn again, with the new pose or settings)."""
+        a, self._ahead = self._ahead, None
+        if a is None or a["snap"] is None or self._k_next >= a["k1"]:
             return
-        L = gx3.SPECS[kind].length
-        values = self._outputs(kind, ms)
-        blob = self._encode(kind, values, len(ms))
-        timers = values["timer"]
+        m_gen, hist_start, ha, hw, na, ng = a["snap"]
+        self._m_gen, self._hist_start = m_gen, hist_start
+        self._hist_a.restore(ha)
+        self._hist_w.restore(hw)
+        self._noise_a.restore(na)
+        self._noise_g.restore(ng)
+
+    def _put(self, blob: bytes, timers: np.ndarray, L: int):
+        """Hand records (``L`` bytes each) to the line, with the faults asked for."""
         if not (self._pending_drop or self._pending_corrupt or self._pending_garbage):
             self._send(blob)
-            self.stats["records_sent"] += len(ms)
+            self.stats["records_sent"] += len(timers)
             self.sent_timers.extend(timers.tolist())
             self.sent_times.extend([self.clock()] * len(timers))
             return
         out = bytearray()
-        for i in range(len(ms)):
+        for i in range(len(timers)):
             rec = bytearray(blob[i * L:(i + 1) * L])
             if self._pending_garbage:
                 g = self._rng_fault.integers(0, 256, self._pending_garbage, dtype=np.uint8).tobytes()
