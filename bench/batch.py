@@ -1,7 +1,7 @@
 """Batches on the simulator (issue 17): machine time of an N-slot six-face batch vs one unit, N units
 streaming at 200 Hz without a lost record, and every slot's result against its truth.
 
-    .venv/bin/python bench/batch.py [--slots 8] [--capture 2] [--stream-s 30] [--seed 11]
+    .venv/bin/python bench/batch.py [--slots 8] [--capture 2] [--stream-s 30] [--seed 11] [--sims-process]
 
 In-process (a temporary SQLite database, ``imulab serve --simulate --imus N``
 devices): N simulated 3DM-GX3-25s, each on its own pseudo-terminal, read by
@@ -18,6 +18,13 @@ the real driver in its own reader thread.
    truth, max |estimate - truth| / stated 1-sigma over the parameters, then over
    the slots.
 
+``--sims-process``: the N simulators run in a child process of their own (their
+ptys, their noise, their pacing), and the server opens the pty paths as it
+opens real serial ports; the fixture, the truth and the counters are asked
+over a pipe. That is the real line: a lab's IMUs are hardware outside the
+server, whose bytes come whatever the server's process is doing (the default,
+everything in one process under one GIL, makes the server pay for the units).
+
 ``--sweep 1,2,4,8``: instead, one batch of each size in one run (all N units
 streaming throughout), each with its wall time, the process's CPU and that CPU
 by thread group (the simulators, the IMUs' data threads, their port pumps, and
@@ -27,9 +34,11 @@ the rest: server, the procedure's runner, database), and the load.
 from __future__ import annotations
 
 import argparse
+import multiprocessing
 import os
 import sys
 import tempfile
+import threading
 import time
 
 import numpy as np
@@ -37,7 +46,94 @@ import numpy as np
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "backend"))
 
 
-def _client(n: int, seed: int):
+def _serve_sims(conn, n: int, seed: int, link_dir: str) -> None:
+    """The child process of ``--sims-process``: N simulators (seeds seed .. seed + N - 1, as ``--simulate
+    --imus N``), then one request at a time from the pipe: (unit, part or None, name, args) -> its result."""
+    sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "backend"))
+    from imulab.devices.simulators import SimulatedGX3
+
+    sims = [SimulatedGX3(seed + k, link=os.path.join(link_dir, f"gx3-{k + 1}")).start() for k in range(n)]
+    conn.send([(s.port, s.serial) for s in sims])
+    try:
+        while True:
+            try:
+                k, part, name, args = conn.recv()
+            except EOFError:
+                break
+            obj = sims[k] if part is None else getattr(sims[k], part)
+            try:
+                r = getattr(obj, name)
+                conn.send(("ok", r(*args) if callable(r) else r))
+            except Exception as e:  # the parent raises it
+                conn.send(("error", e))
+    finally:
+        for s in sims:
+            s.close()
+
+
+class _Pipe:
+    """The parent's end: one request at a time (the runner, the requests and the bench share it)."""
+
+    def __init__(self, conn):
+        self.conn, self.lock = conn, threading.Lock()
+
+    def call(self, k: int, part, name: str, *args):
+        with self.lock:
+            self.conn.send((k, part, name, args))
+            status, r = self.conn.recv()
+        if status == "error":
+            raise r
+        return r
+
+
+class _Part:
+    """A simulator's fixture or pose in the child process (its methods called over the pipe)."""
+
+    def __init__(self, pipe: _Pipe, k: int, part):
+        self._pipe, self._k, self._part = pipe, k, part
+
+    def __getattr__(self, name):
+        return lambda *args: self._pipe.call(self._k, self._part, name, *args)
+
+
+class _RemoteSim:
+    """What the device manager and the engine use of a simulator (truth, pose, fixture, stats)."""
+
+    def __init__(self, pipe: _Pipe, k: int, serial: str):
+        self.serial, self._pipe, self._k = serial, pipe, k
+        self.fixture, self.pose = _Part(pipe, k, "fixture"), _Part(pipe, k, "pose")
+
+    def truth(self) -> dict:
+        return self._pipe.call(self._k, None, "truth")
+
+    @property
+    def stats(self) -> dict:
+        return self._pipe.call(self._k, None, "stats")
+
+    def close(self) -> None:  # the child closes its simulators when the pipe closes
+        pass
+
+
+_CHILD: list[int] = []  # the simulators' process (--sims-process), for its CPU
+
+
+def _connect_sims_process(dm, n: int, seed: int):
+    """Start the child process of N simulators and connect each pty as a real port (ids imu-1 .. imu-N)."""
+    ctx = multiprocessing.get_context("spawn")
+    parent, child = ctx.Pipe()
+    proc = ctx.Process(target=_serve_sims, args=(child, n, seed, tempfile.mkdtemp(prefix="imulab-batch-sims-")),
+                       daemon=True)
+    proc.start()
+    _CHILD.append(proc.pid)
+    ports = parent.recv()
+    pipe = _Pipe(parent)
+    for k, (port, serial) in enumerate(ports):
+        dm.connect(port, kind="imu", rate_hz=200.0, device_id=f"imu-{k + 1}", simulated=True,
+                   _sim=_RemoteSim(pipe, k, serial))
+    return proc, parent
+
+
+def _client(n: int, seed: int, sims_process: bool = False):
     from fastapi.testclient import TestClient
 
     from imulab.app.auth.service import create_token
@@ -53,7 +149,9 @@ def _client(n: int, seed: int):
         s.commit()
     eng.dispose()
     os.environ.setdefault("IMULAB_SIMULATE_AUTOPILOT", "none")  # IMUs only: the flight controller is not measured
-    app = create_app(Settings(database_url=url, simulate=True, simulate_seed=seed, simulate_imus=n, seed_demos=False))
+    # --sims-process: no simulated bench in the server (the IMUs are connected as ports after start-up)
+    app = create_app(Settings(database_url=url, simulate=not sims_process, simulate_seed=seed, simulate_imus=n,
+                              seed_demos=False))
     return TestClient(app), {"Authorization": f"Bearer {token}"}
 
 
@@ -134,6 +232,9 @@ def _thread_cpu() -> dict:
             continue
         out[group] += (int(f[11]) + int(f[12])) / tick
     out["process"] = time.process_time()
+    for pid in _CHILD:  # its threads are all simulators (and its pipe server)
+        f = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()
+        out["simulators' process"] = (int(f[11]) + int(f[12])) / tick
     return out
 
 
@@ -144,7 +245,10 @@ def _sweep(c, h, serials, ids, sizes, capture_s: float, settle_s: float) -> None
         wall, done = _run(c, h, [{"serial": s, "imu": i} for s, i in zip(serials[:k], ids[:k])], capture_s, settle_s)
         after = _thread_cpu()
         d = {g: after[g] - before.get(g, 0.0) for g in after}
+        child = d.pop("simulators' process", None)
         d["server, runner, database"] = d.pop("process") - sum(d.values())
+        if child is not None:
+            d["simulators' process"] = child
         groups = ", ".join(f"{g} {v:.1f}" for g, v in d.items())
         print(f"{k} slot{'s' if k > 1 else ''}: machine time {wall:.1f} s, process CPU {done['cpu_s']:.1f} s "
               f"({groups}), retakes {done['retakes']}, load {load:.1f} -> {os.getloadavg()[0]:.1f}")
@@ -158,16 +262,21 @@ def main():
     ap.add_argument("--stream-s", type=float, default=30.0)
     ap.add_argument("--seed", type=int, default=11)
     ap.add_argument("--sweep", default=None, help="batch sizes to time in one run, e.g. 1,2,4,8 (up to --slots)")
+    ap.add_argument("--sims-process", action="store_true",
+                    help="the simulated IMUs in a child process, opened as serial ports (the real line)")
     a = ap.parse_args()
-    c, h = _client(a.slots, a.seed)
+    c, h = _client(a.slots, a.seed, a.sims_process)
     with c:
         dm = c.app.state.devices
+        if a.sims_process:
+            _connect_sims_process(dm, a.slots, a.seed)
         ids = [f"imu-{k + 1}" for k in range(a.slots)]
         serials = []
         for k in range(a.slots):
             serials.append(f"BATCH-{k + 1}")
             c.post("/api/units", json={"serial": serials[-1], "model": "3DM-GX3-25"}, headers=h).raise_for_status()
-        print(f"{a.slots} simulated 3DM-GX3-25 at 200 Hz, six-face, {a.capture:g} s captures, settle {a.settle:g} s "
+        print(f"{a.slots} simulated 3DM-GX3-25 at 200 Hz "
+              f"({'in a child process' if a.sims_process else 'in the server process'}), six-face, {a.capture:g} s captures, settle {a.settle:g} s "
               f"(load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)")
         if a.sweep:
             _sweep(c, h, serials, ids, [int(x) for x in a.sweep.split(",")], a.capture, a.settle)
