@@ -22,6 +22,7 @@ import json
 import httpx
 import pytest
 
+from tests.conftest import empty_database
 from tests.e2e.conftest import WATCH, migrated_with_token, running_server
 from tests.e2e.test_technician_day import Journey
 
@@ -250,9 +251,13 @@ def test_a_four_unit_six_face_batch(browser, batch_server):
     j.ctx.close()
 
 
-@pytest.fixture()
-def hot_server(fresh_database, tmp_path):
-    with _bench(fresh_database, tmp_path, 2, IMULAB_SIMULATE_CHAMBER_SPEED="900") as server:
+@pytest.fixture(scope="module")
+def hot_server(tmp_path_factory):
+    """Two units, a fast chamber: one server for the rate-table batch and then the thermal one (their own
+    serials; the thermal batch runs last, so the table's units are at 25 C for their gyro truth)."""
+    tmp = tmp_path_factory.mktemp("batch-hot")
+    with empty_database(tmp, "imulab_b", "hot.db") as url, \
+            _bench(url, tmp, 2, IMULAB_SIMULATE_CHAMBER_SPEED="900") as server:
         yield server
 
 
@@ -289,32 +294,6 @@ def _stored_and_ordered(j, server, imus, kind):
     p.click("[data-testid=work-order-link]")
     p.wait_for_selector("[data-testid=work-order]")
     assert p.locator("[data-testid=work-order] tbody tr").count() == len(imus)
-
-
-def test_a_two_unit_thermal_batch(browser, hot_server):
-    """A chamber with two units, from the Batch page: Ready, the run goes on by itself to one fit per unit."""
-    server = hot_server
-    serials = ["TB-0001", "TB-0002"]
-    imus = [d for d in _streaming(server, 2)]
-    j, p = _start_form(browser, server, serials, "thermal")
-    assert p.is_visible("#batch-chamber") and not p.is_visible("#batch-table")
-    p.fill("#batch-setpoints", "0, 15, 30")
-    p.fill("#batch-capture", "3")
-    p.fill("#batch-settle", "0.5")
-    _scan_and_start(p, serials)
-    _wait(p, "thermal-start", STATE_IS, ["awaiting_operator", None])
-    assert "/batches/" in p.url and p.locator("[data-testid=slot]").count() == 2
-    _check(j, "thermal batch, ready")
-    p.click("[data-testid=action-ready]")
-    _wait(p, "thermal-done", STATE_IS, ["done", None], timeout=240_000)
-    assert p.evaluate(TILES) == ["done", "done"]
-    assert "2 of 2 units calibrated" in p.inner_text("[data-testid=summary]")
-    p.screenshot(path=SHOT.format("thermal-done"), full_page=True)
-    _check(j, "thermal batch, done")
-    _stored_and_ordered(j, server, imus, "thermal")
-    assert "Thermal" in p.inner_text(".page-head")
-    _check(j, "thermal work order")
-    j.ctx.close()
 
 
 KNOCKED = 2  # slot 3 (imu-3) rattles the first time it is turned +z up: step 2's capture of it fails
@@ -451,4 +430,30 @@ def test_a_two_unit_rate_table_batch(browser, hot_server):
     _check(j, "rate-table batch, done")
     _stored_and_ordered(j, server, imus, "gyro")
     _check(j, "rate-table work order")
+    j.ctx.close()
+
+
+def test_a_two_unit_thermal_batch(browser, hot_server):
+    """A chamber with two units, from the Batch page: Ready, the run goes on by itself to one fit per unit."""
+    server = hot_server
+    serials = ["TB-0001", "TB-0002"]
+    imus = [d for d in _streaming(server, 2)]
+    j, p = _start_form(browser, server, serials, "thermal")
+    assert p.is_visible("#batch-chamber") and not p.is_visible("#batch-table")
+    p.fill("#batch-setpoints", "0, 15, 30")
+    p.fill("#batch-capture", "3")
+    p.fill("#batch-settle", "0.5")
+    _scan_and_start(p, serials)
+    _wait(p, "thermal-start", STATE_IS, ["awaiting_operator", None])
+    assert "/batches/" in p.url and p.locator("[data-testid=slot]").count() == 2
+    _check(j, "thermal batch, ready")
+    p.click("[data-testid=action-ready]")
+    _wait(p, "thermal-done", STATE_IS, ["done", None], timeout=240_000)
+    assert p.evaluate(TILES) == ["done", "done"]
+    assert "2 of 2 units calibrated" in p.inner_text("[data-testid=summary]")
+    p.screenshot(path=SHOT.format("thermal-done"), full_page=True)
+    _check(j, "thermal batch, done")
+    _stored_and_ordered(j, server, imus, "thermal")
+    assert "Thermal" in p.inner_text(".page-head")
+    _check(j, "thermal work order")
     j.ctx.close()
