@@ -34,6 +34,7 @@ the rest: server, the procedure's runner, database), and the load.
 from __future__ import annotations
 
 import argparse
+import atexit
 import multiprocessing
 import os
 import sys
@@ -69,6 +70,7 @@ def _serve_sims(conn, n: int, seed: int, link_dir: str) -> None:
     finally:
         for s in sims:
             s.close()
+        os.rmdir(link_dir)  # its links went with the simulators
 
 
 class _Pipe:
@@ -125,12 +127,13 @@ def _connect_sims_process(dm, n: int, seed: int):
                        daemon=True)
     proc.start()
     _CHILD.append(proc.pid)
+    # at exit (the server stopped): the closed pipe ends the child, which closes its ptys and links
+    atexit.register(lambda: (parent.close(), proc.join(5.0)))
     ports = parent.recv()
     pipe = _Pipe(parent)
     for k, (port, serial) in enumerate(ports):
         dm.connect(port, kind="imu", rate_hz=200.0, device_id=f"imu-{k + 1}", simulated=True,
                    _sim=_RemoteSim(pipe, k, serial))
-    return proc, parent
 
 
 def _client(n: int, seed: int, sims_process: bool = False):
