@@ -35,7 +35,7 @@ from typing import Callable, Mapping
 
 import numpy as np
 
-__all__ = ["correction"]
+__all__ = ["correction", "px4_thermal_offset"]
 
 _F = np.float32
 _AP_INV_SCALE = _F(1e-6)  # ArduPilot stores the TCAL coefficients times 1e6
@@ -65,6 +65,15 @@ def _px4_thermal(get: Callable, sensor: str, devid: int, die_c: np.ndarray) -> n
         x = [_F(get(f"{p}X{k}_{i}")) for k in range(4)]
         out[:, i] = x[0] + x[1] * dt + x[2] * dt * dt + x[3] * dt * dt * dt
     return out
+
+
+def px4_thermal_offset(params: Mapping[str, float], sensor: str, devid: int, die_c) -> np.ndarray:
+    """PX4's thermal offset (n, 3) in force for sensor ``devid`` (``sensor`` "A" accel, "G" gyro); 0 when off.
+
+    What PX4's own calibrations subtract from the samples they average, so that
+    ``CAL_ACCn_xOFF`` is what remains after it (commander's accelerometer / gyro calibration).
+    """
+    return _px4_thermal(params.get, sensor, devid, np.atleast_1d(np.asarray(die_c, dtype=float)))
 
 
 def _px4(get: Callable, index: int, devid: int, die_c: np.ndarray):

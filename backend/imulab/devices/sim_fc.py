@@ -400,15 +400,22 @@ class SimulatedFlightController:
         x = self.instances[i]
         with self._lock:  # the lag's history is advanced by whoever asks first (the stream thread too)
             die = x.die_c(np.array([self.clock()]))
-        c_a, sc_a, c_g = self._correction(x, die)
-        da, dg = x.thermal.offsets(die)
+        ba, bg = self.residual_bias(i, die)
+        sc_a = self._correction(x, die)[1]
         sa, sg = x.thermal.scale_change(die)
         m = x.model
         s = np.diag(sc_a.astype(float))
-        return {"accel": {"bias": (s @ (m.accel.bias + da[0] - c_a[0])).tolist(),
-                          "matrix": (s @ ((1.0 + sa[0])[:, None] * m.accel.matrix)).tolist()},
-                "gyro": {"bias": (m.gyro.bias + dg[0] - c_g[0]).tolist(),
-                         "matrix": ((1.0 + sg[0])[:, None] * m.gyro.matrix).tolist()}}
+        return {"accel": {"bias": ba[0].tolist(), "matrix": (s @ ((1.0 + sa[0])[:, None] * m.accel.matrix)).tolist()},
+                "gyro": {"bias": bg[0].tolist(), "matrix": ((1.0 + sg[0])[:, None] * m.gyro.matrix).tolist()}}
+
+    def residual_bias(self, i: int, die_c) -> tuple[np.ndarray, np.ndarray]:
+        """Instance ``i``'s accel and gyro bias left after the parameters in force, at die temperatures
+        ``die_c`` (n, 3 each): ``S (b(T) - c_a(T))`` and ``b_g(T) - c_g(T)`` (what a calibration should zero)."""
+        x = self.instances[i]
+        die = np.atleast_1d(np.asarray(die_c, dtype=float))
+        c_a, sc_a, c_g = self._correction(x, die)
+        da, dg = x.thermal.offsets(die)
+        return ((x.model.accel.bias + da - c_a) * sc_a.astype(float)[None, :], x.model.gyro.bias + dg - c_g)
 
     def _correction(self, x: _Instance, die_c):
         """The firmware's (c_a, s_a, c_g) for instance ``x`` at die temperatures ``die_c`` (fc_firmware)."""

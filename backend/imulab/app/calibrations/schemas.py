@@ -38,6 +38,9 @@ class AccelCalibrationCreate(BaseModel):
     faces: dict[str, Samples] = Field(description="+x -x +y -y +z -z -> [[ax, ay, az], ...]")
     extra: list[Samples] | None = Field(None, description="Optional further static positions (nine or more in all "
                                                           "enable the ellipsoid fit)")
+    temperature_c: float | None = Field(None, ge=-80, le=150, description="The sensor's (die) temperature during "
+                                        "the captures, C (optional): written with the offsets into a vehicle "
+                                        "(ArduPilot INS_ACCn_CALTEMP) so that a thermal calibration composes with them")
 
 
 class RateCase(BaseModel):
@@ -65,6 +68,9 @@ class GyroCalibrationCreate(BaseModel):
     require_pairs: bool = Field(True, description="The study's report needs every case's cw/ccw partner (a case "
                                                   "without one is refused); false accepts any set that determines "
                                                   "the model and reports only the complete pairs")
+    temperature_c: float | None = Field(None, ge=-80, le=150, description="The sensor's (die) temperature during "
+                                        "the captures, C (optional): written with the offsets into a vehicle "
+                                        "(ArduPilot INS_ACCn_CALTEMP) so that a thermal calibration composes with them")
 
 
 class ThermalSegmentIn(BaseModel):

@@ -141,7 +141,15 @@ def prepare_accel(body: AccelCalibrationCreate) -> Prepared:
     conditions = {"rate_hz": body.rate_hz, "units": body.units, "gravity": gravity, "gravity_source": gsource,
                   "latitude_deg": body.latitude_deg, "altitude_m": body.altitude_m,
                   "result_units": "counts per m/s^2" if body.units == "counts" else "SI"}
+    _with_temperature(conditions, body.temperature_c)
     return Prepared("accel", result, conditions, raw)
+
+
+def _with_temperature(conditions: dict, temperature_c: float | None) -> None:
+    """Record the die temperature of the captures (when known): the offsets' reference on a vehicle
+    that also holds a thermal calibration (docs/vehicles.md §3.1)."""
+    if temperature_c is not None:
+        conditions["temperature_c"] = float(temperature_c)
 
 
 def prepare_gyro(body: GyroCalibrationCreate) -> Prepared:
@@ -158,6 +166,7 @@ def prepare_gyro(body: GyroCalibrationCreate) -> Prepared:
                                   units=body.units, require_pairs=body.require_pairs).to_dict()
     conditions = {"rate_hz": body.rate_hz, "units": body.units, "latitude_deg": body.latitude_deg,
                   "gravity": gravity, "gravity_source": gsource, "result_units": "SI"}
+    _with_temperature(conditions, body.temperature_c)
     return Prepared("gyro", result, conditions, raw)
 
 

@@ -391,6 +391,11 @@ def render_ardupilot(rec: ExportRecord) -> bytes:
                   f"NOT CARRIED: the gyro scale factors (scale = {', '.join(f'{s:.6g}' for s in scale)}), "
                   + _offdiag_text(rec) + (" and the g-sensitivity" if rec.g_sensitivity else "") + "."]
         params += [(f"INS_GYROFFS_{a}", b) for a, b in zip("XYZ", bias)]
+    t_cal = (rec.conditions or {}).get("temperature_c")
+    if t_cal is not None:  # ArduPilot's own calibration saves it: its temperature correction is 0 there
+        params.append((f"INS_{'ACC' if rec.kind == 'accel' else 'GYR'}1_CALTEMP", float(t_cal)))
+        notes.append(f"INS_{'ACC' if rec.kind == 'accel' else 'GYR'}1_CALTEMP = the die temperature of the captures "
+                     f"({float(t_cal):.2f} C): a temperature calibration (INS_TCAL1_*) refers its terms to it.")
     lines = _comments(escape_ardupilot, "#", notes)
     lines += [f"{name},{_f32(v)}" for name, v in params]
     return ("\n".join(lines) + "\n").encode()

@@ -9,9 +9,13 @@ PX4 (src/modules/temperature_compensation/TemperatureCompensation.cpp,
 ``offset_i = X0_i + X1_i dT + X2_i dT^2 + X3_i dT^3``; the sensor driver then
 applies ``corrected = (raw - thermal_offset - CAL_x0_OFF) * scale``
 (src/lib/sensor_calibration/Accelerometer.hpp / Gyroscope.hpp ``Correct``:
-``data - _thermal_offset - _offset``). So ``TC_A0_Xk_i = c_ik``,
-``TREF = T0``, with the static CAL offsets left at zero (PX4 keeps the whole
-bias in X0 once thermal compensation is on). The compensation is used only
+``data - _thermal_offset - _offset``), and PX4's own accel and gyro
+calibrations average ``raw - thermal_offset``, so ``CAL_x0_OFF`` is what remains
+after the thermal term. The two add up, so the constant must be in one of them
+only: ours is in the static offset (docs/vehicles.md §3.1). So ``TC_A0_Xk_i``
+(k >= 1) = our polynomial about ``TREF``, ``X0`` such that the thermal offset is
+0 at TREF, and ``CAL_ACC0_xOFF`` = bias(TREF) (or, written into a vehicle that
+holds a six-face calibration, its offsets kept: :mod:`imulab.app.vehicles.compose`). The compensation is used only
 for the sensor whose device id equals ``TC_A0_ID`` and only when
 ``TC_A_ENABLE`` / ``TC_G_ENABLE`` is 1 (parameter definitions in
 src/modules/temperature_compensation/temp_comp_params_accel.c / _gyro.c).
@@ -62,21 +66,44 @@ def _polys(th) -> tuple[np.ndarray, np.ndarray]:
 
 
 # --------------------------------------------------------------------------- PX4
-def px4_params(th: dict) -> list[tuple[str, float, int]]:
-    """(name, value, type) of PX4's thermal parameters for instance 0."""
+def _zero_at(poly: np.ndarray, t0: float, tref: float, lo: float, hi: float) -> np.ndarray:
+    """PX4's X0..X3 (3, 4) of ``poly`` (about ``t0``): ``sum_k X_k (clip(T) - tref)^k = p(clip T) - p(clip tref)``.
+
+    The thermal term is zero at the reference temperature (docs/vehicles.md §3.1: the static
+    offset owns the constant), also when ``tref`` lies outside [lo, hi], where PX4 evaluates
+    ``dT = clip(tref) - tref`` (TemperatureCompensation's clip is on T, not on TREF).
+    """
+    x = core_thermal.reexpand(poly, t0, tref)
+    x[:, 0] = 0.0
+    x[:, 0] = -core_thermal.poly_eval(x, float(np.clip(tref, lo, hi)) - tref)[0]
+    return x
+
+
+def px4_params(th: dict, tref: float | None = None, offsets: bool = True) -> list[tuple[str, float, int]]:
+    """(name, value, type) of PX4's thermal parameters for instance 0.
+
+    ``tref``: the reference temperature, where the thermal term is zero (default the fit's
+    ``reference_c``). ``offsets``: also write the static offsets ``CAL_ACC0_xOFF`` /
+    ``CAL_GYRO0_xOFF`` = bias(clip(tref)), the constant (a vehicle holding no static
+    calibration); False when a six-face / rate-table calibration in force owns it.
+    """
     a, g = _polys(th)
     t0 = float(th["reference_c"])
     lo, hi = map(float, th["range_c"])
-    out: list[tuple[str, float, int]] = [("TC_A_ENABLE", 1, PX4_INT32), ("TC_A0_ID", 0, PX4_INT32)]
-    for k in range(4):
-        out += [(f"TC_A0_X{k}_{i}", a[i, k], PX4_REAL32) for i in range(3)]
-    out += [("TC_A0_TREF", t0, PX4_REAL32), ("TC_A0_TMIN", lo, PX4_REAL32), ("TC_A0_TMAX", hi, PX4_REAL32)]
-    out += [("TC_G_ENABLE", 1, PX4_INT32), ("TC_G0_ID", 0, PX4_INT32)]
-    for k in range(4):
-        out += [(f"TC_G0_X{k}_{i}", g[i, k], PX4_REAL32) for i in range(3)]
-    out += [("TC_G0_TREF", t0, PX4_REAL32), ("TC_G0_TMIN", lo, PX4_REAL32), ("TC_G0_TMAX", hi, PX4_REAL32)]
-    out += [(f"CAL_ACC0_{a_}OFF", 0.0, PX4_REAL32) for a_ in "XYZ"]
-    out += [(f"CAL_GYRO0_{a_}OFF", 0.0, PX4_REAL32) for a_ in "XYZ"]
+    tref = t0 if tref is None else float(tref)
+    out: list[tuple[str, float, int]] = []
+    for s, poly in (("A", a), ("G", g)):
+        x = _zero_at(poly, t0, tref, lo, hi)
+        out += [(f"TC_{s}_ENABLE", 1, PX4_INT32), (f"TC_{s}0_ID", 0, PX4_INT32)]
+        for k in range(4):
+            out += [(f"TC_{s}0_X{k}_{i}", x[i, k], PX4_REAL32) for i in range(3)]
+        out += [(f"TC_{s}0_TREF", tref, PX4_REAL32), (f"TC_{s}0_TMIN", lo, PX4_REAL32),
+                (f"TC_{s}0_TMAX", hi, PX4_REAL32)]
+    if offsets:
+        at = float(np.clip(tref, lo, hi)) - t0
+        for cal, poly in (("ACC0", a), ("GYRO0", g)):
+            b = core_thermal.poly_eval(poly, at)[0]
+            out += [(f"CAL_{cal}_{x_}OFF", b[i], PX4_REAL32) for i, x_ in enumerate("XYZ")]
     return out
 
 
@@ -89,8 +116,10 @@ def render_px4(rec) -> bytes:
     lines += [
         "# PX4 (TemperatureCompensation::calc_thermal_offsets_3D) clips T to [TMIN, TMAX], dT = T - TREF,",
         "#   offset = X0 + X1 dT + X2 dT^2 + X3 dT^3 per axis, and the driver applies raw - offset - CAL_x0_OFF:",
-        "#   Xk = imulab bias_poly c_k (m/s^2, rad/s), TREF = imulab reference_c; CAL_ACC0/GYRO0 offsets are 0",
-        "#   because X0 carries the bias at TREF.",
+        "#   Xk = imulab bias_poly about TREF = imulab reference_c, X0 such that the thermal offset is 0 at TREF;",
+        "#   CAL_ACC0/GYRO0 xOFF = the bias at TREF (the static offset owns the constant).",
+        "# On a vehicle that holds a six-face or gyro calibration, let the workbench write this one instead",
+        "#   (it keeps those offsets and refers the thermal terms to their temperature); this file replaces them.",
         f"# Order {th['order']} (higher coefficients 0); calibrated over {th['range_c'][0]:.2f}..{th['range_c'][1]:.2f} C.",
         "# TC_A0_ID / TC_G0_ID are 0: PX4 compensates only the sensor whose device id matches; set them to the",
         "#   device ids of this unit's accelerometer and gyroscope on the vehicle.",
@@ -120,7 +149,14 @@ def px4_apply(params: dict, sensor: str, temperature_c, raw) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------- ArduPilot
-def ardupilot_params(th: dict) -> list[tuple[str, float]]:
+def ardupilot_params(th: dict, offsets: bool = True) -> list[tuple[str, float]]:
+    """(name, value) of ArduPilot's temperature calibration for the first IMU.
+
+    ``offsets``: also write ``INS_ACC1_CALTEMP`` / ``INS_GYR1_CALTEMP`` = clip(reference_c) and the
+    offsets = bias there (a vehicle holding no static calibration). False when a six-face /
+    gyro calibration in force owns the constant: its offsets and CALTEMP stay, and ArduPilot's
+    ``P(T) - P(CALTEMP)`` refers these terms to them (docs/vehicles.md §3.1).
+    """
     a, g = _polys(th)
     t0 = float(th["reference_c"])
     lo, hi = map(float, th["range_c"])
@@ -134,7 +170,7 @@ def ardupilot_params(th: dict) -> list[tuple[str, float]]:
     caltemp = float(np.clip(t0, lo, hi))
     offs_a = core_thermal.poly_eval(a, caltemp - t0)[0]
     offs_g = core_thermal.poly_eval(g, caltemp - t0)[0]
-    if np.any(np.abs(offs_a) > 3.5):
+    if offsets and np.any(np.abs(offs_a) > 3.5):
         raise InputError("format", f"ArduPilot accepts INS_ACCOFFS_* within +-3.5 m/s^2; the bias at {caltemp:.1f} C "
                                    f"is {', '.join(f'{b:.4g}' for b in offs_a)} m/s^2")
     out: list[tuple[str, float]] = [("INS_TCAL1_ENABLE", 1), ("INS_TCAL1_TMIN", lo), ("INS_TCAL1_TMAX", hi)]
@@ -142,9 +178,10 @@ def ardupilot_params(th: dict) -> list[tuple[str, float]]:
         out += [(f"INS_TCAL1_ACC{k}_{x}", da[i, k] * AP_SCALE) for i, x in enumerate("XYZ")]
     for k in (1, 2, 3):
         out += [(f"INS_TCAL1_GYR{k}_{x}", dg[i, k] * AP_SCALE) for i, x in enumerate("XYZ")]
-    out += [("INS_ACC1_CALTEMP", caltemp), ("INS_GYR1_CALTEMP", caltemp)]
-    out += [(f"INS_ACCOFFS_{x}", offs_a[i]) for i, x in enumerate("XYZ")]
-    out += [(f"INS_GYROFFS_{x}", offs_g[i]) for i, x in enumerate("XYZ")]
+    if offsets:
+        out += [("INS_ACC1_CALTEMP", caltemp), ("INS_GYR1_CALTEMP", caltemp)]
+        out += [(f"INS_ACCOFFS_{x}", offs_a[i]) for i, x in enumerate("XYZ")]
+        out += [(f"INS_GYROFFS_{x}", offs_g[i]) for i, x in enumerate("XYZ")]
     return out
 
 
@@ -163,6 +200,8 @@ def render_ardupilot(rec) -> bytes:
         "# ArduPilot re-measures INS_GYROFFS (and GYR1_CALTEMP) at boot unless INS_GYR_CAL = 0; an accel",
         "#   calibration on the vehicle rewrites INS_ACCOFFS and ACC1_CALTEMP consistently with these terms.",
         "# First IMU (TCAL1); rename to INS_TCAL2_ / INS_ACC2OFFS_ / INS_ACC2_CALTEMP for the second.",
+        "# On a vehicle that holds a six-face or gyro calibration, load only the INS_TCAL1_* lines (its offsets",
+        "#   and CALTEMP then stay, and ArduPilot refers these terms to them), or let the workbench write it.",
     ]
     lines += [f"{name},{int(v) if name.endswith('ENABLE') else formats._f32(v)}" for name, v in params]
     return ("\n".join(lines) + "\n").encode()

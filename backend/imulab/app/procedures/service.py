@@ -399,6 +399,17 @@ def _retake(session, proc: Procedure, rows, body: ProcedureAction, who: str) -> 
 
 
 # ---------------------------------------------------------------- automatic transitions (runner thread)
+def _with_die_temperature(summary: dict, engine, imu: str) -> dict:
+    """The capture's summary with the temperature its IMU reports (a flight controller's die), when it does:
+    a vehicle write refers the offsets to it (docs/vehicles.md §3.1)."""
+    dm = getattr(engine, "devices", None)
+    try:
+        t = dm.get(imu).get("temperature_c") if dm is not None else None
+    except KeyError:
+        t = None
+    return summary if t is None else {**summary, "temperature_c": float(t)}
+
+
 def positioned(factory, engine, procedure_id: int, key: tuple, detection: dict) -> bool:
     """The unit is in place: start capturing (if nothing changed meanwhile)."""
     with engine.lock(procedure_id), factory() as s:
@@ -434,6 +445,7 @@ def captured(factory, engine, procedure_id: int, key: tuple, taken: dict) -> boo
             expected = int(samples.shape[0] + missing)
             checks, summary = detect.step_checks(proc.kind, step, samples[:, 1:4], samples[:, 4:7], missing=missing,
                                                  expected=expected, limits=engine.limits)
+            summary = _with_die_temperature(summary, engine, rows[i].imu_device)
             ok = detect.passed(checks)
             cap = repository.add_capture(s, procedure_id=proc.id, slot_index=i, step_index=proc.step_index,
                                          attempt=proc.attempt, label=step["label"], rate_hz=proc.rate_hz,
@@ -519,6 +531,9 @@ def _compute(proc: Procedure, caps: dict, row=None, n_slots: int = 1) -> tuple[d
                                       gravity=cond["gravity"], units="rad/s", require_pairs=True).to_dict()
         conditions = {"rate_hz": proc.rate_hz, "units": "rad/s", "latitude_deg": cond.get("latitude_deg"),
                       "gravity": cond["gravity"], "gravity_source": cond["gravity_source"], "result_units": "SI"}
+    temps = [c.summary.get("temperature_c") for c in caps.values()]
+    if temps and all(t is not None for t in temps):  # the die temperature of the captures (a vehicle's IMU)
+        conditions["temperature_c"] = float(np.mean(temps))
     conditions.update(slot_conditions(proc, row, n_slots))
     return result, raw, conditions
 

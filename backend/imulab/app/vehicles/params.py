@@ -18,7 +18,7 @@ from ..exports import formats
 from ..exports.service import export_record
 from ..records import readmodel
 
-__all__ = ["export_parameters", "for_instance"]
+__all__ = ["export_parameters", "for_instance", "rename"]
 
 
 def _parse(autopilot: str, text: str) -> list[tuple[str, float]]:
@@ -45,7 +45,8 @@ def export_parameters(session, calibration_id: int, autopilot: str) -> list[tupl
     return _parse(autopilot, content.decode())
 
 
-def _rename(autopilot: str, name: str, i: int) -> str:
+def rename(autopilot: str, name: str, i: int) -> str:
+    """Parameter ``name`` of the export (first IMU) for IMU instance ``i`` of an ``autopilot``."""
     if autopilot == "px4":
         for pre in ("CAL_ACC", "CAL_GYRO", "TC_A", "TC_G"):
             if name.startswith(f"{pre}0_"):
@@ -67,10 +68,10 @@ def for_instance(params: list[tuple[str, float]], autopilot: str, kind: str, ind
 
     PX4 applies a calibration only to the sensor whose device id is in ``CAL_ACCn_ID`` /
     ``CAL_GYROn_ID`` / ``TC_An_ID`` / ``TC_Gn_ID``, so those are written with the sensor's id
-    (ArduPilot keeps its ``INS_ACCn_ID`` itself). PX4's thermal compensation carries the bias
-    at TREF in ``X0``, so the static offsets of that instance go to 0 with it (as the export says).
+    (ArduPilot keeps its ``INS_ACCn_ID`` itself). How the values compose with the calibrations
+    the vehicle holds already is :mod:`.compose`'s.
     """
-    out = {_rename(autopilot, n, index): v for n, v in params}
+    out = {rename(autopilot, n, index): v for n, v in params}
     if autopilot == "px4":
         if sensor_id is None:
             raise InputError("device", f"IMU {index} of this vehicle reports no sensor device id; PX4 would not use "
@@ -83,8 +84,5 @@ def for_instance(params: list[tuple[str, float]], autopilot: str, kind: str, ind
         if kind == "thermal":
             ids[f"TC_A{index}_ID"] = sensor_id
             ids[f"TC_G{index}_ID"] = sensor_id
-            for a in "XYZ":
-                out.setdefault(f"CAL_ACC{index}_{a}OFF", 0.0)
-                out.setdefault(f"CAL_GYRO{index}_{a}OFF", 0.0)
         out = {**ids, **{k: v for k, v in out.items() if k not in ids}}
     return list(out.items())

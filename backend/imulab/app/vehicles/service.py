@@ -32,6 +32,7 @@ from ..calibrations import service as calibrations
 from ..db import utcnow
 from ..errors import Conflict, NotFound
 from . import params as vparams
+from .compose import compose
 from .models import VehicleWrite
 
 log = logging.getLogger("imulab.vehicles")
@@ -98,6 +99,11 @@ def apply(session: Session, devices, calibration_id: int, device_id: str, princi
     except InputError as e:  # the export refuses values the firmware would not accept
         raise InputError("calibration", e.message) from None
     wanted = vparams.for_instance(base, autopilot, cal.kind, imu.index, imu.device_id)
+    # The constant counted once with what the vehicle holds already (compose.py, docs/vehicles.md §3.1).
+    wanted = compose(wanted, autopilot=autopilot, kind=cal.kind, index=imu.index, sensor_id=imu.device_id,
+                     present={k: v for k, (v, _) in link.params.items()},
+                     thermal=cal.parameters if cal.kind == "thermal" else None,
+                     temperature_c=_static_temperature(cal, imu))
     missing = [n for n, _ in wanted if n not in link.params]
     if missing:
         raise Conflict(f"vehicle {vdev['id']} ({link.autopilot_label} {link.firmware or ''}) has no parameter "
@@ -110,6 +116,16 @@ def apply(session: Session, devices, calibration_id: int, device_id: str, princi
         return _write(session, link, vdev, imu, cal, unit, wanted, principal)
     finally:
         lock.release()
+
+
+def _static_temperature(cal, imu) -> float | None:
+    """The die temperature a six-face / gyro calibration was measured at: its record's, else the IMU's now."""
+    if cal.kind == "thermal":
+        return None
+    t = (cal.conditions or {}).get("temperature_c")
+    if t is None and imu.temperature:
+        t = imu.temperature.get("imu_c")
+    return None if t is None else float(t)
 
 
 def _write(session, link, vdev, imu, cal, unit, wanted, principal):
