@@ -195,3 +195,33 @@ def test_connect_a_vehicle_by_its_mavlink_link(app, client, auth):
     for bad in ("http://example.com:80", "udp:1.2.3.4", "relative/path", "tcp:somewhere.example.com:5760"):
         r = client.post("/api/devices", json={"kind": "vehicle", "port": bad}, headers=auth("technician"))
         assert r.status_code == 422 and r.json()["detail"][0]["field"] == "port", (bad, r.text)
+
+
+def test_the_record_of_a_write_undoes_it(client, auth, vehicle, session_factory):
+    """Issue 18 bullet 4, "the previous values kept in the record so the write can be undone": the stored
+    ``vehicle_writes`` row holds what was sent, read back and replaced; writing its ``previous`` back (as a
+    ground station would) leaves the vehicle's parameters and its correction exactly as before the write."""
+    from imulab.app.vehicles.models import VehicleWrite
+
+    devs, fc = vehicle
+    imu = client.get("/api/devices/vehicle-9-imu0", headers=auth()).json()
+    cal = _calibrate(client, auth, imu, fc, 0)
+    before = {k: v for k, (v, _) in fc.params.items()}
+    bias_before = fc.residual_bias(0, [40.0])[0]
+    r = client.post(f"/api/calibrations/{cal['id']}/apply", json={"device": "vehicle-9"}, headers=auth("supervisor"))
+    assert r.status_code == 200, r.text
+    out = r.json()
+    with session_factory() as s:
+        row = s.get(VehicleWrite, out["write_id"])
+        assert row.calibration_id == cal["id"] and row.outcome == "verified" and row.actor
+        assert row.device == "vehicle-9" and row.imu_device == "vehicle-9-imu0" and row.autopilot == fc.autopilot
+        assert row.written == out["written"] and row.previous == out["previous"]
+        previous = dict(row.previous)
+    assert all(fc.value(n) == f32(out["values"][n]) for n in out["written"])
+    assert np.abs(fc.residual_bias(0, [40.0])[0]).max() < 0.05 * np.abs(bias_before).max()  # the write took
+    link = client.app.state.devices.stream("vehicle-9")
+    for name, value in previous.items():
+        assert link.set_param(name, value).ok, name
+    assert link.status == "streaming"
+    assert {k: v for k, (v, _) in fc.params.items()} == before
+    np.testing.assert_array_equal(fc.residual_bias(0, [40.0])[0], bias_before)
