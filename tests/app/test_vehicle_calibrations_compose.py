@@ -131,3 +131,30 @@ def test_static_and_thermal_written_in_either_order_compose(client, auth, vehicl
 
 def _accel_scale_names(autopilot: str) -> list[str]:
     return [f"CAL_ACC0_{a}SCALE" if autopilot == "px4" else f"INS_ACCSCAL_{a}" for a in "XYZ"]
+
+
+def test_compose_rules_on_parameter_sets():
+    """compose.py's rules on plain parameter sets: PX4's offsets are what remains after the thermal term in
+    force; without it TREF records T_s; an ArduPilot without INS_ACCn_CALTEMP (no temperature calibration)
+    gets the offsets alone; a thermal write keeps a static calibration in force and is 0 at its T_r."""
+    from imulab.app.vehicles.compose import compose
+
+    off = [("CAL_ACC0_XOFF", 0.1), ("CAL_ACC0_YOFF", -0.2), ("CAL_ACC0_ZOFF", 0.3)]
+    px4 = {"CAL_ACC0_ID": 7, "TC_A_ENABLE": 1, "TC_A0_ID": 7, "TC_A0_TREF": 40.0, "TC_A0_TMIN": 10.0,
+           "TC_A0_TMAX": 70.0, **{f"TC_A0_X{k}_{i}": (0.01 if k == 1 else 0.0) for k in range(4) for i in range(3)}}
+    got = dict(compose(off, autopilot="px4", kind="accel", index=0, sensor_id=7, present=px4, temperature_c=30.0))
+    assert got["CAL_ACC0_XOFF"] == pytest.approx(0.1 - 0.01 * (30.0 - 40.0)) and "TC_A0_TREF" not in got
+    got = dict(compose(off, autopilot="px4", kind="accel", index=0, sensor_id=7, present={**px4, "TC_A_ENABLE": 0},
+                       temperature_c=30.0))
+    assert got["CAL_ACC0_XOFF"] == 0.1 and got["TC_A0_TREF"] == 30.0
+    ap = [("INS_ACCOFFS_X", 0.1), ("INS_ACCOFFS_Y", 0.0), ("INS_ACCOFFS_Z", 0.0), ("INS_ACC1_CALTEMP", 30.0)]
+    assert dict(compose(ap, autopilot="ardupilot", kind="accel", index=0, sensor_id=None, present={},
+                        temperature_c=30.0)) == dict(ap[:3])
+    th = {"reference_c": 40.0, "range_c": [10.0, 70.0], "order": 1,
+          "accel": {"bias_poly": [[0.5, 0.01], [0.0, 0.0], [0.0, 0.0]]}, "gyro": {"bias_poly": [[0.0, 0.0]] * 3}}
+    held = {"INS_ACCOFFS_X": 0.2, "INS_ACCOFFS_Y": 0.0, "INS_ACCOFFS_Z": 0.0, "INS_ACC1_CALTEMP": 25.0}
+    wanted = [("INS_TCAL1_ENABLE", 1), ("INS_ACC1_CALTEMP", 40.0), ("INS_ACCOFFS_X", 0.5), ("INS_GYROFFS_X", 0.0),
+              ("INS_GYR1_CALTEMP", 40.0)]
+    got = dict(compose(wanted, autopilot="ardupilot", kind="thermal", index=0, sensor_id=None, present=held,
+                       thermal=th))
+    assert got == {"INS_TCAL1_ENABLE": 1, "INS_GYROFFS_X": 0.0, "INS_GYR1_CALTEMP": 40.0}  # accel kept, gyro not held

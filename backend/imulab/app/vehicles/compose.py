@@ -66,6 +66,9 @@ def _reference_in_force(autopilot: str, sensor: str, index: int, sensor_id, pres
 
 def _static(out: dict, autopilot: str, sensor: str, index: int, sensor_id, t_s: float, present: dict) -> None:
     n = _names(autopilot, sensor, index)
+    if n["ref"] not in present:  # a firmware without temperature calibration: nothing to compose with
+        out.pop(n["ref"], None)
+        return
     if autopilot == "ardupilot":
         out[n["ref"]] = float(t_s)
         return
