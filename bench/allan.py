@@ -29,6 +29,7 @@ import allantools
 import numba
 import numpy as np
 
+from imulab.core import allan
 from imulab.core.allan import allan_deviation
 
 FS = 200.0
@@ -66,7 +67,10 @@ def compare(n, taus, repeats_ours=3, repeats_theirs=1, label=None):
     m_at = peak_ratio(lambda: allantools.oadev(x, rate=FS, data_type="freq", taus=taus), x.nbytes) \
         if n <= 10**6 else float("nan")
     load1 = os.getloadavg()[0]
-    print(f"n = {n:>10,d}  taus = {label or taus:<6s} ({len(ours.taus)} taus), load average {load:.1f} .. {load1:.1f}")
+    # the kernel's threads in these runs: all of numba's only for a large problem with a core free (allan._cores_free)
+    threads = numba.get_num_threads() if n * len(ours.taus) >= allan._PARALLEL_MIN_TERMS and allan._cores_free() else 1
+    print(f"n = {n:>10,d}  taus = {label or taus:<6s} ({len(ours.taus)} taus), load average {load:.1f} .. {load1:.1f}, "
+          f"imulab kernel on {threads} thread(s) (allantools: 1)")
     print(f"   imulab adev  {t_ours * 1e3:9.1f} ms wall {c_ours * 1e3:9.1f} ms CPU   peak memory {m_ours:4.2f} x input")
     print(f"   imulab + CI  {t_ci * 1e3:9.1f} ms wall {c_ci * 1e3:9.1f} ms CPU   peak memory {m_ci:4.2f} x input"
           "   (EDF and chi-squared interval too)")
@@ -118,8 +122,9 @@ def main():
         compare(10**7, taus)
     # "all" (every m up to n/2) is O(n^2) for any exact overlapping estimator: at 1e7 samples
     # ~2.5e13 second-difference terms, hours for both (allantools' 2.1 ns a term: ~15 h), so the
-    # all-tau spacing is compared at 1e5 samples. Its result arrays (8 of n/2) alone are 4x the
-    # input there: the "memory <= 2x the input" bar applies to the octave and decade lists.
+    # all-tau spacing is compared at 1e5 samples. The deviation alone peaks at the phase buffer
+    # (1x) + its sums (0.5x) + m (int32, 0.25x); with the interval, edf, adev_lo and adev_hi
+    # (3 more arrays of n/2 float64, 1.5x) and scipy's chi-squared temporaries come on top.
     compare(10**5, "all", repeats_ours=2)
     # The all-tau spacing at 1e7 samples: the start of the "all" list (m = 1 .. 64).
     compare(10**7, np.arange(1, 65) / FS, repeats_ours=2, label="1..64")

@@ -245,7 +245,7 @@ def _tau_groups(ms):
         size[g] = k
         g += 1
         j += k
-    return start[:g], size[:g]
+    return start[:g].copy(), size[:g].copy()  # compact: the n-long scratch is freed
 
 
 @numba.njit(cache=True, nogil=True)
@@ -325,6 +325,85 @@ def _second_difference_sums_serial(phase, ms, gstart, gsize, block, partial):
         _block_into(phase, ms, gstart, gsize, b * block, block, partial[0])
 
 
+@numba.njit(cache=True, nogil=True)
+def _finish_into(sums, ms, n, out):
+    """out[j] = sqrt(sums[j] / (2 (n + 1 - 2 m))) / m, m = ms[j]: eq. (11) from the sums of squares.
+
+    In place (``sums`` may be ``out`` itself): no per-tau temporaries.
+    """
+    for j in range(ms.shape[0]):
+        m = ms[j]
+        out[j] = np.sqrt(sums[j] / (2.0 * (n + 1 - 2 * m))) / m
+
+
+@numba.njit(cache=True, nogil=True)
+def _window_add(sums, lt, y, sign):
+    if np.isfinite(y):
+        sums[0] += sign
+        sums[1] += sign * lt
+        sums[2] += sign * y
+        sums[3] += sign * lt * lt
+        sums[4] += sign * lt * y
+
+
+@numba.njit(cache=True, nogil=True)
+def _slope_of(sums):
+    sw, sx, sy, sxx, sxy = sums[0], sums[1], sums[2], sums[3], sums[4]
+    den = sw * sxx - sx * sx
+    if sw >= 2 and abs(den) > 0:
+        return (sw * sxy - sx * sy) / den
+    return np.nan
+
+
+@numba.njit(cache=True, nogil=True)
+def _alpha_from_curve(taus, adev, half_width, out):
+    """out[i] = the noise type of tau i from the least-squares log-log slope of adev within
+    +-half_width dex (:func:`noise_type_from_slope`; a window with fewer than two usable points
+    widens to the neighbours on each side), white phase noise (+2) kept only in the leading run.
+
+    One pass with a sliding window (both ends move forward with tau: taus ascending) whose five
+    sums are updated as points enter and leave: O(len(taus)) time and no per-tau temporaries.
+    """
+    t = taus.shape[0]
+    sums = np.zeros(5)
+    near = np.zeros(5)
+    lo = 0
+    hi = 0
+    left_white = False
+    for i in range(t):
+        li = np.log10(taus[i])
+        while hi < t and np.log10(taus[hi]) <= li + half_width + 1e-12:
+            _window_add(sums, np.log10(taus[hi]), np.log10(adev[hi]), 1.0)
+            hi += 1
+        while lo < hi and np.log10(taus[lo]) < li - half_width - 1e-12:
+            _window_add(sums, np.log10(taus[lo]), np.log10(adev[lo]), -1.0)
+            lo += 1
+        if sums[0] < 1.5:  # fewer than two usable points: the neighbours
+            near[:] = 0.0
+            for q in range(max(i - 1, 0), min(i + 2, t)):
+                _window_add(near, np.log10(taus[q]), np.log10(adev[q]), 1.0)
+            s = _slope_of(near)
+        else:
+            s = _slope_of(sums)
+        if not np.isfinite(s):
+            a = 0
+        elif s < -0.75:
+            a = 2
+        elif s < -0.25:
+            a = 0
+        elif s < 0.25:
+            a = -1
+        else:
+            a = -2
+        # White phase noise (quantization) belongs to the shortest taus: a -1 slope after the
+        # curve has left it is scatter of the last, few-cluster points, read as white rate noise.
+        if a != 2:
+            left_white = True
+        elif left_white:
+            a = 0
+        out[i] = a
+
+
 #: Below this many second-difference terms (n x taus) the serial kernel is used.
 _PARALLEL_MIN_TERMS = 40_000_000
 
@@ -363,7 +442,7 @@ def warm_up(background: bool = False):
     allan_deviation(np.column_stack([x, x]), 1.0)  # strided columns of a 2-D record
     phase = np.empty(x.size + 1)
     _phase_into(x, phase, _BLOCK)
-    ms = np.array([1, 2, 4], dtype=np.int64)
+    ms = np.array([1, 2, 4], dtype=np.int32)
     gstart, gsize = _tau_groups(ms)
     _second_difference_sums(phase, ms, gstart, gsize, _BLOCK, np.zeros((2, ms.size)))
     _second_difference_sums_serial(phase, ms, gstart, gsize, _BLOCK, np.zeros((1, ms.size)))
@@ -590,6 +669,11 @@ def _local_slopes(taus, adev, half_width_dex=0.4):
 
 
 # --------------------------------------------------------------------------- taus
+def _m_dtype(n):
+    """Cluster sizes as int32 while they fit (half the memory of an "all" list's m), else int64."""
+    return np.int32 if n < 2**31 - 1 else np.int64
+
+
 def _cluster_sizes(taus, n, fs):
     """Cluster sizes m (samples) for a tau request; notes on rounding."""
     m_max = (n - 1) // 2  # at least two overlapping differences (allantools keeps n > 1)
@@ -605,9 +689,8 @@ def _cluster_sizes(taus, n, fs):
             k = int(np.floor(np.log10(n_phase)))
             ms = (np.array([1, 2, 4])[None, :] * 10 ** np.arange(k + 1)[:, None]).ravel()
         else:
-            ms = np.arange(1, m_max + 1)
-        ms = ms[ms <= m_max].astype(np.int64)  # ascending and unique already (np.unique's hash: ~20 ms for 'all')
-        return ms, notes
+            return np.arange(1, m_max + 1, dtype=_m_dtype(n)), notes  # ascending and unique: no np.unique pass
+        return ms[ms <= m_max].astype(_m_dtype(n)), notes
     req = np.atleast_1d(np.asarray(taus, dtype=float)).ravel()
     if req.size == 0:
         raise InputError("taus", "empty tau list; give cluster times in seconds or 'octave'")
@@ -630,7 +713,7 @@ def _cluster_sizes(taus, n, fs):
         shown = ", ".join(f"{a:.6g} s -> {b:.6g} s" for a, b in zip(req[off][:5], (m * t0)[off][:5]))
         more = f" (and {off.sum() - 5} more)" if off.sum() > 5 else ""
         notes.append(f"taus rounded to whole samples of 1/fs = {t0:.6g} s: {shown}{more}")
-    ms = np.unique(m.astype(np.int64))
+    ms = np.unique(m.astype(_m_dtype(n)))
     if ms.size < req.size:
         notes.append(f"{req.size - ms.size} duplicate tau(s) after rounding were merged; taus are sorted")
     elif np.any(np.diff(req) < 0):
@@ -650,9 +733,9 @@ class AllanResult:
     adev : (t,) or (t, k) ndarray
         Overlapping Allan deviation, units of x.
     m : (t,) ndarray of int
-        Cluster size in samples.
+        Cluster size in samples (int32 below 2^31 samples).
     n_clusters : (t,) ndarray of int
-        Number of overlapping cluster-pair differences averaged, n - 2m + 1.
+        Number of overlapping cluster-pair differences averaged, n - 2m + 1 (computed on access).
     edf : like adev
         Equivalent degrees of freedom (Greenhall & Riley 2003).
     adev_lo, adev_hi : like adev
@@ -676,7 +759,6 @@ class AllanResult:
     taus: np.ndarray
     adev: np.ndarray
     m: np.ndarray
-    n_clusters: np.ndarray
     alpha: np.ndarray
     confidence: float
     fs: float
@@ -688,6 +770,11 @@ class AllanResult:
     # The EDF and the interval are computed on first use (then kept): the
     # chi-squared quantiles cost ~3 us each, more than the deviation itself for
     # a long "all" list, and a caller that plots adev alone need not pay them.
+    @property
+    def n_clusters(self) -> np.ndarray:
+        """Number of overlapping cluster-pair differences averaged, n - 2m + 1."""
+        return self.n_samples + 1 - 2 * self.m.astype(np.int64)
+
     @cached_property
     def edf(self) -> np.ndarray:
         """Equivalent degrees of freedom, like adev (Greenhall & Riley 2003)."""
@@ -752,31 +839,25 @@ def _interval(adev, edf, confidence):
 
 
 def _noise_types(alpha, taus_s, adev):
-    """The power-law noise type of every tau and column, (t, k) ints: read from the curve's local slopes
-    (``alpha="auto"``) or given (one integer, or one per tau)."""
+    """The power-law noise type of every tau and column, (t, k) int8: read from the curve's local slopes
+    (``alpha="auto"``, :func:`_alpha_from_curve`) or given (one integer, or one per tau)."""
     n_taus, k = adev.shape
     if isinstance(alpha, str):
         if alpha != "auto":
             raise InputError("alpha", f"unknown noise type {alpha!r}; use 'auto' or an integer -2..2")
-        alph = np.empty((n_taus, k), dtype=int)
+        alph = np.empty((n_taus, k), dtype=np.int8)
         for j in range(k):
-            a = noise_type_from_slope(_local_slopes(taus_s, adev[:, j]))
-            # White phase noise (quantization) belongs to the shortest taus: a
-            # -1 slope after the curve has left it is scatter of the last,
-            # few-cluster points, and taking it as alpha = +2 would claim a
-            # huge EDF there. Such points are read as white rate noise.
-            lead = int(np.argmax(a != 2)) if np.any(a != 2) else len(a)
-            a[lead:][a[lead:] == 2] = 0
-            alph[:, j] = a
+            _alpha_from_curve(taus_s, adev[:, j], 0.4, alph[:, j])
     else:
         a_in = np.asarray(alpha, dtype=int)
         try:
-            alph = np.broadcast_to(a_in.reshape(-1, 1) if a_in.ndim == 1 else a_in, (n_taus, k)).copy()
+            alph = np.broadcast_to(a_in.reshape(-1, 1) if a_in.ndim == 1 else a_in, (n_taus, k))
         except ValueError:
             raise InputError("alpha", f"noise types of shape {a_in.shape} do not match {n_taus} taus "
                                       f"x {k} columns; give one integer or one per tau") from None
         if np.any((alph < -2) | (alph > 2)):
             raise InputError("alpha", "noise type alpha must be between -2 and 2")
+        alph = alph.astype(np.int8)
     return alph
 
 
@@ -854,21 +935,23 @@ def allan_deviation(x, fs, taus="octave", *, alpha="auto", confidence=ONE_SIGMA)
     ms, notes = _cluster_sizes(taus, n, fs)
     cols = arr[:, None] if arr.ndim == 1 else arr
     k = cols.shape[1]
-    phase = np.empty(n + 1, dtype=np.float64)
-    # per-chunk partial sums: four chunks per thread, but never more rows than
-    # the record is long relative to the tau count (keeps "all" lists small)
-    nchunk = max(1, min(4 * numba.get_num_threads(), n // max(len(ms), 1)))
-    partial = np.empty((nchunk, len(ms)), dtype=np.float64)
-    nterms = (n + 1 - 2 * ms).astype(np.float64)
     gstart, gsize = _tau_groups(ms)
+    # The large buffers: the phase (n + 1 points) and the result; the sums of squares are
+    # accumulated in the result's own column when one thread does it (a one-column record),
+    # else in per-chunk rows (four chunks per thread, never more rows than the record is long
+    # relative to the tau count: keeps "all" lists small).
     adev = np.empty((len(ms), k))
+    phase = np.empty(n + 1, dtype=np.float64)
+    threaded = n * len(ms) >= _PARALLEL_MIN_TERMS and _cores_free()
+    nchunk = max(1, min(4 * numba.get_num_threads(), n // max(len(ms), 1))) if threaded else 1
+    partial = adev.reshape(1, -1) if nchunk == 1 and k == 1 else np.empty((nchunk, len(ms)))
     for j in range(k):
         # The phase kernel's sum of the column is the finiteness check (no pass of its own);
         # the element-wise scan runs only when that sum is not finite.
         if not np.isfinite(_phase_into(cols[:, j], phase, _BLOCK)):
             _check_finite(arr)
         partial[:] = 0.0
-        if n * len(ms) < _PARALLEL_MIN_TERMS or nchunk == 1 or not _cores_free():
+        if nchunk == 1:
             _second_difference_sums_serial(phase, ms, gstart, gsize, _BLOCK, partial)
         else:
             # Hand the chunks out one by one (dynamic schedule): robust on a
@@ -879,20 +962,21 @@ def allan_deviation(x, fs, taus="octave", *, alpha="auto", confidence=ONE_SIGMA)
                 _second_difference_sums(phase, ms, gstart, gsize, _BLOCK, partial)
             finally:
                 numba.set_parallel_chunksize(previous)
-        adev[:, j] = np.sqrt(partial.sum(axis=0) / (2.0 * nterms)) / ms
-    del phase
+            for c in range(1, nchunk):
+                partial[0] += partial[c]
+        _finish_into(partial[0], ms, n, adev[:, j])
+    del phase, partial
 
     taus_s = ms / fs
     alph = _noise_types(alpha, taus_s, adev)
 
     def shape(a):
-        return a[:, 0].copy() if arr.ndim == 1 else a
+        return a[:, 0] if arr.ndim == 1 else a  # a view: a one-column array is contiguous
 
     return AllanResult(
         taus=taus_s,
         adev=shape(adev),
-        m=ms.copy(),
-        n_clusters=(n + 1 - 2 * ms).astype(np.int64),
+        m=ms,
         alpha=shape(alph),
         confidence=float(confidence),
         fs=fs,
