@@ -590,7 +590,7 @@ def _apply_fix(j, fd, zero_vel, pos, vel, c, bg, ba, P, x, wlast, acc_n, params,
             _feedback(x, pos, vel, c, bg, ba, tmp_a, tmp_b)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)  # the study's free INS runs meanwhile on another thread
 def _filter_kernel(t, gyro, accel, pos, vel, c, bg, ba, P, fix_k, fix_data, params, antenna, prop_n, sd_stride,
                    gyro_tau, accel_tau, out_lla, out_v, out_rph, sd_t, sd_out, bias_out, innov, accepted):
     n = gyro.shape[0]

@@ -9,6 +9,8 @@ is exact to well under the INS error.
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 from sqlalchemy.orm import Session
 
@@ -100,42 +102,57 @@ def _drift(sol: dict, truth: dict | None, gps: list) -> dict:
     return out
 
 
+def _study_plan(opts: dict) -> list[tuple[str, dict]]:
+    """The study's sequence: raw INS, denoised (order-2 Butterworth at 10 Hz unless another filter is asked
+    for), then with the mounting removed; as (name, replay options)."""
+    study_filter = opts.get("denoise") or {"method": "butterworth", "order": 2, "cutoff_hz": 10.0,
+                                           "zero_phase": False}
+    plan = [("raw", {k: v for k, v in opts.items() if k not in ("denoise", "mounting")}),
+            ("denoised", {**{k: v for k, v in opts.items() if k != "mounting"}, "denoise": study_filter})]
+    if opts.get("mounting") is not None:
+        plan.append(("denoised_mounting", {**opts, "denoise": study_filter}))
+    return plan
+
+
+def _free_ins(samples, fixes, params, o):
+    """The free INS of one variant of the study (no filter)."""
+    return fusion.replay(samples[:, 0], samples[:, 4:7], samples[:, 1:4], fixes, initial=params["initial"],
+                         static_s=params["static_s"], rate_hz=params.get("rate_hz"), fuse=False, **o).ins
+
+
 def run(samples: np.ndarray, nmea: list, params: dict, progress=None) -> dict:
-    """The stored result of a replay: solutions, study variants, drift table."""
+    """The stored result of a replay: solutions, study variants, drift table.
+
+    The study's variants (free INS runs, independent of the main run) are computed on a second
+    thread while the main run (free INS and filter) runs on this one: their kernels release
+    the GIL, so with a core free the study costs little wall time.
+    """
     opts = {k: params[k] for k in OPTION_KEYS if params.get(k) is not None}
 
     samples = apply_calibration(samples, params.get("calibration"))  # raw as stored, corrected for the run
     gps = gps_input.from_nmea(nmea, samples[:, 0])  # the one NMEA parser (devices.nmea), once for all runs
-    main = fusion.replay(samples[:, 0], samples[:, 4:7], samples[:, 1:4], gps.fixes, initial=params["initial"],
-                         static_s=params["static_s"], rate_hz=params.get("rate_hz"), **opts)
-    if progress:
-        progress(0.4)
-    step = _step(len(samples), STORE_POINTS)
-    result = main.to_dict(step=step, arrays=True)
+    plan = _study_plan(opts) if params.get("compare") else []
+    # "raw" with no filter or mounting asked has the main run's options: the free INS does not depend
+    # on the filter, so it is the main run's, exactly (not computed again).
+    others = [(name, o) for name, o in plan if o != opts]
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="replay-study") as pool:
+        futures = {name: pool.submit(_free_ins, samples, gps.fixes, params, o) for name, o in others}
+        main = fusion.replay(samples[:, 0], samples[:, 4:7], samples[:, 1:4], gps.fixes, initial=params["initial"],
+                             static_s=params["static_s"], rate_hz=params.get("rate_hz"), **opts)
+        if progress:
+            progress(0.4)
+        step = _step(len(samples), STORE_POINTS)
+        result = main.to_dict(step=step, arrays=True)
+        variants: dict = {}
+        for i, (name, _) in enumerate(plan):
+            ins = futures[name].result() if name in futures else main.ins
+            variants[name] = packed.trajectory_dict(ins.take(slice(None, None, step)))
+            if progress:
+                progress(0.4 + 0.5 * (i + 1) / len(plan))
     result["step"] = step
     result["nmea_rejected"] = gps.rejected
     result["checks"] = [c.to_dict() for c in gps.checks] + result["checks"]
     truth = params.get("truth")
-    variants: dict = {}
-    if params.get("compare"):
-        # The study's sequence: raw INS, denoised (order-2 Butterworth at 10 Hz
-        # unless another filter is asked for), then with the mounting removed.
-        study_filter = opts.get("denoise") or {"method": "butterworth", "order": 2, "cutoff_hz": 10.0,
-                                               "zero_phase": False}
-        plan = [("raw", {k: v for k, v in opts.items() if k not in ("denoise", "mounting")}),
-                ("denoised", {**{k: v for k, v in opts.items() if k != "mounting"}, "denoise": study_filter})]
-        if opts.get("mounting") is not None:
-            plan.append(("denoised_mounting", {**opts, "denoise": study_filter}))
-        for i, (name, o) in enumerate(plan):
-            if o == opts:  # the same options as the main run (e.g. "raw" when it has no filter or mounting):
-                ins = main.ins  # the free INS does not depend on the filter, so it is the main run's, exactly
-            else:
-                ins = fusion.replay(samples[:, 0], samples[:, 4:7], samples[:, 1:4], gps.fixes,
-                                    initial=params["initial"], static_s=params["static_s"],
-                                    rate_hz=params.get("rate_hz"), fuse=False, **o).ins
-            variants[name] = packed.trajectory_dict(ins.take(slice(None, None, step)))
-            if progress:
-                progress(0.4 + 0.5 * (i + 1) / len(plan))
     result["variants"] = variants
     if truth is not None:
         result["truth"] = truth
