@@ -108,7 +108,7 @@ def read(data: bytes | str, *, field: str = "file", allow_no_t: bool = False) ->
         also = f" or {HEADER_NO_T}" if allow_no_t else ""
         raise InputError(field, f"the first line must be the header {HEADER} (as `imulab capture` writes){also}; "
                                 f"got {first[:60]!r}")  # as written: its spaces and case are what to fix
-    if not body.strip():
+    if not body or body.isspace():  # (not body.strip(): that copies the whole file)
         raise InputError(field, "the file has a header but no rows of samples")
     rows = fastcsv.parse_rows(body, len(header))
     if rows is None:
@@ -119,7 +119,9 @@ def read(data: bytes | str, *, field: str = "file", allow_no_t: bool = False) ->
             raise InputError(field, f"could not read the CSV: {exc}") from None
     if rows.shape[1] != len(header):
         raise InputError(field, f"expected {len(header)} columns, got {rows.shape[1]}")
-    bad = np.argwhere(~np.isfinite(rows))
+    # One reduction, no n x 7 mask: a non-finite value makes the sum non-finite (a finite sum that
+    # overflowed also does, and then the scan below finds nothing to report).
+    bad = np.argwhere(~np.isfinite(rows)) if not np.isfinite(rows.sum()) else ()
     if len(bad):
         r, c = (int(v) for v in bad[0])
         raise InputError(field, f"line {r + 2}, column {header[c]}: {rows[r, c]} is not a finite number; "
