@@ -69,7 +69,7 @@ def main(argv=None):
           f" load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     rows: list = []
     print("CSV parse (peers in the same run):")
-    ours = timed("ours: parse_capture_csv (orjson rows + checks)", lambda: uploads.parse_capture_csv(csv), rows, 3)
+    ours = timed("ours: parse_capture_csv (fastcsv + checks)", lambda: uploads.parse_capture_csv(csv), rows, 3)
     try:
         import pandas as pd
 
