@@ -12,7 +12,8 @@ SHELL   := /bin/bash
 
 .PHONY: setup run test test-sqlite test-postgres bench chromium postgres clean
 
-KERNELS := backend/imulab/core/allan.py backend/imulab/core/nav.py backend/imulab/devices/gx3.py backend/imulab/core/fastcsv.py
+KERNELS := backend/imulab/core/allan.py backend/imulab/core/nav.py backend/imulab/devices/gx3.py backend/imulab/core/fastcsv.py \
+           backend/imulab/core/fusion.py
 WARM    := $(VENV)/.warm
 
 setup: $(STAMP) $(WARM)
@@ -20,7 +21,7 @@ setup: $(STAMP) $(WARM)
 # Compile the numba kernels once into their on-disk cache (__pycache__) so that no
 # request of a server pays the compilation (~1 s); redone when a kernel changes.
 $(WARM): $(STAMP) $(KERNELS)
-	$(BIN)/python -c "from imulab.core import allan, fastcsv, nav; from imulab.devices import gx3; allan.warm_up(); nav.warm_up(); gx3.warm_up(); fastcsv.warm_up()"
+	$(BIN)/python -c "from imulab.core import allan, fastcsv, fusion, nav; from imulab.devices import gx3; allan.warm_up(); nav.warm_up(); gx3.warm_up(); fastcsv.warm_up(); fusion.warm_up()"
 	touch $(WARM)
 
 $(STAMP): pyproject.toml

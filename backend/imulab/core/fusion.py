@@ -699,6 +699,19 @@ def _phi_to_rph_sd(sd_phi, rph_deg):
     return np.rad2deg(np.stack([roll, pitch, yaw], axis=1))
 
 
+def warm_up():
+    """Compile (or load from the on-disk cache) the filter's kernels (``make setup`` runs it).
+
+    Two seconds at rest with two fixes: enough to reach the propagation, the update
+    and the feedback kernels, so no replay of a server's life pays the compilation.
+    """
+    n = 200
+    t = np.arange(n) * 0.01
+    accel = np.tile([0.0, 0.0, -9.8], (n, 1))
+    fixes = [Fix(k, 45.0, 7.0, 100.0, 0.0, 0.0, True) for k in (0.5, 1.5)]
+    run_filter(t, np.zeros((n, 3)), accel, fixes, lat_deg=45.0, lon_deg=7.0, alt_m=100.0, rph_deg=(0.0, 0.0, 0.0))
+
+
 def run_filter(t, gyro, accel, fixes, *, lat_deg, lon_deg, alt_m, velocity_ned=(0.0, 0.0, 0.0), rph_deg=None,
                mat_nb=None, gyro_bias=(0.0, 0.0, 0.0), accel_bias=(0.0, 0.0, 0.0), settings=None,
                zero_velocity_until=-np.inf, gyro_bias_tau=0.0, accel_bias_tau=0.0) -> FusionResult:
