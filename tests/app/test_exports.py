@@ -715,6 +715,10 @@ def test_verify_tells_current_from_draft_and_superseded(fresh_database, tmp_path
         assert ("SUPERSEDED" in out.err) == (rev == 1)
         assert web[(rev, exported_as, fmt)]["verdict"] == ("superseded" if rev == 1 else "current")
         assert web[(rev, exported_as, fmt)]["calibration_id"] == ids[rev - 1]
+        # A superseded file names the revision in force (the Verify page links it).
+        in_force = (ids[1], 2) if rev == 1 else (None, None)
+        assert (web[(rev, exported_as, fmt)]["in_force_id"], web[(rev, exported_as, fmt)]["in_force_revision"]) == in_force
+        assert (f"revision 2 (calibration #{ids[1]}) is approved and in force" in out.err) == (rev == 1), out.err
 
 
 def test_kalibr_from_a_real_noise_analysis(client, auth, accel):

@@ -30,13 +30,17 @@ function resultNotice(file, result) {
   const [kind, title] = (standing && STANDING[standing])
     || VERDICT[result.code] || (result.valid ? VERDICT.valid : ["error", "\u2717 Not valid"]);
   const facts = [
-    ["File", `${file.name} (${file.size.toLocaleString("en-US")} bytes)`],
+    // The file's name is a value the technician chose, not a word addressed to them: shown as one.
+    ["File", [h("code", {}, file.name), ` (${file.size.toLocaleString("en-US")} bytes)`]],
     result.kind ? ["Kind", result.kind === "document" ? "signed document (JSON / YAML)" : "text file with a signature line"] : null,
     result.key_id ? ["Key id", h("code", {}, result.key_id)] : null,
     result.unit ? ["Unit", h("span", { class: "mono" }, result.unit)] : null,
     standing ? ["Record", result.standing.message] : null,
     result.calibration && result.calibration.id != null ? ["Calibration", h("a", { href: href("/calibrations", String(result.calibration.id)) },
       `#${result.calibration.id} (${result.calibration.kind}, r${result.calibration.revision}, ${result.calibration.status})`)] : null,
+    standing === "superseded" && result.standing.in_force_id != null ? ["In force", h("a", {
+      href: href("/calibrations", String(result.standing.in_force_id)), "data-testid": "in-force" },
+      `#${result.standing.in_force_id} (revision ${result.standing.in_force_revision}, approved)`)] : null,
   ].filter(Boolean);
   return h("div", { class: `notice notice-${kind}`, role: "status", "data-testid": "verify-result", "data-code": result.code, "data-valid": String(!!result.valid),
     "data-standing": standing || "" },
@@ -77,7 +81,7 @@ export default {
       }
       input.removeAttribute("aria-invalid");
       button.disabled = true;
-      replace(result, loading(`Checking ${file.name}`));
+      replace(result, loading("Checking the file"));
       try {
         const res = await api.verifyExport(file, { signal: ctx.signal });
         if (!ctx.isCurrent()) return;

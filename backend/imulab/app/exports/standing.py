@@ -34,6 +34,9 @@ class Standing:
     status: str | None = None
     unit: str | None = None
     kind: str | None = None
+    #: The approved revision of the same unit and kind that is in force (for a superseded file).
+    in_force_id: int | None = None
+    in_force_revision: int | None = None
 
     @property
     def usable(self) -> bool:
@@ -46,12 +49,16 @@ class Standing:
         if self.verdict == DRAFT:
             return f"{what} is a DRAFT: not approved; do not load it into a vehicle"
         if self.verdict == SUPERSEDED:
-            return f"{what} is SUPERSEDED by a newer approved revision; use that one"
+            if self.in_force_id is None:
+                return f"{what} is SUPERSEDED by a newer approved revision; use that one"
+            return (f"{what} is SUPERSEDED: revision {self.in_force_revision} (calibration #{self.in_force_id}) "
+                    "is approved and in force; use that one")
         return "the workbench has no record of this file (exported from another database?)"
 
     def to_dict(self) -> dict:
         return {"verdict": self.verdict, "calibration_id": self.calibration_id, "revision": self.revision,
-                "status": self.status, "unit": self.unit, "kind": self.kind, "message": self.message()}
+                "status": self.status, "unit": self.unit, "kind": self.kind, "in_force_id": self.in_force_id,
+                "in_force_revision": self.in_force_revision, "message": self.message()}
 
 
 def _calibration_id(session: Session, data: bytes, document: dict | None) -> int | None:
@@ -73,8 +80,15 @@ def standing(session: Session, data: bytes, document: dict | None = None) -> Sta
         return Standing(UNKNOWN, calibration_id=cid)
     unit = session.get(Unit, cal.unit_id)
     verdict = {"approved": CURRENT, "superseded": SUPERSEDED}.get(cal.status, DRAFT)
+    in_force = None
+    if verdict == SUPERSEDED:
+        in_force = session.scalars(sa.select(Calibration).where(
+            Calibration.unit_id == cal.unit_id, Calibration.kind == cal.kind, Calibration.status == "approved")
+            .order_by(Calibration.revision.desc()).limit(1)).first()
     return Standing(verdict, calibration_id=cal.id, revision=cal.revision, status=cal.status,
-                    unit=unit.serial if unit else None, kind=cal.kind)
+                    unit=unit.serial if unit else None, kind=cal.kind,
+                    in_force_id=in_force.id if in_force else None,
+                    in_force_revision=in_force.revision if in_force else None)
 
 
 def standing_from_document(document: dict | None) -> Standing:
