@@ -45,6 +45,14 @@ export function fieldLabel(path) {
   return m ? `${words} (${SUFFIX[m[2]]})` : words;
 }
 
+/** A check's subject in words: "cases[5]" is case 6 (cases count from 1, as the procedure's steps). */
+export function subjectText(subject) {
+  const s = String(subject || "");
+  const m = /^cases\[(\d+)\]$/.exec(s);
+  if (m) return `case ${Number(m[1]) + 1}`;
+  return hasJargon(s) ? fieldLabel(s) : s;
+}
+
 /**
  * The sentences of `text` a technician can read: parenthesised jargon is dropped, then any
  * sentence that still holds jargon. "" when nothing is left.

@@ -11,6 +11,7 @@ streams in real time at 200 Hz). Screenshots: /tmp/imulab-procedure-e2e-*.png.
 from __future__ import annotations
 
 import json
+import re
 import uuid
 
 import numpy as np
@@ -18,6 +19,7 @@ import pytest
 
 from tests.conftest import empty_database
 from tests.e2e.conftest import migrated_with_token, running_server
+from tests.test_message_words import JARGON
 
 pytestmark = pytest.mark.e2e
 
@@ -96,7 +98,8 @@ def _next(page, k, total, *, keyboard=False, shot=None):
         page.locator("[data-testid=action-ready]").click()
     if shot:  # the page shows the capture (a 1 s state) with its countdown
         _state(page, "capturing")
-        page.wait_for_selector("[data-testid=time-left]")
+        # A 1 s capture may end before its countdown is drawn on a loaded machine: then no countdown to show.
+        page.wait_for_selector("[data-testid=time-left], [data-testid=state]:not([data-state=capturing])")
         page.screenshot(path=SHOT.format(shot))
     want = (f"Step {k + 1} of {total}", "reviewing") if k < total else (f"Step {k} of {total}", "awaiting_acceptance")
     try:
@@ -178,7 +181,46 @@ def test_six_face_by_clicking_with_a_retake_and_a_reload(browser, sim_server):
     ctx.close()
 
 
+#: "case 6", "case 6 (level, 12 rpm cw)" in the words of a check (the label is optional).
+CASE_WORDS = re.compile(r"\bcase (\d+)(?: \(([^)]+)\))?")
+
+
+def _case_numbers_of_step(page, k: int, total: int) -> str:
+    """Reviewing step k (1-based): the step's number, its message and the next step say k (and k + 1), and a
+    check naming a case names case k. Returns the step's label as the message gives it."""
+    seen = page.evaluate("""() => Object.fromEntries(['step-count', 'message', 'next-step', 'checks'].map((t) => {
+        const el = document.querySelector(`[data-testid=${t}]`); return [t, el ? el.innerText : '']; })
+        .concat([['num', document.querySelector('.proc-stepnum').innerText]]))""")
+    assert seen["num"] == str(k) and seen["step-count"] == f"Step {k} of {total}", seen
+    m = re.match(rf"Step {k} of {total} \(([^)]+)\) captured", seen["message"])
+    assert m, seen
+    if k < total:
+        nxt = seen["next-step"].removeprefix("Next: ").removeprefix("re-mount the unit, ")
+        assert f"step {k + 1}," in seen["message"] and nxt.startswith(f"{k + 1}. "), seen
+    assert all(int(n) == k for n, _ in CASE_WORDS.findall(seen["checks"])), seen
+    return m.group(1)
+
+
+def _case_numbers_of_result(page, labels: dict[int, str]) -> None:
+    """The summary before acceptance: every case a check names is 1..24 with the label of that step, a
+    check line's subject and its words name the same case, and the steps to retake count from 1."""
+    page.locator("details.proc-allchecks summary").click()
+    lines = page.locator("[data-testid=all-checks] li").all_inner_texts()
+    named = [(int(n), label) for line in lines for n, label in CASE_WORDS.findall(line)]
+    assert len(named) >= 2 * 24, lines  # table_steady of every case: its subject and its words
+    for n, label in named:
+        # The words may give the whole label or its rate alone ("case 20 (6 rpm)").
+        assert 1 <= n <= 24 and re.search(rf"(^|, ){re.escape(label)}", labels[n]), (n, label, labels.get(n))
+    for line in lines:
+        assert len({n for n, _ in CASE_WORDS.findall(line)}) <= 1, line
+    assert not [rx.pattern for rx in JARGON for line in lines if rx.search(line)], lines  # no "cases[3]"
+    picks = page.locator("#retake-step option").all_inner_texts()
+    assert picks == [f"{n}. {labels[n]}" for n in range(1, 25)], picks
+
+
 def test_rate_table_by_clicking_with_a_retake_and_a_reload(browser, sim_server):
+    """Also issue 15 "case numbers 0-based in one message and 1-based in the steps": step titles, messages,
+    the summary's checks and the calibration page count the 24 cases 1..24, in agreement."""
     ctx, page, errors = _page(browser, sim_server)
     serial = f"E2E-RT-{uuid.uuid4().hex[:6]}"
     _start(page, sim_server, "rate-table", serial)
@@ -190,7 +232,9 @@ def test_rate_table_by_clicking_with_a_retake_and_a_reload(browser, sim_server):
     page.locator("[data-testid=action-retake]").click()  # retake the first case
     page.wait_for_selector("[data-testid=state]:not([data-state=reviewing])", timeout=STEP_TIMEOUT_MS)
     _state(page, "reviewing")
+    labels = {}
     for k in range(1, 24):
+        labels[k] = _case_numbers_of_step(page, k, 24)
         if k == 8:
             assert "re-mount" in page.locator("[data-testid=next-step]").inner_text()
             page.screenshot(path=SHOT.format("ratetable-remount"))
@@ -199,14 +243,25 @@ def test_rate_table_by_clicking_with_a_retake_and_a_reload(browser, sim_server):
             _state(page, "reviewing")
             assert _step(page) == "Step 12 of 24"
         _next(page, k, 24, keyboard=k % 2 == 0, shot="ratetable-capturing" if k == 2 else None)
+    labels[24] = _case_numbers_of_step(page, 24, 24)
     _next(page, 24, 24)
     _truth_ok(page)
+    _case_numbers_of_result(page, labels)
     page.screenshot(path=SHOT.format("ratetable-result"), full_page=True)
     page.keyboard.press("Enter")  # accept
     _state(page, "done")
     with sim_server.client() as c:
         cal = c.get(f"/api/units/{serial}/calibrations").json()[0]
     assert cal["kind"] == "gyro" and len(cal["cases"]) == 24 and len(cal["captures"]) == 24
+    # The calibration page: the case table's numbers and the checks' subjects count from 1 too.
+    page.locator("[data-testid=open-calibration]").click()
+    page.wait_for_selector("[data-testid=cases-table]", timeout=STEP_TIMEOUT_MS)
+    ids = page.evaluate("""() => [...document.querySelectorAll('[data-testid=cases-table] tr[data-case]')].map(
+        (tr) => [Number(tr.dataset.case), tr.querySelector('th').innerText])""")
+    assert sorted(int(shown) for _, shown in ids) == list(range(1, 25)) and all(int(t) == i + 1 for i, t in ids), ids
+    for line in page.locator("[data-testid=check]").all_text_contents():
+        named = CASE_WORDS.findall(line)
+        assert len({n for n, _ in named}) <= 1 and all(1 <= int(n) <= 24 for n, _ in named), line
     assert errors == [], errors
     ctx.close()
 

@@ -116,7 +116,7 @@ export function gainFigure(cal, { narrow = false } = {}) {
     const list = byAxis[a];
     const st = studyScale(list);
     const ppm = (v) => (v - 1) * PPM;
-    const hoverPair = list.map((p) => `${mountLabel(p.roll_deg, p.pitch_deg)}, ${g(p.rpm)} rpm (cases ${p.cw} and ${p.ccw})`);
+    const hoverPair = list.map((p) => `${mountLabel(p.roll_deg, p.pitch_deg)}, ${g(p.rpm)} rpm (cases ${p.cw + 1} and ${p.ccw + 1})`);
 
     // Full model: scale +- 1 sigma band and line.
     const s = cal.scale[k];
@@ -148,7 +148,7 @@ export function gainFigure(cal, { narrow = false } = {}) {
         x: pts.map((q) => q.p.rpm + (dir === "cw" ? -off : off)), y: pts.map((q) => ppm(q.gain)),
         error_y: { type: "data", array: pts.map((q) => q.sigma * PPM), visible: true, color, thickness: 1, width: 2 },
         marker: { symbol: dir === "cw" ? "triangle-down-open" : "triangle-up-open", size: 8, color, line: { width: 1.5 } },
-        customdata: pts.map((q) => [q.c.index, caseLabel(q.c), q.gain, q.sigma * PPM]),
+        customdata: pts.map((q) => [q.c.index + 1, caseLabel(q.c), q.gain, q.sigma * PPM]),
         hovertemplate: `${a} gyro \u00b7 case %{customdata[0]}: %{customdata[1]}<br>gain %{customdata[2]:.6f} `
           + `(%{y:.0f} \u00b1 %{customdata[3]:.0f} ppm)<br>= full-model scale + residual / reference<extra></extra>`,
         xaxis: xa, yaxis: ya,
@@ -200,7 +200,7 @@ export function residualFigure(cal, { order } = {}) {
     y: list.map((c) => c.residual[k] * RAD_TO_DEG_H),
     marker: { color: AXIS_COLORS[a], opacity: 0.85 },
     error_y: { type: "data", array: list.map((c) => (c.sigma?.[k] ?? 0) * RAD_TO_DEG_H), visible: true, color: "#3d4855", thickness: 1.1, width: 2 },
-    customdata: list.map((c) => [c.index, caseLabel(c), (c.sigma?.[k] ?? NaN) * RAD_TO_DEG_H, c.residual[k]]),
+    customdata: list.map((c) => [c.index + 1, caseLabel(c), (c.sigma?.[k] ?? NaN) * RAD_TO_DEG_H, c.residual[k]]),
     hovertemplate: `case %{customdata[0]}: %{customdata[1]} \u00b7 ${a} gyro<br>measured \u2212 model: %{y:.1f} deg/h `
       + `(%{customdata[3]:.3e} rad/s)<br>1\u03c3 noise of the mean: %{customdata[2]:.1f} deg/h<extra></extra>`,
   }));

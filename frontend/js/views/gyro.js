@@ -17,6 +17,7 @@ import { checksCard, checksText } from "../widgets/checks.js";
 import { figure } from "../widgets/figure.js";
 import { at, matrixTable } from "../widgets/matrix.js";
 import { plainWithDetails } from "../widgets/notice.js";
+import { subjectText as plainSubject } from "../plain.js";
 import { card } from "../widgets/page.js";
 import { propsCard, summaryItem } from "../widgets/props.js";
 import {
@@ -83,7 +84,7 @@ function upVector(rollDeg, pitchDeg) {
 function subjectText(cal) {
   return (s) => {
     const m = /^cases\[(\d+)\]$/.exec(s);
-    if (m && cal.cases?.[+m[1]]) return `case ${m[1]} \u00b7 ${caseLabel(cal.cases[+m[1]])}`;
+    if (m && cal.cases?.[+m[1]]) return `${plainSubject(s)} \u00b7 ${caseLabel(cal.cases[+m[1]])}`;
     if (AXES.includes(s)) return `${s} gyro`;
     return s;
   };
@@ -265,7 +266,7 @@ function casesCard(cal) {
         const p = b.pair;
         const k = p ? AXES.indexOf(p.axis) : -1;
         const cells = [
-          h("th", { scope: "row", class: "num case-id" }, String(i)),
+          h("th", { scope: "row", class: "num case-id" }, String(i + 1)), // counted from 1, as the steps
           h("td", { class: "num" }, num(c.rpm)),
           h("td", {}, c.direction),
           AXES.map((a, j) => rounded(c.reference[j], NaN, { exact: true, testid: `case-${i}-ref-${a}`, className: `num mono${j === k ? " used" : ""}` })),

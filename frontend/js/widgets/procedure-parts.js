@@ -7,7 +7,7 @@ import { ApiError } from "../api.js";
 import { RAD_TO_DEG as R2D } from "../constants.js";
 import { h, replace } from "../dom.js";
 import { humanize } from "../format.js";
-import { plainText } from "../plain.js";
+import { plainText, subjectText } from "../plain.js";
 import { apiProblem, errorNotice, plainWithDetails } from "./notice.js";
 
 export const KIND_TEXT = {
@@ -74,7 +74,7 @@ export function checkList(checks, testid = "checks") {
     const kind = c.passed ? "pass" : (c.severity === "warning" ? "warn" : "fail");
     return h("li", { class: `proc-check ${kind}`, "data-check": c.name, "data-passed": c.passed ? "true" : "false" },
       h("span", { class: "proc-check-mark", "aria-hidden": "true" }, c.passed ? "\u2713" : (kind === "warn" ? "!" : "\u2717")),
-      h("span", {}, h("strong", {}, humanize(c.name)), c.subject ? h("span", { class: "muted" }, ` ${c.subject}`) : null, ": ",
+      h("span", {}, h("strong", {}, humanize(c.name)), c.subject ? h("span", { class: "muted" }, ` ${subjectText(c.subject)}`) : null, ": ",
         ...plainWithDetails(c.detail, "see the technical details")));
   }));
 }
