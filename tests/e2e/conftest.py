@@ -82,10 +82,11 @@ def migrated_with_token(url: str, name: str = "e2e-technician") -> str:
 
 
 @contextlib.contextmanager
-def running_server(url: str, token: str, workdir, *, simulate: bool = False, env: dict | None = None, args=()):
-    """``imulab serve`` in a subprocess on a free port until the block ends (log in workdir/server.log);
-    ``args``: more options of ``imulab serve`` (``["--imus", "4"]``)."""
-    port = _free_port()
+def running_server(url: str, token: str, workdir, *, simulate: bool = False, env: dict | None = None, args=(),
+                   port: int | None = None):
+    """``imulab serve`` in a subprocess on a free port (or ``port``: a restart on the same address) until the
+    block ends (log in workdir/server.log); ``args``: more options of ``imulab serve`` (``["--imus", "4"]``)."""
+    port = port or _free_port()
     log = workdir / "server.log"
     # No demo drives: they would share the two cores with the test (tests/app tests the seeding).
     full_env = {**os.environ, "PYTHONUNBUFFERED": "1", "IMULAB_DEMOS": "0", **(env or {})}
@@ -232,7 +233,8 @@ def _no_console_problems(request):
 #: pages whose server work runs on the job engine with a worker on PostgreSQL (noise analyses,
 #: replays, certificate PDFs) and the technician's whole day run in both passes.
 ONCE = {"test_batch_page", "test_browser", "test_frontend_helpers", "test_gyro_page", "test_live_page",
-        "test_procedures", "test_security_page", "test_thermal_page", "test_vehicle_page"}
+        "test_procedures", "test_restart_page", "test_security_page", "test_thermal_page", "test_vehicle_page",
+        "test_verify_page"}
 
 
 def pytest_configure(config):
