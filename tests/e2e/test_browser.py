@@ -217,3 +217,38 @@ def test_menu_and_certificate_fit_narrow_screens(live_server, browser):
     page.wait_for_selector("h1")
     assert page.evaluate("document.documentElement.scrollWidth <= document.documentElement.clientWidth + 1")
     phone.close()
+
+
+#: WCAG 2.1 relative luminance and contrast ratio of two computed colours ("rgb(r, g, b[, a])"), each
+#: button's own background, or the first ancestor's that is not transparent.
+CONTRAST = """(sel) => [...document.querySelectorAll(sel)].map((el) => {
+  const rgb = (c) => c.match(/[\\d.]+/g).map(Number);
+  const lum = ([r, g, b]) => [r, g, b].map((v) => { v /= 255; return v <= 0.03928 ? v / 12.92 : ((v + 0.055) / 1.055) ** 2.4; })
+    .reduce((a, v, i) => a + v * [0.2126, 0.7152, 0.0722][i], 0);
+  const ratio = (a, b) => { const [x, y] = [lum(a), lum(b)].sort((p, q) => q - p); return (x + 0.05) / (y + 0.05); };
+  const bg = (node) => { for (; node; node = node.parentElement) { const c = rgb(getComputedStyle(node).backgroundColor);
+    if (c.length < 4 || c[3] > 0) return c.slice(0, 3); } return [255, 255, 255]; };
+  const s = getComputedStyle(el);
+  const own = bg(el), around = bg(el.parentElement);
+  const edge = parseFloat(s.borderTopWidth) > 0 ? rgb(s.borderTopColor).slice(0, 3) : own;
+  return {text: ratio(rgb(s.color).slice(0, 3), own), edge: Math.max(ratio(edge, around), ratio(own, around)),
+          label: el.innerText, height: el.getBoundingClientRect().height};
+})"""
+
+
+def test_certificate_buttons_are_readable(live_server, browser):
+    """Issue 15 "the certificate HTML/PDF buttons are nearly invisible on light backgrounds": their words
+    stand out from their background (WCAG AA, 4.5:1); they are buttons, edged against the card around them,
+    of a size to aim at (WCAG 2.5.8: 24 px), named in words (they were two small links "HTML", "PDF")."""
+    cal = _create_calibration(live_server)
+    ctx = _context(browser, live_server, live_server.token)
+    page = ctx.new_page()
+    seen = _watch(page, live_server.base_url)
+    page.goto(f"{live_server.base_url}/#/calibrations/{cal['id']}")
+    page.wait_for_selector("[data-testid=certificate-html]")
+    buttons = page.evaluate(CONTRAST, "[data-testid^=certificate-]")
+    assert [b["label"] for b in buttons] == ["Certificate (HTML)", "Certificate (PDF)"], buttons
+    for b in buttons:
+        assert b["text"] >= 4.5 and b["edge"] >= 1.5 and b["height"] >= 24, b
+    assert seen["errors"] == [] and seen["external"] == []
+    ctx.close()

@@ -32,18 +32,22 @@ SUP_USER, SUP_PASSWORD = "sam", "a long supervisor passphrase"
 SHOTS = "/tmp/imulab-records-{}.png"
 
 
-def _admin_token(url: str) -> str:
+def _token(url: str, role: str, name: str) -> str:
     from imulab.app.auth.service import create_token
     from imulab.app.db import make_engine, make_sessionmaker
 
     engine = make_engine(url)
     try:
         with make_sessionmaker(engine)() as s:
-            _, token = create_token(s, role="admin", name="e2e-admin")
+            _, token = create_token(s, role=role, name=name)
             s.commit()
     finally:
         engine.dispose()
     return token
+
+
+def _admin_token(url: str) -> str:
+    return _token(url, "admin", "e2e-admin")
 
 
 def _calibrate(c, serial: str, seed: int) -> dict:
@@ -238,3 +242,39 @@ def test_admin_users_tokens_fleet_and_verify(live_server, browser, fresh_databas
     page.screenshot(path=SHOTS.format("verify-tampered"), full_page=True)
     assert not seen["errors"] and not seen["external"], seen
     ctx.close()
+
+
+def test_four_eyes_the_supervisor_who_recorded_it_does_not_approve_it(live_server, browser, fresh_database):
+    """Issue 15 "the same person may run and approve a calibration": under the lab's four-eyes rule
+    the supervisor who recorded a calibration reads, in place of the approve form, that another person
+    approves it (the server refuses it too); a second supervisor approves it by clicking."""
+    from tests.e2e.test_technician_day import Journey
+
+    recorder, second = (_token(fresh_database, "supervisor", name) for name in ("Sid Recorder", "Sue Second"))
+    serial = f"4E-{uuid.uuid4().hex[:6]}"
+    with live_server.client() as c:  # the tests' servers start with it off (tests/conftest.py); the lab's admin sets it
+        r = c.patch("/api/lab", json={"four_eyes": True}, headers=live_server.headers(_admin_token(fresh_database)))
+        assert r.status_code == 200 and r.json()["four_eyes"] is True, r.text
+    with httpx.Client(base_url=live_server.base_url, headers=live_server.headers(recorder), timeout=30) as c:
+        assert c.post("/api/units", json={"serial": serial, "model": MODEL}).status_code == 201
+        cal = _calibrate(c, serial, seed=8)
+        assert cal["created_by"] == "Sid Recorder"
+        assert c.post(f"/api/calibrations/{cal['id']}/approve", json={}).status_code == 403
+    for token, name in ((recorder, "recorder"), (second, "second")):
+        j = Journey(browser, live_server)
+        j.ctx.add_init_script(f"window.localStorage.setItem('imulab.token', {json.dumps(token)})")
+        p = j.page
+        p.goto(f"{live_server.base_url}/#/calibrations/{cal['id']}")
+        p.wait_for_selector("[data-testid=approval-card]")
+        if name == "recorder":
+            p.wait_for_selector("[data-testid=four-eyes]")
+            assert "another supervisor or admin" in p.inner_text("[data-testid=four-eyes]")
+            assert p.locator("[data-testid=approve]").count() == 0
+        else:
+            assert p.locator("[data-testid=four-eyes]").count() == 0
+            p.click("[data-testid=approve]")
+            p.wait_for_selector("[data-testid=status]:has-text('approved')")
+        j.check(f"calibration page ({name})")
+        j.ctx.close()
+    with live_server.client() as c:
+        assert c.get(f"/api/calibrations/{cal['id']}").json()["approved_by"] == "Sue Second"
