@@ -2,7 +2,7 @@
 the four-eyes rule on (the product's default):
 
 first start (the first admin is created in the browser) -> users and lab branding on the Admin
-page -> the technician signs in, registers the unit, runs the six-face procedure by clicking and
+page (the logo too) -> the technician signs in, registers the unit, runs the six-face procedure by clicking and
 accepts it -> a supervisor (the second person) approves -> the certificate names the lab, the procedure
 and its devices and says SIMULATED DATA -> the approved export verifies as intact and in force.
 
@@ -12,6 +12,7 @@ It fails on any console error, any failed request or HTTP error answer, and on a
 
 from __future__ import annotations
 
+import base64
 import re
 import time
 
@@ -25,6 +26,8 @@ from tests.e2e.test_procedures import STEP_TIMEOUT_MS, _next, _state
 pytestmark = pytest.mark.e2e
 
 SEED = 515
+#: The lab's logo: a 1 x 1 PNG.
+LOGO = "iVBORw0KGgoAAAANSUhEUgAAAAEAAAABCAYAAAAfFcSJAAAADUlEQVR42mNk+M9QDwADhgGAWjR9awAAAABJRU5ErkJggg=="
 PASSWORDS = {"ada": "first light at dawn 1", "tina": "turns the tables 2", "sam": "signs it off 3"}
 #: The page's own list (frontend/js/plain.js JARGON): what a technician must never read; one copy.
 from tests.test_message_words import JARGON  # noqa: E402
@@ -159,6 +162,8 @@ def test_the_technicians_day(browser, day_server):
     assert p.is_checked("#lab-four-eyes")
     p.click("[data-testid=lab-save]")
     p.wait_for_selector("[data-testid=lab-saved]")
+    p.set_input_files("#lab-logo", {"name": "logo.png", "mimeType": "image/png", "buffer": base64.b64decode(LOGO)})
+    p.wait_for_selector("label[for=lab-logo]:has-text('Logo (set')")
     j.check("admin page")
     j.sign_out()
 
@@ -216,6 +221,7 @@ def test_the_technicians_day(browser, day_server):
     for want in ("Acme Inertial Lab", "DAkkS D-K-12345-01-00", "Dr. Sam Supervisor", "SIMULATED DATA", "APPROVED",
                  serial):
         assert want in text, want
+    assert cert.locator("img[src^='data:image/png']").count() == 1  # the lab's logo
     # The guided procedure and its devices by name, serial and firmware, never "not recorded".
     named = cert.evaluate("""() => Object.fromEntries([...document.querySelectorAll('dt')].map(
         (dt) => [dt.innerText.trim(), dt.nextElementSibling ? dt.nextElementSibling.innerText : '']))""")
