@@ -18,7 +18,7 @@ setup: $(STAMP) $(WARM)
 # Compile the numba kernels once into their on-disk cache (__pycache__) so that no
 # request of a server pays the compilation (~1 s); redone when a kernel changes.
 $(WARM): $(STAMP) $(KERNELS)
-	$(BIN)/python -c "from imulab.core import allan, fastcsv, nav; from imulab.devices import gx3; allan.warm_up(); nav.warm_up(); gx3.warm_up(); fastcsv.warm_up()"
+	$(BIN)/python -c "from imulab.core import allan, fastcsv, fastjson, nav; from imulab.devices import gx3; allan.warm_up(); nav.warm_up(); gx3.warm_up(); fastcsv.warm_up(); fastjson.warm_up()"
 	touch $(WARM)
 
 $(STAMP): pyproject.toml

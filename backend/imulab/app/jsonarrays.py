@@ -8,9 +8,9 @@ One owner of the concept, two entries:
   rows of 7). Parsed as JSON they become one Python list per row and one float
   object per number, which the validation then walks again and the request
   finally frees: most of what such a POST costs the server. Here each matrix
-  is cut out of the body before the parse and read as one flat list of numbers
-  (orjson, which checks every number against the JSON grammar exactly as it
-  would in place), and becomes one (rows, width) float64 array; the rest of
+  is cut out of the body before the parse and read by one compiled pass
+  (:mod:`imulab.core.fastjson`: the JSON grammar checked, each number written
+  straight into one (rows, width) float64 array); the rest of
   the body (the "skeleton": units, rates, labels, a placeholder per matrix) is
   parsed as usual, so the validation sees the same document with arrays where
   the lists were.
@@ -26,8 +26,8 @@ separated by commas, then ``]``, with nothing but number characters, commas
 and whitespace inside. Anything else (a ragged row, a ``true``, a string, a
 nesting deeper than two, a span inside a string) is left in the skeleton and
 parsed and validated as before, with the same answers and the same error
-messages. The values are bit for bit those of a plain parse (the same parser
-reads the same digits). Values in lists convert as pydantic's lax floats do (a
+messages. The values are bit for bit those of a plain parse (each the double
+nearest its decimal). Values in lists convert as pydantic's lax floats do (a
 number, a numeric string, a boolean); NaN and infinities are refused.
 """
 
@@ -42,6 +42,7 @@ import numpy as np
 import orjson
 from pydantic import PlainSerializer, PlainValidator, WithJsonSchema
 
+from ..core import fastjson
 from . import strict_json
 from .strict_json import StrictJSONRoute
 
@@ -51,44 +52,18 @@ MIN_BYTES = 4096
 #: The opening of a matrix: two brackets, then a number (so ``[[[`` matches at its innermost pair).
 _OPEN = re.compile(rb"\[\s*\[(?=\s*[-0-9])")
 _CLOSE = re.compile(rb"\]\s*\]")
-#: Bytes a matrix of JSON numbers can hold.
-_MATRIX_BYTES = b"0123456789.eE+-,[] \t\r\n"
-#: Bytes of the numbers and the whitespace between them (deleted, the structure is left).
-_NUMBER_BYTES = b"0123456789.eE+- \t\r\n"
-_BRACKETS_TO_SPACES = bytes.maketrans(b"[]", b"  ")
 
 
 def matrix(span: bytes) -> np.ndarray | None:
     """``span`` (``[[...], ...]``) as a (rows, width) float64 array, or None if it is anything else.
 
-    Two C passes check the shape: the bytes must all be those of numbers,
-    commas, brackets and whitespace, and what remains with the numbers and
-    whitespace deleted must be exactly ``[`` + rows of ``[`` (width - 1)
-    commas ``]`` joined by commas + ``]`` (equally long rows, no nesting). The
-    numbers are then read as one flat JSON list ``[n, n, ...]`` (the inner
-    brackets turned into spaces, so that two numbers never run together),
-    whose grammar orjson checks: a missing or doubled comma, an empty row or a
-    malformed number makes that list invalid (or its count wrong), and the
-    span is left to the ordinary parse.
+    One compiled pass (:func:`imulab.core.fastjson.parse_matrix`) checks the
+    grammar (RFC 8259 numbers, equally long rows, no nesting) and writes the
+    doubles nearest the decimals, the bits orjson gives; anything else (a
+    string, a ``true``, a ragged row, a malformed number) is left to the
+    ordinary parse.
     """
-    if span.translate(None, _MATRIX_BYTES):  # a quote, a letter, a brace: not a matrix of numbers
-        return None
-    shape = span.translate(None, _NUMBER_BYTES)  # brackets and commas only
-    first = shape.find(b"]")
-    if not shape.startswith(b"[[") or first < 0:
-        return None
-    width = shape.count(b",", 2, first) + 1
-    rows, rest = divmod(len(shape) - 1, width + 2)  # "[" + rows x "[,,]" + (rows - 1) x "," + "]"
-    if rest or rows < 1 or shape != b"[" + b",".join([b"[" + b"," * (width - 1) + b"]"] * rows) + b"]":
-        return None  # ragged, nested or not closed as a matrix
-    try:
-        flat = orjson.loads(b"[" + span[1:-1].translate(_BRACKETS_TO_SPACES) + b"]")
-        values = np.array(flat, dtype=np.float64)
-    except (orjson.JSONDecodeError, TypeError, ValueError, OverflowError):
-        return None
-    if values.shape != (rows * width,):
-        return None
-    return values.reshape(rows, width)
+    return fastjson.parse_matrix(span)
 
 
 def _cut(body: bytes, marker: str) -> tuple[bytes, list[np.ndarray]]:

@@ -80,7 +80,7 @@ class NoCacheStatic(StaticFiles):
 def _warm_kernels() -> None:
     try:
         # imported here, in the warm-up thread: loading numba and its kernels is what it takes off the start
-        from ..core import allan, fastcsv, nav
+        from ..core import allan, fastcsv, fastjson, nav
         # (gx3's decoder is a numba kernel too)
         from ..devices import gx3
 
@@ -88,6 +88,7 @@ def _warm_kernels() -> None:
         nav.warm_up()
         gx3.warm_up()
         fastcsv.warm_up()  # the capture CSV reader of the uploads
+        fastjson.warm_up()  # the sample matrices of the calibration bodies
     except Exception:  # a cold cache only costs the first request its compilation
         logging.getLogger(__name__).warning("numba kernels not warmed", exc_info=True)
 

@@ -1,0 +1,266 @@
+"""A JSON matrix of numbers (``[[n, ..., n], ...]``) to a float64 array, in one compiled pass.
+
+A calibration body is mostly such matrices (a rate-table body: 24 of 2000 rows
+of 3, 144 000 numbers in 3.2 MB). Read by a JSON parser, each number becomes a
+Python float in a list before numpy copies it out: ~95 ns a number, most of
+what the request's parse costs. This kernel checks the matrix's grammar
+(RFC 8259 numbers, brackets, commas, whitespace; equally long rows) and writes
+the doubles straight into the array.
+
+Exactness: each number is read as a decimal significand w (up to 19 digits)
+and a power of ten q. When w <= 2^53 and |q| <= 22, ``w * 10^q`` is one
+correctly rounded operation on exact doubles (Clinger, "How to read floating
+point numbers accurately", PLDI 1990). Otherwise (the 16-17 digits Python's
+``repr`` writes for noisy samples) w is multiplied by a 128-bit truncation of
+5^q and rounded as in Eisel-Lemire (Lemire, "Number parsing at a gigabyte per
+second", Software: Practice and Experience 51(8), 2021, §5-6; that the 128-bit
+product always suffices for 19-digit w: Mushtak and Lemire, "Fast number
+parsing without fallback", SPE 53(6), 2023). Numbers with more than 19
+significant digits, subnormal results and overflows are read afterwards by
+Python's ``float()`` (they are rare). So every value is the double nearest its
+decimal: the same bits as ``float()``, ``json`` and orjson give.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+__all__ = ["parse_matrix", "warm_up"]
+
+_SMALLEST_Q, _LARGEST_Q = -342, 308
+
+
+def _power_of_five_128() -> np.ndarray:
+    """(q, 2) uint64: the high and low words of 5^q normalised to 128 bits (truncated; for q < 0 the
+    reciprocal, rounded up), q = -342..308, as in the reference tables of Eisel-Lemire."""
+    out = []
+    for q in range(_SMALLEST_Q, _LARGEST_Q + 1):
+        if q < 0:
+            p5 = 5 ** -q
+            z = p5.bit_length() if p5 & (p5 - 1) else p5.bit_length() - 1  # smallest z with 2^z >= 5^-q
+            c = 2 ** (z + 127) // p5 + 1 if q >= -27 else 2 ** (2 * z + 128) // p5 + 1
+            while c >= 1 << 128:
+                c //= 2
+        else:
+            c = 5 ** q
+            c <<= max(0, 127 - (c.bit_length() - 1))
+            c >>= max(0, c.bit_length() - 128)
+        out.append((c >> 64, c & (2 ** 64 - 1)))
+    return np.array(out, dtype=np.uint64)
+
+
+_P5 = _power_of_five_128()
+_POW10 = np.array([10.0 ** k for k in range(23)])
+_U = np.uint64
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _mul128(a, b):  # pragma: no cover - compiled
+    """(high, low) words of the 128-bit product of two uint64."""
+    m32 = _U(0xFFFFFFFF)
+    s32 = _U(32)
+    a_lo, a_hi, b_lo, b_hi = a & m32, a >> s32, b & m32, b >> s32
+    p0, p1, p2, p3 = a_lo * b_lo, a_lo * b_hi, a_hi * b_lo, a_hi * b_hi
+    mid = (p0 >> s32) + (p1 & m32) + (p2 & m32)
+    return p3 + (p1 >> s32) + (p2 >> s32) + (mid >> s32), (mid << s32) | (p0 & m32)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _eisel_lemire(w, q, p5):  # pragma: no cover - compiled
+    """The bits of the double nearest w * 10^q (w > 0, at most 19 digits), or 0 where the result is
+    subnormal or infinite (the caller reads those with ``float()``)."""
+    if q < _SMALLEST_Q or q > _LARGEST_Q:
+        return _U(0)
+    lz = 0
+    while (w >> _U(63 - lz)) == _U(0):
+        lz += 1
+    w = w << _U(lz)
+    idx = q - _SMALLEST_Q
+    hi, lo = _mul128(w, p5[idx, 0])
+    mask = _U(0xFFFFFFFFFFFFFFFF) >> _U(55)
+    if (hi & mask) == mask:  # the low word may carry: add the next 64 bits of 5^q
+        hi2, _ = _mul128(w, p5[idx, 1])
+        lo = lo + hi2
+        if hi2 > lo:
+            hi = hi + _U(1)
+    upper = int(hi >> _U(63))
+    shift = upper + 9
+    mant = hi >> _U(shift)
+    power2 = (((152170 + 65536) * q) >> 16) + 63 + upper - lz + 1023
+    if power2 <= 0:
+        return _U(0)
+    # exactly between two doubles (only when 5^q fits one word): round to even
+    if lo <= _U(1) and -4 <= q <= 23 and (mant & _U(3)) == _U(1) and (mant << _U(shift)) == hi:
+        mant = mant & ~_U(1)
+    mant = (mant + (mant & _U(1))) >> _U(1)
+    if mant >= (_U(2) << _U(52)):
+        mant = _U(1) << _U(52)
+        power2 += 1
+    if power2 >= 0x7FF:
+        return _U(0)
+    return (mant & ~(_U(1) << _U(52))) | (_U(power2) << _U(52))
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _ws(buf, i, n):  # pragma: no cover - compiled
+    while i < n and (buf[i] == 32 or buf[i] == 10 or buf[i] == 13 or buf[i] == 9):
+        i += 1
+    return i
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _number(buf, i, n, out, bits, k, p5):  # pragma: no cover - compiled
+    """Read the JSON number at ``buf[i]`` into ``out[k]`` (``bits`` is the same memory as uint64); the
+    offset after it, -1 if it is not a number, or -2 - offset when ``float()`` must read it."""
+    start = i
+    neg = i < n and buf[i] == 45
+    if neg:
+        i += 1
+    if i >= n or not 48 <= buf[i] <= 57:
+        return -1
+    w = _U(0)
+    sig = 0
+    q = 0
+    if buf[i] == 48:  # a leading 0 stands alone
+        i += 1
+        if i < n and 48 <= buf[i] <= 57:
+            return -1
+    else:
+        while i < n and 48 <= buf[i] <= 57:
+            if sig < 19:
+                w = w * _U(10) + _U(buf[i] - 48)
+                sig += 1
+            else:
+                sig += 1
+                q += 1
+            i += 1
+    if i < n and buf[i] == 46:  # .
+        i += 1
+        if i >= n or not 48 <= buf[i] <= 57:
+            return -1
+        while i < n and 48 <= buf[i] <= 57:
+            if w == _U(0) and buf[i] == 48:
+                q -= 1  # leading zeros of the fraction: no significant digit yet
+            elif sig < 19:
+                w = w * _U(10) + _U(buf[i] - 48)
+                sig += 1
+                q -= 1
+            else:
+                sig += 1
+            i += 1
+    if i < n and (buf[i] == 101 or buf[i] == 69):  # e E
+        i += 1
+        eneg = False
+        if i < n and (buf[i] == 45 or buf[i] == 43):
+            eneg = buf[i] == 45
+            i += 1
+        if i >= n or not 48 <= buf[i] <= 57:
+            return -1
+        x = 0
+        while i < n and 48 <= buf[i] <= 57:
+            if x < 100000:
+                x = x * 10 + (buf[i] - 48)
+            i += 1
+        q += -x if eneg else x
+    if w == _U(0):
+        out[k] = -0.0 if neg else 0.0
+        return i
+    if sig > 19:
+        return -2 - start
+    if w <= _U(2 ** 53) and -22 <= q <= 22:
+        v = float(w) * _POW10[q] if q >= 0 else float(w) / _POW10[-q]
+        out[k] = -v if neg else v
+        return i
+    b = _eisel_lemire(w, q, p5)
+    if b == _U(0):
+        return -2 - start
+    bits[k] = b | (_U(1) << _U(63)) if neg else b
+    return i
+
+
+@numba.njit(cache=True, nogil=True)
+def _parse(buf, out, bits, slow, p5):  # pragma: no cover - compiled
+    """Fill ``out`` from the matrix in ``buf``; (rows, width, slow count), rows = -1 if it is not a matrix
+    of equally long rows of numbers (or has more slow values than ``slow`` holds)."""
+    n = buf.size
+    i = _ws(buf, 0, n)
+    if i >= n or buf[i] != 91:
+        return -1, 0, 0
+    i += 1
+    rows = 0
+    width = -1
+    k = 0
+    ns = 0
+    while True:
+        i = _ws(buf, i, n)
+        if i >= n or buf[i] != 91:
+            return -1, 0, 0
+        i += 1
+        col = 0
+        while True:
+            i = _ws(buf, i, n)
+            if k >= out.size:
+                return -1, 0, 0
+            j = _number(buf, i, n, out, bits, k, p5)
+            if j == -1:
+                return -1, 0, 0
+            if j < -1:
+                if ns >= slow.shape[0]:
+                    return -1, 0, 0
+                slow[ns, 0] = k
+                slow[ns, 1] = -2 - j
+                i = -2 - j
+                while i < n and (48 <= buf[i] <= 57 or buf[i] == 45 or buf[i] == 43 or buf[i] == 46
+                                 or buf[i] == 101 or buf[i] == 69):
+                    i += 1
+                slow[ns, 2] = i
+                ns += 1
+            else:
+                i = j
+            k += 1
+            col += 1
+            i = _ws(buf, i, n)
+            if i < n and buf[i] == 44:
+                i += 1
+                continue
+            if i < n and buf[i] == 93:
+                i += 1
+                break
+            return -1, 0, 0
+        if width < 0:
+            width = col
+        elif col != width:
+            return -1, 0, 0
+        rows += 1
+        i = _ws(buf, i, n)
+        if i < n and buf[i] == 44:
+            i += 1
+            continue
+        if i < n and buf[i] == 93:
+            i = _ws(buf, i + 1, n)
+            break
+        return -1, 0, 0
+    if i != n:
+        return -1, 0, 0
+    return rows, width, ns
+
+
+def parse_matrix(span: bytes) -> np.ndarray | None:
+    """``span`` (a JSON array of equally long arrays of numbers) as a (rows, width) float64 array, each value
+    the double nearest its decimal; None for anything else (a string, a ragged row, a malformed number:
+    the caller's JSON parser then reads it and says what is wrong)."""
+    buf = np.frombuffer(span, dtype=np.uint8)
+    out = np.empty(len(span) // 2 + 1)  # a number and its separator take at least two bytes
+    slow = np.empty((max(64, out.size // 64), 3), dtype=np.int64)
+    rows, width, ns = _parse(buf, out, out.view(np.uint64), slow, _P5)
+    if rows <= 0:
+        return None
+    for k, a, b in slow[:ns].tolist():  # the few values off the fast paths: Python's exact float()
+        out[k] = float(span[a:b])
+    return out[:rows * width].reshape(rows, width)
+
+
+def warm_up() -> None:
+    """Compile (or load from the on-disk cache) the kernel (``make setup`` runs it)."""
+    parse_matrix(b"[[0.005, -1.5e-3, 9.806650000000001], [1, 2, 3e400]]")
