@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass, fields
 
 
 @dataclass(frozen=True)
@@ -33,9 +33,13 @@ class Check:
     severity: str = "error"
 
     def to_dict(self) -> dict:
-        d = asdict(self)
+        # the fields are plain values: asdict's deep copy of each cost ~0.1 ms a check (30 a calibration)
+        d = {f: getattr(self, f) for f in _FIELDS}
         for k in ("value", "limit"):
             if d[k] is not None:
                 d[k] = float(d[k])
         d["passed"] = bool(d["passed"])
         return d
+
+
+_FIELDS = tuple(f.name for f in fields(Check))

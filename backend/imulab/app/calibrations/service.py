@@ -28,7 +28,7 @@ from ...core import earth, units as core_units
 from ...core.errors import InputError
 from ..audit.repository import record
 from ..captures import repository as captures
-from ..captures.blob import pack
+from ..captures.blob import pack_all
 from ..idempotency import Idempotency
 from ..jsonarrays import rows_to_array
 from ..errors import NotFound
@@ -81,12 +81,12 @@ class Prepared:
     result: dict
     conditions: dict
     raw: list[RawCapture]
-    packed: list = field(default_factory=list)  # blob.pack(...) of every raw capture, in order
+    packed: list = field(default_factory=list)  # blob.pack_all(...) of the raw captures, in order
     digest: str = ""
 
     def __post_init__(self):
         if not self.packed:
-            self.packed = [pack(c.samples) for c in self.raw]
+            self.packed = pack_all([c.samples for c in self.raw])
         if not self.digest:
             self.digest = inputs_digest(self.raw)
 

@@ -15,20 +15,40 @@ PROBE_BYTES = 8192
 MIN_SAVING = 0.10
 
 
+def _level(raw: bytes) -> int:
+    """1, or 0 (stored) where the probe says compression would save little."""
+    if len(raw) > 4 * PROBE_BYTES and len(zlib.compress(raw[:PROBE_BYTES], 1)) > (1 - MIN_SAVING) * PROBE_BYTES:
+        return 0
+    return 1
+
+
 def deflate(raw: bytes) -> bytes:
     """``raw`` as a zlib stream: level 1, or stored (level 0) where compression would save little."""
-    if len(raw) > 4 * PROBE_BYTES and len(zlib.compress(raw[:PROBE_BYTES], 1)) > (1 - MIN_SAVING) * PROBE_BYTES:
-        return zlib.compress(raw, 0)
-    return zlib.compress(raw, 1)
+    return zlib.compress(raw, _level(raw))
+
+
+def _raw(samples) -> tuple[bytes, tuple[int, int]]:
+    a = np.ascontiguousarray(np.asarray(samples, dtype="<f8"))
+    if a.ndim == 1:
+        a = a[:, None]
+    return a.tobytes(), a.shape
 
 
 def pack(samples) -> tuple[bytes, str, tuple[int, int]]:
     """(zlib stream, sha256 of the raw little-endian float64 bytes, shape)."""
-    a = np.ascontiguousarray(np.asarray(samples, dtype="<f8"))
-    if a.ndim == 1:
-        a = a[:, None]
-    raw = a.tobytes()
-    return deflate(raw), hashlib.sha256(raw).hexdigest(), a.shape
+    raw, shape = _raw(samples)
+    return deflate(raw), hashlib.sha256(raw).hexdigest(), shape
+
+
+def pack_all(captures: list) -> list[tuple[bytes, str, tuple[int, int]]]:
+    """:func:`pack` of each of one request's captures, compressed or stored as the longest one's probe says:
+    they come from one sensor in one unit, so one probe tells for all (24 probes were ~2 ms of a
+    rate-table request)."""
+    if not captures:
+        return []
+    raws = [_raw(c) for c in captures]
+    level = _level(max(raws, key=lambda r: len(r[0]))[0])
+    return [(zlib.compress(raw, level), hashlib.sha256(raw).hexdigest(), shape) for raw, shape in raws]
 
 
 def unpack(data: bytes, n_samples: int, n_channels: int, sha256: str | None = None) -> np.ndarray:
