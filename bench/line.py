@@ -363,8 +363,10 @@ def run_line(args, bodies=None, digests=None, *, database=None, workers: int = 1
           f"p95 {np.percentile(t, 95):.2f} s, p99 {np.percentile(t, 99):.2f} s, max {t.max():.2f} s")
     print(f"wall {wall:.1f} s, {n_stored / wall:.2f} calibrations stored per second; jobs left running: {jobs}")
     per = {k: v / max(n_stored, 1) * 1e3 for k, v in shares.items()}
-    served = _requests_per_process(log)
+    served, busy = _requests_per_process(log)
     print(f"calibration requests answered per server process: {served or '(no access log)'}")
+    for cause, n in busy.most_common():
+        print(f"  503 (busy database) x{n}: {cause}")
     print("CPU per stored calibration (ms; the dropped processes' share is lost): "
           + ", ".join(f"{k} {v:.0f}" for k, v in per.items())
           + f"; wall CPU use {sum(shares.values()) / wall:.2f} of {os.cpu_count()} cores")
@@ -376,18 +378,22 @@ def run_line(args, bodies=None, digests=None, *, database=None, workers: int = 1
             "cpu_ms": per}
 
 
-def _requests_per_process(log: str) -> list[int]:
-    """From the server's access log (``<time> <pid> INFO imulab.access: ... "POST ...-calibrations" ...``):
+def _requests_per_process(log: str) -> tuple[list[int], Counter]:
+    """From the server's log (``<time> <pid> INFO imulab.access: ... "POST ...-calibrations" ...``):
     calibration POSTs answered by each process, largest first (a fixture keeps its connection, so its
-    requests all go to the process that accepted it)."""
+    requests all go to the process that accepted it), and the causes of its busy-database 503s (the wait
+    that ran out: a lock and its statement, the pool), counted."""
     per: Counter = Counter()
+    busy: Counter = Counter()
     with open(log, errors="replace") as f:
         for line in f:
             parts = line.split()
             if "imulab.access:" in parts and '"POST' in line and "-calibrations" in line:
                 per[parts[2]] += 1
+            elif "busy database (503)" in line:
+                busy[line.split(": ", 3)[-1].strip()] += 1
     os.unlink(log)
-    return sorted(per.values(), reverse=True)
+    return sorted(per.values(), reverse=True), busy
 
 
 def run_all(args) -> None:

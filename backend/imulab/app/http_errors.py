@@ -29,6 +29,8 @@ log = logging.getLogger("imulab.errors")
 def install(app: FastAPI) -> None:
     @app.exception_handler(ImulabError)
     async def _imulab(request: Request, exc: ImulabError):
+        if isinstance(exc, busy.Busy):
+            _log_busy(request, exc.log_message)
         return response(exc)
 
     @app.exception_handler(InputError)
@@ -37,12 +39,13 @@ def install(app: FastAPI) -> None:
 
     @app.exception_handler(sa.exc.TimeoutError)  # no free pooled connection in time
     async def _pool_timeout(request: Request, exc: Exception):
-        return response(busy.Busy())
+        return _busy(request, "no pooled connection came free in time")
 
     @app.exception_handler(sa.exc.DBAPIError)
     async def _dbapi(request: Request, exc: sa.exc.DBAPIError):
         if busy.is_busy(exc):  # a lock not granted in time: retry; any other database error is a bug
-            return response(busy.Busy())
+            what = str(exc.orig).strip().splitlines()[0][:160]
+            return _busy(request, f"{what} ({' '.join((exc.statement or '').split())[:80]})")
         raise exc
 
     @app.exception_handler(idempotency.Replay)
@@ -81,6 +84,18 @@ def install(app: FastAPI) -> None:
                             content={"detail": f"internal error (request id {request_id}). "
                                                "The server log has the details under that id."})
 
+
+
+def _log_busy(request: Request, cause: str) -> None:
+    """One warning per 503 for a busy database, with its cause (a lock, the pool) and the request id: which
+    wait ran out is what the operator needs to size the pool or find the long transaction."""
+    log.warning("busy database (503), request id %s: %s %s: %s", getattr(request.state, "request_id", "-"),
+                request.method, request.url.path, cause)
+
+
+def _busy(request: Request, cause: str):
+    _log_busy(request, cause)
+    return response(busy.Busy(cause))
 
 
 def _auth_roles(dependant) -> tuple[bool, tuple | None]:
