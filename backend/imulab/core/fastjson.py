@@ -110,6 +110,24 @@ def _ws(buf, i, n):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
+def _eight_digits(buf, i, n):  # pragma: no cover - compiled
+    """The value of the 8 bytes at ``buf[i]`` if they are all digits, else -1 (SWAR: one word, three
+    multiplications instead of eight dependent multiply-adds; Lemire 2021, §7)."""
+    if i + 8 > n:
+        return -1
+    v = _U(0)
+    for j in range(8):
+        v |= _U(buf[i + j]) << _U(8 * j)
+    if ((v & _U(0xF0F0F0F0F0F0F0F0)) | (((v + _U(0x0606060606060606)) & _U(0xF0F0F0F0F0F0F0F0)) >> _U(4))) \
+            != _U(0x3333333333333333):
+        return -1
+    v = ((v & _U(0x0F0F0F0F0F0F0F0F)) * _U(2561)) >> _U(8)
+    v = ((v & _U(0x00FF00FF00FF00FF)) * _U(6553601)) >> _U(16)
+    v = ((v & _U(0x0000FFFF0000FFFF)) * _U(42949672960001)) >> _U(32)
+    return np.int64(v)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
 def _number(buf, i, n, out, bits, k, p5):  # pragma: no cover - compiled
     """Read the JSON number at ``buf[i]`` into ``out[k]`` (``bits`` is the same memory as uint64); the
     offset after it, -1 if it is not a number, or -2 - offset when ``float()`` must read it."""
@@ -139,10 +157,19 @@ def _number(buf, i, n, out, bits, k, p5):  # pragma: no cover - compiled
         i += 1
         if i >= n or not 48 <= buf[i] <= 57:
             return -1
+        while w == _U(0) and i < n and buf[i] == 48:
+            q -= 1  # leading zeros of the fraction: no significant digit yet
+            i += 1
+        while sig <= 11:  # eight digits at a time while w * 10^8 stays within 19 digits
+            e8 = _eight_digits(buf, i, n)
+            if e8 < 0:
+                break
+            w = w * _U(100000000) + _U(e8)
+            sig += 8
+            q -= 8
+            i += 8
         while i < n and 48 <= buf[i] <= 57:
-            if w == _U(0) and buf[i] == 48:
-                q -= 1  # leading zeros of the fraction: no significant digit yet
-            elif sig < 19:
+            if sig < 19:
                 w = w * _U(10) + _U(buf[i] - 48)
                 sig += 1
                 q -= 1
