@@ -5,7 +5,7 @@
 Builds the line's 0.8 MB body (6 faces x 10 s x 200 Hz from the GX3-25
 simulator, bench/line.py) and runs it through the steps a POST
 ``/api/units/{serial}/accel-calibrations`` takes, in process, on a fresh SQLite
-file: the duplicate-key scan and the parse (:mod:`imulab.app.strict_json`), the
+file: the parse (:mod:`imulab.app.jsonarrays`: the matrices, the skeleton) and the duplicate-key scan, the
 validation (``AccelCalibrationCreate``), the arrays, the solve, the captures'
 compression and digests, the insert, the answer (read model, JSON), the commit;
 then the whole request through the ASGI app (``TestClient``). Per phase: the
@@ -24,6 +24,7 @@ import cProfile
 import gc
 import io
 import json
+import os
 import pstats
 import statistics
 import sys
@@ -57,7 +58,7 @@ def _render_of(service):
 
 def phases(body: bytes, factory, repeat: int) -> dict[str, float]:
     import imulab.app.calibrations.service as service
-    from imulab.app import strict_json
+    from imulab.app import jsonarrays, strict_json
     from imulab.app.auth.service import Principal
     from imulab.app.calibrations.schemas import AccelCalibrationCreate
     from imulab.app.idempotency import Idempotency, render
@@ -79,10 +80,11 @@ def phases(body: bytes, factory, repeat: int) -> dict[str, float]:
                     laps.setdefault(name, []).append((now - t) * 1e3)
                 t = now
 
-            strict_json.find_duplicate_key(body)
+            parsed = jsonarrays.Parsed(body)  # what the calibration routes parse with (MatrixJSONRoute)
+            lap("parse: matrices + skeleton")
+            parsed.duplicate_key()
+            data = parsed.value()
             lap("parse: duplicate-key scan")
-            data = strict_json.loads(body)
-            lap("parse: JSON")
             req = AccelCalibrationCreate.model_validate(data)
             lap("validation (schema)")
             raw = {f: service.as_samples(req.faces[f], f"faces.{f}") for f in earth.FACES}
@@ -226,7 +228,8 @@ def main(argv=None) -> int:
                 s.add(Unit(serial="BENCH", model="3DM-GX3-25"))
             _, token = create_token(s, role="fixture", name="bench")
             s.commit()
-        print(f"one six-face request ({len(body) / 1e6:.2f} MB body), {imulab.__file__}")
+        print(f"one {'rate-table' if args.kind == 'gyro' else 'six-face'} request ({len(body) / 1e6:.2f} MB body), "
+              f"{imulab.__file__}; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
         print(f"CPU ms, median of {args.repeat} (time.process_time):")
         if args.kind == "accel":
             got = phases(body, factory, args.repeat)

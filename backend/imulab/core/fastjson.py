@@ -110,6 +110,17 @@ def _ws(buf, i, n):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
+def _next(buf, i, n):  # pragma: no cover - compiled
+    """After an element (whitespace skipped): (offset past a ``,``, 1), (offset past a ``]``, 0), or (i, -1)."""
+    i = _ws(buf, i, n)
+    if i < n and buf[i] == 44:
+        return i + 1, 1
+    if i < n and buf[i] == 93:
+        return i + 1, 0
+    return i, -1
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
 def _eight_digits(buf, i, n):  # pragma: no cover - compiled
     """The value of the 8 bytes at ``buf[i]`` if they are all digits, else -1 (SWAR: one word, three
     multiplications instead of eight dependent multiply-adds; Lemire 2021, §7)."""
@@ -247,28 +258,22 @@ def _parse(buf, out, bits, slow, p5):  # pragma: no cover - compiled
                 i = j
             k += 1
             col += 1
-            i = _ws(buf, i, n)
-            if i < n and buf[i] == 44:
-                i += 1
-                continue
-            if i < n and buf[i] == 93:
-                i += 1
+            i, more = _next(buf, i, n)
+            if more < 0:
+                return -1, 0, 0
+            if more == 0:
                 break
-            return -1, 0, 0
         if width < 0:
             width = col
         elif col != width:
             return -1, 0, 0
         rows += 1
-        i = _ws(buf, i, n)
-        if i < n and buf[i] == 44:
-            i += 1
-            continue
-        if i < n and buf[i] == 93:
-            i = _ws(buf, i + 1, n)
+        i, more = _next(buf, i, n)
+        if more < 0:
+            return -1, 0, 0
+        if more == 0:
             break
-        return -1, 0, 0
-    if i != n:
+    if _ws(buf, i, n) != n:
         return -1, 0, 0
     return rows, width, ns
 
