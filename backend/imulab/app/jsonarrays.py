@@ -54,38 +54,34 @@ _OPEN = re.compile(rb"\[\s*\[(?=\s*[-0-9])")
 _CLOSE = re.compile(rb"\]\s*\]")
 
 
-def matrix(span: bytes) -> np.ndarray | None:
-    """``span`` (``[[...], ...]``) as a (rows, width) float64 array, or None if it is anything else.
-
-    One compiled pass (:func:`imulab.core.fastjson.parse_matrix`) checks the
-    grammar (RFC 8259 numbers, equally long rows, no nesting) and writes the
-    doubles nearest the decimals, the bits orjson gives; anything else (a
-    string, a ``true``, a ragged row, a malformed number) is left to the
-    ordinary parse.
-    """
-    return fastjson.parse_matrix(span)
-
-
 def _cut(body: bytes, marker: str) -> tuple[bytes, list[np.ndarray]]:
     """The body with every matrix replaced by the JSON string ``marker + index``, and the matrices.
 
-    ``marker`` starts with NUL, written ``\\u0000`` in the skeleton. Each
-    search goes on after the span it tried (taken or not), so a body is read
-    once, whatever it holds.
+    Each matrix is read where it starts by one compiled pass
+    (:func:`imulab.core.fastjson.read_matrix`: the grammar checked (RFC 8259
+    numbers, equally long rows, no nesting), the doubles nearest the decimals,
+    the bits orjson gives), which also finds its end; anything else (a
+    string, a ``true``, a ragged row, a malformed number) is left to the
+    ordinary parse up to the next ``]]``. ``marker`` starts with NUL, written
+    ``\\u0000`` in the skeleton. Each search goes on after the span it tried
+    (taken or not), so a body is read once, whatever it holds.
     """
     pieces, arrays, pos = [], [], 0
     escaped = marker.replace("\x00", "\\u0000").encode()
+    buf, scratch = np.frombuffer(body, dtype=np.uint8), np.empty(len(body) // 2 + 1)
     while (m := _OPEN.search(body, pos)) is not None:
-        end = _CLOSE.search(body, m.end() - 1)
-        if end is None:
-            break
-        a = matrix(body[m.start():end.end()]) if end.end() - m.start() >= MIN_BYTES else None
-        if a is not None:
+        a, end = fastjson.read_matrix(body, buf, m.start(), scratch)
+        if a is not None and end - m.start() >= MIN_BYTES:
             pieces += [body[pos:m.start()], b'"%s%d"' % (escaped, len(arrays))]
             arrays.append(a)
         else:
-            pieces.append(body[pos:end.end()])
-        pos = end.end()
+            if a is None:
+                close = _CLOSE.search(body, m.end() - 1)
+                if close is None:
+                    break
+                end = close.end()
+            pieces.append(body[pos:end])
+        pos = end
     pieces.append(body[pos:])
     return b"".join(pieces), arrays
 

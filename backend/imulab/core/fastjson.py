@@ -26,7 +26,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-__all__ = ["parse_matrix", "warm_up"]
+__all__ = ["parse_matrix", "read_matrix", "warm_up"]
 
 _SMALLEST_Q, _LARGEST_Q = -342, 308
 
@@ -218,13 +218,13 @@ def _number(buf, i, n, out, bits, k, p5):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, nogil=True)
-def _parse(buf, out, bits, slow, p5):  # pragma: no cover - compiled
-    """Fill ``out`` from the matrix in ``buf``; (rows, width, slow count), rows = -1 if it is not a matrix
-    of equally long rows of numbers (or has more slow values than ``slow`` holds)."""
+def _parse(buf, start, out, bits, slow, p5):  # pragma: no cover - compiled
+    """Fill ``out`` from the matrix at ``buf[start]``; (rows, width, slow count, offset after it), rows = -1
+    if it is not a matrix of equally long rows of numbers (or has more slow values than ``slow`` holds)."""
     n = buf.size
-    i = _ws(buf, 0, n)
+    i = _ws(buf, start, n)
     if i >= n or buf[i] != 91:
-        return -1, 0, 0
+        return -1, 0, 0, i
     i += 1
     rows = 0
     width = -1
@@ -233,19 +233,19 @@ def _parse(buf, out, bits, slow, p5):  # pragma: no cover - compiled
     while True:
         i = _ws(buf, i, n)
         if i >= n or buf[i] != 91:
-            return -1, 0, 0
+            return -1, 0, 0, i
         i += 1
         col = 0
         while True:
             i = _ws(buf, i, n)
             if k >= out.size:
-                return -1, 0, 0
+                return -1, 0, 0, i
             j = _number(buf, i, n, out, bits, k, p5)
             if j == -1:
-                return -1, 0, 0
+                return -1, 0, 0, i
             if j < -1:
                 if ns >= slow.shape[0]:
-                    return -1, 0, 0
+                    return -1, 0, 0, i
                 slow[ns, 0] = k
                 slow[ns, 1] = -2 - j
                 i = -2 - j
@@ -260,37 +260,43 @@ def _parse(buf, out, bits, slow, p5):  # pragma: no cover - compiled
             col += 1
             i, more = _next(buf, i, n)
             if more < 0:
-                return -1, 0, 0
+                return -1, 0, 0, i
             if more == 0:
                 break
         if width < 0:
             width = col
         elif col != width:
-            return -1, 0, 0
+            return -1, 0, 0, i
         rows += 1
         i, more = _next(buf, i, n)
         if more < 0:
-            return -1, 0, 0
+            return -1, 0, 0, i
         if more == 0:
             break
-    if _ws(buf, i, n) != n:
-        return -1, 0, 0
-    return rows, width, ns
+    return rows, width, ns, i
+
+
+def read_matrix(body: bytes, buf: np.ndarray, start: int, scratch: np.ndarray) -> tuple[np.ndarray | None, int]:
+    """The matrix (a JSON array of equally long arrays of numbers) at ``body[start]`` as a (rows, width)
+    float64 array, each value the double nearest its decimal, and the offset after it; (None, -1) for
+    anything else (a string, a ragged row, a malformed number: the caller's JSON parser then reads it and
+    says what is wrong). ``buf``: ``body`` as uint8; ``scratch``: float64, at least ``len(body) // 2 + 1``
+    long (a number and its separator take two bytes), reused from one matrix to the next."""
+    out = scratch[: (len(body) - start) // 2 + 1]
+    slow = np.empty((max(64, len(out) // 64), 3), dtype=np.int64)
+    rows, width, ns, end = _parse(buf, start, out, out.view(np.uint64), slow, _P5)
+    if rows <= 0:
+        return None, -1
+    for k, a, b in slow[:ns].tolist():  # the few values off the fast paths: Python's exact float()
+        out[k] = float(body[a:b])
+    return out[:rows * width].reshape(rows, width).copy(), end
 
 
 def parse_matrix(span: bytes) -> np.ndarray | None:
-    """``span`` (a JSON array of equally long arrays of numbers) as a (rows, width) float64 array, each value
-    the double nearest its decimal; None for anything else (a string, a ragged row, a malformed number:
-    the caller's JSON parser then reads it and says what is wrong)."""
+    """``span``, the whole of it a matrix (:func:`read_matrix`; whitespace around it allowed), or None."""
     buf = np.frombuffer(span, dtype=np.uint8)
-    out = np.empty(len(span) // 2 + 1)  # a number and its separator take at least two bytes
-    slow = np.empty((max(64, out.size // 64), 3), dtype=np.int64)
-    rows, width, ns = _parse(buf, out, out.view(np.uint64), slow, _P5)
-    if rows <= 0:
-        return None
-    for k, a, b in slow[:ns].tolist():  # the few values off the fast paths: Python's exact float()
-        out[k] = float(span[a:b])
-    return out[:rows * width].reshape(rows, width)
+    a, end = read_matrix(span, buf, 0, np.empty(len(span) // 2 + 1))
+    return a if a is not None and not span[end:].strip() else None
 
 
 def warm_up() -> None:
