@@ -130,6 +130,12 @@ def test_vehicle_parameters_and_apply_through_the_station(bench):
     entries = [e for e in r.json() if e["action"] == "calibration.apply"]
     assert len(entries) == 1 and entries[0]["actor"] == "lanes-supervisor"
     assert entries[0]["detail"]["vehicle"] == "vehicle-1" and entries[0]["detail"]["outcome"] == "verified"
+    # Undone through the station too: the values from before the write, and the undo in the record.
+    r = c.post(f"/api/vehicles/writes/{out['write_id']}/undo", headers=tokens["supervisor"])
+    assert r.status_code == 200 and r.json()["undoes"] == out["write_id"], r.text
+    now = c.get("/api/devices/vehicle-1/parameters", params={"refresh": True}).json()
+    assert all(now[n] == pytest.approx(params[n]) for n in out["written"])
+    assert c.get("/api/devices/vehicle-1/writes").json()[1]["undone_by"] == r.json()["write_id"]
 
 
 def test_thermal_procedure_runs_in_the_station(bench):

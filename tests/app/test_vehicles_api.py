@@ -225,3 +225,85 @@ def test_the_record_of_a_write_undoes_it(client, auth, vehicle, session_factory)
     assert link.status == "streaming"
     assert {k: v for k, (v, _) in fc.params.items()} == before
     np.testing.assert_array_equal(fc.residual_bias(0, [40.0])[0], bias_before)
+
+
+def _params(client, auth) -> dict:
+    r = client.get("/api/devices/vehicle-9/parameters", headers=auth("technician"))
+    assert r.status_code == 200, r.text
+    return r.json()
+
+
+def _undo(client, auth, write_id: int, role: str = "supervisor", **body):
+    return client.post(f"/api/vehicles/writes/{write_id}/undo", json=body or None, headers=auth(role))
+
+
+def test_undo_restores_the_previous_values_and_an_undo_of_the_undo_reapplies(client, auth, vehicle):
+    devs, fc = vehicle
+    imu = client.get("/api/devices/vehicle-9-imu0", headers=auth()).json()
+    cal = _calibrate(client, auth, imu, fc, 0)
+    before = _params(client, auth)
+    r = client.post(f"/api/calibrations/{cal['id']}/apply", json={"device": "vehicle-9"}, headers=auth("supervisor"))
+    assert r.status_code == 200, r.text
+    first = r.json()
+    applied = _params(client, auth)
+    assert applied != before
+    r = _undo(client, auth, first["write_id"])
+    assert r.status_code == 200, r.text
+    undo = r.json()
+    assert undo["verified"] is True and undo["undoes"] == first["write_id"]
+    assert _params(client, auth) == before  # exactly the values from before the write
+    assert {k: v for k, (v, _) in fc.params.items()} == pytest.approx(before)
+    assert undo["previous"] == {n: applied[n] for n in first["written"]}  # an undo keeps what it replaced
+    # Twice: refused in words, nothing sent.
+    sets = fc.stats["param_sets"]
+    r = _undo(client, auth, first["write_id"])
+    assert r.status_code == 409 and f"undone already (by write {undo['write_id']})" in r.json()["detail"]
+    assert fc.stats["param_sets"] == sets
+    # The lab record: newest first, who undid what.
+    r = client.get("/api/devices/vehicle-9/writes", headers=auth("technician"))
+    assert r.status_code == 200, r.text
+    listed = r.json()
+    assert [w["id"] for w in listed] == [undo["write_id"], first["write_id"]]
+    assert listed[1]["undone_by"] == undo["write_id"] and listed[0]["undoes"] == first["write_id"]
+    assert listed[1]["calibration_kind"] == "accel" and listed[0]["actor"] and listed[0]["outcome"] == "verified"
+    assert client.get("/api/devices/vehicle-9-imu0/writes", headers=auth()).json() == listed
+    # The undo of the undo writes the calibration's values again.
+    r = _undo(client, auth, undo["write_id"], role="admin")
+    assert r.status_code == 200, r.text
+    assert _params(client, auth) == applied
+    r = client.get("/api/audit", params={"unit": imu["serial"]}, headers=auth("supervisor"))
+    undos = [e for e in r.json() if e["action"] == "calibration.undo"]
+    assert sorted(e["detail"]["undoes"] for e in undos) == [first["write_id"], undo["write_id"]]
+    assert all(e["detail"]["vehicle"] == "vehicle-9" and e["actor"] for e in undos)
+
+
+def test_undo_refuses_a_vehicle_changed_since_unless_forced_and_checks_roles(client, auth, vehicle):
+    devs, fc = vehicle
+    imu = client.get("/api/devices/vehicle-9-imu0", headers=auth()).json()
+    cal = _calibrate(client, auth, imu, fc, 0)
+    before = _params(client, auth)
+    r = client.post(f"/api/calibrations/{cal['id']}/apply", json={"device": "vehicle-9"}, headers=auth("supervisor"))
+    assert r.status_code == 200, r.text
+    wid = r.json()["write_id"]
+    for role in ("technician", "fixture"):
+        assert _undo(client, auth, wid, role=role).status_code == 403
+    assert _undo(client, auth, 987654).status_code == 404
+    # Someone changes one of the written parameters (a ground station): the undo is refused, naming it.
+    changed = "CAL_ACC0_XOFF" if fc.autopilot == "px4" else "INS_ACCOFFS_X"
+    assert client.app.state.devices.stream("vehicle-9").set_param(changed, 0.25).ok
+    sets = fc.stats["param_sets"]
+    r = _undo(client, auth, wid)
+    assert r.status_code == 409, r.text
+    d = r.json()["detail"]
+    assert d["outcome"] == "changed_since" and changed in d["msg"] and [x["name"] for x in d["changed"]] == [changed]
+    assert fc.stats["param_sets"] == sets and fc.value(changed) == f32(0.25)  # nothing written
+    r = _undo(client, auth, wid, force=True)
+    assert r.status_code == 200, r.text
+    assert r.json()["previous"][changed] == pytest.approx(0.25)
+    assert _params(client, auth) == before
+    # A write that did not take has nothing to undo.
+    fc.refuse.add(changed)
+    r = client.post(f"/api/calibrations/{cal['id']}/apply", json={"device": "vehicle-9"}, headers=auth("supervisor"))
+    assert r.status_code == 409 and r.json()["detail"]["outcome"] == "not_taken", r.text
+    r = _undo(client, auth, r.json()["detail"]["write_id"])
+    assert r.status_code == 409 and "cannot be undone" in r.json()["detail"]

@@ -22,7 +22,7 @@ class VehicleWrite(Base):
 
     id: Mapped[int] = mapped_column(primary_key=True)
     calibration_id: Mapped[int] = mapped_column(sa.ForeignKey("calibrations.id", ondelete="RESTRICT"), index=True)
-    device: Mapped[str] = mapped_column(sa.String(64))
+    device: Mapped[str] = mapped_column(sa.String(64), index=True)
     imu_device: Mapped[str] = mapped_column(sa.String(64))
     vehicle_uid: Mapped[str | None] = mapped_column(sa.String(32), nullable=True)
     autopilot: Mapped[str] = mapped_column(sa.String(16))
@@ -34,5 +34,8 @@ class VehicleWrite(Base):
     previous: Mapped[dict] = mapped_column(JSONType)
     readback: Mapped[dict] = mapped_column(JSONType)
     not_taken: Mapped[list] = mapped_column(JSONType)
+    #: The write this one undoes (its ``previous`` written back), None for a calibration's own write.
+    undoes_id: Mapped[int | None] = mapped_column(sa.ForeignKey("vehicle_writes.id", ondelete="RESTRICT"), index=True,
+                                                  nullable=True)
     actor: Mapped[str] = mapped_column(sa.String(120))
     at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)

@@ -31,7 +31,7 @@ from ...core.errors import InputError
 from ...devices.errors import DeviceError
 from ..devices.relay import RemoteDevices
 from ..errors import Conflict, NotFound
-from . import service
+from . import service, undo
 
 #: Seconds an API process waits for the station to read the parameters (a full list read is ~10 s at most).
 PARAMETERS_TIMEOUT_S = 30.0
@@ -81,7 +81,7 @@ def principal_args(principal) -> dict:
 
 
 def answer(factory, devices, name: str, device_id: str, args: dict) -> dict:
-    """Station side: run ``vehicle.parameters`` / ``vehicle.apply`` and marshal the outcome (see :func:`call`)."""
+    """Station side: run ``vehicle.parameters`` / ``.apply`` / ``.undo``; marshal the outcome (see :func:`call`)."""
     try:
         if name == "vehicle.parameters":
             return {"kind": "value", "value": service.parameters(devices, device_id, bool(args.get("refresh")))}
@@ -89,9 +89,11 @@ def answer(factory, devices, name: str, device_id: str, args: dict) -> dict:
             with factory() as session:
                 out = service.apply(session, devices, int(args["calibration"]), device_id,
                                     SimpleNamespace(**args["principal"]))
-            if isinstance(out, JSONResponse):
-                return {"kind": "response", "status": out.status_code, "content": json.loads(out.body)}
-            return {"kind": "value", "value": out}
+            return _marshal(out)
+        if name == "vehicle.undo":
+            with factory() as session:
+                return _marshal(undo.undo(session, devices, int(args["write"]), SimpleNamespace(**args["principal"]),
+                                          bool(args.get("force"))))
         raise ValueError(f"the station does not know the request {name!r}")
     except NotFound as e:
         return {"kind": "not_found", "what": e.what}
@@ -99,3 +101,9 @@ def answer(factory, devices, name: str, device_id: str, args: dict) -> dict:
         return {"kind": "conflict", "message": e.message}
     except InputError as e:
         return {"kind": "input", "field": e.field, "message": e.message}
+
+
+def _marshal(out) -> dict:
+    if isinstance(out, JSONResponse):
+        return {"kind": "response", "status": out.status_code, "content": json.loads(out.body)}
+    return {"kind": "value", "value": out}

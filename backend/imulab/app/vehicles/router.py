@@ -7,7 +7,8 @@ from ..errors import error
 from ..params import IdPath
 from ..strict_json import StrictJSONRoute
 from . import relay, service
-from .schemas import ApplyRequest, ApplyResult
+from . import undo as undo_writes
+from .schemas import ApplyRequest, ApplyResult, UndoRequest, WriteRecord
 
 router = APIRouter(tags=["vehicles"], route_class=StrictJSONRoute)
 
@@ -49,3 +50,36 @@ def apply_calibration(calibration_id: IdPath, body: ApplyRequest, request: Reque
         return relay.call(devices, "vehicle.apply", body.device, relay.APPLY_TIMEOUT_S, calibration=calibration_id,
                           principal=relay.principal_args(principal))
     return service.apply(session, devices, calibration_id, body.device, principal)
+
+
+@router.get("/api/devices/{device_id}/writes", response_model=list[WriteRecord],
+            summary="The writes into a vehicle, newest first",
+            description="Every write that reached the vehicle (or one of its IMU instances): who, when, which "
+                        "calibration, the outcome, the values it replaced and read back, the write it undid "
+                        "(`undoes`) and the one that undid it (`undone_by`). Kept also after the vehicle is "
+                        "disconnected. Roles: all.")
+def list_writes(device_id: str, session: SessionDep, principal: AnyRole) -> list[dict]:
+    return undo_writes.writes(session, device_id)
+
+
+@router.post("/api/vehicles/writes/{write_id}/undo", response_model=ApplyResult,
+             summary="Undo a write into a vehicle: the values it replaced written back and verified",
+             responses={404: error("no such write"),
+                        409: error("the write did not take, was undone already, the vehicle is not connected, its "
+                                   "values changed since (`detail.changed`; send `force`), or a parameter did not "
+                                   "take")},
+             description="Writes the write's `previous` back with the machinery of a calibration's write (present "
+                         "values read first, every value read back, the rest written back on a refusal, a lost link "
+                         "never a success) and keeps it as a new write that `undoes` the first, with its own "
+                         "`previous` (so an undo can be undone) and an audit entry `calibration.undo`. When the "
+                         "vehicle no longer holds what the write left, 409 naming each parameter, nothing written, "
+                         "unless `force` is true. Roles: supervisor, admin.")
+def undo_write(write_id: IdPath, request: Request, session: SessionDep, principal: Supervisor,
+               body: UndoRequest | None = None):
+    devices = request.app.state.devices
+    force = bool(body and body.force)
+    device = undo_writes.get(session, write_id).device
+    if relay.forwarded(devices, device):  # relay mode: the station that owns the vehicle writes it
+        return relay.call(devices, "vehicle.undo", device, relay.APPLY_TIMEOUT_S, write=write_id, force=force,
+                          principal=relay.principal_args(principal))
+    return undo_writes.undo(session, devices, write_id, principal, force)

@@ -26,3 +26,31 @@ class ApplyResult(BaseModel):
     autopilot: str
     calibration_id: int
     write_id: int
+
+
+class UndoRequest(BaseModel):
+    """Undo a write: its ``previous`` written back into the vehicle."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    force: bool = Field(False, description="Write back even when the vehicle's values changed since the write "
+                                           "(else a 409 naming them)")
+
+
+class WriteRecord(BaseModel):
+    """One write into a vehicle, as kept: who, when, which calibration, the outcome, and whether it was undone."""
+
+    model_config = ConfigDict(extra="allow")
+
+    id: int
+    at: str
+    actor: str
+    device: str
+    imu: str
+    calibration_id: int
+    outcome: str = Field(description="verified, not_taken or link_lost")
+    undoes: int | None = Field(description="The write this one undid")
+    undone_by: int | None = Field(description="The verified write that undid this one")
+    written: list[str]
+    values: dict[str, float | None] = Field(description="Read back after the write")
+    previous: dict[str, float] = Field(description="The values it replaced")

@@ -20,6 +20,8 @@ from __future__ import annotations
 
 import logging
 import threading
+from contextlib import contextmanager
+from typing import NamedTuple
 
 from fastapi.responses import JSONResponse
 from sqlalchemy.orm import Session
@@ -41,14 +43,14 @@ _locks: dict[int, threading.Lock] = {}
 _locks_mu = threading.Lock()
 
 
-def _vehicle(devices, device_id: str, field: str = "device"):
+def vehicle(devices, device_id: str, field: str = "device"):
     """(vehicle link, its device dict) for a vehicle id or one of its IMU instances' ids."""
     try:
         d = devices.get(device_id)
     except KeyError:
         raise NotFound(f"device {device_id!r}") from None
     if d["kind"] == "imu" and d.get("vehicle"):
-        return _vehicle(devices, d["vehicle"], field)
+        return vehicle(devices, d["vehicle"], field)
     if d["kind"] != "vehicle":
         vehicles = [x["id"] for x in devices.devices() if x["kind"] == "vehicle"]
         raise InputError(field, f"{device_id} is a {d['kind']}, not a vehicle (flight controller); vehicles "
@@ -58,7 +60,7 @@ def _vehicle(devices, device_id: str, field: str = "device"):
 
 def parameters(devices, device_id: str, refresh: bool = False) -> dict:
     """``{NAME: value}`` of a vehicle (as last heard; ``refresh`` reads the whole list again)."""
-    link, _ = _vehicle(devices, device_id, "device_id")
+    link, _ = vehicle(devices, device_id, "device_id")
     if refresh:
         try:
             return link.fetch_parameters()
@@ -72,7 +74,7 @@ def _lock(link) -> threading.Lock:
         return _locks.setdefault(id(link), threading.Lock())
 
 
-def _refuse(message: str, **extra) -> JSONResponse:
+def refuse(message: str, **extra) -> JSONResponse:
     return JSONResponse(status_code=409, content={"detail": {"msg": message, **extra}})
 
 
@@ -84,10 +86,8 @@ def apply(session: Session, devices, calibration_id: int, device_id: str, princi
                "superseded by a newer approved revision; write that one")
         raise Conflict(f"calibration {calibration_id} is {why}. Only the approved calibration in force is "
                        "written into a vehicle")
-    link, vdev = _vehicle(devices, device_id)
-    if link.status != "streaming":
-        raise Conflict(f"vehicle {vdev['id']} is {link.status} ({link.message or 'no message'}); nothing was "
-                       "written. Check its cable or radio and try again")
+    link, vdev = vehicle(devices, device_id)
+    require_streaming(link, vdev)
     imu = next((i for i in link.imus if i.serial == unit.serial), None)
     if imu is None:
         have = ", ".join(f"{i.link_id} (unit {i.serial})" for i in link.imus) or "none"
@@ -104,16 +104,44 @@ def apply(session: Session, devices, calibration_id: int, device_id: str, princi
                      present={k: v for k, (v, _) in link.params.items()},
                      thermal=cal.parameters if cal.kind == "thermal" else None,
                      temperature_c=_static_temperature(cal, imu))
-    missing = [n for n, _ in wanted if n not in link.params]
+    _require_parameters(link, vdev, [n for n, _ in wanted],
+                        f"Is its firmware the {autopilot} the vehicle reports, and IMU {imu.index} enabled?")
+    with held(link, vdev):
+        previous = read_present(link, vdev, [n for n, _ in wanted])
+        return write(session, link, vdev, Target(cal, unit, imu.link_id, imu.index), wanted, previous, principal)
+
+
+class Target(NamedTuple):
+    """What a write belongs to: the calibration, its unit, the IMU instance; ``undoes`` the write it undoes."""
+
+    cal: object
+    unit: object
+    imu_id: str
+    instance: int | None
+    undoes: int | None = None
+
+
+def require_streaming(link, vdev) -> None:
+    if link.status != "streaming":
+        raise Conflict(f"vehicle {vdev['id']} is {link.status} ({link.message or 'no message'}); nothing was "
+                       "written. Check its cable or radio and try again")
+
+
+def _require_parameters(link, vdev, names: list[str], hint: str) -> None:
+    missing = [n for n in names if n not in link.params]
     if missing:
         raise Conflict(f"vehicle {vdev['id']} ({link.autopilot_label} {link.firmware or ''}) has no parameter "
-                       f"{', '.join(missing)}; nothing was written. Is its firmware the {autopilot} the vehicle "
-                       f"reports, and IMU {imu.index} enabled?")
+                       f"{', '.join(missing)}; nothing was written. {hint}")
+
+
+@contextmanager
+def held(link, vdev):
+    """The vehicle's write lock (one write at a time per link), or a 409 while another write runs."""
     lock = _lock(link)
     if not lock.acquire(blocking=False):
         raise Conflict(f"a calibration is being written to vehicle {vdev['id']} now; wait for it to finish")
     try:
-        return _write(session, link, vdev, imu, cal, unit, wanted, principal)
+        yield
     finally:
         lock.release()
 
@@ -128,67 +156,71 @@ def _static_temperature(cal, imu) -> float | None:
     return None if t is None else float(t)
 
 
-def _write(session, link, vdev, imu, cal, unit, wanted, principal):
-    names = [n for n, _ in wanted]
-    previous: dict = {}
+def read_present(link, vdev, names: list[str]) -> dict:
+    """``{NAME: value}`` the vehicle holds now (read from it, not the cached list): what undoes the write."""
     try:
-        for n in names:
-            previous[n] = link.read_param(n)
+        return {n: link.read_param(n) for n in names}
     except (DeviceError, KeyError) as e:
         raise Conflict(f"vehicle {vdev['id']} stopped answering while its present values were read "
                        f"({getattr(e, 'message', e)}); nothing was written") from None
+
+
+def _send(link, wanted) -> tuple[str, str | None, list[str], dict, list]:
+    """PARAM_SET each, read every one back: (outcome, link-lost message, sent, readback, not_taken)."""
+    names = [n for n, _ in wanted]
     sent: list[str] = []
     results = {}
-    outcome, lost = "verified", None
     try:
         for n, v in wanted:
             sent.append(n)
             results[n] = link.set_param(n, v)
         readback = {n: link.read_param(n) for n in names}
     except DeviceError as e:
-        outcome, lost, readback = "link_lost", e.message, {n: (r.got if r.got is not None else None)
-                                                            for n, r in results.items()}
+        return "link_lost", e.message, sent, {n: r.got for n, r in results.items()}, []
     want = dict(wanted)
-    not_taken = []
-    if outcome == "verified":
-        for n in names:
-            ptype = link.param_type(n)
-            if not same_value(want[n], readback[n], ptype):
-                not_taken.append({"name": n, "wanted": want[n], "got": readback[n]})
-        if not_taken:
-            outcome = "not_taken"
+    not_taken = [{"name": n, "wanted": want[n], "got": readback[n]} for n in names
+                 if not same_value(want[n], readback[n], link.param_type(n))]
+    return ("not_taken" if not_taken else "verified"), None, sent, readback, not_taken
+
+
+def write(session, link, vdev, target: Target, wanted, previous: dict, principal):
+    """Send ``wanted`` (present values ``previous`` read already), store the row and its audit entry, answer."""
+    names = [n for n, _ in wanted]
+    outcome, lost, sent, readback, not_taken = _send(link, wanted)
     rolled_back = None
     if outcome == "not_taken":
         rolled_back = _rollback(link, [n for n in names if n not in {x["name"] for x in not_taken}], previous)
-    row = VehicleWrite(calibration_id=cal.id, device=vdev["id"], imu_device=imu.link_id,
+    cal = target.cal
+    row = VehicleWrite(calibration_id=cal.id, device=vdev["id"], imu_device=target.imu_id,
                        vehicle_uid=vdev.get("uid"), autopilot=link.autopilot, firmware=link.firmware,
-                       outcome=outcome, written=sent, wanted=want, previous=previous, readback=readback,
-                       not_taken=not_taken, actor=principal.name, at=utcnow())
+                       outcome=outcome, written=sent, wanted=dict(wanted), previous=previous, readback=readback,
+                       not_taken=not_taken, undoes_id=target.undoes, actor=principal.name, at=utcnow())
     session.add(row)
     session.flush()
-    audit(session, principal, "calibration.apply", "calibration", cal.id, unit_serial=unit.serial,
-          inputs_sha256=cal.inputs_sha256,
+    audit(session, principal, "calibration.undo" if target.undoes else "calibration.apply", "calibration", cal.id,
+          unit_serial=target.unit.serial, inputs_sha256=cal.inputs_sha256,
           detail={"vehicle": vdev["id"], "vehicle_uid": vdev.get("uid"), "autopilot": link.autopilot,
-                  "firmware": link.firmware, "imu": imu.link_id, "instance": imu.index, "outcome": outcome,
-                  "write_id": row.id, "written": sent, "values": want, "previous": previous,
-                  "not_taken": [x["name"] for x in not_taken], "rolled_back": rolled_back})
+                  "firmware": link.firmware, "imu": target.imu_id, "instance": target.instance, "outcome": outcome,
+                  "write_id": row.id, "undoes": target.undoes, "written": sent, "values": dict(wanted),
+                  "previous": previous, "not_taken": [x["name"] for x in not_taken], "rolled_back": rolled_back})
     session.commit()
+    what = f"undoing write {target.undoes}" if target.undoes else f"writing calibration {cal.id}"
     if outcome == "link_lost":
-        log.warning("vehicle %s: link lost while writing calibration %s: %s", vdev["id"], cal.id, lost)
-        return _refuse(f"the link to vehicle {vdev['id']} was lost during the write ({lost}). The vehicle may hold "
-                       f"some of the new values: when it answers again, write the calibration again, or write "
-                       f"'previous' back to undo", outcome=outcome, sent=sent, not_confirmed=names, previous=previous,
-                       write_id=row.id)
+        log.warning("vehicle %s: link lost while %s: %s", vdev["id"], what, lost)
+        return refuse(f"the link to vehicle {vdev['id']} was lost while {what} ({lost}). The vehicle may hold "
+                       f"some of the new values: when it answers again, write them again, or undo this write",
+                       outcome=outcome, sent=sent, not_confirmed=names, previous=previous, write_id=row.id)
     if outcome == "not_taken":
         listed = ", ".join(f"{x['name']} (sent {x['wanted']:.9g}, holds {x['got']})" for x in not_taken)
-        return _refuse(f"vehicle {vdev['id']} did not take {listed}. "
+        return refuse(f"vehicle {vdev['id']} did not take {listed}. "
                        + ("The other parameters were written back to their previous values, so the vehicle is as "
                           "before." if rolled_back else "Writing the others back failed: the vehicle holds a mix; "
                           "'previous' lists the values to restore."),
                        outcome=outcome, not_taken=not_taken, rolled_back=rolled_back, previous=previous,
                        write_id=row.id)
     return {"written": sent, "verified": True, "previous": previous, "values": readback, "device": vdev["id"],
-            "imu": imu.link_id, "autopilot": link.autopilot, "calibration_id": cal.id, "write_id": row.id}
+            "imu": target.imu_id, "autopilot": link.autopilot, "calibration_id": cal.id, "write_id": row.id,
+            "undoes": target.undoes}
 
 
 def _rollback(link, names: list[str], previous: dict) -> bool:
