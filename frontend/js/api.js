@@ -292,6 +292,8 @@ export const api = {
   // flight controllers (vehicles): their parameters, and writing a calibration into one
   deviceParameters: (id, opts) => request(`/api/devices/${enc(id)}/parameters`, opts),
   applyCalibration: (id, body, opts) => request(`/api/calibrations/${enc(id)}/apply`, { method: "POST", body, ...opts }),
+  vehicleWrites: (id, opts) => request(`/api/devices/${enc(id)}/writes`, opts),
+  undoVehicleWrite: (id, body, opts) => request(`/api/vehicles/writes/${enc(id)}/undo`, { method: "POST", body, ...opts }),
   recordingData: (id, format, opts) => download(`/api/recordings/${enc(id)}/data${q({ format })}`, `recording-${id}.${format}`, opts),
   // guided procedures; `known` + `wait_s` make procedure() a long poll (answers on a change or after wait_s)
   activeProcedures: (opts) => request(`/api/procedures${q({ active: true })}`, opts),

@@ -237,14 +237,19 @@ def _undo(client, auth, write_id: int, role: str = "supervisor", **body):
     return client.post(f"/api/vehicles/writes/{write_id}/undo", json=body or None, headers=auth(role))
 
 
-def test_undo_restores_the_previous_values_and_an_undo_of_the_undo_reapplies(client, auth, vehicle):
-    devs, fc = vehicle
+def _applied(client, auth, fc) -> tuple[dict, dict, dict, dict]:
+    """(IMU 0's device, its approved calibration, the parameters before, the verified write's answer)."""
     imu = client.get("/api/devices/vehicle-9-imu0", headers=auth()).json()
     cal = _calibrate(client, auth, imu, fc, 0)
     before = _params(client, auth)
     r = client.post(f"/api/calibrations/{cal['id']}/apply", json={"device": "vehicle-9"}, headers=auth("supervisor"))
     assert r.status_code == 200, r.text
-    first = r.json()
+    return imu, cal, before, r.json()
+
+
+def test_undo_restores_the_previous_values_and_an_undo_of_the_undo_reapplies(client, auth, vehicle):
+    devs, fc = vehicle
+    imu, cal, before, first = _applied(client, auth, fc)
     applied = _params(client, auth)
     assert applied != before
     r = _undo(client, auth, first["write_id"])
@@ -279,12 +284,8 @@ def test_undo_restores_the_previous_values_and_an_undo_of_the_undo_reapplies(cli
 
 def test_undo_refuses_a_vehicle_changed_since_unless_forced_and_checks_roles(client, auth, vehicle):
     devs, fc = vehicle
-    imu = client.get("/api/devices/vehicle-9-imu0", headers=auth()).json()
-    cal = _calibrate(client, auth, imu, fc, 0)
-    before = _params(client, auth)
-    r = client.post(f"/api/calibrations/{cal['id']}/apply", json={"device": "vehicle-9"}, headers=auth("supervisor"))
-    assert r.status_code == 200, r.text
-    wid = r.json()["write_id"]
+    _, cal, before, first = _applied(client, auth, fc)
+    wid = first["write_id"]
     for role in ("technician", "fixture"):
         assert _undo(client, auth, wid, role=role).status_code == 403
     assert _undo(client, auth, 987654).status_code == 404

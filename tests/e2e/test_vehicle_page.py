@@ -2,7 +2,8 @@
 
 A technician sees the vehicle, its three IMUs and its parameters, but no write button; a
 supervisor writes an approved calibration of IMU 0 after a confirmation, and the page says
-it was written and verified; the vehicle then holds the export's values. The vehicle's three
+it was written and verified; the vehicle then holds the export's values; the write is listed
+in the vehicle's record, and Undo (confirmed) puts the values from before it back. The vehicle's three
 IMUs are calibrated as one six-face batch from the Batch page (one result per IMU).
 """
 
@@ -24,6 +25,7 @@ from .test_technician_day import Journey
 pytestmark = pytest.mark.e2e
 
 SCREENSHOT = "/tmp/imulab-vehicles.png"
+UNDO_SCREENSHOT = "/tmp/imulab-vehicles-undo.png"
 
 
 @pytest.fixture()
@@ -109,10 +111,36 @@ def test_vehicle_page_lists_imus_and_writes_an_approved_calibration(vehicle_serv
         params = c.get("/api/devices/vehicle-1/parameters").json()
     assert params["CAL_ACC0_XOFF"] == pytest.approx(cal["bias"][0], rel=1e-6)
     assert params["CAL_ACC0_XSCALE"] == pytest.approx(1.0 / cal["scale"][0], rel=1e-6)
+    _undo_the_write(page, server, cal)
     # The IMUs not registered as units answer 404 to their calibrations (the page says so in words).
     errors = [e for e in seen["errors"] + seen2["errors"] if "status of 404" not in e]
     assert errors == [] and seen["external"] == [] and seen2["external"] == []
     ctx.close()
+
+
+def _undo_the_write(page, server, cal) -> None:
+    """The write listed in the vehicle's record; Undo, confirmed in words, puts the values from before it back."""
+    with server.client() as c:
+        writes = c.get("/api/devices/vehicle-1/writes").json()
+    assert writes[0]["calibration_id"] == cal["id"] and writes[0]["outcome"] == "verified"
+    wid = writes[0]["id"]
+    row = page.locator(f'tr[data-write="{wid}"]')
+    row.wait_for()
+    assert "Written and verified" in row.inner_text() and "e2e-supervisor" in row.inner_text()
+    row.locator(f'[data-testid="undo-{wid}"]').click()
+    confirm = page.locator('[data-testid="confirm-undo"]')
+    assert f"Undo write {wid} (accelerometer calibration, revision 1" in confirm.inner_text()
+    page.locator(f'[data-testid="confirm-undo-{wid}"]').click()
+    result = page.locator('[data-testid="undo-result"]')
+    result.wait_for(timeout=30_000)
+    assert result.get_attribute("data-outcome") == "verified", result.inner_text()
+    assert f"Write {wid} undone and verified" in result.inner_text() and "/api/" not in result.inner_text()
+    page.locator(f'tr[data-write="{wid}"] [data-testid="write-outcome"]', has_text="undone by write").wait_for()
+    assert page.locator(f'[data-testid="undo-{wid}"]').count() == 0
+    page.screenshot(path=UNDO_SCREENSHOT, full_page=True)
+    with server.client() as c:
+        params = c.get("/api/devices/vehicle-1/parameters").json()
+    assert params["CAL_ACC0_XOFF"] == 0 and params["CAL_ACC0_XSCALE"] == 1  # the fresh vehicle's values again
 
 
 def test_the_vehicles_three_imus_as_a_batch_from_the_batch_page(vehicle_server, browser):

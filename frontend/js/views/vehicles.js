@@ -1,51 +1,22 @@
 // #/vehicles: flight controllers (PX4, ArduPilot) connected over MAVLink, their IMUs,
 // their parameters, and "Write calibration": an approved calibration of one of their
-// IMUs written into the vehicle, read back and verified (docs/vehicles.md). Requests go
+// IMUs written into the vehicle, read back and verified, and the record of its writes
+// with "Undo" (vehicle-writes.js; docs/vehicles.md). Requests go
 // through api.js's methods; words are a technician's, details behind a disclosure.
 
 import { api, hasRole, ApiError } from "../api.js";
 import { h, replace, loading, table } from "../dom.js";
 import { href } from "../router.js";
-import { badge, KIND_LABEL } from "../widgets/badges.js";
+import { badge } from "../widgets/badges.js";
 import { errorNotice } from "../widgets/notice.js";
 import { card, pageHead } from "../widgets/page.js";
+import { fmt, kindWord, writeFailure, writeSuccess, writesSection } from "./vehicle-writes.js";
 
-const KIND_WORD = { ...KIND_LABEL, thermal: "Temperature" };
 const AUTOPILOT = { px4: "PX4", ardupilot: "ArduPilot" };
-
-function fmt(v) {
-  if (typeof v !== "number") return String(v);
-  return Number.isInteger(v) ? String(v) : v.toPrecision(7).replace(/\.?0+$/, "");
-}
 
 function statusBadge(status) {
   const kind = status === "streaming" ? "pass" : status === "disconnected" || status === "error" ? "fail" : "neutral";
   return badge(status === "streaming" ? "connected" : status, kind, { "data-testid": "vehicle-status" });
-}
-
-/** Plain words for a refused or failed write (the server's `detail` object). */
-function writeFailure(err) {
-  const d = err instanceof ApiError ? err.detail : null;
-  if (!d || typeof d !== "object" || Array.isArray(d) || !d.msg) return errorNotice(err, { context: "Writing the calibration" });
-  const rows = (d.not_taken || []).map((x) => h("tr", {}, h("td", { class: "mono" }, x.name), h("td", { class: "num" }, fmt(x.wanted)),
-    h("td", { class: "num" }, x.got === null || x.got === undefined ? "no answer" : fmt(x.got))));
-  const before = Object.entries(d.previous || {}).map(([n, v]) => h("tr", {}, h("td", { class: "mono" }, n), h("td", { class: "num" }, fmt(v))));
-  return h("div", { class: "notice notice-error", role: "alert", "data-testid": "write-result", "data-outcome": d.outcome || "refused" },
-    h("strong", {}, d.outcome === "link_lost" ? "The vehicle stopped answering during the write" : "The vehicle did not take the calibration"),
-    h("div", {}, d.msg),
-    rows.length ? table({ head: [h("th", {}, "Parameter"), h("th", {}, "Sent"), h("th", {}, "The vehicle holds")], rows, testid: "not-taken" }) : null,
-    before.length ? h("details", {}, h("summary", {}, "Values before the write (to restore by hand if needed)"),
-      table({ head: [h("th", {}, "Parameter"), h("th", {}, "Before")], rows: before })) : null);
-}
-
-function writeSuccess(out) {
-  const rows = out.written.map((n) => h("tr", {}, h("td", { class: "mono" }, n),
-    h("td", { class: "num" }, fmt(out.previous[n])), h("td", { class: "num" }, fmt(out.values[n]))));
-  return h("div", { class: "notice notice-ok", role: "status", "data-testid": "write-result", "data-outcome": "verified" },
-    h("strong", {}, `\u2713 Written and verified: ${out.written.length} parameters`),
-    h("div", {}, "Every value was read back from the vehicle and matches. The values it replaced are kept in the record."),
-    h("details", {}, h("summary", {}, "Parameters written"),
-      table({ head: [h("th", {}, "Parameter"), h("th", {}, "Before"), h("th", {}, "Now")], rows, testid: "written" })));
 }
 
 /** The approved calibrations in force of one IMU's unit, with a Write button and an inline confirmation each. */
@@ -69,7 +40,7 @@ async function writeSection(imu, vehicle, ctx, onWritten) {
   }
   const result = h("div", { "aria-live": "polite" });
   const buttons = approved.map((c) => {
-    const kind = (KIND_WORD[c.kind] || c.kind).toLowerCase();
+    const kind = kindWord(c.kind);
     const confirmBox = h("div", { class: "confirm", hidden: true, "data-testid": `confirm-${c.id}` });
     const open = h("button", { type: "button", class: "button", "data-testid": `write-${c.id}` }, `Write calibration: ${kind}, revision ${c.revision}`);
     open.addEventListener("click", () => {
@@ -131,11 +102,13 @@ function parametersSection(vehicle, ctx) {
 async function vehicleCard(vehicle, devices, ctx) {
   const imus = devices.filter((d) => d.kind === "imu" && d.vehicle === vehicle.id);
   const params = parametersSection(vehicle, ctx);
+  const writes = writesSection(vehicle, ctx, params.reload);
+  const written = () => { params.reload(); writes.reload(); };
   const rows = await Promise.all(imus.map(async (imu) => h("tr", { "data-imu": imu.id },
     h("td", {}, `IMU ${imu.instance}`),
     h("td", { class: "mono" }, imu.serial || "\u2014"),
     h("td", {}, imu.temperature_c != null ? `${imu.temperature_c.toFixed(1)} \u00b0C` : "\u2014"),
-    h("td", {}, await writeSection(imu, vehicle, ctx, params.reload)))));
+    h("td", {}, await writeSection(imu, vehicle, ctx, written)))));
   const facts = [
     ["Autopilot", `${AUTOPILOT[vehicle.autopilot] || vehicle.autopilot || "unknown"} ${vehicle.firmware || ""}`.trim()],
     ["Link", vehicle.status === "streaming" ? "answering" : "not answering: check its cable or radio"],
@@ -151,6 +124,8 @@ async function vehicleCard(vehicle, devices, ctx) {
     link,
     h("h3", {}, "Its IMUs"),
     table({ head: [h("th", {}, "IMU"), h("th", {}, "Unit serial"), h("th", {}, "Temperature"), h("th", {}, "Calibration")], rows, testid: "vehicle-imus" }),
+    h("h3", {}, "Writes into this vehicle"),
+    writes.el,
     h("details", { "data-testid": "vehicle-parameters" }, h("summary", {}, "Parameters"), params.el),
   ], { testid: `vehicle-${vehicle.id}` });
 }

@@ -104,7 +104,7 @@ def apply(session: Session, devices, calibration_id: int, device_id: str, princi
                      present={k: v for k, (v, _) in link.params.items()},
                      thermal=cal.parameters if cal.kind == "thermal" else None,
                      temperature_c=_static_temperature(cal, imu))
-    _require_parameters(link, vdev, [n for n, _ in wanted],
+    require_parameters(link, vdev, [n for n, _ in wanted],
                         f"Is its firmware the {autopilot} the vehicle reports, and IMU {imu.index} enabled?")
     with held(link, vdev):
         previous = read_present(link, vdev, [n for n, _ in wanted])
@@ -127,7 +127,7 @@ def require_streaming(link, vdev) -> None:
                        "written. Check its cable or radio and try again")
 
 
-def _require_parameters(link, vdev, names: list[str], hint: str) -> None:
+def require_parameters(link, vdev, names: list[str], hint: str) -> None:
     missing = [n for n in names if n not in link.params]
     if missing:
         raise Conflict(f"vehicle {vdev['id']} ({link.autopilot_label} {link.firmware or ''}) has no parameter "

@@ -80,11 +80,15 @@ def undo(session: Session, devices, write_id: int, principal, force: bool = Fals
     wanted = [(n, row.previous[n]) for n in row.written]
     cal, unit = calibrations.get(session, row.calibration_id)
     instance = next((i.index for i in link.imus if i.link_id == row.imu_device), None)
+    service.require_parameters(link, vdev, row.written,
+                               f"Is it still the {row.autopilot} firmware write {row.id} went to?")
     with service.held(link, vdev):
+        _refuse_early(session, row)  # again under the vehicle's lock: an undo that finished while we waited
         present = service.read_present(link, vdev, row.written)
         changed = changed_since(link, row, present)
         if changed and not force:
-            listed = ", ".join(f"{x['name']} (the write left {x['left']:.9g}, it holds {x['now']:.9g})" for x in changed)
+            listed = ", ".join(f"{x['name']} (the write left {x['left']:.9g}, it holds {x['now']:.9g})"
+                               for x in changed)
             return service.refuse(f"vehicle {vdev['id']} changed since write {row.id}: {listed}. Nothing was written. "
                                    "Undo anyway to put back the values from before that write",
                                    outcome="changed_since", changed=changed, write_id=row.id)
