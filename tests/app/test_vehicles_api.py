@@ -178,6 +178,10 @@ def test_link_lost_mid_write_is_never_a_success(client, auth, vehicle):
     assert len(d["previous"]) == len(d["not_confirmed"]) >= 3
     fc.set_silent(False)
     assert link.wait_status(("streaming",), 10.0) == "streaming"
+    # Undone when it answers again: what the write may have left is not known, so previous goes back as is.
+    r = client.post(f"/api/vehicles/writes/{d['write_id']}/undo", headers=auth("supervisor"))
+    assert r.status_code == 200 and r.json()["undoes"] == d["write_id"], r.text
+    assert all(fc.value(n) == f32(v) for n, v in d["previous"].items())
 
 
 def test_connect_a_vehicle_by_its_mavlink_link(app, client, auth):
@@ -308,3 +312,20 @@ def test_undo_refuses_a_vehicle_changed_since_unless_forced_and_checks_roles(cli
     assert r.status_code == 409 and r.json()["detail"]["outcome"] == "not_taken", r.text
     r = _undo(client, auth, r.json()["detail"]["write_id"])
     assert r.status_code == 409 and "cannot be undone" in r.json()["detail"]
+
+
+def test_an_undo_the_vehicle_refuses_is_rolled_back_and_can_be_tried_again(client, auth, vehicle):
+    devs, fc = vehicle
+    _, _, before, first = _applied(client, auth, fc)
+    applied = _params(client, auth)
+    refused = "CAL_ACC0_YOFF" if fc.autopilot == "px4" else "INS_ACCOFFS_Y"
+    fc.refuse.add(refused)
+    r = _undo(client, auth, first["write_id"])
+    assert r.status_code == 409, r.text
+    d = r.json()["detail"]
+    assert d["outcome"] == "not_taken" and [x["name"] for x in d["not_taken"]] == [refused] and d["rolled_back"] is True
+    assert _params(client, auth) == applied  # the others written back: the vehicle as the write left it
+    fc.refuse.discard(refused)
+    r = _undo(client, auth, first["write_id"])  # a refused undo did not undo it
+    assert r.status_code == 200, r.text
+    assert _params(client, auth) == before

@@ -96,7 +96,7 @@ function askUndo(w, result, ctx, done) {
 }
 
 function writeRow(w, canUndo, result, ctx, done) {
-  const undoable = canUndo && w.outcome === "verified" && !w.undone_by;
+  const undoable = canUndo && w.outcome !== "not_taken" && !w.undone_by;
   return h("tr", { "data-write": w.id },
     h("td", { class: "num" }, String(w.id)), h("td", {}, dateTime(w.at)), h("td", {}, w.actor), h("td", {}, what(w)),
     h("td", { class: "mono" }, w.imu), h("td", { "data-testid": "write-outcome" }, outcomeText(w)),

@@ -13,7 +13,8 @@ The write (:func:`apply`), in order, so that nothing is left half-applied withou
    the rollback, never a success.
 
 Every attempt that reached the vehicle is kept (``vehicle_writes``) with an audit entry
-``calibration.apply``: who wrote what to which vehicle.
+``calibration.apply``: who wrote what to which vehicle. :mod:`.undo` writes ``previous`` back
+through :func:`write` too.
 """
 
 from __future__ import annotations

@@ -2,10 +2,11 @@
 
 :func:`undo`, in order (docs/vehicles.md §3.2):
 
-1. refuse before touching the vehicle: an unknown write (404), a write that did not take (nothing to
-   undo), one undone already, a vehicle not connected or not the one written (409);
+1. refuse before touching the vehicle: an unknown write (404), a write that did not take (rolled back
+   then: nothing to undo), one undone already, a vehicle not connected or not the one written (409);
 2. read the present values; when they are no longer what the write left (someone changed them since),
-   409 naming each, nothing written, unless ``force``;
+   409 naming each, nothing written, unless ``force`` (after a lost link what the write left is not
+   known: its ``previous`` is written back as is);
 3. write ``previous`` as a calibration is written (:func:`.service.write`: read back, roll back on a
    refusal, a link loss never a success), stored as a new write that ``undoes`` the first (with its own
    ``previous``, so an undo can be undone) and an audit entry ``calibration.undo``.
@@ -43,11 +44,10 @@ def _undone_by(session: Session, ids: list[int]) -> dict[int, int]:
 
 
 def _refuse_early(session: Session, row: VehicleWrite) -> None:
-    if row.outcome != "verified":
-        why = ("the vehicle did not take it and the rest was written back" if row.outcome == "not_taken" else
-               "the link was lost during it, so what it left is not known")
-        raise Conflict(f"write {row.id} cannot be undone: {why}. There is nothing recorded to undo; read the "
-                       "vehicle's parameters and write the calibration you want instead")
+    if row.outcome == "not_taken":
+        raise Conflict(f"write {row.id} cannot be undone: the vehicle did not take it and the other parameters "
+                       "were written back then, so there is nothing to undo. Read the vehicle's parameters and "
+                       "write the calibration you want instead")
     by = _undone_by(session, [row.id]).get(row.id)
     if by is not None:
         raise Conflict(f"write {row.id} was undone already (by write {by}); undo write {by} to put its values back")
@@ -67,7 +67,12 @@ def _connected(devices, row: VehicleWrite):
 
 
 def changed_since(link, row: VehicleWrite, present: dict) -> list[dict]:
-    """The parameters whose present value is not what ``row`` left (to their type's precision)."""
+    """The parameters whose present value is not what ``row`` left (to their type's precision).
+
+    None after a lost link: what that write left is not known, so its undo writes ``previous`` back as is.
+    """
+    if row.outcome == "link_lost":
+        return []
     return [{"name": n, "left": row.readback.get(n), "now": present[n]} for n in row.written
             if not same_value(row.readback.get(n), present[n], link.param_type(n))]
 
