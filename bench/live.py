@@ -29,6 +29,19 @@ receipt of the message carrying it (newest and oldest record of each message:
 the oldest waited for the block and the message to fill), the recordings'
 samples and missing records, and the server's CPU (from /proc, % of one core).
 
+"Latency" is the record's arrival at the server, i.e. the moment the simulator
+wrote its bytes to the pty (logged after the write; the simulator writes each
+record at its due time, so it equals the due time unless the simulator itself
+ran late), to the WebSocket client's receipt of the message carrying it. The
+newest record of each message is followed stamp by stamp (``STAGES``): read by
+the port pump, decoded block, in the connection's event loop (after the hub's
+fan-out), message sent, client's receipt.
+
+Issue 14 asks for 32 units at 200 Hz: 0 records lost, p95 <= 50 ms, server
+CPU reported. The lead's command: ``.venv/bin/python bench/live.py --server
+--units 32 --seconds 60``. For a before/after in one window, run main's tree the
+same way right before or after (``PYTHONPATH=/work/main/backend``).
+
 Run: .venv/bin/python bench/live.py [--units 8] [--seconds 60] [--rate 200] [--server]
 """
 
@@ -70,6 +83,12 @@ def _latencies(sent_timers, sent_times, got_timers, got_times):
     idx = np.clip(idx, 0, len(st) - 1)
     ok = st[idx] == got_timers
     return got_times[ok] - stime[idx[ok]], int((~ok).sum())
+
+
+#: The newest record's path, stamp to stamp: its due time (the simulator writes it then), the port pump's read,
+#: the reader's decoded block, its arrival in the connection's event loop, the message sent, the client's receipt.
+STAGES = ("due (pty write) -> read by the port pump", "-> decoded block (reader's wait)",
+          "-> in the WebSocket's event loop (hub)", "-> message sent (batching, JSON)", "-> client's receipt")
 
 
 def _cpu_s(pid: int) -> float:
@@ -220,7 +239,8 @@ def server_main(args):
         shutil.rmtree(tmp, ignore_errors=True)
 
     lost = covered = sent_n = msgs = breaks = dropped = 0
-    newest, oldest, per_record, to_read, to_send, to_client = [], [], [], [], [], []
+    newest, oldest, per_record = [], [], []
+    stages = {k: [] for k in STAGES}
     for i, (st, stime, _) in enumerate(logs):
         data = [(t, m) for t, m in got[i] if m["type"] == "data"]
         dropped += max([m.get("dropped", 0) for _, m in got[i] if m["type"] == "stats"], default=0)
@@ -242,13 +262,11 @@ def server_main(args):
         sent_last = sent_at(np.array([m["timer_last"] for _, m in data]))
         newest.append(recv - sent_last)
         oldest.append(recv - sent_at(np.array([m["timer_first"] for _, m in data])))
-        # Where the newest record's time went: pty write -> block decoded (reader: the block's wait and the
-        # thread's wake-up), -> frame sent (hub, event loop, message batching, JSON), -> client's receipt.
-        host = np.array([m["host_time"] for _, m in data]) - wall_offset
-        sent = np.array([m["sent_at"] for _, m in data]) - wall_offset
-        to_read.append(host - sent_last)
-        to_send.append(sent - host)
-        to_client.append(recv - sent)
+        # Where the newest record's time went, stage by stage (each stamp on the server's clock, see STAGES).
+        stamps = [sent_last] + [np.array([m.get(f) or np.nan for _, m in data]) - wall_offset
+                                for f in ("rx_time", "host_time", "fanout_time", "sent_at")] + [recv]
+        for k, a, b in zip(STAGES, stamps, stamps[1:]):
+            stages[k].append(b - a)
         # Every record's own latency: the records a message covers are those the unit sent from its
         # first to its last timer (in send order).
         where = {int(v): j for j, v in enumerate(st)}
@@ -285,10 +303,11 @@ def server_main(args):
     from imulab.devices.manager import DeviceManager
 
     dm_block_s, MAX_HZ = DeviceManager().block_s, MAX_MESSAGES_HZ
-    parts = [np.concatenate(x) * 1e3 if x else np.zeros(1) for x in (to_read, to_send, to_client)]
-    parts = [x[np.isfinite(x)] for x in parts]
-    print(f"    newest record's stages: pty write -> block decoded {pct(parts[0])} (block {dm_block_s * 1e3:.0f} ms), "
-          f"-> frame sent {pct(parts[1])} (frames at most {MAX_HZ:g}/s), -> client {pct(parts[2])}")
+    print(f"    newest record's stages (block {dm_block_s * 1e3:.0f} ms, messages at most {MAX_HZ:g}/s):")
+    for k, x in stages.items():
+        x = np.concatenate(x) * 1e3 if x else np.zeros(1)
+        x = x[np.isfinite(x)]
+        print(f"      {k:<42} {pct(x) if x.size else 'not stamped (older server)'}")
     late = np.array(probe.late) if probe.late else np.zeros(1)
     print(f"    this machine's wake-up delay (a 1 ms sleep in the client, niced as run): p50 "
           f"{np.percentile(late, 50):.2f} ms, p95 {np.percentile(late, 95):.2f} ms, p99 "

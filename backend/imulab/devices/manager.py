@@ -48,6 +48,8 @@ log = logging.getLogger(__name__)
 
 #: Device statuses. "disconnected": the port is gone, retrying; "error": the port
 #: answers wrongly (timeout, baud, model), retrying more slowly; "stopped": closed.
+#: IMU reading granularity (s): a record's wait in the reader before it is handed out (was 25 ms, issue 14).
+BLOCK_S = 0.010
 STATUSES = ("connecting", "streaming", "disconnected", "error", "stopped", "ready")
 
 
@@ -149,7 +151,9 @@ class ImuStream(_Worker):
     window : int or None
         Onboard filter window to set (None keeps it).
     block_s : float
-        Reading granularity (latency of a block ~ block_s).
+        Reading granularity: a block holds the records decoded within about block_s, so a record waits
+        up to block_s in the reader (10 ms: two records at 200 Hz; the WebSocket's message batching, not
+        the block, keeps the per-record work down).
     reconnect_s : float
         Delay between reconnect attempts while the port is gone.
     temperature_hz : float
@@ -159,7 +163,7 @@ class ImuStream(_Worker):
     kind = "imu"
 
     def __init__(self, port: str, *, baud: int = 115200, rate_hz: float | None = 200.0, window: int | None = None,
-                 timeout: float = 0.5, block_s: float = 0.025, reconnect_s: float = 0.5,
+                 timeout: float = 0.5, block_s: float = BLOCK_S, reconnect_s: float = 0.5,
                  expected_model: str | None = gx3.GX3Driver.MODEL, on_status=None, temperature_hz: float = 1.0):
         super().__init__(port, reconnect_s=reconnect_s, on_status=on_status)
         self.temperature_hz = float(temperature_hz)
@@ -182,6 +186,8 @@ class ImuStream(_Worker):
         self.discarded_bytes = 0
         self.stalls = 0
         self.last_block_time = 0.0
+        #: time.time() at which the port pump received the newest bytes of the block being emitted (0: no pump).
+        self.rx_time = 0.0
 
     # ---------------------------------------------------------------- connect
     def connect_once(self):
@@ -261,6 +267,8 @@ class ImuStream(_Worker):
             if block is not None and len(block):
                 self.discarded_bytes += block.discarded_bytes
                 self.last_block_time = time.monotonic()
+                pump = getattr(self.driver, "_pump", None)  # for the latency budget (bench/live.py)
+                self.rx_time = pump.taken_rx if pump is not None else 0.0
                 self.blocks.emit(block)
         self._close()
 
@@ -396,7 +404,7 @@ class DeviceManager:
     ...     dm.rate_table(ids["rate-table"]).set_rate(60, "ccw")
     """
 
-    def __init__(self, *, reconnect_s: float = 0.5, block_s: float = 0.025, id_prefix: str = ""):
+    def __init__(self, *, reconnect_s: float = 0.5, block_s: float = BLOCK_S, id_prefix: str = ""):
         #: Put before every generated device id ("bench3." -> "bench3.imu-1"): stations on several
         #: hosts of one workbench then never generate the same id.
         self.id_prefix = id_prefix

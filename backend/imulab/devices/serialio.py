@@ -21,6 +21,7 @@ import os
 import select
 import termios
 import threading
+import time
 import tty
 
 import serial
@@ -109,6 +110,10 @@ class PortPump:
         self.limit = int(limit)
         self.overflow = 0
         self.received = 0
+        #: time.time() at which the pump read the newest bytes :meth:`read` handed out (the latency budget's
+        #: "bytes read by the port pump"; bench/live.py).
+        self.taken_rx = 0.0
+        self._last_rx = 0.0
         self._buf = bytearray()
         self._cv = threading.Condition()
         self._error: OSError | None = None
@@ -134,6 +139,7 @@ class PortPump:
                 with self._cv:
                     self._buf += data
                     self.received += len(data)
+                    self._last_rx = time.time()
                     if len(self._buf) > self.limit:
                         cut = len(self._buf) - self.limit
                         del self._buf[:cut]
@@ -158,6 +164,7 @@ class PortPump:
             if self._buf:
                 data = bytes(self._buf)
                 self._buf.clear()
+                self.taken_rx = self._last_rx
                 return data
             if self._error is not None:
                 raise self._error

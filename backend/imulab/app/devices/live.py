@@ -17,14 +17,16 @@ Messages (JSON text):
 
 * ``hello`` once: ``device`` (as GET /api/devices/{id}), ``decimation`` k and
   ``display_hz`` (rate / k);
-* ``data`` (IMU) as blocks arrive, at most ``MAX_MESSAGES_HZ`` a second (the
-  reader delivers a block about every 25 ms, so about 40 a second): the means
+* ``data`` (IMU) as soon as a block completes a display point (the reader
+  delivers a block about every 10 ms), at most ``MAX_MESSAGES_HZ`` a second: the means
   of each k consecutive samples, ``t`` (s, device clock), ``accel`` [[x...],
   [y...], [z...]] m/s^2, ``gyro`` rad/s, ``norm`` |accel| (mean of the
   per-sample norms), with ``seq``/``n`` (raw samples covered), ``missing``,
   ``discarded_bytes``, ``timer_first``/``timer_last`` (raw device timer of the
-  first / last sample covered, for latency measurement) and ``sent_at``
-  (server time.time());
+  first / last sample covered, for latency measurement), ``host_time``,
+  ``rx_time``, ``fanout_time`` and ``sent_at`` (server time.time() at which the
+  newest block was decoded, its bytes read from the port, it reached this
+  connection, and the message was sent: the latency budget of bench/live.py);
 * ``fixes`` (GPS): the new fixes;
 * ``status`` on every status change, with the device;
 * ``stats`` every 0.5 s: the device's counters, the measured rate, and
@@ -124,6 +126,10 @@ class LiveFeed:
         self.event = asyncio.Event()
         self.dropped = 0
         self._carry = None  # < k samples not yet averaged
+        #: time.time() of the newest block's bytes at the port pump and of its arrival in this loop.
+        self._rx_time = self._fanout_time = 0.0
+        self._inbox: collections.deque = collections.deque()  # (block, pump time) from the reader thread
+        self._wake_pending = False
         self._subs = []
         #: (host time, records received) over the last RATE_WINDOW_S, for the measured rate.
         self._counts: collections.deque = collections.deque()
@@ -135,16 +141,31 @@ class LiveFeed:
         except RuntimeError:  # the loop is closed (server stopping)
             pass
 
-    def _on_block(self, block):
+    def _from_reader(self, block):
+        """In the reader thread: queue the block, and wake the loop only if no wake-up is pending (when the
+        loop runs late, the blocks that came meanwhile cost one callback, not one each)."""
+        self._inbox.append((block, getattr(self.stream, "rx_time", 0.0)))  # its pump time, noted just before
+        if not self._wake_pending:
+            self._wake_pending = True
+            self._post(self._take_inbox)
+
+    def _take_inbox(self):
+        self._wake_pending = False  # before draining: a block queued from now on posts a new wake-up
+        while self._inbox:
+            self._on_block(*self._inbox.popleft())
+        if self.ready():  # the send loop wakes for a message, not for every block
+            self.event.set()
+
+    def _on_block(self, block, rx_time: float = 0.0):
         self.blocks.append(block)
         self.buffered += len(block)
+        self._rx_time, self._fanout_time = rx_time, time.time()
         limit = max(1, int(BUFFER_S * self.rate_hz())) if self.kind == "imu" else 100
         while self.buffered > limit and len(self.blocks) > 1:
             old = self.blocks.popleft()
             self.buffered -= len(old)
             self.dropped += len(old)
             self._carry = None  # the averaging restarts after a hole
-        self.event.set()
 
     def _on_status(self, device_id, status, message):
         if device_id == self.id:
@@ -153,7 +174,7 @@ class LiveFeed:
 
     def start(self):
         if self.stream is not None:
-            self._subs.append(self.devices.subscribe(self.id, lambda b: self._post(self._on_block, b)))
+            self._subs.append(self.devices.subscribe(self.id, self._from_reader))
         self._subs.append(self.devices.add_status_listener(
             lambda did, status, message: did == self.id and self._post(self._on_status, did, status, message)))
         return self
@@ -182,6 +203,16 @@ class LiveFeed:
         return {"type": "hello", "device": self.device(), "decimation": k,
                 "display_hz": self.rate_hz() / k if self.kind == "imu" else None,
                 "caller": {"name": principal.name, "role": principal.role}}
+
+    def ready(self) -> bool:
+        """Whether :meth:`take_data` would make a message: some fixes, or at least one full group of k samples
+        (the rest waits for its group anyway, so waking the send loop for it would only cost CPU)."""
+        if not self.blocks:
+            return False
+        if self.kind != "imu":
+            return True
+        carried = len(self._carry[0]) if self._carry is not None else 0
+        return self.buffered + carried >= self.decimation()
 
     def take_data(self) -> dict | None:
         blocks = list(self.blocks)
@@ -219,7 +250,8 @@ class LiveFeed:
                 "missing": int(sum(b.missing for b in blocks)), "restarts": int(sum(len(b.restarts) for b in blocks)),
                 "discarded_bytes": int(sum(b.discarded_bytes for b in blocks)),
                 "timer_first": int(timer[0]), "timer_last": int(timer[n - 1]),
-                "host_time": float(max(b.host_time for b in blocks)), "sent_at": time.time()}
+                "host_time": float(max(b.host_time for b in blocks)), "rx_time": self._rx_time,
+                "fanout_time": self._fanout_time, "sent_at": time.time()}
 
     def measured_rate(self, count: int, now: float) -> float | None:
         """Records per second over the last :data:`RATE_WINDOW_S` (None until it spans
@@ -317,10 +349,12 @@ async def _send_loop(websocket: WebSocket, feed: LiveFeed):
             if device is None:  # removed from the workbench (DELETE /api/devices/{id})
                 await websocket.close(code=4410, reason="the device was disconnected from the workbench")
                 return
-        if feed.blocks:
+        if feed.ready():
+            # Woken by the block that completed a display point; wait only if the last message was less than
+            # 1 / MAX_MESSAGES_HZ ago (more blocks join this message meanwhile).
             gap = last_send + min_gap - loop.time()
             if gap > 0:
-                await asyncio.sleep(gap)  # more blocks may join this message meanwhile
+                await asyncio.sleep(gap)
             msg = feed.take_data()
             if msg is not None:
                 await websocket.send_text(_dumps(msg))
