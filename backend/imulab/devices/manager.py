@@ -48,8 +48,11 @@ log = logging.getLogger(__name__)
 
 #: Device statuses. "disconnected": the port is gone, retrying; "error": the port
 #: answers wrongly (timeout, baud, model), retrying more slowly; "stopped": closed.
-#: IMU reading granularity (s): a record's wait in the reader before it is handed out (was 25 ms, issue 14).
-BLOCK_S = 0.010
+#: IMU reading granularity (s): a record's wait in the reader before it is handed out. 10 ms was tried
+#: (issue 14): p95 at 8 live units under load fell from ~0.4-0.7 s to ~0.1-0.17 s, but the server's CPU
+#: per unit doubled (2.5x the blocks: the batches' readers, the recorders and a station's notifications
+#: per block too), so 25 ms stays until the blocks are handed over by count as well as by time.
+BLOCK_S = 0.025
 STATUSES = ("connecting", "streaming", "disconnected", "error", "stopped", "ready")
 
 
@@ -152,8 +155,7 @@ class ImuStream(_Worker):
         Onboard filter window to set (None keeps it).
     block_s : float
         Reading granularity: a block holds the records decoded within about block_s, so a record waits
-        up to block_s in the reader (10 ms: two records at 200 Hz; the WebSocket's message batching, not
-        the block, keeps the per-record work down).
+        up to block_s in the reader (25 ms: five records at 200 Hz; see BLOCK_S).
     reconnect_s : float
         Delay between reconnect attempts while the port is gone.
     temperature_hz : float
