@@ -14,6 +14,7 @@ import re
 
 import numpy as np
 import pytest
+from playwright.sync_api import expect
 
 from imulab.core import sim
 
@@ -36,6 +37,29 @@ def _create_calibration(server) -> dict:
                    json={"rate_hz": 100, "units": "m/s^2", "faces": {k: np.asarray(v).tolist() for k, v in faces.items()}})
         assert r.status_code == 201, r.text
         return r.json()
+
+
+def _kalibr_from_the_shortest_record(page, server):
+    """Issue 15 "the Kalibr export error asks for an hour and then accepts 3 minutes": without a noise analysis
+    the refusal asks for none of a given length, and a record of the fewest samples an analysis takes
+    (analyses.service.MIN_SAMPLES) then gives the file."""
+    from imulab.app.analyses.service import MIN_SAMPLES
+
+    page.select_option("#export-format", "kalibr")
+    page.locator('[data-testid="export"]').click()
+    status = page.locator(".export-status")
+    expect(status).to_contain_text("Any static record gives the file")
+    assert "/api/" not in status.inner_text() and "an hour or more first" not in status.inner_text()
+    a, g = sim.static_capture(sim.ImuModel.gx3_25(SEED), sim.face_attitude("-z"), 100.0, MIN_SAMPLES / 100.0,
+                              np.random.default_rng(SEED))
+    assert len(a) == MIN_SAMPLES
+    with server.client() as c:
+        r = c.post(f"/api/units/{SERIAL}/noise-analyses", json={"rate_hz": 100.0, "samples": np.hstack([a, g]).tolist()})
+        assert r.status_code == 201, r.text
+    with page.expect_download() as dl:
+        page.locator('[data-testid="export"]').click()
+    assert dl.value.suggested_filename.endswith(".yaml")
+    assert "update_rate: 100" in open(dl.value.path(), encoding="utf-8").read()
 
 
 def _context(browser, server, token):
@@ -147,10 +171,13 @@ def test_technician_finds_the_calibration_the_api_created(live_server, browser):
     assert re.fullmatch(rf"{re.escape(SERIAL)}-accel-r{cal['revision']}\.json", download.suggested_filename)
     exported = json.loads(open(download.path(), encoding="utf-8").read())
     assert exported["id"] == cal["id"] and exported["model"]["scale"] == cal["scale"]
+    _kalibr_from_the_shortest_record(page, live_server)
 
     page.screenshot(path=SCREENSHOT, full_page=True)
     assert seen["external"] == [], f"the page asked outside the server: {seen['external']}"
-    assert seen["errors"] == [], f"errors in the page: {seen['errors']}"
+    # The browser logs the 422 of the Kalibr file asked before any noise analysis itself; anything else is a fault.
+    errors = [e for e in seen["errors"] if "status of 422" not in e]
+    assert errors == [], f"errors in the page: {errors}"
     ctx.close()
 
 
@@ -238,7 +265,8 @@ CONTRAST = """(sel) => [...document.querySelectorAll(sel)].map((el) => {
 
 def test_certificate_buttons_are_readable(live_server, browser):
     """Issue 15 "the certificate HTML/PDF buttons are nearly invisible on light backgrounds": their words
-    stand out from their background (WCAG AA, 4.5:1); they are buttons, edged against the card around them,
+    stand out from their background (WCAG AA, 4.5:1); they are buttons, edged against the card around them
+    (WCAG 1.4.11: a control's boundary at 3:1; the grey edge was 1.66:1),
     of a size to aim at (WCAG 2.5.8: 24 px), named in words (they were two small links "HTML", "PDF")."""
     cal = _create_calibration(live_server)
     ctx = _context(browser, live_server, live_server.token)
@@ -249,6 +277,6 @@ def test_certificate_buttons_are_readable(live_server, browser):
     buttons = page.evaluate(CONTRAST, "[data-testid^=certificate-]")
     assert [b["label"] for b in buttons] == ["Certificate (HTML)", "Certificate (PDF)"], buttons
     for b in buttons:
-        assert b["text"] >= 4.5 and b["edge"] >= 1.5 and b["height"] >= 24, b
+        assert b["text"] >= 4.5 and b["edge"] >= 3.0 and b["height"] >= 24, b
     assert seen["errors"] == [] and seen["external"] == []
     ctx.close()

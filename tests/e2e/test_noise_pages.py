@@ -17,6 +17,8 @@ import math
 
 import numpy as np
 import pytest
+import yaml
+from playwright.sync_api import expect
 from scipy import signal as sps
 
 from imulab.core import sim
@@ -37,11 +39,11 @@ FACTOR = {"accel": 1000.0 / G0, "gyro": 180.0 / math.pi * 3600.0}
 STUDY_WAVELETS = ["db1", "db4", "db8", "sym1", "sym4", "sym8", "sym10", "coif3", "bior3.5"]
 
 
-def _write_record(path, seconds: float, seed: int = SEED) -> int:
+def _write_record(path, seconds: float, seed: int = SEED, fs: float = FS) -> int:
     """A static record (unit level and at rest) as `imulab capture` writes it: t,ax,ay,az,gx,gy,gz."""
     rng = np.random.default_rng(seed)
-    a, g = sim.static_capture(sim.ImuModel.gx3_25(seed), sim.face_attitude("-z"), FS, seconds, rng)
-    t = np.arange(len(a)) / FS
+    a, g = sim.static_capture(sim.ImuModel.gx3_25(seed), sim.face_attitude("-z"), fs, seconds, rng)
+    t = np.arange(len(a)) / fs
     np.savetxt(path, np.column_stack([t, a, g]), fmt=["%.6f"] + ["%.9g"] * 6, delimiter=",",
                header="t,ax,ay,az,gx,gy,gz", comments="")
     return len(a)
@@ -53,12 +55,16 @@ def _create_unit(server):
         assert r.status_code == 201, r.text
 
 
-def _upload(page, base_url, path):
+def _choose(page, base_url, path):
     page.goto(f"{base_url}/#/noise")
     page.wait_for_selector(f'#noise-unit option[value="{SERIAL}"]', state="attached")
     page.select_option("#noise-unit", SERIAL)
     page.set_input_files("#noise-file", str(path))
     page.wait_for_selector('[data-testid="file-info"] .nz-file-summary', timeout=15_000)
+
+
+def _upload(page, base_url, path):
+    _choose(page, base_url, path)
     # The rate comes from the t column (median step 0.01 s), the units from |a| at rest.
     assert page.input_value("#noise-rate") == "100"
     assert page.input_value("#noise-accel-units") == "m/s^2"
@@ -134,6 +140,10 @@ def test_noise_analysis_page_shows_the_api_numbers(live_server, browser, tmp_pat
         page.locator('[data-testid="export-kalibr"]').click()
     assert dl.value.suggested_filename == f"{SERIAL}-imu.yaml"
     assert open(dl.value.path(), encoding="utf-8").read() == kalibr
+    # Issue 15 "finished_at before created_at": the page's start and finish (to the ms in their datetime).
+    started = page.locator(".page-head .meta time").get_attribute("datetime")
+    finished = page.locator('[data-testid="record"] time').get_attribute("datetime")
+    assert started <= finished, (started, finished)
 
     page.evaluate("document.activeElement.blur()")
     page.screenshot(path=SCREENSHOT_NOISE, full_page=True)
@@ -148,9 +158,40 @@ def test_noise_analysis_page_shows_the_api_numbers(live_server, browser, tmp_pat
     assert "/api/" not in page.locator("main").inner_text()
     row.locator("a").click()
     page.wait_for_url(f"**/#/noise/{aid}")
+
+    _shortest_record_gives_a_kalibr_file(page, live_server.base_url, tmp_path)
     assert seen["external"] == [], f"the page asked outside the server: {seen['external']}"
-    assert seen["errors"] == [], f"errors in the page: {seen['errors']}"
+    # The browser logs the 422 of the record below the minimum itself; anything else is a fault.
+    errors = [e for e in seen["errors"] if "status of 422" not in e]
+    assert errors == [], f"errors in the page: {errors}"
     ctx.close()
+
+
+def _shortest_record_gives_a_kalibr_file(page, base_url, tmp_path):
+    """Issue 15: a record one sample short of the minimum is refused with the minimum enforced, in words; one of
+    the minimum length is analysed and gives a Kalibr file, whose update_rate is the nominal 200 Hz of a 200 Hz
+    stream whose clock measured 199.681 Hz (it used to be 199.681)."""
+    from imulab.app.analyses.service import MIN_SAMPLES
+
+    fs = 199.681
+    for n, status in ((MIN_SAMPLES - 1, 422), (MIN_SAMPLES, 201)):
+        csv = tmp_path / f"short-{n}.csv"
+        assert _write_record(csv, n / fs, seed=SEED + 2, fs=fs) == n
+        _choose(page, base_url, csv)
+        page.fill("#noise-rate", f"{fs}")
+        with page.expect_response(lambda r: r.url.endswith(f"/api/units/{SERIAL}/noise-analyses")) as posted:
+            page.locator('[data-testid="run-analysis"]').click()
+        assert posted.value.status == status, posted.value.text()[:300]
+        # The refusal (still on the form) names the minimum that the record just above it met.
+        if status == 422:
+            expect(page.locator("main")).to_contain_text(f"at least {MIN_SAMPLES}")
+            assert "/api/" not in page.locator("main").inner_text()
+    page.wait_for_url("**/#/noise/*")
+    page.locator('[data-testid="export-kalibr"]').wait_for()
+    with page.expect_download(timeout=10_000) as dl:
+        page.locator('[data-testid="export-kalibr"]').click()
+    text = open(dl.value.path(), encoding="utf-8").read()
+    assert yaml.safe_load(text)["update_rate"] == 200 and "at 199.681 Hz" in text, text
 
 
 def test_long_record_shows_the_job_progress_then_the_result(live_server, browser, tmp_path):

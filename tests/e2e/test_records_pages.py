@@ -13,6 +13,8 @@
 from __future__ import annotations
 
 import json
+import re
+from datetime import timedelta
 
 import httpx
 import uuid
@@ -20,6 +22,7 @@ import uuid
 import numpy as np
 import pytest
 
+from imulab.app.lab.service import DEFAULT_RECALIBRATION_DAYS
 from imulab.core import sim
 
 from .test_browser import _watch
@@ -30,6 +33,8 @@ FS, SECONDS = 100.0, 2.0
 MODEL = "3DM-GX3-25"
 SUP_USER, SUP_PASSWORD = "sam", "a long supervisor passphrase"
 SHOTS = "/tmp/imulab-records-{}.png"
+#: How long ago the approved draft is dated: more than the lab's default interval (365 days).
+OVERDUE_AGE_DAYS = 400
 
 
 def _token(url: str, role: str, name: str) -> str:
@@ -44,6 +49,23 @@ def _token(url: str, role: str, name: str) -> str:
     finally:
         engine.dispose()
     return token
+
+
+def _backdate(url: str, calibration_id: int, *, days: int) -> None:
+    """Move a draft calibration's date ``days`` back (before its approval signs it), straight in the database."""
+    import sqlalchemy as sa
+
+    from imulab.app.calibrations.models import Calibration
+    from imulab.app.db import make_engine, make_sessionmaker, utcnow
+
+    engine = make_engine(url)
+    try:
+        with make_sessionmaker(engine)() as s:
+            s.execute(sa.update(Calibration).where(Calibration.id == calibration_id)
+                      .values(created_at=utcnow() - timedelta(days=days)))
+            s.commit()
+    finally:
+        engine.dispose()
 
 
 def _admin_token(url: str) -> str:
@@ -88,6 +110,7 @@ def test_supervisor_signs_in_with_a_password_and_approves(live_server, browser, 
         assert c.post("/api/units", json={"serial": serial, "model": MODEL}).status_code == 201
         cal = _calibrate(c, serial, seed=7)
     assert cal["status"] == "draft"
+    _backdate(fresh_database, cal["id"], days=OVERDUE_AGE_DAYS)  # calibrated long ago: overdue once approved
 
     ctx, page, seen = _new_page(browser, live_server)
     page.goto(f"{live_server.base_url}/#/calibrations/{cal['id']}")
@@ -143,6 +166,14 @@ def test_supervisor_signs_in_with_a_password_and_approves(live_server, browser, 
     audit = page.locator('[data-testid="audit-table"]').inner_text()
     assert "Calibration approve" in audit and "Calibration annotate" in audit and SUP_USER in audit
     page.screenshot(path=SHOTS.format("unit"), full_page=True)
+
+    # Issue 15 due dates: calibrated more than the model's interval ago, the unit is listed as overdue, in words.
+    page.goto(f"{live_server.base_url}/#/units")
+    row = page.locator(f'[data-testid="due-table"] tr[data-serial="{serial}"]')
+    row.wait_for()
+    cells = row.locator("td").all_inner_texts()
+    late = OVERDUE_AGE_DAYS - DEFAULT_RECALIBRATION_DAYS  # 35 days (36 once the clock has moved on)
+    assert cells[1] == "Overdue" and re.search(rf"\((?:{late}|{late + 1}) days ago\)", cells[2]), cells
 
     # Signing out ends the session: the box comes back, a reload stays signed out.
     page.get_by_role("button", name="Sign out").click()

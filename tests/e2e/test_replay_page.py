@@ -113,6 +113,35 @@ def _assert_drift(page, res):
             assert abs(float(text) - d[field]) <= 0.5 * 10.0**-decimals * (1 + 1e-9), (key, field, text, d[field])
 
 
+def _assert_started_before_finished(page):
+    """Issue 15 "finished_at before created_at": the page head's start and finish (to the ms in their datetime)."""
+    started, finished = page.locator(".page-head .meta time").evaluate_all("els => els.map(e => e.dateTime)")
+    assert started <= finished, (started, finished)
+
+
+def _heading_in_words(page, live_server, drive):
+    """Issue 15 "predicted heading error 401.1 deg": the drive replayed without its heading (MEMS gyros), the
+    replay checks whether gyrocompassing could find it; the replay page says so in words, and never quotes a
+    heading error beyond a half turn (an error of more than 180 deg is no heading at all)."""
+    body = drive.to_request()  # no initial yaw: heading "auto"
+    body.update(name="E2E drive without a heading")  # not a link named NAME
+    with live_server.client() as c:
+        r = c.post("/api/replays", json=body, timeout=STARTUP_S)
+        assert r.status_code == 201, r.text
+        rid = r.json()["id"]
+        checks = c.get(f"/api/replays/{rid}", params={"max_points": 100}).json()["checks"]
+    (check,) = [k for k in checks if k["name"] == "gyrocompass_feasible"]
+    page.goto(f"{live_server.base_url}/#/replays/{rid}")
+    detail = page.locator('[data-testid="check"][data-name="gyrocompass_feasible"] .detail')
+    detail.wait_for(timeout=20_000)
+    text = detail.inner_text()
+    quoted = [float(v) for v in re.findall(r"heading error ([\d.]+) deg", text)]
+    assert all(v <= 180 for v in quoted), text
+    if check["value"] > 180:  # a MEMS gyro's bias swamps Earth's rate
+        assert not quoted and "cannot sense Earth's rate" in text, text
+    _assert_started_before_finished(page)
+
+
 def _study_page(page, live_server, res):
     """The posted simulated drive: list -> replay page, figures and drift table."""
     assert set(res["variants"]) == {"raw", "denoised", "denoised_mounting"} and res["truth"]
@@ -129,6 +158,7 @@ def _study_page(page, live_server, res):
     page.wait_for_selector('[data-testid="drift-table"]')
     assert page.evaluate("location.hash") == f"#/replays/{res['id']}"
     assert page.locator('[data-testid="replay-name"]').inner_text() == NAME
+    _assert_started_before_finished(page)
 
     # Trajectories: the study's lines, the GPS fixes and the truth, at the API's coordinates.
     traj = _figure(page, "trajectory-figure")
@@ -320,6 +350,7 @@ def test_replay_pages(live_server, browser, tmp_path):
     page = ctx.new_page()
     seen = _watch(page, live_server.base_url)
 
+    _heading_in_words(page, live_server, short)
     _study_page(page, live_server, res)
     _upload(page, live_server, tmp_path, short, long, files, seen)
 
