@@ -119,10 +119,12 @@ def _assert_started_before_finished(page):
     assert started <= finished, (started, finished)
 
 
-def _heading_in_words(page, live_server, drive):
-    """Issue 15 "predicted heading error 401.1 deg": the drive replayed without its heading (MEMS gyros), the
-    replay checks whether gyrocompassing could find it; the replay page says so in words, and never quotes a
-    heading error beyond a half turn (an error of more than 180 deg is no heading at all)."""
+def _heading_in_words(page, live_server):
+    """Issue 15 "predicted heading error 401.1 deg": a drive of commercial MEMS gyros (the demo drives' grade)
+    replayed without its heading, the replay checks whether gyrocompassing could find it; the replay page says
+    it cannot in words, and quotes no heading error beyond a half turn (that is no heading at all)."""
+    segs = [drives.Segment(20.0), drives.Segment(10.0, accel=1.5), drives.Segment(15.0)]
+    drive = drives.simulate_drive(segs, fs=50.0, seed=1, yaw_deg=30.0, grade="commercial")  # 315 deg: no heading
     body = drive.to_request()  # no initial yaw: heading "auto"
     body.update(name="E2E drive without a heading")  # not a link named NAME
     with live_server.client() as c:
@@ -137,8 +139,8 @@ def _heading_in_words(page, live_server, drive):
     text = detail.inner_text()
     quoted = [float(v) for v in re.findall(r"heading error ([\d.]+) deg", text)]
     assert all(v <= 180 for v in quoted), text
-    if check["value"] > 180:  # a MEMS gyro's bias swamps Earth's rate
-        assert not quoted and "cannot sense Earth's rate" in text, text
+    assert check["value"] > 180 and not check["passed"], check  # the gyros' bias swamps Earth's rate
+    assert not quoted and "cannot sense Earth's rate" in text, text
     _assert_started_before_finished(page)
 
 
@@ -350,7 +352,7 @@ def test_replay_pages(live_server, browser, tmp_path):
     page = ctx.new_page()
     seen = _watch(page, live_server.base_url)
 
-    _heading_in_words(page, live_server, short)
+    _heading_in_words(page, live_server)
     _study_page(page, live_server, res)
     _upload(page, live_server, tmp_path, short, long, files, seen)
 
