@@ -113,6 +113,37 @@ def _assert_drift(page, res):
             assert abs(float(text) - d[field]) <= 0.5 * 10.0**-decimals * (1 + 1e-9), (key, field, text, d[field])
 
 
+def _assert_started_before_finished(page):
+    """Issue 15 "finished_at before created_at": the page head's start and finish (to the ms in their datetime)."""
+    started, finished = page.locator(".page-head .meta time").evaluate_all("els => els.map(e => e.dateTime)")
+    assert started <= finished, (started, finished)
+
+
+def _heading_in_words(page, live_server):
+    """Issue 15 "predicted heading error 401.1 deg": a drive of commercial MEMS gyros (the demo drives' grade)
+    replayed without its heading, the replay checks whether gyrocompassing could find it; the replay page says
+    it cannot in words, and quotes no heading error beyond a half turn (that is no heading at all)."""
+    segs = [drives.Segment(20.0), drives.Segment(10.0, accel=1.5), drives.Segment(15.0)]
+    drive = drives.simulate_drive(segs, fs=50.0, seed=1, yaw_deg=30.0, grade="commercial")  # 315 deg: no heading
+    body = drive.to_request()  # no initial yaw: heading "auto"
+    body.update(name="E2E drive without a heading")  # not a link named NAME
+    with live_server.client() as c:
+        r = c.post("/api/replays", json=body, timeout=STARTUP_S)
+        assert r.status_code == 201, r.text
+        rid = r.json()["id"]
+        checks = c.get(f"/api/replays/{rid}", params={"max_points": 100}).json()["checks"]
+    (check,) = [k for k in checks if k["name"] == "gyrocompass_feasible"]
+    page.goto(f"{live_server.base_url}/#/replays/{rid}")
+    detail = page.locator('[data-testid="check"][data-name="gyrocompass_feasible"] .detail')
+    detail.wait_for(timeout=20_000)
+    text = detail.inner_text()
+    quoted = [float(v) for v in re.findall(r"heading error ([\d.]+) deg", text)]
+    assert all(v <= 180 for v in quoted), text
+    assert check["value"] > 180 and not check["passed"], check  # the gyros' bias swamps Earth's rate
+    assert not quoted and "cannot sense Earth's rate" in text, text
+    _assert_started_before_finished(page)
+
+
 def _study_page(page, live_server, res):
     """The posted simulated drive: list -> replay page, figures and drift table."""
     assert set(res["variants"]) == {"raw", "denoised", "denoised_mounting"} and res["truth"]
@@ -129,6 +160,7 @@ def _study_page(page, live_server, res):
     page.wait_for_selector('[data-testid="drift-table"]')
     assert page.evaluate("location.hash") == f"#/replays/{res['id']}"
     assert page.locator('[data-testid="replay-name"]').inner_text() == NAME
+    _assert_started_before_finished(page)
 
     # Trajectories: the study's lines, the GPS fixes and the truth, at the API's coordinates.
     traj = _figure(page, "trajectory-figure")
@@ -320,6 +352,7 @@ def test_replay_pages(live_server, browser, tmp_path):
     page = ctx.new_page()
     seen = _watch(page, live_server.base_url)
 
+    _heading_in_words(page, live_server)
     _study_page(page, live_server, res)
     _upload(page, live_server, tmp_path, short, long, files, seen)
 
