@@ -278,5 +278,10 @@ def test_certificate_buttons_are_readable(live_server, browser):
     assert [b["label"] for b in buttons] == ["Certificate (HTML)", "Certificate (PDF)"], buttons
     for b in buttons:
         assert b["text"] >= 4.5 and b["edge"] >= 3.0 and b["height"] >= 24, b
+    # The text fields a technician types into are controls too: the same 3:1 edge (they were 1.8:1).
+    page.goto(f"{live_server.base_url}/#/units")
+    page.wait_for_selector("#unit-filter")
+    fields = page.evaluate(CONTRAST, "#unit-serial, #unit-model, #unit-filter")
+    assert len(fields) == 3 and all(f["edge"] >= 3.0 for f in fields), fields
     assert seen["errors"] == [] and seen["external"] == []
     ctx.close()
