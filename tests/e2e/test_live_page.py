@@ -9,6 +9,7 @@ as the API reports it, and disconnect a device.
 
 from __future__ import annotations
 
+import re
 
 import pytest
 
@@ -68,6 +69,14 @@ def test_live_page_lists_devices_and_streams_the_imu(simulated_server, browser):
                            timeout=5_000)
     stats = page.locator('[data-testid="live-stats"]').inner_text()
     assert "set 200 Hz" in stats and "gaps 0" in stats and "discarded 0 B" in stats
+    # Issue 15's "measured rate shown as 0.0, - or 210.7 Hz": a number, near the set rate. The page counts
+    # records over >= 2 s of wall time (RATE_MIN_SPAN_S); blocks read up to ~0.2 s late at either end of
+    # that span (a loaded machine) move the count by at most 2 x 0.2 s x 200 Hz = 80 of 400: +-20 %.
+    page.wait_for_function("() => /[0-9] Hz measured/.test(document.querySelector('[data-testid=live-stats]')"
+                           ".textContent)", timeout=10_000)  # a dash until the span is 2 s
+    stats = page.locator('[data-testid="live-stats"]').inner_text()
+    measured = float(re.search(r"([0-9.]+) Hz measured", stats).group(1))
+    assert 160.0 <= measured <= 240.0, stats
     assert page.locator('[data-testid="live-status"]').inner_text() == "streaming"
 
     # The simulator's truth, as the API reports it (mg, 3 decimals).
