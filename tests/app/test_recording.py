@@ -26,6 +26,7 @@ import sqlalchemy as sa
 
 from imulab.app.db import make_engine, make_sessionmaker, upgrade
 from tests.conftest import empty_database
+from tests.e2e.conftest import STARTUP_S
 
 FS = 200.0
 #: Liveness bound of every wait below (a condition, not a speed: the wait ends as soon as it holds).
@@ -293,7 +294,7 @@ def _serve(url: str, tmp_path, log_name: str):
                             env=env, cwd=tmp_path)
     out.close()
     base = f"http://127.0.0.1:{port}"
-    end = time.monotonic() + 60
+    end = time.monotonic() + STARTUP_S  # the imports alone took > 60 s at load 22 on 2 cores (5 s quiet)
     while True:
         assert proc.poll() is None, (tmp_path / log_name).read_text()[-3000:]
         try:
