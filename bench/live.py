@@ -38,9 +38,9 @@ the port pump, decoded block, in the connection's event loop (after the hub's
 fan-out), message sent, client's receipt.
 
 Issue 14 asks for 32 units at 200 Hz: 0 records lost, p95 <= 50 ms, server
-CPU reported. The lead's command: ``.venv/bin/python bench/live.py --server
---units 32 --seconds 60``. For a before/after in one window, run main's tree the
-same way right before or after (``PYTHONPATH=/work/main/backend``).
+CPU reported: ``.venv/bin/python bench/live.py --server --units 32 --seconds 60``.
+For a before/after in one window, run another checkout's tree the same way right
+before or after (``PYTHONPATH=<that checkout>/backend``).
 
 Run: .venv/bin/python bench/live.py [--units 8] [--seconds 60] [--rate 200] [--server]
 """
