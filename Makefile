@@ -13,7 +13,7 @@ SHELL   := /bin/bash
 .PHONY: setup run test test-sqlite test-postgres bench chromium postgres clean
 
 KERNELS := backend/imulab/core/allan.py backend/imulab/core/nav.py backend/imulab/devices/gx3.py backend/imulab/core/fastcsv.py \
-           backend/imulab/core/fusion.py backend/imulab/core/fastjson.py
+           backend/imulab/core/fusion.py backend/imulab/core/fastjson.py backend/imulab/core/decimal_scan.py
 WARM    := $(VENV)/.warm
 
 setup: $(STAMP) $(WARM)

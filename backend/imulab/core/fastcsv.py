@@ -22,6 +22,8 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from .decimal_scan import exponent
+
 __all__ = ["parse_rows", "warm_up"]
 
 #: 10^0 .. 10^22, every one an exact double.
@@ -83,21 +85,10 @@ def _parse(buf, width, out, slow):  # pragma: no cover - compiled
                     i += 1
             if digits == 0:
                 return row, _REFUSED, i, k
-            if i < n and (buf[i] == 101 or buf[i] == 69):  # e E
-                i += 1
-                eneg = False
-                if i < n and (buf[i] == 45 or buf[i] == 43):
-                    eneg = buf[i] == 45
-                    i += 1
-                x = 0
-                xd = 0
-                while i < n and 48 <= buf[i] <= 57 and xd < 5:
-                    x = x * 10 + (buf[i] - 48)
-                    xd += 1
-                    i += 1
-                if xd == 0 or (i < n and 48 <= buf[i] <= 57):
-                    return row, _REFUSED, i, k
-                e += -x if eneg else x
+            i, x, ok = exponent(buf, i, n)  # a huge exponent leaves the fast path below: float() reads it
+            if not ok:
+                return row, _REFUSED, i, k
+            e += x
             if m == 0:
                 out[row, col] = -0.0 if neg else 0.0
             elif sig <= 18 and m <= _MAX_EXACT and -22 <= e <= 22:

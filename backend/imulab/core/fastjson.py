@@ -26,6 +26,8 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from .decimal_scan import exponent
+
 __all__ = ["parse_matrix", "read_matrix", "warm_up"]
 
 _SMALLEST_Q, _LARGEST_Q = -342, 308
@@ -187,20 +189,10 @@ def _number(buf, i, n, out, bits, k, p5):  # pragma: no cover - compiled
             else:
                 sig += 1
             i += 1
-    if i < n and (buf[i] == 101 or buf[i] == 69):  # e E
-        i += 1
-        eneg = False
-        if i < n and (buf[i] == 45 or buf[i] == 43):
-            eneg = buf[i] == 45
-            i += 1
-        if i >= n or not 48 <= buf[i] <= 57:
-            return -1
-        x = 0
-        while i < n and 48 <= buf[i] <= 57:
-            if x < 100000:
-                x = x * 10 + (buf[i] - 48)
-            i += 1
-        q += -x if eneg else x
+    i, x, ok = exponent(buf, i, n)
+    if not ok:
+        return -1
+    q += x
     if w == _U(0):
         out[k] = -0.0 if neg else 0.0
         return i
