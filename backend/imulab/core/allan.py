@@ -85,12 +85,32 @@ _BLOCK = 1024  # samples per block: every tau's three streams of a block stay in
 
 
 @numba.njit(cache=True, fastmath=True, nogil=True)
-def _block_sum(x, start, stop, shift):
-    """sum(x[start:stop] - shift); fastmath lets LLVM vectorise (reorder) it."""
+def _block_sum(x, shift):
+    """sum(x - shift) over a view; fastmath lets LLVM vectorise (reorder) it.
+
+    The loop runs over ``range(x.shape[0])`` of a view, not over ``range(start, stop)``
+    of the whole array: numba then knows the index is not negative and drops its
+    wrap-around select per load (which had turned the vector loads into scalar
+    loads and inserts).
+    """
     acc = 0.0
-    for i in range(start, stop):
+    for i in range(x.shape[0]):
         acc += x[i] - shift
     return acc
+
+
+@numba.njit(cache=True, nogil=True)
+def _running_into(x, out, mean, hi, lo):
+    """out[i] = hi + (lo + sum_{j<=i} (x_j - mean)) over views; returns the block's running sum.
+
+    On views for the same reason as :func:`_block_sum` (no wrap-around selects: 18 % less time
+    per sample at 1e7 samples, bit-identical). No fastmath: the caller's two-sum needs IEEE order.
+    """
+    local = 0.0
+    for i in range(x.shape[0]):
+        local += x[i] - mean
+        out[i] = hi + (lo + local)
+    return local
 
 
 @numba.njit(cache=True, nogil=True)
@@ -112,7 +132,7 @@ def _phase_into(x, out, block):
     s = 0.0
     c = 0.0
     for start in range(0, n, block):
-        v = _block_sum(x, start, min(start + block, n), 0.0)
+        v = _block_sum(x[start:min(start + block, n)], 0.0)
         t = s + v
         if abs(s) >= abs(v):
             c += (s - t) + v
@@ -125,10 +145,8 @@ def _phase_into(x, out, block):
     hi = 0.0
     lo = 0.0
     for start in range(0, n, block):
-        local = 0.0
-        for i in range(start, min(start + block, n)):
-            local += x[i] - mean
-            out[i + 1] = hi + (lo + local)
+        stop = min(start + block, n)
+        local = _running_into(x[start:stop], out[start + 1:stop + 1], mean, hi, lo)
         t = hi + local  # two-sum: hi + local = t + err exactly
         bb = t - hi
         lo += (hi - (t - bb)) + (local - bb)
