@@ -256,7 +256,11 @@ def test_kernels_load_from_the_disk_cache_in_a_new_process(tmp_path):
         "x = np.random.default_rng(0).standard_normal(1000)\n"
         "allan.allan_deviation(x, 10.0)\n"
         "allan.allan_deviation(np.column_stack([x, x]), 10.0, 'all').adev_hi\n"
-        "ks = (allan._phase_into, allan._second_difference_sums_serial, allan._tau_groups, allan._edf_mid)\n"
+        "allan._cores_free = lambda: True  # the threaded kernels too\n"
+        "allan._PARALLEL_MIN_TERMS = 0\n"
+        "allan.allan_deviation(x, 10.0, 'all'); allan.allan_deviation(x, 10.0)\n"
+        "ks = (allan._phase_into, allan._second_difference_sums_serial, allan._tau_groups, allan._edf_mid,\n"
+        "      allan._second_difference_sums, allan._second_difference_sums_split, allan._group_cuts)\n"
         "print(json.dumps([[sum(k.stats.cache_hits.values()), sum(k.stats.cache_misses.values())] for k in ks]))\n"
     )
     out = subprocess.run([sys.executable, "-c", code], env=env, check=True, capture_output=True, text=True,
@@ -288,5 +292,11 @@ def test_threaded_and_serial_kernels_equal_the_direct_sums(n, taus):
     allan._second_difference_sums(phase, ms, gstart, gsize, allan._BLOCK, threaded)
     serial = np.zeros((1, ms.size))
     allan._second_difference_sums_serial(phase, ms, gstart, gsize, allan._BLOCK, serial)
+    split = np.zeros(ms.size)
+    cuts = allan._group_cuts(ms, gstart, gsize, n + 1, 8)
+    assert cuts[0] == 0 and cuts[-1] == gstart.size and np.all(np.diff(cuts) >= 0)
+    allan._second_difference_sums_split(phase, ms, gstart, gsize, cuts, allan._BLOCK, split)
     np.testing.assert_allclose(threaded.sum(axis=0), direct, rtol=1e-13, atol=0)
     np.testing.assert_allclose(serial[0], direct, rtol=1e-13, atol=0)
+    # Tau ranges own their taus' sums: the same terms in the same order as on one thread.
+    np.testing.assert_array_equal(split, serial[0])

@@ -335,6 +335,49 @@ def _second_difference_sums(phase, ms, gstart, gsize, block, partial):
 
 
 @numba.njit(cache=True, nogil=True)
+def _group_cuts(ms, gstart, gsize, big, ntask):
+    """Cut the groups into ``ntask`` contiguous ranges of about equal work (terms N - 2m summed over
+    their taus): ``cuts[t] .. cuts[t + 1]`` are task t's groups (a task may be empty)."""
+    ng = gstart.shape[0]
+    work = np.empty(ng + 1)
+    work[0] = 0.0
+    for g in range(ng):
+        w = 0.0
+        for q in range(gstart[g], gstart[g] + gsize[g]):
+            w += big - 2.0 * ms[q]
+        work[g + 1] = work[g] + w
+    cuts = np.empty(ntask + 1, np.int64)
+    g = 0
+    for t in range(ntask + 1):
+        target = work[ng] * t / ntask
+        while g < ng and work[g] < target:
+            g += 1
+        cuts[t] = g
+    cuts[ntask] = ng
+    return cuts
+
+
+@numba.njit(cache=True, parallel=True, nogil=True)
+def _second_difference_sums_split(phase, ms, gstart, gsize, cuts, block, acc):
+    """The sums of :func:`_second_difference_sums` into one row ``acc``, for long tau lists.
+
+    The tasks own disjoint tau ranges (``cuts`` from :func:`_group_cuts`, about equal work) and
+    write only their own taus' entries of ``acc``: no per-chunk rows of sums (for an "all"
+    list those rows were 0.5x the input each, which broke the 2x memory bound when threaded).
+    Each task streams the phase once for its taus (an "all" list's phase is in L2 at the sizes
+    where that list is affordable).
+    """
+    big = phase.shape[0]
+    for t in numba.prange(cuts.shape[0] - 1):
+        g0 = cuts[t]
+        g1 = cuts[t + 1]
+        if g1 > g0:
+            nb = (big - 2 * ms[gstart[g0]] + block - 1) // block
+            for b in range(nb):
+                _block_into(phase, ms, gstart[g0:g1], gsize[g0:g1], b * block, block, acc)
+
+
+@numba.njit(cache=True, nogil=True)
 def _second_difference_sums_serial(phase, ms, gstart, gsize, block, partial):
     """The same sums on the calling thread (small problems: no thread start-up)."""
     big = phase.shape[0]
@@ -426,6 +469,34 @@ def _alpha_from_curve(taus, adev, half_width, out):
 _PARALLEL_MIN_TERMS = 40_000_000
 
 
+def _sums_into(phase, ms, gstart, gsize, threaded, cuts, partial):
+    """partial[0] = the sums of squares of every tau of ``ms`` (eq. (11) numerators).
+
+    On the calling thread, or threaded: over tau ranges (``cuts``, long tau lists, one row)
+    or over blocks into the chunk rows of ``partial``, which are then added into row 0.
+    """
+    partial[:] = 0.0
+    if not threaded:
+        _second_difference_sums_serial(phase, ms, gstart, gsize, _BLOCK, partial)
+        return
+    # Hand the tasks out one by one (dynamic schedule): robust on a busy machine.
+    # Set from Python: inside the kernel it would defeat caching.
+    previous = numba.set_parallel_chunksize(1)
+    try:
+        if cuts is not None:
+            _second_difference_sums_split(phase, ms, gstart, gsize, cuts, _BLOCK, partial[0])
+        else:
+            _second_difference_sums(phase, ms, gstart, gsize, _BLOCK, partial)
+    finally:
+        numba.set_parallel_chunksize(previous)
+    for c in range(1, partial.shape[0]):
+        partial[0] += partial[c]
+
+
+#: From this many taus on, threads own tau ranges (one row of sums) instead of blocks (a row each).
+_SPLIT_MIN_TAUS = 256
+
+
 def _cores_free() -> bool:
     """Whether the other cores are idle enough for the threaded kernel.
 
@@ -464,6 +535,8 @@ def warm_up(background: bool = False):
     gstart, gsize = _tau_groups(ms)
     _second_difference_sums(phase, ms, gstart, gsize, _BLOCK, np.zeros((2, ms.size)))
     _second_difference_sums_serial(phase, ms, gstart, gsize, _BLOCK, np.zeros((1, ms.size)))
+    cuts = _group_cuts(ms, gstart, gsize, phase.size, 2)
+    _second_difference_sums_split(phase, ms, gstart, gsize, cuts, _BLOCK, np.zeros(ms.size))
     return None
 
 
@@ -955,33 +1028,22 @@ def allan_deviation(x, fs, taus="octave", *, alpha="auto", confidence=ONE_SIGMA)
     k = cols.shape[1]
     gstart, gsize = _tau_groups(ms)
     # The large buffers: the phase (n + 1 points) and the result; the sums of squares are
-    # accumulated in the result's own column when one thread does it (a one-column record),
-    # else in per-chunk rows (four chunks per thread, never more rows than the record is long
-    # relative to the tau count: keeps "all" lists small).
+    # accumulated in the result's own column when one row of sums serves (one thread, or
+    # threads owning disjoint tau ranges for a long tau list) and the record has one column,
+    # else in per-chunk rows (four chunks per thread, a few taus each: octave, decade lists).
     adev = np.empty((len(ms), k))
     phase = np.empty(n + 1, dtype=np.float64)
     threaded = n * len(ms) >= _PARALLEL_MIN_TERMS and _cores_free()
-    nchunk = max(1, min(4 * numba.get_num_threads(), n // max(len(ms), 1))) if threaded else 1
+    split = threaded and len(ms) >= _SPLIT_MIN_TAUS
+    cuts = _group_cuts(ms, gstart, gsize, n + 1, 4 * numba.get_num_threads()) if split else None
+    nchunk = max(1, min(4 * numba.get_num_threads(), n // max(len(ms), 1))) if threaded and not split else 1
     partial = adev.reshape(1, -1) if nchunk == 1 and k == 1 else np.empty((nchunk, len(ms)))
     for j in range(k):
         # The phase kernel's sum of the column is the finiteness check (no pass of its own);
         # the element-wise scan runs only when that sum is not finite.
         if not np.isfinite(_phase_into(cols[:, j], phase, _BLOCK)):
             _check_finite(arr)
-        partial[:] = 0.0
-        if nchunk == 1:
-            _second_difference_sums_serial(phase, ms, gstart, gsize, _BLOCK, partial)
-        else:
-            # Hand the chunks out one by one (dynamic schedule): robust on a
-            # busy machine. Set from Python: inside the kernel it would defeat
-            # caching.
-            previous = numba.set_parallel_chunksize(1)
-            try:
-                _second_difference_sums(phase, ms, gstart, gsize, _BLOCK, partial)
-            finally:
-                numba.set_parallel_chunksize(previous)
-            for c in range(1, nchunk):
-                partial[0] += partial[c]
+        _sums_into(phase, ms, gstart, gsize, threaded, cuts, partial)
         _finish_into(partial[0], ms, n, adev[:, j])
     del phase, partial
 
