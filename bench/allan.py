@@ -3,8 +3,11 @@
 For white noise of 10^7 samples ("octave" and "decade" taus) and 10^5 samples
 ("all" taus: every m up to n/2; allantools needs O(n^2) for that list, hours
 at 10^7), prints the time of both per second of wall time and per second of
-CPU time (best of several runs; the kernel runs on one core unless the machine
-has a core free), the speed ratios, the largest relative difference of the
+CPU time (best of several runs) of imulab's kernel on one thread and, when numba
+has more, on all its threads (the mode allan_deviation picks when a core is free;
+both forced here, both printed; the one-thread figure is judged by CPU time, the
+threaded one by wall time, which only a quiet machine makes meaningful), the speed
+ratios, the largest relative difference of the
 deviations, and the peak traced memory of each relative to the input array
 (tracemalloc sees numpy's allocations; the kernels allocate only O(n / 1024)
 scratch besides the phase buffer). Then the first call of a fresh interpreter
@@ -54,30 +57,51 @@ def peak_ratio(fn, nbytes):
     return peak / nbytes
 
 
+def thread_modes():
+    """(label, cores free?) of the kernel's modes: one thread always; all of numba's threads, as
+    allan_deviation uses them when a core is free (allan._cores_free), if numba has more than one."""
+    modes = [("1 thread", False)]
+    if numba.get_num_threads() > 1:
+        modes.append((f"{numba.get_num_threads()} threads", True))
+    return modes
+
+
 def compare(n, taus, repeats_ours=3, repeats_theirs=1, label=None):
     x = np.random.default_rng(n).standard_normal(n) * 0.01 + 0.3  # rate noise with a bias
     load = os.getloadavg()[0]
+    t_at, c_at, at = best_time(lambda: allantools.oadev(x, rate=FS, data_type="freq", taus=taus), repeats_theirs)
+    m_at = peak_ratio(lambda: allantools.oadev(x, rate=FS, data_type="freq", taus=taus), x.nbytes) \
+        if n <= 10**6 else float("nan")
+    print(f"n = {n:>10,d}  taus = {label or taus:<6s} ({len(at[0])} taus), load average {load:.1f} at the start")
+    print(f"   allantools            {t_at * 1e3:9.1f} ms wall {c_at * 1e3:9.1f} ms CPU   peak memory {m_at:4.2f} x input"
+          "   (oadev, 1 thread: no EDF or interval)")
+    cores_free = allan._cores_free
+    try:
+        for mode, free in thread_modes():
+            allan._cores_free = lambda free=free: free  # the kernel's choice, forced both ways
+            compare_mode(x, taus, mode, at, t_at, c_at, repeats_ours)
+    finally:
+        allan._cores_free = cores_free
+
+
+def compare_mode(x, taus, mode, at, t_at, c_at, repeats_ours):
+    """One thread mode of imulab against the allantools figures measured in the same run."""
     t_ours, c_ours, ours = best_time(lambda: allan_deviation(x, FS, taus), repeats_ours)
     t_ci, c_ci, _ = best_time(lambda: allan_deviation(x, FS, taus).adev_hi, repeats_ours)
-    t_at, c_at, at = best_time(lambda: allantools.oadev(x, rate=FS, data_type="freq", taus=taus), repeats_theirs)
     assert np.array_equal(ours.taus, at[0])
     rel = float(np.max(np.abs(ours.adev / at[1] - 1.0)))
     m_ours = peak_ratio(lambda: allan_deviation(x, FS, taus), x.nbytes)
     m_ci = peak_ratio(lambda: allan_deviation(x, FS, taus).adev_hi, x.nbytes)
-    m_at = peak_ratio(lambda: allantools.oadev(x, rate=FS, data_type="freq", taus=taus), x.nbytes) \
-        if n <= 10**6 else float("nan")
-    load1 = os.getloadavg()[0]
-    # the kernel's threads in these runs: all of numba's only for a large problem with a core free (allan._cores_free)
-    threads = numba.get_num_threads() if n * len(ours.taus) >= allan._PARALLEL_MIN_TERMS and allan._cores_free() else 1
-    print(f"n = {n:>10,d}  taus = {label or taus:<6s} ({len(ours.taus)} taus), load average {load:.1f} .. {load1:.1f}, "
-          f"imulab kernel on {threads} thread(s) (allantools: 1)")
-    print(f"   imulab adev  {t_ours * 1e3:9.1f} ms wall {c_ours * 1e3:9.1f} ms CPU   peak memory {m_ours:4.2f} x input")
-    print(f"   imulab + CI  {t_ci * 1e3:9.1f} ms wall {c_ci * 1e3:9.1f} ms CPU   peak memory {m_ci:4.2f} x input"
+    # CPU time adds up the threads' time: with threads the wall-time ratio is the speed-up a caller sees.
+    bar = "CPU" if mode == "1 thread" else "wall"
+    ratio = (c_at / c_ours) if bar == "CPU" else (t_at / t_ours)
+    print(f"   imulab {mode:9s} adev {t_ours * 1e3:9.1f} ms wall {c_ours * 1e3:9.1f} ms CPU   "
+          f"peak memory {m_ours:4.2f} x input (load {os.getloadavg()[0]:.1f})")
+    print(f"   imulab {mode:9s} + CI {t_ci * 1e3:9.1f} ms wall {c_ci * 1e3:9.1f} ms CPU   peak memory {m_ci:4.2f} x input"
           "   (EDF and chi-squared interval too)")
-    print(f"   allantools   {t_at * 1e3:9.1f} ms wall {c_at * 1e3:9.1f} ms CPU   peak memory {m_at:4.2f} x input"
-          "   (oadev: no EDF or interval)")
-    print(f"   speed ratio adev {t_at / t_ours:6.1f} x wall, {c_at / c_ours:6.1f} x CPU (target >= 20); "
-          f"with CI {t_at / t_ci:6.1f} x wall, {c_at / c_ci:6.1f} x CPU   max |ours / allantools - 1| = {rel:.2e}")
+    print(f"   {mode}: speed ratio adev {t_at / t_ours:6.1f} x wall, {c_at / c_ours:6.1f} x CPU; "
+          f"with CI {t_at / t_ci:6.1f} x wall, {c_at / c_ci:6.1f} x CPU; by {bar} time {ratio:.1f} x: "
+          f"{'meets' if ratio >= 20 else 'misses'} the 20 x bar   max |ours / allantools - 1| = {rel:.2e}")
 
 
 FIRST = """

@@ -30,9 +30,12 @@ taus (m, 2m, 4m: octave lists, 1-2-4 of decade lists) is summed in one loop
 over its shared streams phase[i + k m] (the kernel is bound by loads: 5 for 3
 terms instead of 9), and a run of twelve consecutive taus (an "all" list) in one loop that
 loads phase[i] once for its twelve terms (25 loads for 12 terms, not 36; that list is
-compute-bound, its streams stay in L1); blocks are shared out over the threads (``prange``) when the problem is large (n x taus >= 4e7)
-and the machine has a core free, else computed on the calling thread. Sums of squares are accumulated per
-block.
+bound by loads (3 in 8 of its unaligned 4-double loads straddle two cache lines) and FMAs, its streams stay in L1);
+when the problem is large (n x taus >= 4e7) and the machine has a core free the work is shared out over
+the threads (``prange``): blocks for a short tau list (octave, decade: a row of sums per chunk), tau ranges
+of equal work for a long one (>= 256 taus, an "all" list: each range owns its taus' sums, so threads add
+no memory and give the one-thread result bit for bit), else it runs on the calling thread. Sums of
+squares are accumulated per block.
 ``bench/allan.py`` prints the speed and peak memory against allantools.
 
 Confidence
