@@ -24,7 +24,7 @@ copy of one column of the input. The phase is built with the mean removed
 first (as allantools does) from block sums whose running prefix is carried in
 double-double arithmetic, so its error stays at about one ulp of |S| and does
 not grow with n. The second differences of all taus are then fused block by
-block (1024 samples): each block is read from memory once for every tau and
+block (4096 samples): each block is read from memory once for every tau and
 the coinciding streams of an octave list hit the cache, and a run of doubling
 taus (m, 2m, 4m: octave lists, 1-2-4 of decade lists) is summed in one loop
 over its shared streams phase[i + k m] (the kernel is bound by loads: 5 for 3
@@ -84,7 +84,12 @@ _TAU_KEYWORDS = ("octave", "decade", "all")
 
 
 # --------------------------------------------------------------------------- kernels
-_BLOCK = 1024  # samples per block: every tau's three streams of a block stay in L1/L2
+_BLOCK = 1024  # samples per block of the phase kernel (the span of its short running sums)
+#: Samples per block of the second-difference sums: the streams of a block stay in L2 (5 streams x 32 KiB
+#: for a doubling triple). 4096 measured 11-13 % less CPU than 1024 for octave and decade lists at 1e7
+#: samples (fewer kernel calls and loop ends per tau; the far streams run longer between switches) and
+#: 1-2 % less for an "all" list at 1e5, whose three streams then come from L2 rather than L1.
+_SUM_BLOCK = 4096
 
 
 @numba.njit(cache=True, fastmath=True, nogil=True)
@@ -480,16 +485,16 @@ def _sums_into(phase, ms, gstart, gsize, threaded, cuts, partial):
     """
     partial[:] = 0.0
     if not threaded:
-        _second_difference_sums_serial(phase, ms, gstart, gsize, _BLOCK, partial)
+        _second_difference_sums_serial(phase, ms, gstart, gsize, _SUM_BLOCK, partial)
         return
     # Hand the tasks out one by one (dynamic schedule): robust on a busy machine.
     # Set from Python: inside the kernel it would defeat caching.
     previous = numba.set_parallel_chunksize(1)
     try:
         if cuts is not None:
-            _second_difference_sums_split(phase, ms, gstart, gsize, cuts, _BLOCK, partial[0])
+            _second_difference_sums_split(phase, ms, gstart, gsize, cuts, _SUM_BLOCK, partial[0])
         else:
-            _second_difference_sums(phase, ms, gstart, gsize, _BLOCK, partial)
+            _second_difference_sums(phase, ms, gstart, gsize, _SUM_BLOCK, partial)
     finally:
         numba.set_parallel_chunksize(previous)
     for c in range(1, partial.shape[0]):
@@ -536,10 +541,10 @@ def warm_up(background: bool = False):
     _phase_into(x, phase, _BLOCK)
     ms = np.array([1, 2, 4], dtype=np.int32)
     gstart, gsize = _tau_groups(ms)
-    _second_difference_sums(phase, ms, gstart, gsize, _BLOCK, np.zeros((2, ms.size)))
-    _second_difference_sums_serial(phase, ms, gstart, gsize, _BLOCK, np.zeros((1, ms.size)))
+    _second_difference_sums(phase, ms, gstart, gsize, _SUM_BLOCK, np.zeros((2, ms.size)))
+    _second_difference_sums_serial(phase, ms, gstart, gsize, _SUM_BLOCK, np.zeros((1, ms.size)))
     cuts = _group_cuts(ms, gstart, gsize, phase.size, 2)
-    _second_difference_sums_split(phase, ms, gstart, gsize, cuts, _BLOCK, np.zeros(ms.size))
+    _second_difference_sums_split(phase, ms, gstart, gsize, cuts, _SUM_BLOCK, np.zeros(ms.size))
     return None
 
 
