@@ -108,6 +108,29 @@ def _block_sum(x, shift):
 
 
 @numba.njit(cache=True, nogil=True)
+def _block_sum_strict(x, shift):
+    """sum(x - shift) over a view in a fixed order (four interleaved sums, no fastmath).
+
+    The offset of a block's running sum must not depend on how LLVM vectorised a reduction
+    (a contiguous and a strided column compile differently under fastmath): four independent
+    chains in IEEE order give the same bits for every layout and still overlap the add latency.
+    """
+    a0 = 0.0
+    a1 = 0.0
+    a2 = 0.0
+    a3 = 0.0
+    n4 = x.shape[0] - x.shape[0] % 4
+    for i in range(0, n4, 4):
+        a0 += x[i] - shift
+        a1 += x[i + 1] - shift
+        a2 += x[i + 2] - shift
+        a3 += x[i + 3] - shift
+    for i in range(n4, x.shape[0]):
+        a0 += x[i] - shift
+    return (a0 + a1) + (a2 + a3)
+
+
+@numba.njit(cache=True, nogil=True)
 def _running_into(x, out, mean, hi, lo):
     """out[i] = hi + (lo + sum_{j<=i} (x_j - mean)) over views; returns the block's running sum.
 
@@ -122,6 +145,32 @@ def _running_into(x, out, mean, hi, lo):
 
 
 @numba.njit(cache=True, nogil=True)
+def _running2_into(xa, oa, xb, ob, mean, ha, la, hb, lb):
+    """:func:`_running_into` of two blocks in one loop (offsets (ha, la) and (hb, lb)).
+
+    A running sum is a chain of dependent adds (one add's latency per sample); two
+    independent chains in one loop halve that bound. Returns both blocks' running sums.
+    """
+    a = 0.0
+    b = 0.0
+    for i in range(xa.shape[0]):
+        a += xa[i] - mean
+        oa[i] = ha + (la + a)
+        b += xb[i] - mean
+        ob[i] = hb + (lb + b)
+    return a, b
+
+
+@numba.njit(cache=True, nogil=True)
+def _two_sum_add(hi, lo, v):
+    """(hi, lo) + v in double-double: Knuth's error-free two-sum hi + v = t + err, err added to lo."""
+    t = hi + v
+    bb = t - hi
+    lo += (hi - (t - bb)) + (v - bb)
+    return t, lo
+
+
+@numba.njit(cache=True, nogil=True)
 def _phase_into(x, out, block):
     """out[0] = 0, out[i+1] = sum_{j<=i} (x_j - mean(x)); returns sum(x) (non-finite if x holds NaN or inf).
 
@@ -131,9 +180,11 @@ def _phase_into(x, out, block):
     offset of all previous blocks, which is carried in double-double (hi, lo)
     arithmetic with Knuth's error-free two-sum. Each stored point is within
     about one ulp of |S| of the exact value whatever n is (a plain running
-    sum drifts by ~sqrt(n) ulps and more). No fastmath in this function: the
-    two-sum needs strict IEEE order. Serial on purpose: it is memory-bound
-    (four interleaved running sums per block were measured 30 % slower), and
+    sum drifts by ~sqrt(n) ulps and more). Blocks go two at a time: the second's
+    offset from the first's sum (:func:`_block_sum_strict`), so both running sums are computed in one
+    loop (:func:`_running2_into`: 10 % less time at 1e7 samples than one chain; four
+    chains of quarter blocks were slower, their eight short streams defeat the prefetch).
+    No fastmath in this function: the two-sum needs strict IEEE order. Serial on purpose:
     thread barriers cost more than they save on a shared machine.
     """
     n = x.shape[0]
@@ -152,13 +203,19 @@ def _phase_into(x, out, block):
     out[0] = 0.0
     hi = 0.0
     lo = 0.0
-    for start in range(0, n, block):
+    start = 0
+    while start + 2 * block <= n:
+        mid = start + block
+        end = mid + block
+        hb, lb = _two_sum_add(hi, lo, _block_sum_strict(x[start:mid], mean))
+        _, b = _running2_into(x[start:mid], out[start + 1:mid + 1], x[mid:end], out[mid + 1:end + 1],
+                              mean, hi, lo, hb, lb)
+        hi, lo = _two_sum_add(hb, lb, b)
+        start = end
+    while start < n:
         stop = min(start + block, n)
-        local = _running_into(x[start:stop], out[start + 1:stop + 1], mean, hi, lo)
-        t = hi + local  # two-sum: hi + local = t + err exactly
-        bb = t - hi
-        lo += (hi - (t - bb)) + (local - bb)
-        hi = t
+        hi, lo = _two_sum_add(hi, lo, _running_into(x[start:stop], out[start + 1:stop + 1], mean, hi, lo))
+        start = stop
     return total
 
 
