@@ -169,8 +169,117 @@ def _cubic(ya, y0, y1, yb, ua, ub, i1a, iab, i1b, iua, iub):
     return y0, d1 - d2 + ua * d3, d2 - (1.0 + ua) * d3, d3
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _theta_dv(p0x, p0y, p0z, p1x, p1y, p1z, p2x, p2y, p2z, p3x, p3y, p3z,
+              q0x, q0y, q0z, q1x, q1y, q1z, q2x, q2y, q2z, q3x, q3y, q3z, h):
+    """(theta, dv) of one step from the cubics ``w(s) = sum_i p_i s^i``, ``f(s) = sum_j q_j s^j``.
+
+    The closed forms of :func:`_increments`, written out on scalars so that
+    they stay in registers and the loop over steps of :func:`_increments_block`
+    vectorizes (weights ``_CON`` and ``_SCU``; the zero weights are left out).
+    """
+    h2 = h * h
+    # Multiplications by the constants' reciprocals: without fastmath LLVM keeps
+    # every division (~15x the cost of a product).
+    third = 1.0 / 3.0
+    # alpha, upsilon
+    ax = h * (p0x + 0.5 * p1x + third * p2x + 0.25 * p3x)
+    ay = h * (p0y + 0.5 * p1y + third * p2y + 0.25 * p3y)
+    az = h * (p0z + 0.5 * p1z + third * p2z + 0.25 * p3z)
+    ux = h * (q0x + 0.5 * q1x + third * q2x + 0.25 * q3x)
+    uy = h * (q0y + 0.5 * q1y + third * q2y + 0.25 * q3y)
+    uz = h * (q0z + 0.5 * q1z + third * q2z + 0.25 * q3z)
+    # coning: P0 x (P1/6 + P2/6 + 3 P3/20) + P1 x (P2/30 + P3/24) + P2 x P3/84
+    vx = (1.0 / 6.0) * p1x + (1.0 / 6.0) * p2x + (3.0 / 20.0) * p3x
+    vy = (1.0 / 6.0) * p1y + (1.0 / 6.0) * p2y + (3.0 / 20.0) * p3y
+    vz = (1.0 / 6.0) * p1z + (1.0 / 6.0) * p2z + (3.0 / 20.0) * p3z
+    cx = p0y * vz - p0z * vy
+    cy = p0z * vx - p0x * vz
+    cz = p0x * vy - p0y * vx
+    vx = (1.0 / 30.0) * p2x + (1.0 / 24.0) * p3x
+    vy = (1.0 / 30.0) * p2y + (1.0 / 24.0) * p3y
+    vz = (1.0 / 30.0) * p2z + (1.0 / 24.0) * p3z
+    cx += p1y * vz - p1z * vy
+    cy += p1z * vx - p1x * vz
+    cz += p1x * vy - p1y * vx
+    vx = (1.0 / 84.0) * p3x
+    vy = (1.0 / 84.0) * p3y
+    vz = (1.0 / 84.0) * p3z
+    cx += p2y * vz - p2z * vy
+    cy += p2z * vx - p2x * vz
+    cz += p2x * vy - p2y * vx
+    thx = ax + 0.5 * h2 * cx
+    thy = ay + 0.5 * h2 * cy
+    thz = az + 0.5 * h2 * cz
+    # rotation + sculling: sum_i P_i x R_i, R_i = sum_j Q_j / ((i+1)(i+j+2))
+    sx, sy, sz = _cross_r(p0x, p0y, p0z, q0x, q0y, q0z, q1x, q1y, q1z, q2x, q2y, q2z, q3x, q3y, q3z,
+                          1.0 / 2.0, 1.0 / 3.0, 1.0 / 4.0, 1.0 / 5.0)
+    tx, ty, tz = _cross_r(p1x, p1y, p1z, q0x, q0y, q0z, q1x, q1y, q1z, q2x, q2y, q2z, q3x, q3y, q3z,
+                          1.0 / 6.0, 1.0 / 8.0, 1.0 / 10.0, 1.0 / 12.0)
+    sx, sy, sz = sx + tx, sy + ty, sz + tz
+    tx, ty, tz = _cross_r(p2x, p2y, p2z, q0x, q0y, q0z, q1x, q1y, q1z, q2x, q2y, q2z, q3x, q3y, q3z,
+                          1.0 / 12.0, 1.0 / 15.0, 1.0 / 18.0, 1.0 / 21.0)
+    sx, sy, sz = sx + tx, sy + ty, sz + tz
+    tx, ty, tz = _cross_r(p3x, p3y, p3z, q0x, q0y, q0z, q1x, q1y, q1z, q2x, q2y, q2z, q3x, q3y, q3z,
+                          1.0 / 20.0, 1.0 / 24.0, 1.0 / 28.0, 1.0 / 32.0)
+    sx, sy, sz = sx + tx, sy + ty, sz + tz
+    # second-order rotation: theta x (theta x upsilon) / 6
+    tx = thy * uz - thz * uy
+    ty = thz * ux - thx * uz
+    tz = thx * uy - thy * ux
+    s6 = 1.0 / 6.0
+    return (thx, thy, thz,
+            ux + h2 * sx + (thy * tz - thz * ty) * s6,
+            uy + h2 * sy + (thz * tx - thx * tz) * s6,
+            uz + h2 * sz + (thx * ty - thy * tx) * s6)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _cross_r(px, py, pz, q0x, q0y, q0z, q1x, q1y, q1z, q2x, q2y, q2z, q3x, q3y, q3z, w0, w1, w2, w3):
+    """p x (w0 q0 + w1 q1 + w2 q2 + w3 q3): one row of the sculling sum."""
+    rx = w0 * q0x + w1 * q1x + w2 * q2x + w3 * q3x
+    ry = w0 * q0y + w1 * q1y + w2 * q2y + w3 * q3y
+    rz = w0 * q0z + w1 * q1z + w2 * q2z + w3 * q3z
+    return py * rz - pz * ry, pz * rx - px * rz, px * ry - py * rx
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _cubic_row(w, r, j, ua, ub, i1a, iab, i1b, iua, iub):
+    """:func:`_cubic` through the samples j, j+1, j+2, j+3 of row r of the work buffer
+    (nodes ua, 0, 1, ub)."""
+    o = r * _ROW + j
+    return _cubic(w[o], w[o + 1], w[o + 2], w[o + 3], ua, ub, i1a, iab, i1b, iua, iub)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _window_row(w, j, h, ua, ub, i1a, iab, i1b, iua, iub):
+    """(theta, dv) of the step between samples j+1 and j+2 of the work buffer's rows 0-5."""
+    p0x, p1x, p2x, p3x = _cubic_row(w, 0, j, ua, ub, i1a, iab, i1b, iua, iub)
+    p0y, p1y, p2y, p3y = _cubic_row(w, 1, j, ua, ub, i1a, iab, i1b, iua, iub)
+    p0z, p1z, p2z, p3z = _cubic_row(w, 2, j, ua, ub, i1a, iab, i1b, iua, iub)
+    q0x, q1x, q2x, q3x = _cubic_row(w, 3, j, ua, ub, i1a, iab, i1b, iua, iub)
+    q0y, q1y, q2y, q3y = _cubic_row(w, 4, j, ua, ub, i1a, iab, i1b, iua, iub)
+    q0z, q1z, q2z, q3z = _cubic_row(w, 5, j, ua, ub, i1a, iab, i1b, iua, iub)
+    return _theta_dv(p0x, p0y, p0z, p1x, p1y, p1z, p2x, p2y, p2z, p3x, p3y, p3z,
+                     q0x, q0y, q0z, q1x, q1y, q1z, q2x, q2y, q2z, q3x, q3y, q3z, h)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _window(gx, gy, gz, fx, fy, fz, ja, k, kb, jb, h, ua, ub, i1a, iab, i1b, iua, iub):
+    """(theta, dv) of one step from the cubics through the samples at indices ja, k, kb, jb
+    of the six channels (node ratios and reciprocals as :func:`_cubic`)."""
+    p0x, p1x, p2x, p3x = _cubic(gx[ja], gx[k], gx[kb], gx[jb], ua, ub, i1a, iab, i1b, iua, iub)
+    p0y, p1y, p2y, p3y = _cubic(gy[ja], gy[k], gy[kb], gy[jb], ua, ub, i1a, iab, i1b, iua, iub)
+    p0z, p1z, p2z, p3z = _cubic(gz[ja], gz[k], gz[kb], gz[jb], ua, ub, i1a, iab, i1b, iua, iub)
+    q0x, q1x, q2x, q3x = _cubic(fx[ja], fx[k], fx[kb], fx[jb], ua, ub, i1a, iab, i1b, iua, iub)
+    q0y, q1y, q2y, q3y = _cubic(fy[ja], fy[k], fy[kb], fy[jb], ua, ub, i1a, iab, i1b, iua, iub)
+    q0z, q1z, q2z, q3z = _cubic(fz[ja], fz[k], fz[kb], fz[jb], ua, ub, i1a, iab, i1b, iua, iub)
+    return _theta_dv(p0x, p0y, p0z, p1x, p1y, p1z, p2x, p2y, p2z, p3x, p3y, p3z,
+                     q0x, q0y, q0z, q1x, q1y, q1z, q2x, q2y, q2z, q3x, q3y, q3z, h)
+
+
 @numba.njit(cache=True, nogil=True)
-def _increments(gyro, accel, dt, k, P, Q, out):
+def _increments(gyro, accel, dt, k, out):
     """Body increments of step k -> k+1 from rate samples; out = (theta, dv).
 
     The rate w and the specific force f are interpolated by the cubic through
@@ -194,19 +303,16 @@ def _increments(gyro, accel, dt, k, P, Q, out):
     For a linear rate these reduce to python-ins' and Savage's two-sample
     formulas: ``theta = (a + b/2) h + (a x b) h^2 / 12`` and
     ``dv = upsilon + (a x f/2 + a x df/3 + b x f/6 + b x df/8) h^2``.
+    The interior steps of a run go through :func:`_increments_block` (the same
+    arithmetic, vectorized over steps).
     """
     n = gyro.shape[0]
     h = dt[k]
     if n < 4:
-        for i in range(3):
-            P[0, i] = gyro[k, i]
-            P[1, i] = gyro[k + 1, i] - gyro[k, i]
-            P[2, i] = 0.0
-            P[3, i] = 0.0
-            Q[0, i] = accel[k, i]
-            Q[1, i] = accel[k + 1, i] - accel[k, i]
-            Q[2, i] = 0.0
-            Q[3, i] = 0.0
+        r = _theta_dv(gyro[k, 0], gyro[k, 1], gyro[k, 2], gyro[k + 1, 0] - gyro[k, 0],
+                      gyro[k + 1, 1] - gyro[k, 1], gyro[k + 1, 2] - gyro[k, 2], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+                      accel[k, 0], accel[k, 1], accel[k, 2], accel[k + 1, 0] - accel[k, 0],
+                      accel[k + 1, 1] - accel[k, 1], accel[k + 1, 2] - accel[k, 2], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, h)
     else:
         if k == 0:
             ja, jb = 2, 3
@@ -218,69 +324,76 @@ def _increments(gyro, accel, dt, k, P, Q, out):
             ub = ua - dt[k - 2] / h
         else:
             ja, jb = k - 1, k + 2
-            if dt[k - 1] == h and dt[k + 1] == h:
-                ua, ub = -1.0, 2.0
-            else:
-                ua = -dt[k - 1] / h
-                ub = 1.0 + dt[k + 1] / h
-        if ua == -1.0 and ub == 2.0:  # uniform interior: the reciprocals are constants
-            i1a, iab, i1b, iua, iub = -0.5, 1.0 / 3.0, 1.0, -1.0, 0.5
-        else:
-            i1a = 1.0 / (ua - 1.0)
-            iab = 1.0 / (ub - ua)
-            i1b = 1.0 / (ub - 1.0)
-            iua = 1.0 / ua
-            iub = 1.0 / ub
+            ua = -dt[k - 1] / h
+            ub = 1.0 + dt[k + 1] / h
+        r = _window(gyro[:, 0], gyro[:, 1], gyro[:, 2], accel[:, 0], accel[:, 1], accel[:, 2], ja, k, k + 1, jb,
+                    h, ua, ub, 1.0 / (ua - 1.0), 1.0 / (ub - ua), 1.0 / (ub - 1.0),
+                    1.0 / ua, 1.0 / ub)
+    for i in range(6):
+        out[i] = r[i]
+
+
+# Steps per batch of increments, and the layout of the batch's work buffer: one
+# flat float64 array, row r at [r * _ROW, (r + 1) * _ROW), rows 0-5 the samples
+# k0 - 1 ... of the six channels, row 6 the step lengths, rows 7-12 the
+# increments (theta, dv) of steps k0 ... (all in L1 with _BLOCK = 256).
+_BLOCK = 256
+_ROW = _BLOCK + 4
+_W_DT = 6 * _ROW
+_W_OUT = 7 * _ROW
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _put6(w, o, r):
+    """w[o + i * _ROW] = r[i], i = 0..5 (one column of the increments rows)."""
+    w[o] = r[0]
+    w[o + _ROW] = r[1]
+    w[o + 2 * _ROW] = r[2]
+    w[o + 3 * _ROW] = r[3]
+    w[o + 4 * _ROW] = r[4]
+    w[o + 5 * _ROW] = r[5]
+
+
+@numba.njit(cache=True, nogil=True)
+def _increments_block(gyro, accel, dt, k0, uniform, w):
+    """:func:`_increments` of the interior steps k0 ... k0 + _BLOCK - 1 into rows 7-12 of w.
+
+    The samples are copied into the structure-of-arrays buffer ``w`` (see
+    ``_ROW``); steps past the last interior one are computed on zero padding
+    and ignored. One base pointer, constant row offsets and a constant trip
+    count let LLVM prove that the stores do not overlap the loads, so the
+    loop over steps vectorizes without runtime checks (AVX2: four steps per
+    instruction) and without fastmath: the arithmetic and its rounding are
+    those of :func:`_increments`. ``uniform``: every dt equal, and the cubic's
+    node ratios are the constants ua = -1, ub = 2; otherwise
+    ``ua = -dt[k-1] / h``, ``ub = 1 + dt[k+1] / h`` and their reciprocals,
+    which for equal dt are exactly these constants (the same bits either way).
+    """
+    n = gyro.shape[0]
+    m = min(_ROW, n - (k0 - 1))
+    for j in range(m):
         for i in range(3):
-            P[0, i], P[1, i], P[2, i], P[3, i] = _cubic(gyro[ja, i], gyro[k, i], gyro[k + 1, i], gyro[jb, i],
-                                                        ua, ub, i1a, iab, i1b, iua, iub)
-            Q[0, i], Q[1, i], Q[2, i], Q[3, i] = _cubic(accel[ja, i], accel[k, i], accel[k + 1, i], accel[jb, i],
-                                                        ua, ub, i1a, iab, i1b, iua, iub)
-    h2 = h * h
-    # Multiplications by the constants' reciprocals: without fastmath LLVM keeps
-    # every division (~15x the cost of a product).
-    third = 1.0 / 3.0
-    # alpha, upsilon
-    ax = h * (P[0, 0] + 0.5 * P[1, 0] + third * P[2, 0] + 0.25 * P[3, 0])
-    ay = h * (P[0, 1] + 0.5 * P[1, 1] + third * P[2, 1] + 0.25 * P[3, 1])
-    az = h * (P[0, 2] + 0.5 * P[1, 2] + third * P[2, 2] + 0.25 * P[3, 2])
-    ux = h * (Q[0, 0] + 0.5 * Q[1, 0] + third * Q[2, 0] + 0.25 * Q[3, 0])
-    uy = h * (Q[0, 1] + 0.5 * Q[1, 1] + third * Q[2, 1] + 0.25 * Q[3, 1])
-    uz = h * (Q[0, 2] + 0.5 * Q[1, 2] + third * Q[2, 2] + 0.25 * Q[3, 2])
-    # coning: P0 x (P1/6 + P2/6 + 3 P3/20) + P1 x (P2/30 + P3/24) + P2 x P3/84
-    cx = cy = cz = 0.0
-    for i in range(3):
-        px, py, pz = P[i, 0], P[i, 1], P[i, 2]
-        vx = _CON[i, 0] * P[1, 0] + _CON[i, 1] * P[2, 0] + _CON[i, 2] * P[3, 0]
-        vy = _CON[i, 0] * P[1, 1] + _CON[i, 1] * P[2, 1] + _CON[i, 2] * P[3, 1]
-        vz = _CON[i, 0] * P[1, 2] + _CON[i, 1] * P[2, 2] + _CON[i, 2] * P[3, 2]
-        cx += py * vz - pz * vy
-        cy += pz * vx - px * vz
-        cz += px * vy - py * vx
-    thx = ax + 0.5 * h2 * cx
-    thy = ay + 0.5 * h2 * cy
-    thz = az + 0.5 * h2 * cz
-    # rotation + sculling: sum_i P_i x R_i, R_i = sum_j Q_j / ((i+1)(i+j+2))
-    sx = sy = sz = 0.0
-    for i in range(4):
-        rx = _SCU[i, 0] * Q[0, 0] + _SCU[i, 1] * Q[1, 0] + _SCU[i, 2] * Q[2, 0] + _SCU[i, 3] * Q[3, 0]
-        ry = _SCU[i, 0] * Q[0, 1] + _SCU[i, 1] * Q[1, 1] + _SCU[i, 2] * Q[2, 1] + _SCU[i, 3] * Q[3, 1]
-        rz = _SCU[i, 0] * Q[0, 2] + _SCU[i, 1] * Q[1, 2] + _SCU[i, 2] * Q[2, 2] + _SCU[i, 3] * Q[3, 2]
-        px, py, pz = P[i, 0], P[i, 1], P[i, 2]
-        sx += py * rz - pz * ry
-        sy += pz * rx - px * rz
-        sz += px * ry - py * rx
-    # second-order rotation: theta x (theta x upsilon) / 6
-    tx = thy * uz - thz * uy
-    ty = thz * ux - thx * uz
-    tz = thx * uy - thy * ux
-    s6 = 1.0 / 6.0
-    out[0] = thx
-    out[1] = thy
-    out[2] = thz
-    out[3] = ux + h2 * sx + (thy * tz - thz * ty) * s6
-    out[4] = uy + h2 * sy + (thz * tx - thx * tz) * s6
-    out[5] = uz + h2 * sz + (thx * ty - thy * tx) * s6
+            w[i * _ROW + j] = gyro[k0 - 1 + j, i]
+            w[(i + 3) * _ROW + j] = accel[k0 - 1 + j, i]
+    for j in range(m - 1):
+        w[_W_DT + j] = dt[k0 - 1 + j]
+    for j in range(m, _ROW):
+        for i in range(6):
+            w[i * _ROW + j] = 0.0
+    for j in range(m - 1, _ROW):
+        w[_W_DT + j] = 1.0
+    if uniform:
+        h = dt[0]
+        for j in range(_BLOCK):
+            r = _window_row(w, j, h, -1.0, 2.0, -0.5, 1.0 / 3.0, 1.0, -1.0, 0.5)
+            _put6(w, _W_OUT + j, r)
+    else:
+        for j in range(_BLOCK):
+            h = w[_W_DT + j + 1]
+            ua = -w[_W_DT + j] / h
+            ub = 1.0 + w[_W_DT + j + 2] / h
+            r = _window_row(w, j, h, ua, ub, 1.0 / (ua - 1.0), 1.0 / (ub - ua), 1.0 / (ub - 1.0), 1.0 / ua, 1.0 / ub)
+            _put6(w, _W_OUT + j, r)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -435,21 +548,44 @@ def _store(k, pos, vel, c, out_lla, out_v, out_rph):
 
 @numba.njit(cache=True, nogil=True)
 def _integrate_kernel(dt, gyro, accel, pos, vel, c, out_lla, out_v, out_rph):
+    """Integrate every step, in place; row k of the outputs is the state at sample k.
+
+    The increments of the interior steps are computed a batch at a time
+    (:func:`_increments_block`, vectorized), then the serial navigation update
+    runs over the batch; the first and the last step (other cubic nodes) go
+    one at a time through :func:`_increments`.
+    """
     tmp_a = np.empty((3, 3))
     tmp_b = np.empty((3, 3))
     tmp_c = np.empty((3, 3))
-    P = np.empty((4, 3))
-    Q = np.empty((4, 3))
-    inc = np.empty(6)
+    w = np.zeros(13 * _ROW)
+    one = np.empty(6)
     sc = np.empty(2)
     sc[0] = np.sin(pos[0])
     sc[1] = np.cos(pos[0])
     n = gyro.shape[0]
+    uniform = True
+    for k in range(1, n - 1):
+        if dt[k] != dt[0]:
+            uniform = False
+            break
     _store(0, pos, vel, c, out_lla, out_v, out_rph)
-    for k in range(n - 1):
-        _increments(gyro, accel, dt, k, P, Q, inc)
-        _mechanize(pos, vel, c, inc[0], inc[1], inc[2], inc[3], inc[4], inc[5], dt[k], sc, tmp_a, tmp_b, tmp_c)
-        _store(k + 1, pos, vel, c, out_lla, out_v, out_rph)
+    k = 0
+    while k < n - 1:
+        if k == 0 or k == n - 2:
+            _increments(gyro, accel, dt, k, one)
+            _mechanize(pos, vel, c, one[0], one[1], one[2], one[3], one[4], one[5], dt[k], sc, tmp_a, tmp_b, tmp_c)
+            _store(k + 1, pos, vel, c, out_lla, out_v, out_rph)
+            k += 1
+            continue
+        k1 = min(k + _BLOCK, n - 2)
+        _increments_block(gyro, accel, dt, k, uniform, w)
+        for j in range(k1 - k):
+            o = _W_OUT + j
+            _mechanize(pos, vel, c, w[o], w[o + _ROW], w[o + 2 * _ROW], w[o + 3 * _ROW], w[o + 4 * _ROW],
+                       w[o + 5 * _ROW], dt[k + j], sc, tmp_a, tmp_b, tmp_c)
+            _store(k + j + 1, pos, vel, c, out_lla, out_v, out_rph)
+        k = k1
 
 
 # ---------------------------------------------------------------------------
