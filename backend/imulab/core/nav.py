@@ -644,11 +644,13 @@ def _run(t, dt, gyro, accel, lat, lon, alt, v, mat_nb):
     pos = np.array([np.deg2rad(lat), np.deg2rad(lon), alt])
     vel = np.array(v, dtype=float)
     c = np.array(mat_nb, dtype=float)
-    out_lla = np.empty((n, 3))
-    out_v = np.empty((n, 3))
-    out_rph = np.empty((n, 3))
+    # One allocation for the three (n, 3) outputs (each a C-contiguous slice of
+    # it): first-touch page faults cost as much as a tenth of the integration,
+    # and from 4 MiB on numpy asks the kernel for huge pages, 512x fewer faults.
+    out = np.empty((3, n, 3))
+    out_lla, out_v, out_rph = out[0], out[1], out[2]
     _integrate_kernel(dt, gyro, accel, pos, vel, c, out_lla, out_v, out_rph)
-    return Trajectory._own(np.array(t, dtype=float), out_lla[:, 0], out_lla[:, 1], out_lla[:, 2], out_v, out_rph)
+    return Trajectory._own(t, out_lla[:, 0], out_lla[:, 1], out_lla[:, 2], out_v, out_rph)
 
 
 def warm_up():
@@ -712,7 +714,8 @@ def integrate(gyro, accel, fs, *, lat_deg, lon_deg, alt_m, velocity_ned, rph_deg
         raise InputError("fs", f"the sampling rate must be positive, got {fs} Hz")
     lat, lon, alt, v, rph = initial_state_checks(lat_deg, lon_deg, alt_m, velocity_ned, rph_deg)
     n = gyro.shape[0]
-    t = np.arange(n) / fs
+    t = np.arange(n, dtype=float)
+    t /= fs
     dt = np.full(max(n - 1, 0), 1.0 / fs)
     return _run(t, dt, gyro, accel, lat, lon, alt, v, transform.mat_from_rph(rph))
 
@@ -726,7 +729,7 @@ def integrate_at(t, gyro, accel, *, lat_deg, lon_deg, alt_m, velocity_ned, rph_d
     """
     gyro = _samples("gyro", gyro)
     accel = _samples("accel", accel)
-    t = np.ascontiguousarray(t, dtype=float)
+    t = np.array(t, dtype=float)  # a copy: the trajectory owns its times
     if t.shape != (gyro.shape[0],) or gyro.shape != accel.shape:
         raise InputError("t", f"t, gyro and accel must have the same number of samples "
                          f"(got {t.shape[0]}, {gyro.shape[0]}, {accel.shape[0]})")
