@@ -396,6 +396,39 @@ def _increments_block(gyro, accel, dt, k0, uniform, w):
             _put6(w, _W_OUT + j, r)
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _mid_earth(sl, cl, s2, isx, i_re, i_rn, tl, icl, d, dh):
+    """(1 / R_E, 1 / R_N, 1 / cos lat) at (lat + d, h + dh) from their values at (lat, h).
+
+    ``R_E = a isx + h`` and ``R_N = a (1 - e2) isx^3 + h`` with
+    ``isx = (1 - e2 sin^2 lat)^(-1/2)`` (Groves eqs. 2.105-2.106) have the
+    derivatives ``R_E' = a e2 s c isx^3``,
+    ``R_E'' = a e2 isx^3 ((c^2 - s^2) + 3 e2 s^2 c^2 isx^2)``,
+    ``R_N' = 3 a (1 - e2) e2 s c isx^5``,
+    ``R_N'' = 3 a (1 - e2) e2 isx^5 ((c^2 - s^2) + 5 e2 s^2 c^2 isx^2)``;
+    with ``z = (R' d + R'' d^2 / 2 + dh) / R``, ``1 / (R + dR) = (1 / R)(1 - z + z^2)``,
+    and ``sec(lat + d) = sec lat (1 + t d + (1/2 + t^2) d^2 + t (5/6 + t^2) d^3)``,
+    ``t = tan lat``. Half a step moves lat by |d| < 1e-6 rad and h by < 0.1 m
+    (|z| < 1e-8): the terms left out (the third derivative of R times d^3 / 6R,
+    z^3, and t^4 d^4 up to 89.5 deg) are below 1e-20, far under the rounding
+    of the exact formulas (2^-53).
+    """
+    isx2 = isx * isx
+    isx3 = isx2 * isx
+    e2sc = _E2 * sl * cl
+    c2s2 = cl * cl - s2
+    q = 3.0 * _E2 * s2 * cl * cl * isx2
+    re1 = _A * e2sc * isx3
+    re2 = _A * _E2 * isx3 * (c2s2 + q)
+    rn1 = 3.0 * _A * (1.0 - _E2) * e2sc * isx3 * isx2
+    rn2 = 3.0 * _A * (1.0 - _E2) * _E2 * isx3 * isx2 * (c2s2 + (5.0 / 3.0) * q)
+    ze = (d * (re1 + 0.5 * re2 * d) + dh) * i_re
+    zn = (d * (rn1 + 0.5 * rn2 * d) + dh) * i_rn
+    t2 = tl * tl
+    sec = d * (tl + d * ((0.5 + t2) + d * tl * ((5.0 / 6.0) + t2)))
+    return i_re - i_re * (ze * (1.0 - ze)), i_rn - i_rn * (zn * (1.0 - zn)), icl + icl * sec
+
+
 @numba.njit(cache=True, nogil=True)
 def _mechanize(pos, vel, c, thx, thy, thz, dvx, dvy, dvz, dt, sc, tmp_a, tmp_b, tmp_c):
     """Navigation update from the body increments of one step, in place.
@@ -422,6 +455,7 @@ def _mechanize(pos, vel, c, thx, thy, thz, dvx, dvy, dvz, dt, sc, tmp_a, tmp_b, 
     i_rn = 1.0 / (_A * (1.0 - _E2) * isx * isx * isx + h)
     icl = 1.0 / cl
     tl = sl * icl
+    knorm = 1.5 - 0.5 * (sl * sl + cl * cl)  # pulls (sin, cos) back onto the unit circle, first order
     om1 = _RATE * cl
     om3 = -_RATE * sl
 
@@ -464,10 +498,10 @@ def _mechanize(pos, vel, c, thx, thy, thz, dvx, dvy, dvz, dt, sc, tmp_a, tmp_b, 
     hd2 = 0.5 * d * d
     slm = sl * (1.0 - hd2) + cl * d
     clm = cl * (1.0 - hd2) - sl * d
-    isxm = 1.0 / np.sqrt(1.0 - _E2 * slm * slm)
-    i_rem = 1.0 / (_A * isxm + h_m)
-    i_rnm = 1.0 / (_A * (1.0 - _E2) * isxm * isxm * isxm + h_m)
-    iclm = 1.0 / clm
+    # The mid-step radii and secant by Taylor series in d from the start of the
+    # step instead of a square root and three divisions on the step's critical
+    # path (see _mid_earth: what the series leave out is below 1e-20).
+    i_rem, i_rnm, iclm = _mid_earth(sl, cl, s2, isx, i_re, i_rn, tl, icl, d, h_m - h)
     dlat = vnm * i_rnm * dt
     pos[0] = lat + dlat
     pos[1] = lon + vem * i_rem * iclm * dt
@@ -477,12 +511,13 @@ def _mechanize(pos, vel, c, thx, thy, thz, dvx, dvy, dvz, dt, sc, tmp_a, tmp_b, 
     vel[2] = vd1
     # sin/cos of the new latitude by the same rotation (|dlat| < 1e-5 rad), then
     # pulled back onto the unit circle to first order so round-off cannot build up.
+    # The factor is taken from the step's input (the rotation keeps the norm to
+    # dlat^4 / 8): it is ready early, off the step's chain of dependent operations.
     hd2 = 0.5 * dlat * dlat
     s_new = sl * (1.0 - hd2) + cl * dlat
     c_new = cl * (1.0 - hd2) - sl * dlat
-    k = 1.5 - 0.5 * (s_new * s_new + c_new * c_new)
-    sc[0] = s_new * k
-    sc[1] = c_new * k
+    sc[0] = s_new * knorm
+    sc[1] = c_new * knorm
 
     # Attitude: body rotation then navigation-frame rotation at the mid-step.
     c1 = _RATE * clm + vem * i_rem
