@@ -336,11 +336,15 @@ def _increments(gyro, accel, dt, k, out):
 # Steps per batch of increments, and the layout of the batch's work buffer: one
 # flat float64 array, row r at [r * _ROW, (r + 1) * _ROW), rows 0-5 the samples
 # k0 - 1 ... of the six channels, row 6 the step lengths, rows 7-12 the
-# increments (theta, dv) of steps k0 ... (all in L1 with _BLOCK = 256).
+# increments (theta, dv) of steps k0 ..., rows 13-17 attitude elements (all in
+# L1 with _BLOCK = 256).
 _BLOCK = 256
 _ROW = _BLOCK + 4
 _W_DT = 6 * _ROW
 _W_OUT = 7 * _ROW
+_W_C = 13 * _ROW  # rows 13-17: c00, c10, c20, c21, c22 of the states reached (for _rph_block)
+_W_RPH = 18 * _ROW  # rows 18-20: roll, pitch, yaw (deg)
+_W_ROWS = 21
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
@@ -354,7 +358,9 @@ def _put6(w, o, r):
     w[o + 5 * _ROW] = r[5]
 
 
-@numba.njit(cache=True, nogil=True)
+# error_model='numpy': a float division has no zero test (which would stop the
+# vectorizer); nothing here divides by zero.
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _increments_block(gyro, accel, dt, k0, uniform, w):
     """:func:`_increments` of the interior steps k0 ... k0 + _BLOCK - 1 into rows 7-12 of w.
 
@@ -563,14 +569,99 @@ def _step(pos, vel, c, w0, w1, f0, f1, dt, tmp_a, tmp_b, tmp_c):
     _mechanize(pos, vel, c, thx, thy, thz, dvx, dvy, dvz, dt, sc, tmp_a, tmp_b, tmp_c)
 
 
-@numba.njit(cache=True)
-def _store(k, pos, vel, c, out_lla, out_v, out_rph):
+# Cephes atan's rational approximation of (atan(u) - u) / u^3 on |u| <= 0.66 (S. L. Moshier).
+_ATAN_P = (-8.750608600031904122785e-1, -1.615753718733365076637e1, -7.500855792314704667340e1,
+           -1.228866684490136173410e2, -6.485021904942025371773e1)
+_ATAN_Q = (2.485846490142306297962e1, 1.650270098316988542046e2, 4.328810604912902668951e2,
+           4.853903996359136964868e2, 1.945506571482613964425e2)
+_PI = 3.141592653589793
+_PIO2 = 1.5707963267948966
+_PIO4 = 0.7853981633974483
+_PIO2_LO = 6.123233995736766e-17  # pi/2 - _PIO2
+_TAN_PIO8 = 0.41421356237309503
+
+
+@numba.njit(cache=True, nogil=True, inline="always", error_model="numpy")
+def _atan2(y, x):
+    """atan2(y, x) in (-pi, pi] without branches, so that a loop over it vectorizes.
+
+    ``t = min(|x|, |y|) / max(|x|, |y|)`` in [0, 1]; above tan(pi/8),
+    ``atan t = pi/4 + atan((t - 1) / (t + 1))``; on the reduced |u| <= tan(pi/8)
+    Cephes' rational form ``atan u = u + u^3 P(u^2) / Q(u^2)`` (relative error
+    ~1e-16 up to |u| = 0.66); then the octant: ``pi/2 - a`` when |y| > |x|,
+    ``pi - a`` when x < 0, the sign of y. Measured against libm over random
+    and edge arguments in the tests (within 2 ulp). atan2(0, 0) = 0.
+    """
+    # Every candidate is computed and the choices are plain selects of ready
+    # values (no division inside a condition), which LLVM turns into blends.
+    ax = abs(x)
+    ay = abs(y)
+    swap = ay > ax
+    num = ax if swap else ay
+    den = ay if swap else ax
+    den = den if den > 0.0 else 1.0  # atan2(0, 0): t = 0
+    t = num / den
+    big = t > _TAN_PIO8
+    ur = (t - 1.0) / (t + 1.0)
+    u = ur if big else t
+    z = u * u
+    p = (((_ATAN_P[0] * z + _ATAN_P[1]) * z + _ATAN_P[2]) * z + _ATAN_P[3]) * z + _ATAN_P[4]
+    q = ((((z + _ATAN_Q[0]) * z + _ATAN_Q[1]) * z + _ATAN_Q[2]) * z + _ATAN_Q[3]) * z + _ATAN_Q[4]
+    a = u + u * (z * p / q)
+    a1 = _PIO4 + (a + 0.5 * _PIO2_LO)
+    a = a1 if big else a
+    a1 = (_PIO2 - a) + _PIO2_LO
+    a = a1 if swap else a
+    a1 = (_PI - a) + 2.0 * _PIO2_LO
+    a = a1 if x < 0.0 else a
+    a1 = -a
+    return a1 if y < 0.0 else a
+
+
+# error_model='numpy': a float division has no zero test (which would stop the
+# vectorizer); nothing here divides by zero.
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _rph_block(w, k0, m, out_rph):
+    """Roll, pitch, yaw (deg) of states k0 ... k0 + m - 1 from the attitude elements in w's rows 13-17
+    (through rows 18-20).
+
+    ``roll = atan2(c21, c22)``, ``pitch = atan2(-c20, hypot(c21, c22))`` (the
+    arcsine's value, better conditioned near +-90 deg), ``yaw = atan2(c10, c00)``,
+    by :func:`_atan2`: no library call, so the loop vectorizes; the
+    transcendental functions were a quarter of the step's cost one at a time.
+    """
+    # On the buffer alone (one base pointer, constant offsets and trip count)
+    # the loop vectorizes; then the copy into the (n, 3) output.
+    for j in range(_BLOCK):
+        c00 = w[_W_C + j]
+        c10 = w[_W_C + _ROW + j]
+        c20 = w[_W_C + 2 * _ROW + j]
+        c21 = w[_W_C + 3 * _ROW + j]
+        c22 = w[_W_C + 4 * _ROW + j]
+        w[_W_RPH + j] = _atan2(c21, c22) * 57.29577951308232
+        w[_W_RPH + _ROW + j] = _atan2(-c20, np.sqrt(c21 * c21 + c22 * c22)) * 57.29577951308232
+        w[_W_RPH + 2 * _ROW + j] = _atan2(c10, c00) * 57.29577951308232
+    for j in range(m):
+        out_rph[k0 + j, 0] = w[_W_RPH + j]
+        out_rph[k0 + j, 1] = w[_W_RPH + _ROW + j]
+        out_rph[k0 + j, 2] = w[_W_RPH + 2 * _ROW + j]
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _store_nav(k, pos, vel, out_lla, out_v):
+    """Row k of the position (deg, deg, m) and velocity outputs."""
     out_lla[k, 0] = pos[0] * 57.29577951308232
     out_lla[k, 1] = pos[1] * 57.29577951308232
     out_lla[k, 2] = pos[2]
     out_v[k, 0] = vel[0]
     out_v[k, 1] = vel[1]
     out_v[k, 2] = vel[2]
+
+
+@numba.njit(cache=True)
+def _store(k, pos, vel, c, out_lla, out_v, out_rph):
+    """Row k of every output (attitude by the library's atan2 and arcsin)."""
+    _store_nav(k, pos, vel, out_lla, out_v)
     s = -c[2, 0]
     if s > 1.0:
         s = 1.0
@@ -593,7 +684,7 @@ def _integrate_kernel(dt, gyro, accel, pos, vel, c, out_lla, out_v, out_rph):
     tmp_a = np.empty((3, 3))
     tmp_b = np.empty((3, 3))
     tmp_c = np.empty((3, 3))
-    w = np.zeros(13 * _ROW)
+    w = np.zeros(_W_ROWS * _ROW)
     one = np.empty(6)
     sc = np.empty(2)
     sc[0] = np.sin(pos[0])
@@ -619,7 +710,13 @@ def _integrate_kernel(dt, gyro, accel, pos, vel, c, out_lla, out_v, out_rph):
             o = _W_OUT + j
             _mechanize(pos, vel, c, w[o], w[o + _ROW], w[o + 2 * _ROW], w[o + 3 * _ROW], w[o + 4 * _ROW],
                        w[o + 5 * _ROW], dt[k + j], sc, tmp_a, tmp_b, tmp_c)
-            _store(k + j + 1, pos, vel, c, out_lla, out_v, out_rph)
+            _store_nav(k + j + 1, pos, vel, out_lla, out_v)
+            w[_W_C + j] = c[0, 0]
+            w[_W_C + _ROW + j] = c[1, 0]
+            w[_W_C + 2 * _ROW + j] = c[2, 0]
+            w[_W_C + 3 * _ROW + j] = c[2, 1]
+            w[_W_C + 4 * _ROW + j] = c[2, 2]
+        _rph_block(w, k + 1, k1 - k, out_rph)
         k = k1
 
 
