@@ -10,14 +10,25 @@ both per second of wall time and per second of CPU time of the one core each
 integrator runs on (the figure that holds on a shared machine), with the load
 average of the machine during the run.
 
+``--against REV`` also runs imulab.core.nav as it is at git revision REV
+(e.g. ``main``) on the same input, interleaved with the current one (best of 7
+each, CPU time): horizontal error after 300 s and M samples/s, old and new,
+in the same run. Run it with NUMBA_NUM_THREADS=1.
+
 The motion stays on the ellipsoid (h = 0): our gravity
 uses the second-order free-air correction (Groves eq. 2.139) and pyins the
 linear one, so at height the two "truths" differ and the unstable vertical
 channel would amplify the model difference, not an integration error.
 """
 
+import argparse
+import importlib.util
 import os
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 from pyins import sim, strapdown
@@ -60,22 +71,54 @@ def best_of(fn, n=3):
     return best, best_cpu, out
 
 
+def nav_at(rev):
+    """imulab.core.nav as it is at git revision ``rev``, loaded under another module name."""
+    root = Path(__file__).resolve().parents[1]
+    src = subprocess.run(["git", "-C", str(root), "show", f"{rev}:backend/imulab/core/nav.py"], check=True,
+                         capture_output=True, text=True).stdout
+    path = Path(tempfile.mkdtemp(prefix="nav_at_")) / "nav_at.py"
+    path.write_text(src)
+    spec = importlib.util.spec_from_file_location("imulab.core._nav_at_rev", path)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod  # numba's cache pickles refer to the module by name
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def interleaved_cpu(fns, rounds=7):
+    """Best CPU seconds of each function, the runs interleaved (a shared machine's load hits all alike)."""
+    best = [np.inf] * len(fns)
+    for _ in range(rounds):
+        for i, fn in enumerate(fns):
+            c0 = time.process_time()
+            fn()
+            best[i] = min(best[i], time.process_time() - c0)
+    return best
+
+
 def horizontal_at_end(ref, lat, lon, alt):
     d = ptf.compute_lla_difference(np.c_[lat, lon, alt][-1:], ref[["lat", "lon", "alt"]].values[-1:])
     return float(np.hypot(d[0, 0], d[0, 1]))
 
 
 def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--against", metavar="REV", help="also run imulab.core.nav of this git revision (old vs new)")
+    args = ap.parse_args()
     ref, imu = truth()
     gyro = np.ascontiguousarray(imu[["gyro_x", "gyro_y", "gyro_z"]].values)
     accel = np.ascontiguousarray(imu[["accel_x", "accel_y", "accel_z"]].values)
     r0 = ref.iloc[0]
     n = len(gyro)
 
-    def ours():
-        return nav.integrate(gyro, accel, FS, lat_deg=r0.lat, lon_deg=r0.lon, alt_m=r0.alt,
-                             velocity_ned=r0[["VN", "VE", "VD"]].values,
-                             rph_deg=r0[["roll", "pitch", "heading"]].values)
+    def make_run(mod):
+        def run():
+            return mod.integrate(gyro, accel, FS, lat_deg=r0.lat, lon_deg=r0.lon, alt_m=r0.alt,
+                                 velocity_ned=r0[["VN", "VE", "VD"]].values,
+                                 rph_deg=r0[["roll", "pitch", "heading"]].values)
+        return run
+
+    ours = make_run(nav)
 
     def theirs():
         inc = strapdown.compute_increments_from_imu(imu, "rate")
@@ -110,6 +153,26 @@ def main():
     print(f"speed: imulab is {c_pyins / c_ours:.1f}x python-ins per CPU second ({t_pyins / t_ours:.1f}x wall; "
           f"target >= 3), {n / c_ours / 1e6:.2f} M samples/s on one core (goal >= 5)")
     print(f"machine load average (1 min): {load0:.1f} before, {load1:.1f} after, on {os.cpu_count()} cores")
+    if args.against:
+        against(args.against, make_run, ref, n, h_ours, h_pyins, c_pyins)
+
+
+def against(rev, make_run, ref, n, h_ours, h_pyins, c_pyins):
+    """Old (``rev``) versus new on the same input, interleaved: error after 300 s and CPU throughput."""
+    run_old, run_new = make_run(nav_at(rev)), make_run(nav)
+    tr_old = run_old()  # also the warm-up (compilation or cache load)
+    load0 = os.getloadavg()[0]
+    c_old, c_new = interleaved_cpu([run_old, run_new])
+    load1 = os.getloadavg()[0]
+    h_old = horizontal_at_end(ref, tr_old.lat_deg, tr_old.lon_deg, tr_old.alt_m)
+    print(f"old ({rev}) vs new, same run, interleaved best of 7, CPU time, NUMBA_NUM_THREADS="
+          f"{os.environ.get('NUMBA_NUM_THREADS', 'unset')}:")
+    print(f"  horizontal error after {T:.0f} s: old {h_old * 1e3:.6f} mm, new {h_ours * 1e3:.6f} mm, "
+          f"python-ins {h_pyins * 1e3:.6f} mm")
+    print(f"  one core: old {n / c_old / 1e6:.2f} M samples/s, new {n / c_new / 1e6:.2f} M samples/s "
+          f"(new/old {c_old / c_new:.2f}; per CPU second vs python-ins: old {c_pyins / c_old:.1f}x, "
+          f"new {c_pyins / c_new:.1f}x)")
+    print(f"  machine load average (1 min): {load0:.1f} before, {load1:.1f} after, on {os.cpu_count()} cores")
 
 
 if __name__ == "__main__":

@@ -424,3 +424,101 @@ def test_convergence_order_on_closed_form_coning_and_sculling():
                               ("coning attitude, two-sample", att2, 2), ("sculling velocity, two-sample", vel2, 2)):
         observed = np.log2(np.asarray(errs[:-1]) / np.asarray(errs[1:]))
         assert np.all(np.abs(observed - order) <= 0.25), (name, errs, observed)
+
+
+# ---------------------------------------------------------------------------
+# The batched kernel against its one-step-at-a-time definition
+# ---------------------------------------------------------------------------
+
+def _reference_run(dt, gyro, accel, lat, lon, alt, v, c_nb):
+    """The navigation loop one step at a time (nav._increments, nav._mechanize, nav._store): what
+    nav._integrate_kernel computes in batches."""
+    n = len(dt) + 1
+    pos = np.array([np.deg2rad(lat), np.deg2rad(lon), alt])
+    vel = np.array(v, dtype=float)
+    c = np.array(c_nb, dtype=float)
+    outs = [np.empty((n, 3)) for _ in range(3)]
+    tmp = [np.empty((3, 3)) for _ in range(3)]
+    sc = np.array([np.sin(pos[0]), np.cos(pos[0])])
+    one = np.empty(6)
+    nav._store(0, pos, vel, c, *outs)
+    for k in range(n - 1):
+        nav._increments(gyro, accel, dt, k, one)
+        nav._mechanize(pos, vel, c, *one, dt[k], sc, *tmp)
+        nav._store(k + 1, pos, vel, c, *outs)
+    return outs
+
+
+@pytest.mark.parametrize("n", [2, 3, 4, 5, nav._BLOCK + 1, nav._BLOCK + 2, nav._BLOCK + 3, 2 * nav._BLOCK + 7])
+@pytest.mark.parametrize("jitter", [False, True])
+def test_batched_kernel_equals_the_step_by_step_loop(n, jitter):
+    # Batches of nav._BLOCK steps (increments vectorized, then the serial update,
+    # then the attitude angles vectorized), first and last steps on their own:
+    # the same arithmetic as the plain loop. Position and velocity must agree bit
+    # for bit; the attitude angles come from nav._atan2 instead of libm's atan2 /
+    # arcsin (within a few ulp; pitch from atan2(-c20, hypot(c21, c22)), which
+    # differs from arcsin(-c20) by the matrix's departure from orthonormality,
+    # ~n x 1e-16 here). Sizes around the batch edges, uniform and jittered clocks.
+    rng = np.random.default_rng(n)
+    t = np.arange(n) / 100.0
+    if jitter:
+        t = t + rng.uniform(-2e-4, 2e-4, n)
+    gyro = rng.normal(0.0, 0.3, (n, 3))
+    accel = rng.normal(0.0, 1.0, (n, 3)) + [0.0, 0.0, -9.8]
+    c_nb = transform.mat_from_rph([3.0, -4.0, 120.0])
+    lla, v, rph = _reference_run(np.diff(t), gyro, accel, 47.0, 8.0, 400.0, [3.0, -1.0, 0.1], c_nb)
+    tr = nav.integrate_at(t, gyro, accel, lat_deg=47.0, lon_deg=8.0, alt_m=400.0, velocity_ned=[3.0, -1.0, 0.1],
+                          mat_nb=c_nb)
+    assert np.array_equal(np.c_[tr.lat_deg, tr.lon_deg, tr.alt_m], lla)
+    assert np.array_equal(tr.velocity_ned, v)
+    assert np.abs(transform.wrap_deg(tr.rph_deg - rph)).max() <= 1e-12
+    if not jitter:
+        tr2 = nav.integrate(gyro, accel, 100.0, lat_deg=47.0, lon_deg=8.0, alt_m=400.0, velocity_ned=[3.0, -1.0, 0.1],
+                            rph_deg=transform.rph_from_mat(c_nb))
+        c_rph = transform.mat_from_rph(transform.rph_from_mat(c_nb))
+        lla2, v2, _ = _reference_run(np.full(n - 1, 1.0 / 100.0), gyro, accel, 47.0, 8.0, 400.0, [3.0, -1.0, 0.1], c_rph)
+        assert np.array_equal(np.c_[tr2.lat_deg, tr2.lon_deg, tr2.alt_m], lla2)
+        assert np.array_equal(tr2.velocity_ned, v2)
+
+
+def test_branch_free_atan2_is_within_3_ulp_of_libm():
+    # nav._atan2 (Cephes' rational form after reducing to |u| <= tan(pi/8)): measured
+    # within 2.6 ulp of the long-double value where libm is within 0.5 ulp, so within
+    # 3 ulp of libm; every octant, the reduction's edge, zeros and huge ratios.
+    rng = np.random.default_rng(1)
+    a = rng.uniform(-np.pi, np.pi, 200_000)
+    y = np.r_[np.sin(a), rng.standard_normal(50_000) * 10.0 ** rng.uniform(-8, 8, 50_000), 1.0, 0.0, 1.0, -1.0]
+    x = np.r_[np.cos(a), rng.standard_normal(50_000) * 10.0 ** rng.uniform(-8, 8, 50_000), 1.0 / 0.41421356237309503,
+              -1.0, 0.0, 0.0]
+    got = np.array([nav._atan2(yi, xi) for yi, xi in zip(y, x)])
+    ref = np.arctan2(y, x)
+    assert np.all(np.abs(got - ref) <= 3 * np.spacing(np.abs(ref)) + 1e-300)
+    assert nav._atan2(0.0, 0.0) == 0.0 and nav._atan2(0.0, -1.0) == np.pi  # yaw in (-180, 180]
+
+
+def test_mid_step_earth_series_equals_the_closed_forms():
+    # nav._mid_earth: 1 / R_E, 1 / R_N and sec(lat) at the mid-step by series from the
+    # start of the step. Against the closed forms in long double (19 digits) at the
+    # shifted point, over half-steps up to 1e-6 rad and 0.1 m: the series' error must
+    # stay at the rounding the double-precision closed forms carry themselves (their
+    # error at the start point, measured the same way, plus 1 ulp).
+    L = np.longdouble
+    a, e2 = L(earth.A), L(earth.E2)
+
+    def exact(lat, h):
+        isx = 1 / np.sqrt(1 - e2 * np.sin(lat) ** 2)
+        return np.array([1 / (a * isx + h), 1 / (a * (1 - e2) * isx ** 3 + h), 1 / np.cos(lat)])
+
+    rng = np.random.default_rng(2)
+    worst_series, worst_closed = np.zeros(3), np.zeros(3)
+    for _ in range(3000):
+        lat, h = np.deg2rad(rng.uniform(-89.5, 89.5)), rng.uniform(-1000.0, 1e5)
+        d, dh = rng.uniform(-1e-6, 1e-6), rng.uniform(-0.1, 0.1)
+        sl, cl = np.sin(lat), np.cos(lat)
+        isx = 1.0 / np.sqrt(1.0 - earth.E2 * sl * sl)
+        start = np.array([1.0 / (earth.A * isx + h), 1.0 / (earth.A * (1.0 - earth.E2) * isx ** 3 + h), 1.0 / cl])
+        mid = np.array(nav._mid_earth(sl, cl, sl * sl, isx, start[0], start[1], sl / cl, start[2], d, dh))
+        lat_l = np.arctan2(L(sl), L(cl))
+        worst_closed = np.maximum(worst_closed, np.abs(start / exact(lat_l, L(h)) - 1).astype(float))
+        worst_series = np.maximum(worst_series, np.abs(mid / exact(lat_l + L(d), L(h) + L(dh)) - 1).astype(float))
+    assert np.all(worst_series <= worst_closed + 2.0 ** -52), (worst_series, worst_closed)
