@@ -25,7 +25,14 @@ Multisensor Integrated Navigation Systems", 2nd ed., ch. 5):
   and transport rates taken at the mid-step.
 
 The loop is compiled with numba (``cache=True``) and sits behind plain Python
-functions. Output convention: row k of every array is the state at
+functions. Per batch of 256 steps (:func:`_integrate_kernel`): the increments
+of every step (independent of the state) vectorized over steps
+(:func:`_increments_block`), then the serial navigation update, then the
+attitude angles vectorized (:func:`_rph_block`); no fastmath anywhere (it
+would let LLVM reassociate the increments' sums); position and velocity are
+bit for bit those of the step-by-step loop, the angles within a few ulp. The
+mid-step radii come from Taylor series off the step's chain of dependent
+operations (:func:`_mid_earth`, exact to the closed forms' rounding). Output convention: row k of every array is the state at
 ``t = k / fs`` for k = 0..n-1; row 0 is the initial state and row k+1 is
 reached by integrating samples k and k+1. So n samples give n states, and the
 last sample is used only through the interval that ends on it.
