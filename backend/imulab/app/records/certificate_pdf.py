@@ -5,7 +5,8 @@ did (the PDF, or 503 saying why there is none), but the printing (headless
 Chromium, seconds of CPU) runs on the job engine: ``imulab worker`` processes
 on PostgreSQL, the server's own job thread on SQLite (:mod:`imulab.app.jobs`).
 The request finds or queues the job of the certificate's current content,
-waits for it (at most :data:`WAIT_S`) and serves the stored PDF; later
+awaits it on the event loop (at most :data:`WAIT_S`; no thread or connection
+held meanwhile, :mod:`imulab.app.job_wait`) and serves the stored PDF; later
 requests for the same content are served from the row without printing.
 
 One PDF per content: the row is unique on (calibration, :func:`content_key`),
@@ -18,16 +19,17 @@ nothing).
 from __future__ import annotations
 
 import hashlib
-import time
 from datetime import datetime, timezone
 
 import sqlalchemy as sa
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
+from starlette.concurrency import run_in_threadpool
 
 from ...core.errors import InputError
 from ..db import read_only
 from ..errors import Unavailable
+from ..job_wait import until
 from ..jobs import handler, submit_after_commit
 from . import certificate
 from .models import CertificatePdf
@@ -35,8 +37,9 @@ from .models import CertificatePdf
 KIND = "certificate-pdf"
 #: Longest wait of a request for its PDF, s (then 503 with Retry-After; the job goes on).
 WAIT_S = 120.0
-#: Poll interval of a waiting request, s.
+#: First and longest pause between two reads of a waiting request, s (a print takes seconds).
 POLL_S = 0.1
+POLL_MAX_S = 1.0
 #: The issue line's stand-in when the content key is computed (so the key does not change every second).
 _KEY_ISSUE = {"issued_at": datetime(2000, 1, 1, tzinfo=timezone.utc), "issued_by": ""}
 
@@ -103,28 +106,39 @@ def _queue(session: Session, runner, calibration_id: int, key: str, html: str, p
     submit_after_commit(runner, KIND, row_id)
 
 
-def pdf(session: Session, runner, ctx: dict, html: str, principal, *, wait_s: float | None = None) -> bytes:
-    """The certificate's PDF: stored, or printed by a job this request queues (or another did) and waits for.
-
-    Raises :class:`certificate.PdfUnavailable` (503) when the job failed (no
-    Chromium, say: the message says what to install), :class:`StillPrinting`
-    (503, Retry-After) when it is not done within ``wait_s`` (default :data:`WAIT_S`, read at the call).
-    """
-    wait_s = WAIT_S if wait_s is None else wait_s
+def start(session: Session, runner, ctx: dict, html: str, principal) -> str:
+    """The content key of the certificate, its job queued unless its PDF is stored or being printed (a blocking
+    call of short transactions: run it on a worker thread)."""
     calibration_id, key = ctx["cal"].id, content_key(ctx)
     found = _find(session, calibration_id, key)
     if found is None or found.status == "failed":
         _queue(session, runner, calibration_id, key, html, principal)
-    t0 = time.monotonic()
-    while True:
-        found = _find(session, calibration_id, key)
-        if found is not None and found.status == "done":
-            with read_only():
-                data = session.scalar(sa.select(CertificatePdf.result).where(CertificatePdf.id == found.id))
-                session.commit()
-            return data
-        if found is not None and found.status == "failed":
-            raise certificate.PdfUnavailable((found.error or {}).get("message") or "the PDF could not be printed")
-        if time.monotonic() - t0 > wait_s:
-            raise StillPrinting(time.monotonic() - t0)
-        time.sleep(POLL_S)
+    return key
+
+
+def _stored(session: Session, row_id: int) -> bytes:
+    with read_only():
+        data = session.scalar(sa.select(CertificatePdf.result).where(CertificatePdf.id == row_id))
+        session.commit()
+    return data
+
+
+async def pdf(session: Session, runner, ctx: dict, html: str, principal, *, wait_s: float | None = None) -> bytes:
+    """The certificate's PDF: stored, or printed by a job this request queues (or another did) and awaits.
+
+    The wait holds no thread and no connection (:func:`imulab.app.job_wait.until`: short reads of the row
+    on a worker thread, asyncio sleeps between them). Raises :class:`certificate.PdfUnavailable` (503) when
+    the job failed (no Chromium, say: the message says what to install), :class:`StillPrinting` (503,
+    Retry-After) when it is not done within ``wait_s`` (default :data:`WAIT_S`, read at the call).
+    """
+    wait_s = WAIT_S if wait_s is None else wait_s
+    key = await run_in_threadpool(start, session, runner, ctx, html, principal)
+    calibration_id = ctx["cal"].id
+    found, waited = await until(lambda: _find(session, calibration_id, key),
+                                lambda row: row is not None and row.status in ("done", "failed"), wait_s,
+                                first_s=POLL_S, max_s=POLL_MAX_S)
+    if found is not None and found.status == "done":
+        return await run_in_threadpool(_stored, session, found.id)
+    if found is not None and found.status == "failed":
+        raise certificate.PdfUnavailable((found.error or {}).get("message") or "the PDF could not be printed")
+    raise StillPrinting(waited)

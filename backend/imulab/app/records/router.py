@@ -5,6 +5,7 @@ from typing import Literal
 
 from fastapi import APIRouter, Body, Query, Request
 from fastapi.responses import HTMLResponse, Response
+from starlette.concurrency import run_in_threadpool
 
 from ..security import csp_allowing
 from ..strict_json import StrictJSONRoute
@@ -49,20 +50,31 @@ def annotate(calibration_id: IdPath, body: CalibrationAnnotate, session: Session
             responses={200: {"content": {"text/html": {}, "application/pdf": {}}},
                        503: {"description": "no Chromium to render the PDF, or the PDF still being printed "
                                             "(Retry-After)"}})
-def get_certificate(calibration_id: IdPath, session: SessionDep, principal: AnyRole, request: Request,
-                    format: Literal["html", "pdf"] = Query("html", description="html or pdf")):
-    ctx = service.certificate_context(session, calibration_id, principal)
-    html = certificate.render_html(ctx)
+async def get_certificate(calibration_id: IdPath, session: SessionDep, principal: AnyRole, request: Request,
+                          format: Literal["html", "pdf"] = Query("html", description="html or pdf")):
+    # async: a PDF's wait for its job holds no thread (certificate_pdf.pdf); the reads and writes run on
+    # worker threads, one short call each.
+    ctx, html = await run_in_threadpool(_rendered, session, calibration_id, principal)
     cal = ctx["cal"]
     name = certificate.certificate_number(cal)
     if format == "pdf":
-        pdf = certificate_pdf.pdf(session, request.app.state.jobs, ctx, html, principal)  # or a 503 saying why
-        service.audit_certificate(session, cal, principal, "pdf", hashlib.sha256(pdf).hexdigest())
+        pdf = await certificate_pdf.pdf(session, request.app.state.jobs, ctx, html, principal)  # or a 503 saying why
+        await run_in_threadpool(service.audit_certificate, session, cal, principal, "pdf",
+                                hashlib.sha256(pdf).hexdigest())
         return Response(pdf, media_type="application/pdf",
                         headers={"Content-Disposition": f'inline; filename="{_safe(name)}.pdf"'})
-    service.audit_certificate(session, cal, principal, "html", hashlib.sha256(html.encode()).hexdigest())
+    await run_in_threadpool(service.audit_certificate, session, cal, principal, "html",
+                            hashlib.sha256(html.encode()).hexdigest())
     return HTMLResponse(html, headers={"Content-Disposition": f'inline; filename="{_safe(name)}.html"',
                                        "Content-Security-Policy": csp_allowing(certificate.PRINT_SCRIPT)})
+
+
+def _rendered(session, calibration_id: int, principal) -> tuple[dict, str]:
+    """(context, HTML) of the certificate, its transaction ended (nothing held while a PDF is awaited; the
+    commit keeps a signing key made on first use)."""
+    ctx = service.certificate_context(session, calibration_id, principal)
+    session.commit()
+    return ctx, certificate.render_html(ctx)
 
 
 def _safe(name: str) -> str:

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import time
-
 import sqlalchemy as sa
 from sqlalchemy.orm import Session
 
@@ -37,13 +35,9 @@ def names_like(session: Session, pattern: str) -> set[str]:
     return set(session.scalars(sa.select(Replay.name).where(Replay.name.like(pattern))))
 
 
-def wait_finished(session: Session, replay_id: int, wait_s: float, every_s: float) -> None:
-    """Return when the replay is done or failed (or unknown), or after ``wait_s``: its status read every
-    ``every_s`` in a fresh snapshot, the connection given back between two reads."""
-    deadline = time.monotonic() + wait_s
-    while True:
-        status = session.scalar(sa.select(Replay.status).where(Replay.id == replay_id))
-        session.rollback()
-        if status is None or status in ("done", "failed") or time.monotonic() + every_s > deadline:
-            return
-        time.sleep(every_s)
+def status(session: Session, replay_id: int) -> str | None:
+    """The replay's status (None: no such replay), read in a fresh snapshot that ends here (the connection
+    goes back to the pool)."""
+    value = session.scalar(sa.select(Replay.status).where(Replay.id == replay_id))
+    session.rollback()
+    return value

@@ -70,16 +70,17 @@ def list_replays(session: SessionDep, principal: AnyRole) -> list[ReplaySummary]
 
 @router.get("/api/replays/{replay_id:int}", summary="One replay (trajectories decimated to max_points for display)",
             response_model=ReplayPublic)
-def get_replay(replay_id: IdPath, session: SessionDep, principal: AnyRole,
-               max_points: int | None = Query(None, ge=100, le=200_000),
-               wait_s: float = Query(0.0, ge=0.0, le=service.MAX_WAIT_S,
-                                     description="A long poll: answer when the replay is done or failed, or "
-                                                 "after this many seconds (at most 5)")):
+async def get_replay(replay_id: IdPath, session: SessionDep, principal: AnyRole,
+                     max_points: int | None = Query(None, ge=100, le=200_000),
+                     wait_s: float = Query(0.0, ge=0.0, le=service.MAX_WAIT_S,
+                                           description="A long poll: answer when the replay is done or failed, "
+                                                       "or after this many seconds (at most 5)")):
     # Rendered by the service from the stored arrays in one pass (replays/packed.py), not through the model.
+    # async: the long poll holds no thread while the job runs; the render runs on a worker thread.
     marks = [time.perf_counter()]
-    service.wait_finished(session, replay_id, wait_s)
+    await service.wait_finished(session, replay_id, wait_s)
     marks.append(time.perf_counter())
-    body = service.get(session, replay_id, max_points=max_points)
+    body = await run_in_threadpool(service.get, session, replay_id, max_points=max_points)
     marks.append(time.perf_counter())
     return Response(body, media_type="application/json",
                     headers={"Server-Timing": server_timing(marks, ("wait", "render"))})

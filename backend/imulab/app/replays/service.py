@@ -23,7 +23,8 @@ from ..db import utcnow
 from ..errors import NotFound
 from ..captures.blob import pack
 from ..idempotency import Idempotency
-from ..jobs import submit_after_commit
+from ..job_wait import until
+from ..jobs import FINISHED, submit_after_commit
 from ..units import repository as units_repo
 from . import gps as gps_input
 from . import packed, repository
@@ -35,7 +36,7 @@ from .schemas import ReplayCreate, ReplaySummary
 INLINE_MAX_SAMPLES = 100_000
 #: Trajectory samples kept per solution in the stored result.
 STORE_POINTS = 20_000
-#: Longest wait of a long poll (GET ?wait_s), and how often the row's status is read meanwhile, s.
+#: Longest wait of a long poll (GET ?wait_s), and the longest pause between two reads of the row's status, s.
 MAX_WAIT_S = 5.0
 WAIT_POLL_S = 0.1
 OPTION_KEYS = ("denoise", "mounting", "lever_arm", "heading", "declination_deg", "speed_threshold")
@@ -226,11 +227,13 @@ def create(session: Session, body: ReplayCreate, principal, runner, idem: Idempo
     return response
 
 
-def wait_finished(session: Session, replay_id: int, wait_s: float) -> None:
+async def wait_finished(session: Session, replay_id: int, wait_s: float) -> None:
     """Return once the replay is finished, or after ``wait_s`` (at most MAX_WAIT_S): a long poll, so a page
-    sees a job's end within WAIT_POLL_S rather than at its next look."""
+    sees a job's end soon rather than at its next look. Awaited on the event loop: the status is read in
+    short calls on a worker thread (:func:`imulab.app.job_wait.until`), no thread held in between."""
     if wait_s > 0:
-        repository.wait_finished(session, replay_id, min(float(wait_s), MAX_WAIT_S), WAIT_POLL_S)
+        await until(lambda: repository.status(session, replay_id), lambda st: st is None or st in FINISHED,
+                    min(float(wait_s), MAX_WAIT_S), first_s=WAIT_POLL_S / 2, max_s=WAIT_POLL_S)
 
 
 def get(session: Session, replay_id: int, *, max_points: int | None = None) -> bytes:
