@@ -31,6 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..wakeup import Wakeup
 from . import detect, repository, service, thermal_runner
 from .models import ACTIVE_STATES
 from .slot_runner import SlotFeed, SlotRunner, StepPhase, slot_phases
@@ -139,7 +140,7 @@ class ProcedureEngine:
         self._versions = itertools.count(1)
         #: (state, step_index, attempt) of each procedure as last committed, for long polls.
         self._keys: dict[int, tuple] = {}
-        self._changed = threading.Condition()
+        self._changed = Wakeup()  # threads notify, the long polls await (no thread held)
         self.closed = False
         #: Hooks of a station (app/station.py): ``on_key(id, key)`` after every committed change this
         #: engine learns of, ``on_live(id, live)`` on every live update of a runner. None in one process.
@@ -232,12 +233,14 @@ class ProcedureEngine:
         return bool(fixtures)
 
     # ------------------------------------------------------------ reading
-    def wait_change(self, procedure_id: int, known: tuple, timeout: float) -> bool:
-        """Block until the procedure's (state, step, attempt) differs from ``known`` (True) or ``timeout`` s."""
+    async def await_change(self, procedure_id: int, known: tuple, timeout: float) -> bool:
+        """True once the procedure's (state, step, attempt) differs from ``known``, else False after ``timeout``
+        s; awaited on the event loop, no thread held (:class:`imulab.app.wakeup.Wakeup`)."""
         with self._changed:
             if procedure_id not in self._keys:
                 return True  # not followed here (finished long ago, or another server): answer at once
-            return self._changed.wait_for(lambda: self._keys.get(procedure_id) != known or self.closed, timeout)
+        return await self._changed.wait_for_async(lambda: self._keys.get(procedure_id) != known or self.closed,
+                                                  timeout)
 
     def runner_key(self, procedure_id: int) -> tuple | None:
         """(state, step, attempt) the procedure's runner works on; None without a running runner."""

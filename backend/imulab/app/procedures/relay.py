@@ -15,7 +15,7 @@ server's :class:`RelayEngine`:
   thermal run's chamber: to its end temperature);
 * ``live(id)``: the last live hint (detection, seconds captured) the station
   published on ``imulab_progress``;
-* ``wait_change``: the long poll of ``GET /api/procedures/{id}?known=&wait_s=``,
+* ``await_change``: the long poll of ``GET /api/procedures/{id}?known=&wait_s=``,
   woken by the (state, step, attempt) keys every process publishes after a
   commit;
 * ``lock(id)``: a lock in this process only; across processes the row lock
@@ -27,6 +27,9 @@ from __future__ import annotations
 import logging
 import threading
 
+from starlette.concurrency import run_in_threadpool
+
+from ..wakeup import Wakeup
 from . import detect, repository
 from .engine import ProcedureEngine
 
@@ -45,7 +48,7 @@ class RelayEngine:
         self._locks: dict[int, threading.RLock] = {}
         self._keys: dict[int, tuple] = {}
         self._live: dict[int, dict] = {}
-        self._changed = threading.Condition()
+        self._changed = Wakeup()  # threads notify, the long polls await (no thread held)
         self.closed = False
         self._unsub = bus.subscribe("imulab_progress", self._on_progress)
 
@@ -89,19 +92,26 @@ class RelayEngine:
         return False  # the station places
 
     # ------------------------------------------------------------ reading
-    def wait_change(self, procedure_id: int, known: tuple, timeout: float) -> bool:
+    def _follow(self, procedure_id: int) -> bool:
+        """Start following a procedure's key from its row (a short read); False when there is no such row."""
+        with self.factory() as s:
+            proc = repository.get(s, procedure_id)
+            if proc is None:
+                return False
+            current = (proc.state, proc.step_index, proc.attempt)
+        with self._changed:
+            self._keys.setdefault(procedure_id, current)
+        return True
+
+    async def await_change(self, procedure_id: int, known: tuple, timeout: float) -> bool:
+        """True once the procedure's (state, step, attempt) differs from ``known``, else False after ``timeout``
+        s; awaited on the event loop (the first read of a procedure not yet followed on a worker thread)."""
         with self._changed:
             followed = procedure_id in self._keys
-        if not followed:
-            with self.factory() as s:
-                proc = repository.get(s, procedure_id)
-                if proc is None:
-                    return True
-                current = (proc.state, proc.step_index, proc.attempt)
-            with self._changed:
-                self._keys.setdefault(procedure_id, current)
-        with self._changed:
-            return self._changed.wait_for(lambda: self._keys.get(procedure_id) != known or self.closed, timeout)
+        if not followed and not await run_in_threadpool(self._follow, procedure_id):
+            return True
+        return await self._changed.wait_for_async(lambda: self._keys.get(procedure_id) != known or self.closed,
+                                                  timeout)
 
     def live(self, procedure_id: int) -> dict | None:
         with self._mu:

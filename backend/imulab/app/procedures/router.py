@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 from fastapi import APIRouter, Query, Request
+from starlette.concurrency import run_in_threadpool
 
 from ..errors import error
 from ..params import IdPath
@@ -61,10 +62,14 @@ def list_procedures(session: SessionDep, principal: AnyRole,
 @router.get("/api/procedures/{procedure_id}", response_model=ProcedurePublic, summary="One procedure, live",
             description="With `known` (the `state:step.index:step.attempt` the caller has) and `wait_s`, the answer "
                         "comes as soon as that changes, or after `wait_s` (at most 5 s): a long poll.")
-def get_procedure(procedure_id: IdPath, request: Request, session: SessionDep, principal: AnyRole,
-                  known: str | None = Query(None, max_length=64, description="state:step:attempt already seen"),
-                  wait_s: float = Query(0.0, ge=0.0, le=5.0)) -> ProcedurePublic:
-    return service.get(session, _engine(request), procedure_id, known=known, wait_s=wait_s)
+async def get_procedure(procedure_id: IdPath, request: Request, session: SessionDep, principal: AnyRole,
+                        known: str | None = Query(None, max_length=64, description="state:step:attempt already seen"),
+                        wait_s: float = Query(0.0, ge=0.0, le=5.0)) -> ProcedurePublic:
+    # async: the long poll waits on the event loop (no thread held); the read runs on a worker thread, in a
+    # fresh snapshot (the caller's lookup ended its transaction).
+    if known and wait_s > 0:
+        await service.await_change(_engine(request), procedure_id, known, wait_s)
+    return await run_in_threadpool(service.get, session, _engine(request), procedure_id)
 
 
 @router.post("/api/procedures/{procedure_id}/actions", response_model=ProcedurePublic,

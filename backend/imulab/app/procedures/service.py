@@ -631,20 +631,20 @@ def _accept(session: Session, proc: Procedure, rows, principal, *, action: str) 
 
 
 # ---------------------------------------------------------------- reading
-def get(session: Session, engine, procedure_id: int, *, known: str | None = None,
-        wait_s: float = 0.0) -> ProcedurePublic:
-    """One procedure; with ``known`` ("state:step:attempt") and ``wait_s``, answer when that changes
-    (or after ``wait_s``): a long poll, so a page sees the end of a capture at once."""
-    if known and wait_s > 0:
-        try:
-            state, step, attempt = known.split(":")
-            key = (state, int(step), int(attempt))
-        except ValueError:
-            raise InputError("known", f"{known!r} is not state:step:attempt (e.g. capturing:2:1)") from None
-        # Give the connection back while waiting; the read below starts a fresh snapshot.
-        session.rollback()
-        engine.wait_change(procedure_id, key, min(float(wait_s), 5.0))
+def get(session: Session, engine, procedure_id: int) -> ProcedurePublic:
+    """One procedure, as it stands."""
     return to_public(session, engine, load(session, procedure_id))
+
+
+async def await_change(engine, procedure_id: int, known: str, wait_s: float) -> None:
+    """Return when the procedure's ``known`` ("state:step:attempt") changes, or after ``wait_s`` (at most 5 s):
+    a long poll, so a page sees the end of a capture at once. Awaited on the event loop: no thread held."""
+    try:
+        state, step, attempt = known.split(":")
+        key = (state, int(step), int(attempt))
+    except ValueError:
+        raise InputError("known", f"{known!r} is not state:step:attempt (e.g. capturing:2:1)") from None
+    await engine.await_change(procedure_id, key, min(float(wait_s), 5.0))
 
 
 def for_unit(session: Session, serial: str) -> list[ProcedureSummary]:
