@@ -80,7 +80,7 @@ class NoCacheStatic(StaticFiles):
 def _warm_kernels() -> None:
     try:
         # imported here, in the warm-up thread: loading numba and its kernels is what it takes off the start
-        from ..core import allan, fastcsv, fastjson, fusion, nav
+        from ..core import allan, fastcsv, fastjson, fusion, lazy, nav
         # (gx3's decoder is a numba kernel too)
         from ..devices import gx3
 
@@ -90,6 +90,9 @@ def _warm_kernels() -> None:
         fastcsv.warm_up()  # the capture CSV reader of the uploads
         fastjson.warm_up()  # the sample matrices of the calibration bodies
         fusion.warm_up()  # the replays' INS/GPS filter (in-process jobs on SQLite)
+        # scipy and pywt, which the core loads at first use (core/lazy.py): after the start, not in it,
+        # so the first calibration or analysis seldom pays for them either
+        lazy.load_all()
     except Exception:  # a cold cache only costs the first request its compilation
         logging.getLogger(__name__).warning("numba kernels not warmed", exc_info=True)
 

@@ -31,7 +31,7 @@ from dataclasses import dataclass
 
 from sqlalchemy.engine import make_url
 
-from ..core import allan, fusion, nav
+from ..core import allan, fusion, lazy, nav
 from . import models as _tables  # noqa: F401  (every table, so foreign keys such as audit_events.user_id resolve)
 from .db import current_revision, head_revision, make_engine, make_sessionmaker
 from .job_engine import MAX_RUNS, TASK, JobFailed, RetryStrategy, job_lock, make_app, sweep
@@ -86,6 +86,7 @@ def _warm_kernels() -> None:
         allan.warm_up()
         nav.warm_up()
         fusion.warm_up()  # the replays' filter
+        lazy.load_all()  # scipy and pywt, which the core loads at first use: before the first job, not in it
     except Exception:
         log.warning("numba kernels not warmed", exc_info=True)
 

@@ -68,9 +68,11 @@ from functools import cached_property
 
 import numba
 import numpy as np
-from scipy import stats
 
 from .errors import InputError
+from .lazy import lazy
+
+stats = lazy("scipy.stats")  # loaded at the first confidence interval, not at import (core/lazy.py)
 
 __all__ = ["AllanResult", "allan_deviation", "edf_greenhall", "noise_type_from_slope", "ONE_SIGMA", "warm_up"]
 

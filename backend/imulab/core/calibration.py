@@ -37,13 +37,15 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy import fft
-from scipy.optimize import least_squares
 
 from . import earth
 from .checks import Check
 from .errors import InputError
+from .lazy import lazy
 from .units import check_accel_units, accel_to_si
+
+fft = lazy("scipy.fft")  # loaded at first use: a server's start never calls it (core/lazy.py)
+optimize = lazy("scipy.optimize")  # loaded at first use: a server's start never calls it (core/lazy.py)
 
 __all__ = [
     "GX3_25_ACCEL_BIAS_INSTABILITY",
@@ -931,7 +933,7 @@ def ellipsoid_fit(positions, *, gravity=earth.G0, fs=None, limits=None) -> Ellip
         dT = -(w[:, :, None] * v[:, None, :])[:, _TRIU[0], _TRIU[1]]
         return np.hstack([-w, dT])
 
-    res = least_squares(fun, p0, jac=jac, method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=2000)
+    res = optimize.least_squares(fun, p0, jac=jac, method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=2000)
     p = res.x
     b, T = _unpack(p)
     if np.any(np.diag(T) <= 0):

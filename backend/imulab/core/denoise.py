@@ -32,10 +32,12 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-import pywt
-from scipy import signal as sps
 
 from .errors import InputError
+from .lazy import lazy
+
+pywt = lazy("pywt")  # loaded at first use: a server's start never calls it (core/lazy.py)
+sps = lazy("scipy.signal")  # loaded at first use: a server's start never calls it (core/lazy.py)
 
 __all__ = [
     "FilterResult",

@@ -35,14 +35,16 @@ from typing import NamedTuple
 
 import numba
 import numpy as np
-from scipy.signal import butter, filtfilt, lfilter
-from scipy.special import chdtri
 
 from . import alignment, mounting as mounting_mod, nav, transform
 from .drives import GRADES
 from .checks import Check
 from .errors import InputError
+from .lazy import lazy
 from .nav import Trajectory, _step
+
+sps = lazy("scipy.signal")  # loaded at first use: a server's start never calls it (core/lazy.py)
+special = lazy("scipy.special")  # loaded at first use: a server's start never calls it (core/lazy.py)
 
 __all__ = [
     "Fix",
@@ -779,9 +781,9 @@ def run_filter(t, gyro, accel, fixes, *, lat_deg, lon_deg, alt_m, velocity_ned=(
     params[_P_LC] = s.lateral_constraint_sd or 0.0
     params[_P_ZV] = s.zero_velocity_sd
     # chi-square quantiles for 1, 2, 3 degrees of freedom (chdtri is the inverse survival)
-    params[_P_GATE1] = chdtri(1, 1.0 - s.gate_probability)
-    params[_P_GATE2] = chdtri(2, 1.0 - s.gate_probability)
-    params[_P_GATE3] = chdtri(3, 1.0 - s.gate_probability)
+    params[_P_GATE1] = special.chdtri(1, 1.0 - s.gate_probability)
+    params[_P_GATE2] = special.chdtri(2, 1.0 - s.gate_probability)
+    params[_P_GATE3] = special.chdtri(3, 1.0 - s.gate_probability)
     params[_P_REOPEN] = s.gate_reopen
     params[_P_DELAY] = s.gps_delay_s
     params[_P_ZV_UNTIL] = zero_velocity_until
@@ -897,10 +899,10 @@ def _butterworth(spec, fs):
     cutoff = float(spec.get("cutoff_hz", 10.0))
     if not 0 < cutoff < fs / 2:
         raise InputError("denoise.cutoff_hz", f"cut-off {cutoff} Hz must lie between 0 and Nyquist {fs / 2} Hz")
-    b, a = butter(order, cutoff, fs=fs)
+    b, a = sps.butter(order, cutoff, fs=fs)
     if spec.get("zero_phase", False):
-        return lambda x: filtfilt(b, a, x, axis=0)
-    return lambda x: lfilter(b, a, x, axis=0)
+        return lambda x: sps.filtfilt(b, a, x, axis=0)
+    return lambda x: sps.lfilter(b, a, x, axis=0)
 
 
 def _validate_imu(imu_t, gyro, accel, rate_hz):

@@ -32,12 +32,14 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.signal import savgol_filter
 
 from . import transform
 from .alignment import level, levelled
 from .checks import Check
 from .errors import InputError
+from .lazy import lazy
+
+sps = lazy("scipy.signal")  # loaded at first use: a server's start never calls it (core/lazy.py)
 
 __all__ = [
     "Mounting",
@@ -203,7 +205,7 @@ def angular_acceleration(gyro, fs, smooth_s=0.05):
         return np.zeros_like(gyro)
     win = int(round(smooth_s * fs)) | 1 if smooth_s else 0
     if win >= 5 and win <= n:
-        return savgol_filter(gyro, win, 2, deriv=1, delta=1.0 / fs, axis=0, mode="interp")
+        return sps.savgol_filter(gyro, win, 2, deriv=1, delta=1.0 / fs, axis=0, mode="interp")
     return np.gradient(gyro, 1.0 / fs, axis=0)
 
 

@@ -62,13 +62,15 @@ from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
-from scipy import optimize
 
 from . import earth
 from .allan import AllanResult, _local_slopes, allan_deviation, edf_greenhall
 from .checks import Check
 from .errors import InputError
 from .grades import DRIFT_TIMES_S, Classification, classify, position_error
+from .lazy import lazy
+
+optimize = lazy("scipy.optimize")  # loaded at first use: a server's start never calls it (core/lazy.py)
 
 __all__ = [
     "NoiseParameter",

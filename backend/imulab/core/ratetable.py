@@ -44,11 +44,13 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy import fft as sp_fft
 
 from . import earth
 from .checks import Check
 from .errors import InputError
+from .lazy import lazy
+
+sp_fft = lazy("scipy.fft")  # loaded at first use: a server's start never calls it (core/lazy.py)
 
 __all__ = [
     "DIRECTIONS",

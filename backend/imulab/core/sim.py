@@ -30,9 +30,11 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-from scipy.signal import lfilter
 
 from . import earth, transform
+from .lazy import lazy
+
+sps = lazy("scipy.signal")  # loaded at first use: a server's start never calls it (core/lazy.py)
 
 __all__ = [
     "SensorModel",
@@ -130,7 +132,7 @@ class SensorModel:
             phi = np.exp(-1.0 / (fs * self.bias_corr_s))
             drive = rng.standard_normal((n, 3)) * (bi * np.sqrt(1.0 - phi**2))
             drive[0] = rng.standard_normal(3) * bi
-            out = out + lfilter([1.0], [1.0, -phi], drive, axis=0)
+            out = out + sps.lfilter([1.0], [1.0, -phi], drive, axis=0)
         rw = _vec(self.random_walk)
         if np.any(rw > 0):
             out = out + np.cumsum(rng.standard_normal((n, 3)) * (rw / np.sqrt(fs)), axis=0)
@@ -394,7 +396,7 @@ def lag_profile(air_c, dt_s, tau_s, start_c=None) -> np.ndarray:
     air = np.asarray(air_c, dtype=float)
     a = 1.0 - np.exp(-dt_s / tau_s)
     y0 = air[0] if start_c is None else start_c
-    y, _ = lfilter([a], [1.0, -(1.0 - a)], air, zi=[(1.0 - a) * y0])
+    y, _ = sps.lfilter([a], [1.0, -(1.0 - a)], air, zi=[(1.0 - a) * y0])
     return y
 
 

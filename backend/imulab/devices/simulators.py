@@ -33,14 +33,16 @@ import threading
 import time
 
 import numpy as np
-from scipy.signal import lfilter
 
 from ..core import earth
 from ..core import sim as coresim
 from ..core.errors import InputError
+from ..core.lazy import lazy
 from . import gx3
 from .serialio import PtyLink
 from .thermal_sim import ThermalLag, apply_thermal
+
+sps = lazy("scipy.signal")  # loaded at first use: a server's start never calls it (core/lazy.py)
 
 __all__ = ["SimulatedGX3", "SimPose", "SimulatedFixture", "run_imu_simulator", "FAULTS"]
 
@@ -87,7 +89,7 @@ class _Noise:
         out = self.rng.standard_normal((n, 3)) * self.sigma_w
         if self.has_gm:
             drive = self.rng.standard_normal((n, 3)) * (self.bi * math.sqrt(1.0 - self.phi**2))
-            y, _ = lfilter([1.0], [1.0, -self.phi], drive, axis=0, zi=(self.phi * self.gm)[None, :])
+            y, _ = sps.lfilter([1.0], [1.0, -self.phi], drive, axis=0, zi=(self.phi * self.gm)[None, :])
             self.gm = y[-1].copy()
             out += y
         if self.has_rw:

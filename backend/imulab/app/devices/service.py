@@ -9,7 +9,6 @@ import stat
 
 from ..config import get_settings
 from ...core.errors import InputError
-from ...devices import mavlink
 from ...devices.errors import BaudMismatch, DeviceError, DeviceMismatch, DeviceTimeout, PortNotFound
 from ...devices.manager import DeviceManager
 from ..errors import Conflict, FieldError, ImulabError, NotFound
@@ -90,6 +89,9 @@ def connect(devices, *, port: str, kind: str, baud: int | None, rate_hz: float |
         if kind == "vehicle":
             if rate_hz is not None and not 1 <= rate_hz <= 400:
                 raise InputError("rate_hz", "a vehicle streams its IMUs at 1 to 400 Hz; 100 Hz if omitted")
+            # pymavlink (~1 s to import) only once a vehicle connects: a server starts without it
+            from ...devices import mavlink
+
             return with_links(mavlink.connect(devices, port, baud=baud or 57600,
                                               imu_rate_hz=rate_hz if rate_hz is not None else 100.0)[0])
         if kind == "imu":
@@ -187,6 +189,9 @@ def connect_simulated_vehicle(dm, seed, device_id: str = "vehicle-1") -> None:
     autopilot = get_settings().simulate_autopilot
     if autopilot == "none":  # the bench without a vehicle
         return
+    # pymavlink (~1 s to import) only once a vehicle connects: a server starts without it
+    from ...devices import mavlink
+
     try:
         devs, fc = mavlink.connect_simulated(dm, seed=seed, autopilot=autopilot, device_id=device_id)
     except (DeviceError, ValueError) as e:  # the bench still serves its other devices

@@ -43,12 +43,12 @@ import logging
 import math
 
 import numpy as np
-from scipy import stats
 from sqlalchemy.orm import Session
 
 from ...core import calibration as core_cal
 from ...core import earth, ratetable
 from ...core.errors import InputError
+from ...core.lazy import lazy
 from ..audit.repository import record
 from ..calibrations.service import RawCapture, store
 from ..idempotency import Idempotency
@@ -62,6 +62,8 @@ from .schemas import (BatchCreate, ProcedureAction, ProcedureCreate, ProcedureOp
                       ProcedureSummary, SlotPublic, StepPublic, StepRecord)
 from .results import TITLES, slot_conditions
 from .transitions import SYSTEM, equipment, go_positioning, load, move
+
+stats = lazy("scipy.stats")  # loaded at first use: a server's start never calls it (core/lazy.py)
 
 log = logging.getLogger("imulab.procedures")
 

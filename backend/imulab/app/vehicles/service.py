@@ -29,7 +29,6 @@ from sqlalchemy.orm import Session
 
 from ...core.errors import InputError
 from ...devices.errors import DeviceError
-from ...devices.mavproto import same_value
 from ..audit.repository import record as audit
 from ..calibrations import service as calibrations
 from ..db import utcnow
@@ -178,6 +177,9 @@ def _send(link, wanted) -> tuple[str, str | None, list[str], dict, list]:
         readback = {n: link.read_param(n) for n in names}
     except DeviceError as e:
         return "link_lost", e.message, sent, {n: r.got for n, r in results.items()}, []
+    # pymavlink's dialect (~1 s to import) with the vehicle's link, not at a server's start
+    from ...devices.mavproto import same_value
+
     want = dict(wanted)
     not_taken = [{"name": n, "wanted": want[n], "got": readback[n]} for n in names
                  if not same_value(want[n], readback[n], link.param_type(n))]

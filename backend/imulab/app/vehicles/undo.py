@@ -19,7 +19,6 @@ from __future__ import annotations
 import sqlalchemy as sa
 from sqlalchemy.orm import Session
 
-from ...devices.mavproto import same_value
 from ..calibrations import service as calibrations
 from ..calibrations.models import Calibration
 from ..errors import Conflict, NotFound
@@ -73,6 +72,9 @@ def changed_since(link, row: VehicleWrite, present: dict) -> list[dict]:
     """
     if row.outcome == "link_lost":
         return []
+    # pymavlink's dialect (~1 s to import) with the vehicle's link, not at a server's start
+    from ...devices.mavproto import same_value
+
     return [{"name": n, "left": row.readback.get(n), "now": present[n]} for n in row.written
             if not same_value(row.readback.get(n), present[n], link.param_type(n))]
 
