@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
+import importlib.util
 import logging
 import threading
 from contextlib import asynccontextmanager
 from pathlib import Path
 
-import plotly
 from fastapi import FastAPI
 from fastapi.responses import FileResponse, RedirectResponse
 from fastapi.staticfiles import StaticFiles
@@ -65,7 +65,8 @@ ROUTERS = [
     recordings_router.router,
     procedures_router.router,
 ]
-PLOTLY_JS = Path(plotly.__file__).parent / "package_data" / "plotly.min.js"
+#: The bundle of the installed plotly package, found without importing it (~0.5 s a server's start never needs).
+PLOTLY_JS = Path(importlib.util.find_spec("plotly").origin).parent / "package_data" / "plotly.min.js"
 
 
 class NoCacheStatic(StaticFiles):
@@ -150,6 +151,8 @@ def create_app(settings: Settings | None = None, *, session_factory: sessionmake
     @app.get("/vendor/plotly.min.js", include_in_schema=False)
     def plotly_bundle():
         # Served from the installed plotly package: one version, no copy in the repo.
+        import plotly  # its version, when a browser first asks for the bundle (not at the server's start)
+
         return FileResponse(PLOTLY_JS, media_type="text/javascript",
                             headers={"Cache-Control": "public, max-age=86400", "X-Plotly-Version": plotly.__version__})
 
