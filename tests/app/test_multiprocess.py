@@ -115,10 +115,11 @@ def test_kill_one_api_process_mid_procedure(fresh_database, tmp_path):
     with workbench(fresh_database, tmp_path) as (bases, procs):
         api1 = httpx.Client(base_url=bases[0], headers=headers, timeout=30)
         api2 = httpx.Client(base_url=bases[1], headers=headers, timeout=30)
-        # Both see the station's devices.
+        # Both see the station's devices. The GX3 (200 Hz, the recording below), not the simulated vehicle's
+        # IMU (100 Hz), which may stream first.
         imu = _wait("the station's IMU", lambda: next((d for d in api2.get("/api/devices").json()
-                                                       if d["kind"] == "imu" and d["status"] == "streaming"), None),
-                    procs)
+                                                       if d["kind"] == "imu" and d["model"] == "3DM-GX3-25"
+                                                       and d["status"] == "streaming"), None), procs)
         # Each device has one owner: a second station asking for the same ids is refused, naming the owner.
         env = {**os.environ, "IMULAB_SIMULATE_SEED": "7"}
         second = subprocess.run([sys.executable, "-m", "imulab.cli", "station", "--simulate", "--database",
