@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
+import importlib.util
 import logging
 import threading
 from contextlib import asynccontextmanager
 from pathlib import Path
 
-import plotly
 from fastapi import FastAPI
 from fastapi.responses import FileResponse, RedirectResponse
 from fastapi.staticfiles import StaticFiles
@@ -65,7 +65,8 @@ ROUTERS = [
     recordings_router.router,
     procedures_router.router,
 ]
-PLOTLY_JS = Path(plotly.__file__).parent / "package_data" / "plotly.min.js"
+#: The bundle of the installed plotly package, found without importing it (~0.5 s a server's start never needs).
+PLOTLY_JS = Path(importlib.util.find_spec("plotly").origin).parent / "package_data" / "plotly.min.js"
 
 
 class NoCacheStatic(StaticFiles):
@@ -80,7 +81,7 @@ class NoCacheStatic(StaticFiles):
 def _warm_kernels() -> None:
     try:
         # imported here, in the warm-up thread: loading numba and its kernels is what it takes off the start
-        from ..core import allan, fastcsv, fastjson, fusion, nav
+        from ..core import allan, fastcsv, fastjson, fusion, lazy, nav
         # (gx3's decoder is a numba kernel too)
         from ..devices import gx3
 
@@ -90,6 +91,9 @@ def _warm_kernels() -> None:
         fastcsv.warm_up()  # the capture CSV reader of the uploads
         fastjson.warm_up()  # the sample matrices of the calibration bodies
         fusion.warm_up()  # the replays' INS/GPS filter (in-process jobs on SQLite)
+        # scipy and pywt, which the core loads at first use (core/lazy.py): after the start, not in it,
+        # so the first calibration or analysis seldom pays for them either
+        lazy.load_all()
     except Exception:  # a cold cache only costs the first request its compilation
         logging.getLogger(__name__).warning("numba kernels not warmed", exc_info=True)
 
@@ -147,6 +151,8 @@ def create_app(settings: Settings | None = None, *, session_factory: sessionmake
     @app.get("/vendor/plotly.min.js", include_in_schema=False)
     def plotly_bundle():
         # Served from the installed plotly package: one version, no copy in the repo.
+        import plotly  # its version, when a browser first asks for the bundle (not at the server's start)
+
         return FileResponse(PLOTLY_JS, media_type="text/javascript",
                             headers={"Cache-Control": "public, max-age=86400", "X-Plotly-Version": plotly.__version__})
 
