@@ -253,6 +253,22 @@ def _descendants(root: int) -> list[int]:
     return out
 
 
+def wait_quiet(root: int, workers: int, *, window: float = 0.5, quiet: float = 0.05, limit: float = 120.0) -> float:
+    """Wait until the server is in its steady state: ``workers`` processes below ``root`` (uvicorn's
+    supervisor and its children, or the one process) and none of them using more than ``quiet`` of a core
+    over ``window`` seconds (the start-up's imports and the numba kernels' warm-up thread are done: a
+    line's server runs for days, so its start is not a calibration's cost). Returns the seconds waited."""
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < limit:
+        procs = _descendants(root)
+        before = {p: _proc_cpu(p) for p in procs}
+        time.sleep(window)
+        busy = max(_proc_cpu(p) - c for p, c in before.items()) / window
+        if len(procs) >= (workers + 1 if workers > 1 else 1) and busy <= quiet:
+            break
+    return time.monotonic() - t0
+
+
 def _db_backends(url: str) -> list[int]:
     """PostgreSQL backend pids connected to the run's database (their CPU is the database's share)."""
     if not url.startswith("postgresql"):
@@ -315,8 +331,10 @@ def run_line(args, bodies=None, digests=None, *, database=None, workers: int = 1
     log = tempfile.NamedTemporaryFile(prefix="line-server-", suffix=".log", delete=False).name
     with live_server(database=database, demos=args.demos, workers=workers, with_pid=True,
                      log=log) as (base, headers, url, pid):
+        settled = wait_quiet(pid, workers)
         print(f"server up ({url.split('@')[-1]}, {workers} process{'es' if workers > 1 else ''}); {args.fixtures} "
-              f"fixtures x (1 unit + 3 six-face {mb['accel']:.1f} MB + 3 rate-table {mb['gyro']:.1f} MB) at once ...",
+              f"fixtures x (1 unit + 3 six-face {mb['accel']:.1f} MB + 3 rate-table {mb['gyro']:.1f} MB) at once "
+              f"(the server quiet after {settled:.1f} s: start-up and kernel warm-up not counted) ...",
               flush=True)
         go = threading.Event()
         fixtures = [Fixture(base, headers, f"{prefix}{i:03d}", bodies, args.retries, go) for i in range(args.fixtures)]

@@ -252,7 +252,7 @@ def main(argv=None) -> int:
             server.post(path, body)
             prof.disable()
             out = io.StringIO()
-            pstats.Stats(prof, stream=out).sort_stats("tottime").print_stats(25)
+            pstats.Stats(prof, stream=out).sort_stats(os.environ.get("SORT", "tottime")).print_stats(int(os.environ.get("TOP", "25")))
             print(out.getvalue())
         eng.dispose()
     return 0

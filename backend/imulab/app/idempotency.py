@@ -37,7 +37,8 @@ from typing import Any
 import sqlalchemy as sa
 from fastapi.responses import Response
 from pydantic import BaseModel
-from sqlalchemy.exc import IntegrityError
+from sqlalchemy.dialects.postgresql import insert as pg_insert
+from sqlalchemy.dialects.sqlite import insert as sqlite_insert
 from sqlalchemy.orm import Mapped, Session, mapped_column
 
 from .busy import Busy
@@ -116,6 +117,14 @@ def _drop_expired(session: Session, principal: str) -> None:
                                                     IdempotencyKey.created_at <= utcnow() - RETENTION))
 
 
+def _insert_key(session: Session, **values):
+    """``INSERT ... ON CONFLICT (principal, key) DO NOTHING RETURNING id`` in the session's dialect (PostgreSQL
+    and SQLite >= 3.35 both have it); the id is None when the key was already taken."""
+    insert = pg_insert if session.get_bind().dialect.name == "postgresql" else sqlite_insert
+    return (insert(IdempotencyKey).values(**values)
+            .on_conflict_do_nothing(index_elements=["principal", "key"]).returning(IdempotencyKey.id))
+
+
 class Idempotency:
     """One request's key (or none) and the three steps of a creating POST."""
 
@@ -152,23 +161,18 @@ class Idempotency:
     def claim(self, session: Session) -> None:
         """First in the write transaction: take the key, or raise :class:`Replay` if another request did.
 
-        On PostgreSQL a concurrent request with the same key waits here, on the
-        unique constraint, until the first commits (then replays its answer)
-        or rolls back (then goes on).
+        One ``INSERT ... ON CONFLICT DO NOTHING RETURNING id`` (no SELECT before it: :meth:`lookup` looked
+        before the work). On PostgreSQL a concurrent request with the same key waits in that INSERT, on the
+        unique constraint, until the first commits (then no row comes back and it replays the first answer)
+        or rolls back (then the row is its own and it goes on).
         """
         if self.key is None:
             return
-        row = self._find(session)
-        if row is not None:
-            session.rollback()
-            self._replay_or_reject(row)
         _drop_expired(session, self.principal)
-        self._row = IdempotencyKey(principal=self.principal, key=self.key, request_sha256=self.request_sha256,
-                                   status_code=0, response=b"")
-        session.add(self._row)
-        try:  # no savepoint: a conflict rolls the whole (still empty) transaction back anyway
-            session.flush()
-        except IntegrityError:
+        self._id = session.scalar(_insert_key(session, principal=self.principal, key=self.key,
+                                              request_sha256=self.request_sha256, status_code=0, response=b"",
+                                              created_at=utcnow()))
+        if self._id is None:  # the key is taken: the other request's answer, once it is committed
             session.rollback()
             with read_only():
                 row = self._find(session)
@@ -181,7 +185,8 @@ class Idempotency:
         """Render the answer, store it with the key, commit; return it (nothing can fail after the commit)."""
         body = render(content)
         if self.key is not None:
-            self._row.status_code, self._row.response = status_code, zlib.compress(body, 1)
+            session.execute(sa.update(IdempotencyKey).where(IdempotencyKey.id == self._id)
+                            .values(status_code=status_code, response=zlib.compress(body, 1)))
         session.commit()
         return Response(content=body, status_code=status_code, media_type="application/json")
 
