@@ -156,6 +156,7 @@ class Fixture(threading.Thread):
 
     def run(self):
         self.start_evt.wait()
+        t0 = time.thread_time()
         c = Lean(self.base, self.headers)
         try:
             unit = self.post(c, "/api/units", json.dumps({"serial": self.serial, "model": "3DM-GX3-25"}).encode(),
@@ -168,6 +169,7 @@ class Fixture(threading.Thread):
                 self.post(c, f"/api/units/{self.serial}/gyro-calibrations", body, "gyro", f"gyro{i}")
         finally:
             c.close()
+            self.cpu = time.thread_time() - t0  # this fixture's own CPU (user + system), the sampler's not in it
 
 
 _ID = re.compile(rb'"id"\s*:\s*(\d+)')
@@ -380,18 +382,22 @@ def run_line(args, bodies=None, digests=None, *, database=None, workers: int = 1
     print(f"calibration request (first attempt to final answer): p50 {np.percentile(t, 50):.2f} s, "
           f"p95 {np.percentile(t, 95):.2f} s, p99 {np.percentile(t, 99):.2f} s, max {t.max():.2f} s")
     print(f"wall {wall:.1f} s, {n_stored / wall:.2f} calibrations stored per second; jobs left running: {jobs}")
+    shares["fixtures"] = sum(f.cpu for f in fixtures)
     per = {k: v / max(n_stored, 1) * 1e3 for k, v in shares.items()}
     served, busy = _requests_per_process(log)
     print(f"calibration requests answered per server process: {served or '(no access log)'}")
     for cause, n in busy.most_common():
         print(f"  503 (busy database) x{n}: {cause}")
-    print("CPU per stored calibration (ms; the dropped processes' share is lost): "
-          + ", ".join(f"{k} {v:.0f}" for k, v in per.items())
-          + f"; wall CPU use {sum(shares.values()) / wall:.2f} of {os.cpu_count()} cores")
+    print(f"CPU per stored calibration (ms): server processes {per['server']:.1f}, database backends "
+          f"{per['database']:.1f} (a backend that closed loses its last 0.5 s), load generator {per['client']:.1f} "
+          f"(of it the {args.fixtures} fixture threads {per['fixtures']:.1f}, the rest the CPU sampler)")
+    used = (shares["server"] + shares["database"] + shares["client"]) / wall
+    print(f"wall CPU use {used:.2f} of {os.cpu_count()} cores (server {shares['server'] / wall:.2f}, database "
+          f"{shares['database'] / wall:.2f}, load generator {shares['client'] / wall:.2f})")
 
     return {"workers": workers, "backend": url.split(":")[0].split("+")[0], "load": os.getloadavg()[0], "failed": len(failed),
             "bad_attempts": sum(bad.values()), "phantom": phantom, "duplicate": dup, "lost": lost,
-            "stored": n_stored, "per_s": n_stored / wall, "p50": float(np.percentile(t, 50)),
+            "stored": n_stored, "per_s": n_stored / wall, "cores": used, "p50": float(np.percentile(t, 50)),
             "p95": float(np.percentile(t, 95)), "p99": float(np.percentile(t, 99)), "wall": wall,
             "cpu_ms": per}
 
@@ -439,11 +445,14 @@ def run_all(args) -> None:
               f"{r['cpu_ms']['client']:6.0f}")
     pgrows = {r["workers"]: r for r in rows if r["backend"].startswith("postgresql")}
     if 1 in pgrows:
-        c = pgrows[1]["cpu_ms"]
+        c, u1 = pgrows[1]["cpu_ms"], pgrows[1]["cores"]
         srv, other = c["server"], c["database"] + c["client"]
-        print(f"CPU bound of the 2-process ratio on 2 cores (the database and this client take their CPU from the "
-              f"same cores): 2S/(S+O) = 2*{srv:.0f}/({srv:.0f}+{other:.0f}) = {2 * srv / (srv + other):.2f} "
-              "(what an idle machine allows; the measured ratio below is the load's as much as the code's)")
+        print(f"CPU bound of the 2-process ratio on {os.cpu_count()} cores (the database and this load generator "
+              f"take their CPU from the same cores): the 1-process pass used {u1:.2f} cores in all, so 2 processes "
+              f"can at most go {os.cpu_count()}/{u1:.2f} = {os.cpu_count() / u1:.2f} x as fast at the same CPU per "
+              f"calibration (2S/(S+O) = 2*{srv:.0f}/({srv:.0f}+{other:.0f}) = {2 * srv / (srv + other):.2f} if one "
+              "process used one core); on an idle machine; under load the measured ratio is the load's as much "
+              "as the code's")
     if 1 in pgrows and 2 in pgrows:
         ratio = pgrows[2]["per_s"] / pgrows[1]["per_s"]
         print(f"bar: PostgreSQL 2 processes / 1 process throughput = {ratio:.2f} (bar >= 1.5: "
