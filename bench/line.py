@@ -25,7 +25,14 @@ Printed, from the client's answers and the database afterwards:
   after a lost answer, without idempotency);
 * lost: records a client got 201 for that are not in the database;
 * p50/p95/p99 of a calibration request (first attempt to final answer) and
-  calibrations stored per second of wall time.
+  calibrations stored per second of wall time;
+* CPU per stored calibration of each party on the shared cores: the server
+  processes, the database's backends, and this load generator (its fixture
+  threads apart from the CPU sampler), and the cores each used.
+
+A pass starts once the server is in its steady state (every process up and
+none busy: the start-up's imports and the numba warm-up thread cost 1-5 CPU
+seconds per process, which were counted in the first seconds of a pass).
 
 ``--profile`` times one six-face and one rate-table request in process, stage
 by stage (parse, validation, arrays and compute, storage, response, commit,

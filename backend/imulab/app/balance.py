@@ -12,6 +12,13 @@ so the fixture's next request is a new connection, accepted by whichever
 process gets to it first: the least busy one. A connection costs well under
 a millisecond on a LAN; a calibration costs tens of milliseconds of computing.
 Small requests (the browser's) keep their connections.
+
+Why not ``SO_REUSEPORT`` (one listening socket per process): the kernel then
+picks the process by a hash of the connection's addresses, blind to how busy
+each one is, so a process with a queue still gets its share of new
+connections; on the shared socket the process that is free to accept first
+takes it. Measured with bench/line.py (50 fixtures): 151/149 calibrations with
+2 processes, 79/77/73/71 with 4; 637/563 with 200 fixtures on 2.
 """
 
 from __future__ import annotations
