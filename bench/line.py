@@ -278,21 +278,32 @@ def wait_quiet(root: int, workers: int, *, window: float = 0.5, quiet: float = 0
     return time.monotonic() - t0
 
 
-def _db_backends(url: str) -> list[int]:
-    """PostgreSQL backend pids connected to the run's database (their CPU is the database's share)."""
-    if not url.startswith("postgresql"):
-        return []
-    import sqlalchemy as sa
+class _Backends:
+    """PostgreSQL backend pids connected to the run's database (their CPU is the database's share), asked
+    on one connection kept for the pass: the sampler's CPU is the load generator's, on the same cores."""
 
-    from imulab.app.db import make_engine
+    def __init__(self, url: str):
+        self.eng = self.conn = None
+        if url.startswith("postgresql"):
+            from imulab.app.db import make_engine
 
-    eng = make_engine(url)
-    try:
-        with eng.connect() as c:
-            return list(c.scalars(sa.text("SELECT pid FROM pg_stat_activity WHERE datname = current_database() "
-                                          "AND pid <> pg_backend_pid()")))
-    finally:
-        eng.dispose()
+            self.eng = make_engine(url)
+            self.conn = self.eng.connect()
+
+    def pids(self) -> list[int]:
+        if self.conn is None:
+            return []
+        import sqlalchemy as sa
+
+        pids = list(self.conn.scalars(sa.text("SELECT pid FROM pg_stat_activity WHERE datname = current_database() "
+                                              "AND pid <> pg_backend_pid()")))
+        self.conn.rollback()  # a fresh snapshot of pg_stat_activity next time
+        return pids
+
+    def close(self) -> None:
+        if self.eng is not None:
+            self.conn.close()
+            self.eng.dispose()
 
 
 class CpuShares:
@@ -310,22 +321,24 @@ class CpuShares:
     def begin(self, url: str) -> None:
         self.url = url
         self.server0 = {p: _proc_cpu(p) for p in _descendants(self.server_pid)}
-        self.db0 = {p: _proc_cpu(p) for p in _db_backends(url)}
+        self.backends = _Backends(url)
+        self.db0 = {p: _proc_cpu(p) for p in self.backends.pids()}
         self.client0 = time.process_time()
         self._sampler = threading.Thread(target=self._sample, daemon=True)
         self._sampler.start()
 
     def _sample(self) -> None:
         while not self._stop.wait(0.5):
-            for p in _db_backends(self.url):
+            for p in self.backends.pids():
                 self.seen[p] = max(self.seen.get(p, 0.0), _proc_cpu(p))
 
     def end(self, url: str) -> dict[str, float]:
         client = time.process_time() - self.client0
         self._stop.set()
         self._sampler.join()
-        for p in _db_backends(url):
+        for p in self.backends.pids():
             self.seen[p] = max(self.seen.get(p, 0.0), _proc_cpu(p))
+        self.backends.close()
         server = sum(_proc_cpu(p) - self.server0.get(p, 0.0) for p in _descendants(self.server_pid))
         database = sum(cpu - self.db0.get(p, 0.0) for p, cpu in self.seen.items())
         return {"server": server, "database": database, "client": client}
