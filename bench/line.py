@@ -25,7 +25,14 @@ Printed, from the client's answers and the database afterwards:
   after a lost answer, without idempotency);
 * lost: records a client got 201 for that are not in the database;
 * p50/p95/p99 of a calibration request (first attempt to final answer) and
-  calibrations stored per second of wall time.
+  calibrations stored per second of wall time;
+* CPU per stored calibration of each party on the shared cores: the server
+  processes, the database's backends, and this load generator (its fixture
+  threads apart from the CPU sampler), and the cores each used.
+
+A pass starts once the server is in its steady state (every process up and
+none busy: the start-up's imports and the numba warm-up thread cost 1-5 CPU
+seconds per process, which were counted in the first seconds of a pass).
 
 ``--profile`` times one six-face and one rate-table request in process, stage
 by stage (parse, validation, arrays and compute, storage, response, commit,
@@ -156,6 +163,7 @@ class Fixture(threading.Thread):
 
     def run(self):
         self.start_evt.wait()
+        t0 = time.thread_time()
         c = Lean(self.base, self.headers)
         try:
             unit = self.post(c, "/api/units", json.dumps({"serial": self.serial, "model": "3DM-GX3-25"}).encode(),
@@ -168,6 +176,7 @@ class Fixture(threading.Thread):
                 self.post(c, f"/api/units/{self.serial}/gyro-calibrations", body, "gyro", f"gyro{i}")
         finally:
             c.close()
+            self.cpu = time.thread_time() - t0  # this fixture's own CPU (user + system), the sampler's not in it
 
 
 _ID = re.compile(rb'"id"\s*:\s*(\d+)')
@@ -253,21 +262,48 @@ def _descendants(root: int) -> list[int]:
     return out
 
 
-def _db_backends(url: str) -> list[int]:
-    """PostgreSQL backend pids connected to the run's database (their CPU is the database's share)."""
-    if not url.startswith("postgresql"):
-        return []
-    import sqlalchemy as sa
+def wait_quiet(root: int, workers: int, *, window: float = 0.5, quiet: float = 0.05, limit: float = 120.0) -> float:
+    """Wait until the server is in its steady state: ``workers`` processes below ``root`` (uvicorn's
+    supervisor and its children, or the one process) and none of them using more than ``quiet`` of a core
+    over ``window`` seconds (the start-up's imports and the numba kernels' warm-up thread are done: a
+    line's server runs for days, so its start is not a calibration's cost). Returns the seconds waited."""
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < limit:
+        procs = _descendants(root)
+        before = {p: _proc_cpu(p) for p in procs}
+        time.sleep(window)
+        busy = max(_proc_cpu(p) - c for p, c in before.items()) / window
+        if len(procs) >= (workers + 1 if workers > 1 else 1) and busy <= quiet:
+            break
+    return time.monotonic() - t0
 
-    from imulab.app.db import make_engine
 
-    eng = make_engine(url)
-    try:
-        with eng.connect() as c:
-            return list(c.scalars(sa.text("SELECT pid FROM pg_stat_activity WHERE datname = current_database() "
-                                          "AND pid <> pg_backend_pid()")))
-    finally:
-        eng.dispose()
+class _Backends:
+    """PostgreSQL backend pids connected to the run's database (their CPU is the database's share), asked
+    on one connection kept for the pass: the sampler's CPU is the load generator's, on the same cores."""
+
+    def __init__(self, url: str):
+        self.eng = self.conn = None
+        if url.startswith("postgresql"):
+            from imulab.app.db import make_engine
+
+            self.eng = make_engine(url)
+            self.conn = self.eng.connect()
+
+    def pids(self) -> list[int]:
+        if self.conn is None:
+            return []
+        import sqlalchemy as sa
+
+        pids = list(self.conn.scalars(sa.text("SELECT pid FROM pg_stat_activity WHERE datname = current_database() "
+                                              "AND pid <> pg_backend_pid()")))
+        self.conn.rollback()  # a fresh snapshot of pg_stat_activity next time
+        return pids
+
+    def close(self) -> None:
+        if self.eng is not None:
+            self.conn.close()
+            self.eng.dispose()
 
 
 class CpuShares:
@@ -285,22 +321,24 @@ class CpuShares:
     def begin(self, url: str) -> None:
         self.url = url
         self.server0 = {p: _proc_cpu(p) for p in _descendants(self.server_pid)}
-        self.db0 = {p: _proc_cpu(p) for p in _db_backends(url)}
+        self.backends = _Backends(url)
+        self.db0 = {p: _proc_cpu(p) for p in self.backends.pids()}
         self.client0 = time.process_time()
         self._sampler = threading.Thread(target=self._sample, daemon=True)
         self._sampler.start()
 
     def _sample(self) -> None:
         while not self._stop.wait(0.5):
-            for p in _db_backends(self.url):
+            for p in self.backends.pids():
                 self.seen[p] = max(self.seen.get(p, 0.0), _proc_cpu(p))
 
     def end(self, url: str) -> dict[str, float]:
         client = time.process_time() - self.client0
         self._stop.set()
         self._sampler.join()
-        for p in _db_backends(url):
+        for p in self.backends.pids():
             self.seen[p] = max(self.seen.get(p, 0.0), _proc_cpu(p))
+        self.backends.close()
         server = sum(_proc_cpu(p) - self.server0.get(p, 0.0) for p in _descendants(self.server_pid))
         database = sum(cpu - self.db0.get(p, 0.0) for p, cpu in self.seen.items())
         return {"server": server, "database": database, "client": client}
@@ -315,8 +353,10 @@ def run_line(args, bodies=None, digests=None, *, database=None, workers: int = 1
     log = tempfile.NamedTemporaryFile(prefix="line-server-", suffix=".log", delete=False).name
     with live_server(database=database, demos=args.demos, workers=workers, with_pid=True,
                      log=log) as (base, headers, url, pid):
+        settled = wait_quiet(pid, workers)
         print(f"server up ({url.split('@')[-1]}, {workers} process{'es' if workers > 1 else ''}); {args.fixtures} "
-              f"fixtures x (1 unit + 3 six-face {mb['accel']:.1f} MB + 3 rate-table {mb['gyro']:.1f} MB) at once ...",
+              f"fixtures x (1 unit + 3 six-face {mb['accel']:.1f} MB + 3 rate-table {mb['gyro']:.1f} MB) at once "
+              f"(the server quiet after {settled:.1f} s: start-up and kernel warm-up not counted) ...",
               flush=True)
         go = threading.Event()
         fixtures = [Fixture(base, headers, f"{prefix}{i:03d}", bodies, args.retries, go) for i in range(args.fixtures)]
@@ -362,18 +402,22 @@ def run_line(args, bodies=None, digests=None, *, database=None, workers: int = 1
     print(f"calibration request (first attempt to final answer): p50 {np.percentile(t, 50):.2f} s, "
           f"p95 {np.percentile(t, 95):.2f} s, p99 {np.percentile(t, 99):.2f} s, max {t.max():.2f} s")
     print(f"wall {wall:.1f} s, {n_stored / wall:.2f} calibrations stored per second; jobs left running: {jobs}")
+    shares["fixtures"] = sum(f.cpu for f in fixtures)
     per = {k: v / max(n_stored, 1) * 1e3 for k, v in shares.items()}
     served, busy = _requests_per_process(log)
     print(f"calibration requests answered per server process: {served or '(no access log)'}")
     for cause, n in busy.most_common():
         print(f"  503 (busy database) x{n}: {cause}")
-    print("CPU per stored calibration (ms; the dropped processes' share is lost): "
-          + ", ".join(f"{k} {v:.0f}" for k, v in per.items())
-          + f"; wall CPU use {sum(shares.values()) / wall:.2f} of {os.cpu_count()} cores")
+    print(f"CPU per stored calibration (ms): server processes {per['server']:.1f}, database backends "
+          f"{per['database']:.1f} (a backend that closed loses its last 0.5 s), load generator {per['client']:.1f} "
+          f"(of it the {args.fixtures} fixture threads {per['fixtures']:.1f}, the rest the CPU sampler)")
+    used = (shares["server"] + shares["database"] + shares["client"]) / wall
+    print(f"wall CPU use {used:.2f} of {os.cpu_count()} cores (server {shares['server'] / wall:.2f}, database "
+          f"{shares['database'] / wall:.2f}, load generator {shares['client'] / wall:.2f})")
 
     return {"workers": workers, "backend": url.split(":")[0].split("+")[0], "load": os.getloadavg()[0], "failed": len(failed),
             "bad_attempts": sum(bad.values()), "phantom": phantom, "duplicate": dup, "lost": lost,
-            "stored": n_stored, "per_s": n_stored / wall, "p50": float(np.percentile(t, 50)),
+            "stored": n_stored, "per_s": n_stored / wall, "cores": used, "p50": float(np.percentile(t, 50)),
             "p95": float(np.percentile(t, 95)), "p99": float(np.percentile(t, 99)), "wall": wall,
             "cpu_ms": per}
 
@@ -421,11 +465,14 @@ def run_all(args) -> None:
               f"{r['cpu_ms']['client']:6.0f}")
     pgrows = {r["workers"]: r for r in rows if r["backend"].startswith("postgresql")}
     if 1 in pgrows:
-        c = pgrows[1]["cpu_ms"]
+        c, u1 = pgrows[1]["cpu_ms"], pgrows[1]["cores"]
         srv, other = c["server"], c["database"] + c["client"]
-        print(f"CPU bound of the 2-process ratio on 2 cores (the database and this client take their CPU from the "
-              f"same cores): 2S/(S+O) = 2*{srv:.0f}/({srv:.0f}+{other:.0f}) = {2 * srv / (srv + other):.2f} "
-              "(what an idle machine allows; the measured ratio below is the load's as much as the code's)")
+        print(f"CPU bound of the 2-process ratio on {os.cpu_count()} cores (the database and this load generator "
+              f"take their CPU from the same cores): the 1-process pass used {u1:.2f} cores in all, so 2 processes "
+              f"can at most go {os.cpu_count()}/{u1:.2f} = {os.cpu_count() / u1:.2f} x as fast at the same CPU per "
+              f"calibration (2S/(S+O) = 2*{srv:.0f}/({srv:.0f}+{other:.0f}) = {2 * srv / (srv + other):.2f} if one "
+              "process used one core); on an idle machine; under load the measured ratio is the load's as much "
+              "as the code's")
     if 1 in pgrows and 2 in pgrows:
         ratio = pgrows[2]["per_s"] / pgrows[1]["per_s"]
         print(f"bar: PostgreSQL 2 processes / 1 process throughput = {ratio:.2f} (bar >= 1.5: "
