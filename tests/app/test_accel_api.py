@@ -212,3 +212,55 @@ def test_audit_entry_has_input_hash(client, auth, unit):
     events = client.get("/api/audit", params={"unit": unit}, headers=auth("supervisor")).json()
     ev = next(e for e in events if e["action"] == "calibration.create.accel")
     assert ev["inputs_sha256"] == cal["inputs_sha256"] and ev["actor"] == "test-technician"
+
+
+def _large(**extra):
+    """A body the compute gate takes (parsed on a worker thread, strict_json.BIG_BODY), as a dict."""
+    from imulab.app.strict_json import BIG_BODY
+
+    body, _ = faces_body(seconds=20.0, **extra)
+    assert len(json.dumps(body)) >= BIG_BODY
+    return body
+
+
+def _duplicate_face(body):
+    one = json.dumps({"+x": body["faces"]["+x"]})[1:-1]
+    return json.dumps(body).replace('"faces": {', '"faces": {' + one + ", ", 1), "faces.+x"
+
+
+def _non_finite(body):
+    body["faces"]["-x"][5][1] = float("nan")
+    return json.dumps(body), "faces.-x"
+
+
+def _wrong_shape(body):
+    body["faces"]["+y"] = [row[:2] for row in body["faces"]["+y"]]
+    return json.dumps(body), "faces.+y"
+
+
+def _truncated(body):
+    return json.dumps(body)[:-7], "body"
+
+
+@pytest.mark.parametrize("spoil", [_duplicate_face, _non_finite, _wrong_shape, _truncated])
+def test_large_bad_bodies_are_refused_naming_the_field(client, auth, unit, session_factory, spoil):
+    """The large-body path (the parse off the event loop) answers as the small one: 422, the field, nothing stored."""
+    raw, field = spoil(_large())
+    d = _bad(client, auth, unit, session_factory, None, field, raw=raw)
+    if spoil is _truncated:
+        assert d[0]["type"] == "json_invalid" and d[0]["loc"][0] == "body"
+
+
+def test_large_body_same_key_replays_and_another_body_is_refused(client, auth, unit, session_factory):
+    body, key = _large(), "large-body-key-1"
+    h = {**auth("fixture"), "Idempotency-Key": key}
+    first = client.post(f"/api/units/{unit}/accel-calibrations", json=body, headers=h)
+    assert first.status_code == 201, first.text
+    counts = stored_counts(session_factory)
+    again = client.post(f"/api/units/{unit}/accel-calibrations", json=body, headers=h)
+    assert again.status_code == 201 and again.json() == first.json()
+    assert again.headers.get("Idempotent-Replayed") == "true"
+    body["faces"]["+z"][0][0] += 1e-6
+    other = client.post(f"/api/units/{unit}/accel-calibrations", json=body, headers=h)
+    assert other.status_code == 422 and other.json()["detail"][0]["field"] == "Idempotency-Key"
+    assert stored_counts(session_factory) == counts

@@ -28,6 +28,7 @@ commits, and returns it: nothing that can fail runs after the commit.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import time
 import zlib
@@ -40,10 +41,12 @@ from pydantic import BaseModel
 from sqlalchemy.dialects.postgresql import insert as pg_insert
 from sqlalchemy.dialects.sqlite import insert as sqlite_insert
 from sqlalchemy.orm import Mapped, Session, mapped_column
+from starlette.concurrency import run_in_threadpool
 
 from .busy import Busy
 from .db import Base, UTCDateTime, read_only, utcnow
 from .errors import FieldError
+from .strict_json import BIG_BODY
 
 HEADER = "Idempotency-Key"
 #: How long a key is remembered (a retrying fixture gives up within minutes).
@@ -99,6 +102,20 @@ def principal_scope(principal) -> str:
     if principal.token_id is not None:
         return f"token:{principal.token_id}"
     return f"name:{principal.name}"
+
+
+async def request_sha256(method: str, path: str, query: str, body: bytes) -> str:
+    """SHA-256 over the request (method, path, query, then the body's bytes): what a replay must match.
+
+    A large body (one the compute gate takes, :data:`~imulab.app.strict_json.BIG_BODY`) is hashed on a
+    worker thread: ~2 ms for 3 MB, off the event loop (hashlib releases the GIL while it hashes).
+    """
+    h = hashlib.sha256(f"{method} {path}?{query}\n".encode())
+    if len(body) < BIG_BODY:
+        h.update(body)
+    else:
+        await run_in_threadpool(h.update, body)
+    return h.hexdigest()
 
 
 #: Seconds between two sweeps of a caller's expired keys in one process (a sweep is a DELETE; keys are

@@ -26,6 +26,7 @@ import numpy as np
 import orjson
 from fastapi import Request
 from fastapi.routing import APIRoute
+from starlette.concurrency import run_in_threadpool
 
 from ..core.errors import InputError
 from .errors import input_error_response
@@ -138,6 +139,27 @@ class WholeBody:
         return loads(self.body)
 
 
+class Read:
+    """A body parser whose value is computed at once (on the thread that parses a large body, so that
+    ``request.json()`` costs the event loop nothing); an error the parse raised (invalid JSON) is raised
+    again when the value is asked for, where FastAPI turns it into its 422 as before."""
+
+    def __init__(self, parsed):
+        self.parsed, self.error = parsed, None
+        try:
+            self.doc = parsed.value()
+        except Exception as exc:  # noqa: BLE001 - kept, raised in the request's own place
+            self.doc, self.error = None, exc
+
+    def duplicate_key(self) -> InputError | None:
+        return self.parsed.duplicate_key()
+
+    def value(self):
+        if self.error is not None:
+            raise self.error
+        return self.doc
+
+
 class StrictJSONRequest(Request):
     parsed = None  # the route's body parser, set before the handler runs
 
@@ -181,16 +203,25 @@ class StrictJSONRoute(APIRoute):
                 return await handler(request)
             body = await request.body()
             if len(body) < BIG_BODY:
-                return await self._parsed(handler, request, body)
+                parsed = self.body_parser(body)
+                return await self._answer(handler, request, parsed, parsed.duplicate_key())
             async with compute_gate(request):
                 with _paused_gc():
-                    return await self._parsed(handler, request, body)
+                    # 10-30 ms of CPU for a 3 MB body, off the event loop (its accepts and I/O go on); the
+                    # matrix kernel releases the GIL, so it overlaps other requests' Python work
+                    return await self._answer(handler, request, *await run_in_threadpool(self._read, body))
 
         return route
 
-    async def _parsed(self, handler, request, body: bytes):
-        request.parsed = self.body_parser(body)
-        err = request.parsed.duplicate_key()
+    def _read(self, body: bytes) -> tuple:
+        """(the parsed body, its value computed: :class:`Read`; the repeated-key error or None): all the
+        parse's CPU, done on one thread before the handler."""
+        parsed = self.body_parser(body)
+        err = parsed.duplicate_key()
+        return (parsed if err is not None else Read(parsed)), err
+
+    async def _answer(self, handler, request, parsed, err: InputError | None):
+        request.parsed = parsed
         if err is not None:
             return input_error_response(err)
         return await handler(request)

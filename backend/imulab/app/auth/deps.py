@@ -6,7 +6,6 @@ entry points import it; it may import any service.
 
 from __future__ import annotations
 
-import hashlib
 from typing import Annotated
 
 from fastapi import Depends, Header, Request
@@ -14,7 +13,7 @@ from sqlalchemy.orm import Session
 
 from ..db import read_only
 from ..errors import FieldError, Forbidden, Unauthorized
-from ..idempotency import HEADER, MAX_KEY, Idempotency, principal_scope
+from ..idempotency import HEADER, MAX_KEY, Idempotency, principal_scope, request_sha256
 from ..users import service as users
 from .service import Principal, authenticate
 
@@ -115,9 +114,8 @@ async def idempotency(request: Request, principal: CurrentPrincipal,
     if not 1 <= len(key) <= MAX_KEY or not all(33 <= ord(c) <= 126 for c in key):
         raise BadKey(f"{HEADER} must be 1-{MAX_KEY} visible ASCII characters without spaces (a UUID, say); "
                       f"got {len(key)} characters")
-    h = hashlib.sha256(f"{request.method} {request.url.path}?{request.url.query}\n".encode())
-    h.update(await request.body())
-    return Idempotency(key, principal_scope(principal), h.hexdigest())
+    digest = await request_sha256(request.method, request.url.path, request.url.query, await request.body())
+    return Idempotency(key, principal_scope(principal), digest)
 
 
 Idem = Annotated[Idempotency, Depends(idempotency)]
