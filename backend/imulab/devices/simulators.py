@@ -80,6 +80,10 @@ class _Noise:
         self.rw = _vec(model.random_walk) / math.sqrt(fs)
         self.has_gm = bool(np.any(self.bi > 0))
         self.has_rw = bool(np.any(self.rw > 0))
+        if self.has_gm:
+            # Imported now, when the unit is made, not at its first block: under load the import took
+            # seconds, the unit's first answers came late and the host's driver marked it in error.
+            sps.load()
         self.gm = rng.standard_normal(3) * self.bi  # stationary start
         self.walk = np.zeros(3)
         self._buf = np.zeros((0, 3))
