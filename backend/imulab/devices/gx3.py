@@ -1456,10 +1456,7 @@ class GX3Driver:
         """
         if self.streaming is None:
             raise DeviceError(self.port, "not streaming; call start_streaming() first")
-        parts = list(self._pending)
-        discarded = self._pending_discard
-        self._pending.clear()
-        self._pending_discard = 0
+        discarded = 0
         end = time.monotonic() + duration
         chunks = []
         while True:
@@ -1475,6 +1472,17 @@ class GX3Driver:
                 # a real UART's 4 KiB kernel buffer holds ~0.35 s at 115200 baud, 44 ms at 921600,
                 # and it drops, not blocks.
                 time.sleep(min(end - now, GATHER_S))
+        rec, more = self._stream_records(chunks)
+        if rec is None:
+            self.check_stall()
+        return rec, discarded + more
+
+    def _stream_records(self, chunks) -> tuple[np.ndarray | None, int]:
+        """The stream records in ``chunks`` (bytes) after those kept from a command: (records or None, discarded)."""
+        parts = list(self._pending)
+        discarded = self._pending_discard
+        self._pending.clear()
+        self._pending_discard = 0
         if chunks:
             p = self.parser.feed(b"".join(chunks))
             discarded += p.discarded
@@ -1485,19 +1493,42 @@ class GX3Driver:
                 self._last_valid = time.monotonic()
                 self._garbage_since_valid = 0
         if not parts:
-            stalled = time.monotonic() - self._last_valid
-            if stalled > self.stall_s:
-                self._last_valid = time.monotonic()  # one error per stall period
-                if self._garbage_since_valid > 2 * SPECS[self.streaming].length:
-                    raise BaudMismatch(self.port, (
-                        f"{self.port}: {self._garbage_since_valid} bytes in {stalled:.1f} s at {self.baud} baud "
-                        "but no valid record; the baud rate is probably wrong (try "
-                        + ", ".join(str(b) for b in BAUDS) + ")"))
-                raise DeviceTimeout(self.port, f"{self.port}: no data for {stalled:.1f} s while streaming; "
-                                    "check the cable and the unit's power")
             return None, discarded
-        rec = parts[0] if len(parts) == 1 else np.concatenate(parts)
-        return rec, discarded
+        return (parts[0] if len(parts) == 1 else np.concatenate(parts)), discarded
+
+    def check_stall(self) -> None:
+        """Raise after ``stall_s`` without a valid stream record: :class:`BaudMismatch` when only garbage came,
+        else :class:`DeviceTimeout` (once per stall period)."""
+        stalled = time.monotonic() - self._last_valid
+        if self.streaming is None or stalled <= self.stall_s:
+            return
+        self._last_valid = time.monotonic()  # one error per stall period
+        if self._garbage_since_valid > 2 * SPECS[self.streaming].length:
+            raise BaudMismatch(self.port, (
+                f"{self.port}: {self._garbage_since_valid} bytes in {stalled:.1f} s at {self.baud} baud "
+                "but no valid record; the baud rate is probably wrong (try "
+                + ", ".join(str(b) for b in BAUDS) + ")"))
+        raise DeviceTimeout(self.port, f"{self.port}: no data for {stalled:.1f} s while streaming; "
+                            "check the cable and the unit's power")
+
+    @property
+    def port_pump(self) -> "serialio.PortPump | None":
+        """The port's :class:`serialio.PortPump` while open (None without one: a pyserial URL)."""
+        return self._pump
+
+    def feed_stream(self, data: bytes) -> SampleBlock | None:
+        """Decode stream bytes that the port pump handed over (its consumer, instead of :meth:`read_samples`).
+
+        The caller owns the driver meanwhile (no command runs); records kept from a command come first.
+        """
+        if self.streaming is None:
+            return None
+        if data:
+            self._last_bytes = time.monotonic()
+        rec, discarded = self._stream_records([data] if data else [])
+        if rec is None:
+            return None
+        return self.decoder.decode(rec, discarded_bytes=discarded)
 
     def read_samples(self, duration: float = 0.05) -> SampleBlock | None:
         """0xC2 samples in SI received during about ``duration`` s (None if none)."""

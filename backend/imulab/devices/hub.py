@@ -3,19 +3,63 @@
 :class:`Hub` is a thread-safe list of subscribers (a failing one is logged,
 never fatal); :class:`StatusMixin` gives a stream its ``status``/``message``,
 told to the ``status_hub`` subscribers on each change and awaited with
-:meth:`~StatusMixin.wait_status`. The GX3 and GPS streams
+:meth:`~StatusMixin.wait_status`; :func:`call_soon` inside :func:`batched` posts
+a thread's callbacks to each event loop once per batch. The GX3 and GPS streams
 (:mod:`imulab.devices.manager`) and a MAVLink vehicle
 (:mod:`imulab.devices.mavlink`) use both.
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import threading
 import time
 from collections.abc import Callable
 
 log = logging.getLogger(__name__)
+
+_local = threading.local()
+
+
+def call_soon(loop, fn, *args) -> None:
+    """``loop.call_soon_threadsafe(fn, *args)``; inside a :func:`batched` block the call is collected and
+    posted with the block's other calls for that loop, in one ``call_soon_threadsafe`` at the block's end
+    (a loop woken once per port tick, not once per unit and block). A closed loop is skipped."""
+    batch = getattr(_local, "batch", None)
+    if batch is not None:
+        batch.setdefault(loop, []).append((fn, args))
+        return
+    try:
+        loop.call_soon_threadsafe(fn, *args)
+    except RuntimeError:  # the loop is closed (server stopping)
+        pass
+
+
+def _run_calls(calls):
+    for fn, args in calls:
+        try:
+            fn(*args)
+        except Exception:
+            log.exception("device callback failed in the event loop")
+
+
+@contextlib.contextmanager
+def batched():
+    """Collect the :func:`call_soon` calls made in this thread until the block ends (nested: the outer one)."""
+    if getattr(_local, "batch", None) is not None:
+        yield
+        return
+    _local.batch = {}
+    try:
+        yield
+    finally:
+        batch, _local.batch = _local.batch, None
+        for loop, calls in batch.items():
+            try:
+                loop.call_soon_threadsafe(_run_calls, calls)
+            except RuntimeError:
+                pass
 
 
 class Hub:

@@ -2,15 +2,20 @@
 
 Free of FastAPI and SQLAlchemy: the app adapts it. Each IMU gets a reader
 thread (:class:`ImuStream`) running the real :class:`~imulab.devices.gx3.GX3Driver`
-(also for simulated units, which sit on a pty), delivering
-:class:`~imulab.devices.gx3.SampleBlock` s to subscribers, and reconnecting by
-itself when the port disappears and comes back. Status changes go to status
+(also for simulated units, which sit on a pty): it connects, configures,
+polls the temperature, runs calls and reconnects by itself when the port
+disappears and comes back. While a unit streams, the process's one port
+selector thread (:mod:`.serialio`) reads every unit's port each 10 ms tick,
+and its one dispatch thread then decodes each port's bytes with the
+vectorised decoder and delivers the :class:`~imulab.devices.gx3.SampleBlock` s
+to subscribers, all units of a tick at once (one wake-up of an event loop
+per tick, :func:`.hub.batched`). Status changes go to status
 listeners. Each GPS gets an :class:`GpsStream` delivering lists of
 :class:`~imulab.devices.nmea.GpsFix`.
 
-Subscriber callbacks run in the reader thread: keep them short (append to a
-queue, ``loop.call_soon_threadsafe``). :meth:`DeviceManager.subscribe_queue`
-does that for you.
+Subscriber callbacks run in the port dispatch thread (or the reader thread):
+keep them short (append to a queue, :func:`.hub.call_soon` into an event loop).
+:meth:`DeviceManager.subscribe_queue` does that for you.
 
 Device dicts (``GET /api/devices``): ``id``, ``kind`` ("imu", "rate-table",
 "gps"), ``model``, ``simulated``, ``status``, ``port``, ``message`` and per
@@ -40,7 +45,7 @@ from .errors import DeviceDisconnected, DeviceError, DeviceTimeout, PortNotFound
 from .hub import Hub, StatusMixin
 from .nmea import GpsFix, NmeaReader, SimulatedGps
 from .ratetable import RateTable, SimulatedRateTable
-from .simulators import SimulatedGX3
+from .simulators import SimHost, SimulatedGX3
 
 __all__ = ["DeviceManager", "ImuStream", "GpsStream", "Subscription", "STATUSES"]
 
@@ -48,10 +53,9 @@ log = logging.getLogger(__name__)
 
 #: Device statuses. "disconnected": the port is gone, retrying; "error": the port
 #: answers wrongly (timeout, baud, model), retrying more slowly; "stopped": closed.
-#: IMU reading granularity (s): a record's wait in the reader before it is handed out. 10 ms was tried
-#: (issue 14): p95 at 8 live units under load fell from ~0.4-0.7 s to ~0.1-0.17 s, but the server's CPU
-#: per unit doubled (2.5x the blocks: the batches' readers, the recorders and a station's notifications
-#: per block too), so 25 ms stays until the blocks are handed over by count as well as by time.
+#: IMU reading granularity (s) of a port without a descriptor (read in its stream's thread). A port with one
+#: is read by the process's port selector every serialio._Selector.TICK_S (10 ms) and its block handed out
+#: in the same tick.
 BLOCK_S = 0.025
 STATUSES = ("connecting", "streaming", "disconnected", "error", "stopped", "ready")
 
@@ -95,6 +99,7 @@ class _Worker(StatusMixin):
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._calls: queue.Queue = queue.Queue()
+        self._wake = threading.Event()  # a call queued, a stop, a failure seen by the dispatch thread
         self._status_cv = threading.Condition()
 
     def start(self):
@@ -106,6 +111,7 @@ class _Worker(StatusMixin):
 
     def stop(self, timeout: float = 3.0):
         self._stop.set()
+        self._wake.set()
         thread, self._thread = self._thread, None
         if thread is not None and thread is not threading.current_thread():
             thread.join(timeout)
@@ -190,6 +196,7 @@ class ImuStream(_Worker):
         self.last_block_time = 0.0
         #: time.time() at which the port pump received the newest bytes of the block being emitted (0: no pump).
         self.rx_time = 0.0
+        self._fault: DeviceError | None = None  # the dispatch thread's news of a failed port
 
     # ---------------------------------------------------------------- connect
     def connect_once(self):
@@ -231,6 +238,7 @@ class ImuStream(_Worker):
         if self._thread is None:
             raise DeviceError(self.port, f"{self.port} is not running")
         self._calls.put((fn, fut))
+        self._wake.set()
         return fut.result(timeout)
 
     # ---------------------------------------------------------------- thread
@@ -241,7 +249,10 @@ class ImuStream(_Worker):
             try:
                 self._serve_calls()
                 self._poll_temperature()
-                block = self.driver.read_samples(self.block_s)
+                if self.driver.port_pump is not None:
+                    self._watch()
+                else:  # no descriptor (a pyserial URL): read and decode in this thread
+                    self._emit(self.driver.read_samples(self.block_s))
             except DeviceDisconnected as e:
                 self._close()
                 self._set_status("disconnected", e.message)
@@ -266,13 +277,51 @@ class ImuStream(_Worker):
                 self._set_status("error", e.message)
                 self._sleep(self.reconnect_s)
                 continue
-            if block is not None and len(block):
-                self.discarded_bytes += block.discarded_bytes
-                self.last_block_time = time.monotonic()
-                pump = getattr(self.driver, "_pump", None)  # for the latency budget (bench/live.py)
-                self.rx_time = pump.taken_rx if pump is not None else 0.0
-                self.blocks.emit(block)
         self._close()
+
+    def _emit(self, block):
+        if block is not None and len(block):
+            self.discarded_bytes += block.discarded_bytes
+            self.last_block_time = time.monotonic()
+            self.blocks.emit(block)
+
+    def _watch(self):
+        """While streaming, the port dispatch thread decodes and emits (:meth:`_consume`, once per tick);
+        this thread waits for a call, the temperature poll, a stop, a failed port or a stall, and raises the
+        last two as the reading loop did (the blocks before a failure were emitted before it is raised)."""
+        drv = self.driver
+        pump = drv.port_pump
+        self._fault = None
+        self._emit(drv.feed_stream(b""))  # stream records kept by the last command
+        pump.attach(self._consume)
+        try:
+            while not self._stop.is_set() and self._calls.empty() and self._fault is None:
+                left = self._next_temperature - time.monotonic() if self.temperature_hz > 0 else 0.5
+                if left <= 0:
+                    break
+                self._wake.wait(min(left, 0.5))
+                self._wake.clear()
+                if self._fault is None and not pump.waiting:  # bytes not handed over yet: the host lags, not the unit
+                    drv.check_stall()
+        finally:
+            pump.detach()  # returns once a consumer call under way has finished: the driver is this thread's
+        if self._fault is not None:
+            raise self._fault
+
+    def _consume(self, data: bytes | None, rx):
+        """In the port dispatch thread: decode the bytes handed over and emit the block; ``data`` None: the
+        port failed (``rx`` the error), told to the reader thread."""
+        try:
+            if data is None:
+                raise DeviceDisconnected(self.port, f"port {self.port} disappeared ({rx}); the cable was "
+                                         "probably pulled; plug it back in")
+            block = self.driver.feed_stream(data)
+        except DeviceError as e:
+            self._fault = e
+            self._wake.set()
+            return
+        self.rx_time = rx  # for the latency budget (bench/live.py)
+        self._emit(block)
 
     def _poll_temperature(self):
         """0xD1 between stream reads at ``temperature_hz``; a unit that does not answer is asked less often."""
@@ -417,6 +466,7 @@ class DeviceManager:
         self._ids = itertools.count(1)
         self._status = Hub()
         self._tmpdirs: list[str] = []
+        self._sim_host: SimHost | None = None  # one thread for every simulated IMU of this manager
 
     # ---------------------------------------------------------------- connect
     def _new_id(self, kind: str) -> str:
@@ -487,7 +537,7 @@ class DeviceManager:
         for k in range(int(imus)):
             m = n if k == 0 else next(self._ids)
             sim = SimulatedGX3(None if seed is None else seed + k, link=os.path.join(d, f"gx3-{m}"),
-                               **sim_kwargs).start()
+                               **sim_kwargs).start(self._simulator_host())
             try:
                 out.append(self._connect_simulated_imu(sim, rate_hz, f"{self.id_prefix}imu-{m}"))
             except BaseException:
@@ -511,6 +561,14 @@ class DeviceManager:
             c = SimulatedChamber(sims, speed=chamber_speed, seed=sims[0].seed)
             out.append(self.add_chamber(c, chamber_id))
         return out
+
+    def _simulator_host(self) -> SimHost:
+        """The thread that serves this manager's simulated IMUs (they stand in for hardware: in a server with
+        --simulate a thread each would take turns at the GIL with the readers, 200 times a second each)."""
+        with self._lock:
+            if self._sim_host is None:
+                self._sim_host = SimHost()
+            return self._sim_host
 
     def _connect_simulated_imu(self, sim, rate_hz: float, device_id: str, attempts: int = 4) -> dict:
         """Connect a simulator just started; on a loaded machine (many units starting at once) its first
@@ -675,6 +733,10 @@ class DeviceManager:
         for d in self._tmpdirs:
             shutil.rmtree(d, ignore_errors=True)
         self._tmpdirs.clear()
+        with self._lock:
+            host, self._sim_host = self._sim_host, None
+        if host is not None:
+            host.close()
 
     close = shutdown
 

@@ -3,10 +3,11 @@
 * :func:`open_serial` opens a real port, a pty (or a symlink to one) or a
   pyserial URL with one set of options, and turns pyserial's failures into
   messages for the technician.
-* :class:`PortPump` is a port's own reader thread: it only moves bytes from
-  the port into memory (large reads, no parsing), so a host too loaded to
-  run the parser for a while loses nothing: the kernel's tty buffer (a pty's
-  holds ~20 kB, 3 s of a 200 Hz GX3 stream) never fills.
+* :class:`PortPump` moves a port's bytes into memory or to a consumer; the
+  process's one selector thread reads every pump's port (large reads, no
+  parsing), so a host too loaded to run the parser for a while loses
+  nothing: the kernel's tty buffer (a pty's holds ~20 kB, 3 s of a 200 Hz
+  GX3 stream) never fills.
 * :class:`PtyLink` is the simulators' end of a "cable": a raw pty pair whose
   slave is published under a stable symlink; :meth:`PtyLink.unplug` closes it
   (the host sees the port vanish, as when a USB cable is pulled) and
@@ -17,6 +18,7 @@ from __future__ import annotations
 
 import errno
 import fcntl
+import logging
 import os
 import select
 import termios
@@ -27,6 +29,9 @@ import tty
 import serial
 
 from .errors import DeviceError, PortNotFound
+from .hub import batched
+
+log = logging.getLogger(__name__)
 
 __all__ = ["open_serial", "PortPump", "PtyLink", "termios_baud"]
 
@@ -80,33 +85,181 @@ def open_serial(port: str, baud: int, *, timeout: float = 0.02, exclusive: bool 
         raise DeviceError(port, f"cannot open {port} at {baud} baud: {e}") from e
 
 
+class _Selector:
+    """The thread that reads every :class:`PortPump`'s descriptor, and the one that hands the bytes over.
+
+    A port without a consumer is selected on and read as soon as bytes
+    arrive (command replies: a waiting :meth:`PortPump.read` wakes at once).
+    A port with a consumer (a streaming unit) is read on a fixed grid of
+    ``TICK_S``; after each such tick the dispatch thread hands every port's
+    bytes to its consumer (decode, emit), all ports of a tick inside one
+    :func:`~imulab.devices.hub.batched` block, so an event loop is woken once
+    per tick, not once per port and block. Reading and handing over are two
+    threads so that a slow consumer (a starved parser, a slow subscriber)
+    never stops the ports being drained into memory. Two threads in all
+    instead of a reader and a pump per unit: at 32 units x 200 Hz the ~64
+    threads' wake-ups and GIL hand-overs, not the work, were the cost.
+    """
+
+    #: Reading grid of the consumed (streaming) ports (s): a record waits at most this long in the kernel.
+    TICK_S = 0.01
+
+    def __init__(self):
+        self._lock = threading.Lock()
+        self._pumps: list[PortPump] = []
+        self._turns = 0
+        self._turn_cv = threading.Condition()
+        self._wake_r, self._wake_w = os.pipe()
+        os.set_blocking(self._wake_r, False)
+        self._due = threading.Event()  # a tick read the consumed ports: the dispatch thread hands them over
+        self._thread = threading.Thread(target=self._run, name="port-selector", daemon=True)
+        self._thread.start()
+        self._dispatch = threading.Thread(target=self._dispatch_run, name="port-dispatch", daemon=True)
+        self._dispatch.start()
+
+    def add(self, pump: "PortPump") -> None:
+        with self._lock:
+            self._pumps.append(pump)
+        self.wake()
+
+    def remove(self, pump: "PortPump") -> None:
+        """Stop reading ``pump``; returns after the turn under way ended: a select() holds a reference to each
+        descriptor it watches, so the port would stay open (and locked) until it returned."""
+        with self._lock:
+            if pump in self._pumps:
+                self._pumps.remove(pump)
+        if threading.current_thread() is self._thread:
+            return
+        with self._turn_cv:
+            n = self._turns
+            self.wake()
+            self._turn_cv.wait_for(lambda: self._turns > n, timeout=1.0)
+
+    def wake(self) -> None:
+        try:
+            os.write(self._wake_w, b"x")
+        except OSError:
+            pass
+
+    def _run(self):
+        next_tick = time.monotonic()
+        while True:
+            try:
+                next_tick = self._turn(next_tick)
+            except Exception:  # a bug here must not stop every port's reading
+                log.exception("port selector failed; going on")
+                time.sleep(self.TICK_S)
+
+    def _turn(self, next_tick: float) -> float:
+        """One turn: wait for a command's bytes or the next tick, read, hand over; returns the next tick."""
+        with self._lock:
+            pumps = list(self._pumps)
+        raw = [p for p in pumps if p._consumer is None and p._error is None]
+        ticking = [p for p in pumps if p._consumer is not None]
+        timeout = max(0.0, next_tick - time.monotonic()) if ticking else 1.0
+        r = _ready([self._wake_r] + [p.fd for p in raw], timeout)
+        if self._wake_r in r:
+            try:
+                os.read(self._wake_r, 4096)
+            except OSError:
+                pass
+        for p in raw:
+            if p.fd in r:
+                p._read_once()
+        now = time.monotonic()
+        if ticking and now >= next_tick:
+            next_tick = max(next_tick + self.TICK_S, now)  # a late tick is not made up for
+            self._tick(ticking)
+            self._due.set()
+        with self._turn_cv:
+            self._turns += 1
+            self._turn_cv.notify_all()
+        return next_tick
+
+    @staticmethod
+    def _tick(pumps):
+        """Read the consumed ports that have bytes (a tty read without bytes returns b"" like a vanished
+        port, so readiness is asked first)."""
+        ready = _ready([p.fd for p in pumps], 0.0)
+        for p in pumps:
+            if p.fd in ready:
+                p._read_once()
+
+    def _dispatch_run(self):
+        while True:
+            self._due.wait()
+            self._due.clear()
+            with self._lock:
+                pumps = [p for p in self._pumps if p._consumer is not None]
+            try:
+                with batched():
+                    for p in pumps:
+                        p._consume()
+            except Exception:  # a bug here must not stop every port's hand-over
+                log.exception("port dispatch failed; going on")
+
+
+def _ready(fds, timeout: float) -> set:
+    """The descriptors of ``fds`` readable within ``timeout`` s; one closed under us counts as readable (its
+    read then fails and tells its pump)."""
+    try:
+        return set(select.select(fds, [], [], timeout)[0])
+    except (OSError, ValueError):
+        bad = set()
+        for fd in fds:
+            try:
+                select.select([fd], [], [], 0)
+            except (OSError, ValueError):
+                bad.add(fd)
+        return bad
+
+
+_selector: _Selector | None = None
+_selector_lock = threading.Lock()
+
+
+def _the_selector() -> _Selector:
+    global _selector
+    with _selector_lock:
+        if _selector is None:
+            _selector = _Selector()
+        return _selector
+
+
 class PortPump:
-    """A thread that drains an open port's file descriptor into memory, nothing else.
+    """Moves an open port's bytes into memory (or to a consumer), read by the process's one selector thread.
 
     Parameters
     ----------
     fd : int
-        The port's descriptor (pyserial's ``Serial.fileno()``); the port stays
-        the caller's (writes, termios), this only reads it.
+        The port's descriptor (pyserial's ``Serial.fileno()``, opened
+        non-blocking); the port stays the caller's (writes, termios), this
+        only reads it.
     name : str
-        The thread's name.
+        For messages.
     limit : int
         Bytes kept when nobody takes them (the oldest go first, counted in
         :attr:`overflow`): 8 MiB is ~20 min of a 200 Hz 0xC2 stream.
 
     Notes
     -----
-    The loop is ``select`` + one ``os.read`` of up to 64 KiB + an append under
-    a lock; it holds the GIL for microseconds per wake-up, so it keeps up on a
-    host where the thread that parses and hands out the samples is starved
-    for seconds. A read error (the port vanished) is kept and raised by the
-    next :meth:`read` once the bytes before it are taken.
+    Without a consumer the bytes wait for :meth:`read` (a command's reply);
+    with one (:meth:`attach`) the selector reads the port every
+    :attr:`_Selector.TICK_S` and the dispatch thread calls
+    ``consumer(data, rx_time)`` after each tick, then ``consumer(None,
+    error)`` once if the port failed (after every byte before the failure).
+    The selector only copies bytes between the kernel and memory, so a host
+    too loaded to run the parser (or a slow consumer) loses nothing for a
+    while: the kernel's tty buffer never fills. A read error (the
+    port vanished) is kept and raised by the next :meth:`read` once the bytes
+    before it are taken.
     """
 
     CHUNK = 65536
 
     def __init__(self, fd: int, name: str = "port-pump", limit: int = 8 << 20):
         self.fd = fd
+        self.name = name
         self.limit = int(limit)
         self.overflow = 0
         self.received = 0
@@ -118,37 +271,69 @@ class PortPump:
         self._cv = threading.Condition()
         self._error: OSError | None = None
         self._closing = False
-        self._wake_r, self._wake_w = os.pipe()
-        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
-        self._thread.start()
+        self._consumer = None
+        self._consuming = threading.Lock()  # held while the consumer runs: detach() waits for it
+        self._told_error = False
+        self._io = threading.Lock()
+        self._selector = _the_selector()
+        self._selector.add(self)
 
-    def _run(self):
-        try:
-            while not self._closing:
-                r, _, _ = select.select([self.fd, self._wake_r], [], [], 1.0)
-                if self._closing:
-                    break
-                if self.fd not in r:
-                    continue
-                try:
-                    data = os.read(self.fd, self.CHUNK)
-                except BlockingIOError:  # pyserial opens the port non-blocking; select woke for nothing
-                    continue
-                if not data:  # readable but empty: the other end is gone (pyserial says the same)
-                    raise OSError(errno.EIO, "the device reports readiness to read but returned no data")
-                with self._cv:
-                    self._buf += data
-                    self.received += len(data)
-                    self._last_rx = time.time()
-                    if len(self._buf) > self.limit:
-                        cut = len(self._buf) - self.limit
-                        del self._buf[:cut]
-                        self.overflow += cut
-                    self._cv.notify_all()
-        except (OSError, ValueError) as e:  # ValueError: select on a descriptor closed under it
+    def _read_once(self) -> None:
+        """In the selector thread: one non-blocking read of what the kernel holds."""
+        with self._io:  # close() takes it: never a read of a descriptor closed (and reused) meanwhile
+            if self._error is not None or self._closing:
+                return
+            try:
+                data = os.read(self.fd, self.CHUNK)
+            except BlockingIOError:  # nothing waiting (pyserial opens the port non-blocking)
+                return
+            except (OSError, ValueError) as e:
+                data, err = None, e
+            else:
+                err = None if data else OSError(errno.EIO, "the device reports readiness to read but returned "
+                                                           "no data")
+        with self._cv:
+            if err is not None:
+                self._error = err if isinstance(err, OSError) else OSError(errno.EBADF, str(err))
+            else:
+                self._buf += data
+                self.received += len(data)
+                self._last_rx = time.time()
+                if len(self._buf) > self.limit:
+                    cut = len(self._buf) - self.limit
+                    del self._buf[:cut]
+                    self.overflow += cut
+            self._cv.notify_all()
+
+    def _consume(self) -> None:
+        """In the dispatch thread: hand the bytes read so far (then a failure, once) to the consumer."""
+        with self._consuming:
+            consumer = self._consumer
+            if consumer is None:
+                return
             with self._cv:
-                self._error = e if isinstance(e, OSError) else OSError(errno.EBADF, str(e))
-                self._cv.notify_all()
+                data, rx = bytes(self._buf), self._last_rx
+                self._buf.clear()
+                err = self._error if not self._told_error else None
+                self._told_error = self._told_error or err is not None
+            if data:
+                self.taken_rx = rx
+                consumer(data, rx)
+            if err is not None:
+                consumer(None, err)
+
+    def attach(self, consumer) -> None:
+        """Hand every byte from now on (and those waiting) to ``consumer(data, rx_time)`` in the dispatch thread."""
+        with self._consuming:
+            self._consumer = consumer
+            self._told_error = False
+        self._selector.wake()
+
+    def detach(self) -> None:
+        """Stop handing bytes over; returns once a running consumer call has finished (bytes wait for read())."""
+        with self._consuming:
+            self._consumer = None
+        self._selector.wake()
 
     def read(self, timeout: float) -> bytes:
         """Every byte received so far, waiting up to ``timeout`` s for the first (b"" if none).
@@ -181,19 +366,11 @@ class PortPump:
             self._buf.clear()
 
     def close(self, timeout: float = 2.0) -> None:
-        """Stop the thread (before the port is closed, so it never reads a reused descriptor)."""
-        self._closing = True
-        try:
-            os.write(self._wake_w, b"x")
-        except OSError:
-            pass
-        if self._thread is not threading.current_thread():
-            self._thread.join(timeout)
-        for fd in (self._wake_r, self._wake_w):
-            try:
-                os.close(fd)
-            except OSError:
-                pass
+        """Stop reading the port (before it is closed, so the selector never reads a reused descriptor)."""
+        self.detach()
+        with self._io:
+            self._closing = True
+        self._selector.remove(self)
         with self._cv:
             self._cv.notify_all()
 

@@ -17,8 +17,9 @@ Messages (JSON text):
 
 * ``hello`` once: ``device`` (as GET /api/devices/{id}), ``decimation`` k and
   ``display_hz`` (rate / k);
-* ``data`` (IMU) as soon as a block completes a display point (the reader
-  delivers a block about every 10 ms), at most ``MAX_MESSAGES_HZ`` a second: the means
+* ``data`` (IMU) as soon as a block completes a display point (the port
+  selector delivers a block every 10 ms, all units of a tick in one wake-up
+  of the loop), at most ``MAX_MESSAGES_HZ`` a second: the means
   of each k consecutive samples, ``t`` (s, device clock), ``accel`` [[x...],
   [y...], [z...]] m/s^2, ``gyro`` rad/s, ``norm`` |accel| (mean of the
   per-sample norms), with ``seq``/``n`` (raw samples covered), ``missing``,
@@ -51,6 +52,7 @@ import orjson
 from fastapi import WebSocket
 from starlette.concurrency import run_in_threadpool
 
+from ...devices.hub import call_soon
 from ..auth.service import authenticate
 from ..users import service as users
 from .service import with_links
@@ -136,10 +138,8 @@ class LiveFeed:
 
     # ---------------------------------------------------------------- threads -> loop
     def _post(self, fn, *args):
-        try:
-            self.loop.call_soon_threadsafe(fn, *args)
-        except RuntimeError:  # the loop is closed (server stopping)
-            pass
+        # In the port selector's tick the calls of every unit go to the loop in one call_soon_threadsafe.
+        call_soon(self.loop, fn, *args)
 
     def _from_reader(self, block):
         """In the reader thread: queue the block, and wake the loop only if no wake-up is pending (when the
