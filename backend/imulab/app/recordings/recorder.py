@@ -64,6 +64,7 @@ class RecordingWorker:
         self._lost_seen = False  # the sentinel was taken from the queue
         self._stop: tuple[str, str] | None = None
         self._lock = threading.Lock()
+        self._wake = threading.Event()  # a stop or a loss: flush now
         self.done = threading.Event()
         self.final_status: str | None = None
         dm = owner.devices
@@ -83,6 +84,7 @@ class RecordingWorker:
         with self._lock:
             if self._stop is None:
                 self._stop = (status, reason)
+        self._wake.set()
         return self.done.wait(timeout)
 
     @property
@@ -97,6 +99,7 @@ class RecordingWorker:
             if self._lost is None:
                 self._lost = (status, message)
                 self.sub.queue.put(_LOST)
+        self._wake.set()
 
     # ------------------------------------------------------------ thread
     def _accept(self, block) -> None:
@@ -125,6 +128,14 @@ class RecordingWorker:
         self._pending_gaps += len(gaps) + len(restarts)
         self._pending_discarded += int(block.discarded_bytes)
         self.taken += n
+
+    def _drain(self, q) -> None:
+        """Accept every block queued so far (up to the loss marker: what follows it is not this record's)."""
+        while not self._lost_seen:
+            try:
+                self._accept(q.get_nowait())
+            except queue.Empty:
+                return
 
     def _flush(self, session: Session, final: tuple[str, str] | None) -> None:
         if self._pending:
@@ -159,10 +170,10 @@ class RecordingWorker:
         try:
             while True:
                 if final is None:
-                    try:
-                        self._accept(q.get(timeout=max(0.0, min(0.1, next_flush - time.monotonic()))))
-                    except queue.Empty:
-                        pass
+                    # Wake for the flush, a stop or a loss, not for every block (32 units: 3200 blocks/s).
+                    self._wake.wait(max(0.0, next_flush - time.monotonic()))
+                    self._wake.clear()
+                    self._drain(q)
                 else:  # the last flush failed: retry it, take nothing more
                     time.sleep(min(1.0, chunk_s))
                 if final is None:
