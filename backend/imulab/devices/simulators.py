@@ -23,6 +23,7 @@ that never answers, another model's ID string, a different baud.
 from __future__ import annotations
 
 import collections
+import logging
 import math
 import os
 import select
@@ -44,7 +45,9 @@ from .thermal_sim import ThermalLag, apply_thermal
 
 sps = lazy("scipy.signal")  # loaded at first use: a server's start never calls it (core/lazy.py)
 
-__all__ = ["SimulatedGX3", "SimPose", "SimulatedFixture", "run_imu_simulator", "FAULTS"]
+__all__ = ["SimulatedGX3", "SimHost", "SimPose", "SimulatedFixture", "run_imu_simulator", "FAULTS"]
+
+log = logging.getLogger(__name__)
 
 FAULTS = ("garbage", "corrupt", "drop", "unplug", "replug", "silent", "identity", "baud")
 
@@ -451,6 +454,8 @@ class SimulatedGX3:
         self.line_buffer = int(line_buffer)
         self._lock = threading.RLock()
         self._thread: threading.Thread | None = None
+        self._host: SimHost | None = None
+        self._left_host = False
         self._stop = threading.Event()
         self._wake_r, self._wake_w = os.pipe()
         os.set_blocking(self._wake_r, False)
@@ -571,11 +576,16 @@ class SimulatedGX3:
         return {"accel": a, "gyro": g}
 
     # ---------------------------------------------------------------- lifecycle
-    def start(self) -> "SimulatedGX3":
+    def start(self, host: "SimHost | None" = None) -> "SimulatedGX3":
+        """Serve the protocol in a thread of its own, or in ``host``'s one thread with its other units."""
         if self._thread is not None:
             return self
         self.link.plug()
         self._stop.clear()
+        if host is not None:
+            self._host = host
+            self._thread = host.add(self)
+            return self
         self._thread = threading.Thread(target=self._run, name=f"sim-gx3-{self.serial}", daemon=True)
         self._thread.start()
         return self
@@ -584,6 +594,10 @@ class SimulatedGX3:
         """Stop serving and remove the symlink."""
         self._stop.set()
         self._wake()
+        if self._host is not None:
+            self._host.remove(self)
+            self._host = None
+            self._thread = None
         if self._thread is not None:
             self._thread.join(timeout=2.0)
             self._thread = None
@@ -605,6 +619,9 @@ class SimulatedGX3:
         self.close()
 
     def _wake(self):
+        if self._host is not None:
+            self._host.wake()
+            return
         try:
             os.write(self._wake_w, b"x")
         except OSError:
@@ -787,11 +804,7 @@ class SimulatedGX3:
     # ---------------------------------------------------------------- I/O loop
     def _run(self):
         while not self._stop.is_set():
-            with self._lock:
-                actions, self._actions = self._actions, []
-            for job in actions:
-                with self._lock:
-                    job()
+            self._run_actions()
             fd = self.link.master
             timeout = self._next_timeout()
             rl = [self._wake_r] + ([fd] if fd is not None else [])
@@ -805,11 +818,24 @@ class SimulatedGX3:
                     os.read(self._wake_r, 4096)
                 except OSError:
                     pass
+            self._step(fd, fd is not None and fd in r)
+
+    def _run_actions(self):
+        with self._lock:
+            actions, self._actions = self._actions, []
+        for job in actions:
             with self._lock:
-                if fd is not None and fd in r and self.link.master == fd:
-                    self._receive(self.link.read(4096))
-                self._tick()
-                self._flush()
+                job()
+
+    def _step(self, fd, readable: bool):
+        """Take the host's commands (``readable``: the pty ``fd`` has bytes), send what is due."""
+        with self._lock:
+            if self._left_host:  # it left its SimHost during the host's turn (its pty may be closed)
+                return
+            if readable and self.link.master == fd:
+                self._receive(self.link.read(4096))
+            self._tick()
+            self._flush()
 
     def _next_timeout(self) -> float:
         with self._lock:
@@ -1102,6 +1128,94 @@ class SimulatedGX3:
                 self.sent_times.append(self.clock())
             out += rec
         self._send(bytes(out))
+
+
+class SimHost:
+    """One thread serving many :class:`SimulatedGX3` (``sim.start(host)``): a bench's or a batch's units.
+
+    Each unit is still its own pty, its own clock and its own records, each
+    written alone; the thread wakes on a grid of ``grid_s`` (1 ms) and then
+    writes every record of every unit that is due, so 32 units at 200 Hz cost
+    at most 1000 wake-ups a second instead of 6400 among 32 threads taking
+    turns at the GIL. A record leaves up to ``grid_s`` after its due time
+    (a unit's clock jitter; its timer value is the due time's) and
+    ``sent_times`` logs the write itself, so a latency measured from it is
+    the host's alone.
+    """
+
+    def __init__(self, grid_s: float = 0.001):
+        self.grid_s = float(grid_s)
+        self._lock = threading.Lock()
+        self._sims: list[SimulatedGX3] = []
+        self._wake_r, self._wake_w = os.pipe()
+        os.set_blocking(self._wake_r, False)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="sim-host", daemon=True)
+        self._thread.start()
+
+    def add(self, sim: SimulatedGX3) -> threading.Thread:
+        with self._lock:
+            sim._left_host = False
+            self._sims.append(sim)
+        self.wake()
+        return self._thread
+
+    def remove(self, sim: SimulatedGX3) -> None:
+        """Stop serving ``sim``; returns once the thread no longer touches it."""
+        with self._lock:
+            if sim in self._sims:
+                self._sims.remove(sim)
+        with sim._lock:  # a step under way holds it; the thread's list of this turn may still hold the unit
+            sim._left_host = True
+
+    def wake(self) -> None:
+        try:
+            os.write(self._wake_w, b"x")
+        except OSError:
+            pass
+
+    def close(self) -> None:
+        self._stop.set()
+        self.wake()
+        self._thread.join(2.0)
+        for fd in (self._wake_r, self._wake_w):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+
+    def _run(self):
+        last = 0.0
+        while not self._stop.is_set():
+            with self._lock:
+                sims = list(self._sims)
+            for sim in sims:
+                sim._run_actions()
+            fds = {sim: sim.link.master for sim in sims}
+            now = time.monotonic()
+            dues = {sim: now + sim._next_timeout() for sim in sims}
+            due = min(dues.values(), default=now + 0.05)
+            timeout = max(due - now, last + self.grid_s - now, 0.0)  # the next due record, on the grid
+            rl = [self._wake_r] + [fd for fd in fds.values() if fd is not None]
+            wl = [fd for sim, fd in fds.items() if fd is not None and sim._out]
+            try:
+                r, _, _ = select.select(rl, wl, [], timeout)
+            except (OSError, ValueError):  # a unit unplugged meanwhile
+                r = []
+            if self._wake_r in r:
+                try:
+                    os.read(self._wake_r, 4096)
+                except OSError:
+                    pass
+            last = time.monotonic()
+            r = set(r)
+            for sim, fd in fds.items():
+                readable = fd is not None and fd in r
+                if readable or dues[sim] <= last or sim._out:  # the others have nothing to do yet
+                    try:
+                        sim._step(fd, readable)
+                    except Exception:  # one unit's failure must not stop the others
+                        log.exception("simulated unit %s failed a step", sim.serial)
 
 
 def _saturate_quantize(model: coresim.SensorModel, x: np.ndarray) -> np.ndarray:
