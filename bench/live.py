@@ -61,13 +61,19 @@ import orjson
 
 
 def _sim_host(links, conn):
-    from imulab.devices.simulators import SimulatedGX3
+    from imulab.devices import simulators
 
-    sims = [SimulatedGX3(seed=100 + i, link=link).start() for i, link in enumerate(links)]
-    conn.send("ready")
+    # One thread writes every unit's due records (a SimHost), if this tree has it: the units stand in for
+    # separate hardware, so their host should cost this machine as little as it can.
+    host = simulators.SimHost() if hasattr(simulators, "SimHost") else None
+    sims = [simulators.SimulatedGX3(seed=100 + i, link=link) for i, link in enumerate(links)]
+    sims = [s.start(host) if host is not None else s.start() for s in sims]
+    conn.send("ready" if host is None else "ready (one thread)")
     conn.recv()
     for s in sims:
         s.stop()  # stop writing before reading the logs
+    if host is not None:
+        host.close()
     cpu = resource.getrusage(resource.RUSAGE_SELF)
     logs = [(np.array(s.sent_timers, dtype=np.int64), np.array(s.sent_times), dict(s.stats)) for s in sims]
     for s in sims:
@@ -133,6 +139,19 @@ def _start_server(tmp: str):
     raise RuntimeError(f"the server did not start; see {tmp}/server.log")
 
 
+def _settle(pid: int, below: float = 0.2, longest: float = 90.0) -> float:
+    """Wait until the idle server's start-up work (the kernel warm-up thread: numba loading and compiling)
+    uses less than ``below`` of a core over a second, at most ``longest`` s; returns the seconds waited.
+    A server is measured as it runs for hours, not in its first minute, whichever tree it is."""
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < longest:
+        c0 = _cpu_s(pid)
+        time.sleep(1.0)
+        if _cpu_s(pid) - c0 < below:
+            break
+    return time.monotonic() - t0
+
+
 class _SchedProbe(threading.Thread):
     """How late this machine wakes a sleeping thread of this (niced) process: sleeps of 1 ms, the overshoot
     of each (ms). What every thread of the path (reader, event loop, client) pays per wake-up under load,
@@ -176,6 +195,7 @@ async def _ws_clients(base: str, token: str, ids: list[str], seconds: float, out
 
 def server_main(args):
     import asyncio
+    import subprocess
 
     import httpx
 
@@ -185,8 +205,9 @@ def server_main(args):
     parent, child = ctx.Pipe()
     sim_proc = ctx.Process(target=_sim_host, args=(links, child), daemon=True)
     sim_proc.start()
-    assert parent.recv() == "ready"
+    sim_mode = parent.recv()
     proc, base, token = _start_server(tmp)
+    settled = _settle(proc.pid)
     h = {"Authorization": f"Bearer {token}"}
     try:
         with httpx.Client(base_url=base, headers=h, timeout=30) as c:
@@ -212,7 +233,8 @@ def server_main(args):
                 recs.append(r.json()["id"])
             print(f"{args.units} simulated 3DM-GX3-25 at {args.rate:g} Hz -> imulab serve (SQLite), connected over "
                   f"REST, each recorded into the database and watched over a WebSocket, {args.seconds:g} s "
-                  f"(load average at start {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)")
+                  f"(load average at start {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores; the idle server's "
+                  f"start-up work settled after {settled:.0f} s)")
             got = [[] for _ in ids]
             probe = _SchedProbe()
             probe.start()
@@ -234,7 +256,11 @@ def server_main(args):
         parent.send("stop")
         logs, sim_cpu = parent.recv()
         proc.terminate()
-        proc.wait(15)
+        try:
+            proc.wait(60)  # a job still compiling its kernels on a loaded machine holds the shutdown up to 20 s
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(15)
         sim_proc.join(5)
         shutil.rmtree(tmp, ignore_errors=True)
 
@@ -302,7 +328,11 @@ def server_main(args):
     from imulab.app.devices.live import MAX_MESSAGES_HZ
     from imulab.devices.manager import DeviceManager
 
-    dm_block_s, MAX_HZ = DeviceManager().block_s, MAX_MESSAGES_HZ
+    from imulab.devices import serialio
+
+    # The block: the port selector's tick in a tree that has one, else the reader's block_s.
+    selector = getattr(serialio, "_Selector", None)
+    dm_block_s, MAX_HZ = (selector.TICK_S if selector else DeviceManager().block_s), MAX_MESSAGES_HZ
     print(f"    newest record's stages (block {dm_block_s * 1e3:.0f} ms, messages at most {MAX_HZ:g}/s):")
     for k, x in stages.items():
         x = np.concatenate(x) * 1e3 if x else np.zeros(1)
@@ -323,7 +353,8 @@ def server_main(args):
     me = (me1.ru_utime + me1.ru_stime - me0.ru_utime - me0.ru_stime) / dur * 100
     print(f"  CPU: server {cpu:.1f} % of one core ({cpu / len(ids):.2f} % per unit: reader, recorder, WebSocket; "
           f"{(cpu1 - cpu0) / (rate * dur) * 1e6:.1f} us per record at {rate:g} records/s), simulators "
-          f"{sim_cpu / dur * 100:.1f} % (whole life), this client {me:.1f} % (receipt only)")
+          f"{sim_cpu / dur * 100:.1f} % (whole life; {'one thread for all units' if 'one' in sim_mode else 'a thread per unit'}), "
+          f"this client {me:.1f} % (receipt only)")
 
 
 def main():
@@ -344,7 +375,7 @@ def main():
     parent, child = ctx.Pipe()
     proc = ctx.Process(target=_sim_host, args=(links, child), daemon=True)
     proc.start()
-    assert parent.recv() == "ready"
+    parent.recv()
 
     dm = DeviceManager()
     got = [[] for _ in links]

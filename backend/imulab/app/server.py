@@ -118,8 +118,10 @@ def serve(*, host: str, port: int, database: str, simulate: bool, workers: int =
     upgrade(database)  # idempotent; the embedded default needs no separate step
     _bootstrap_token(database)
     demos = get_settings().demos
+    # No permessage-deflate on the WebSockets: the live messages are small (a few display points each, up to
+    # 50 a second per device) and compressing them cost more CPU than the rest of their sending (issue 14).
     common = dict(host=host, port=port, log_level="info", log_config=_log_config(), access_log=False,
-                  timeout_graceful_shutdown=GRACEFUL_S)
+                  timeout_graceful_shutdown=GRACEFUL_S, ws_per_message_deflate=False)
     if workers == 1:
         station = _start_station(database, imus) if relay and simulate else None
         app = create_app(Settings(database_url=database, simulate=simulate and not relay, seed_demos=demos,
