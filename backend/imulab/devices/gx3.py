@@ -371,6 +371,14 @@ def temperature_c(codes) -> np.ndarray:
     return (v - SENSOR_OFFSET_V) / SENSOR_V_PER_C
 
 
+def temperature_reading(r) -> dict:
+    """A 0xD1 reply record as ``{"codes": [4], "sensors_c": [4], "imu_c", "timer"}`` (see
+    :meth:`GX3Driver.read_temperature`)."""
+    codes = np.asarray(r["temperature"], dtype=int)
+    return {"codes": codes.tolist(), "sensors_c": temperature_c(codes).tolist(),
+            "imu_c": float(imu_temperature_c(codes)), "timer": int(r["timer"])}
+
+
 def temperature_codes(celsius) -> np.ndarray:
     """Inverse of :func:`temperature_c`, rounded to whole codes (the simulator's encoder)."""
     v = np.asarray(celsius, dtype=float) * SENSOR_V_PER_C + SENSOR_OFFSET_V
@@ -1097,6 +1105,7 @@ class GX3Driver:
         self.decoder = SampleDecoder()
         self._pending: list[np.ndarray] = []   # stream records that arrived during a command
         self._pending_discard = 0
+        self._replies: dict[int, np.ndarray] = {}  # replies picked out of the stream (ask_in_stream)
         self._last_valid = time.monotonic()
         self._last_bytes = time.monotonic()
         self._garbage_since_valid = 0
@@ -1408,10 +1417,7 @@ class GX3Driver:
         (sensors in :data:`TEMPERATURE_SENSORS` order; ``imu_c`` the mean of
         the three inertial boards).
         """
-        r = self._transact(cmd_temperatures(), 0xD1, "the temperature poll")
-        codes = np.asarray(r["temperature"], dtype=int)
-        return {"codes": codes.tolist(), "sensors_c": temperature_c(codes).tolist(),
-                "imu_c": float(imu_temperature_c(codes)), "timer": int(r["timer"])}
+        return temperature_reading(self._transact(cmd_temperatures(), 0xD1, "the temperature poll"))
 
     def start_streaming(self, record: int = 0xC2, *, decoder: SampleDecoder | None = None):
         """0xC4: continuous mode for ``record``; checks the throughput limit of the baud.
@@ -1492,6 +1498,9 @@ class GX3Driver:
                 parts.append(r)
                 self._last_valid = time.monotonic()
                 self._garbage_since_valid = 0
+            for k, v in p.records.items():  # a reply asked for in the stream (ask_in_stream)
+                if k != self.streaming:
+                    self._replies[k] = v[-1]
         if not parts:
             return None, discarded
         return (parts[0] if len(parts) == 1 else np.concatenate(parts)), discarded
@@ -1529,6 +1538,20 @@ class GX3Driver:
         if rec is None:
             return None
         return self.decoder.decode(rec, discarded_bytes=discarded)
+
+    def ask_in_stream(self, command: bytes, reply: int) -> None:
+        """Send ``command`` while streaming without leaving the stream: its reply is picked out of the bytes
+        :meth:`feed_stream` decodes (:meth:`take_reply`). Call it from the thread that feeds the stream."""
+        self._replies.pop(reply, None)
+        self.parser.kinds = {self.streaming, reply}
+        self._write(command)
+
+    def take_reply(self, reply: int):
+        """The reply record of an :meth:`ask_in_stream` once it came (None before); the stream alone after."""
+        r = self._replies.pop(reply, None)
+        if r is not None:
+            self.parser.kinds = {self.streaming}
+        return r
 
     def read_samples(self, duration: float = 0.05) -> SampleBlock | None:
         """0xC2 samples in SI received during about ``duration`` s (None if none)."""

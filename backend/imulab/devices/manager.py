@@ -148,6 +148,16 @@ class _Worker(StatusMixin):
         pass
 
 
+class _Ask:
+    """A command sent inside the stream by the dispatch thread; ``done`` is set when its reply is found."""
+
+    def __init__(self, command: bytes, reply: int):
+        self.command, self.reply = command, reply
+        self.sent = False
+        self.result = None
+        self.done = threading.Event()
+
+
 class ImuStream(_Worker):
     """One 3DM-GX3-25: connect, configure, stream 0xC2, reconnect; SampleBlocks to subscribers.
 
@@ -197,6 +207,7 @@ class ImuStream(_Worker):
         #: time.time() at which the port pump received the newest bytes of the block being emitted (0: no pump).
         self.rx_time = 0.0
         self._fault: DeviceError | None = None  # the dispatch thread's news of a failed port
+        self._ask: _Ask | None = None  # a command for the dispatch thread to send inside the stream
 
     # ---------------------------------------------------------------- connect
     def connect_once(self):
@@ -298,7 +309,8 @@ class ImuStream(_Worker):
             while not self._stop.is_set() and self._calls.empty() and self._fault is None:
                 left = self._next_temperature - time.monotonic() if self.temperature_hz > 0 else 0.5
                 if left <= 0:
-                    break
+                    self._poll_temperature(in_stream=True)
+                    continue
                 self._wake.wait(min(left, 0.5))
                 self._wake.clear()
                 if self._fault is None and not pump.waiting:  # bytes not handed over yet: the host lags, not the unit
@@ -311,11 +323,21 @@ class ImuStream(_Worker):
     def _consume(self, data: bytes | None, rx):
         """In the port dispatch thread: decode the bytes handed over and emit the block; ``data`` None: the
         port failed (``rx`` the error), told to the reader thread."""
+        drv = self.driver
         try:
             if data is None:
                 raise DeviceDisconnected(self.port, f"port {self.port} disappeared ({rx}); the cable was "
                                          "probably pulled; plug it back in")
-            block = self.driver.feed_stream(data)
+            ask = self._ask
+            if ask is not None and not ask.sent:
+                ask.sent = True
+                drv.ask_in_stream(ask.command, ask.reply)
+            elif ask is None and len(drv.parser.kinds) > 1:  # an ask given up: the stream alone again
+                drv.parser.kinds = {drv.streaming}
+            block = drv.feed_stream(data)
+            if ask is not None and ask.sent and (r := drv.take_reply(ask.reply)) is not None:
+                ask.result = r
+                ask.done.set()
         except DeviceError as e:
             self._fault = e
             self._wake.set()
@@ -323,8 +345,22 @@ class ImuStream(_Worker):
         self.rx_time = rx  # for the latency budget (bench/live.py)
         self._emit(block)
 
-    def _poll_temperature(self):
-        """0xD1 between stream reads at ``temperature_hz``; a unit that does not answer is asked less often."""
+    def _temperature_in_stream(self) -> dict:
+        """0xD1 asked and answered inside the stream (the dispatch thread writes it and picks the reply out
+        of the bytes it decodes): the stream's records flow on meanwhile instead of waiting for the reply."""
+        ask = _Ask(gx3.cmd_temperatures(), 0xD1)
+        self._ask = ask
+        try:
+            if not ask.done.wait(self.timeout):
+                raise DeviceTimeout(self.port, f"no reply from {self.port} to the temperature poll within "
+                                    f"{self.timeout:g} s")
+        finally:
+            self._ask = None
+        return gx3.temperature_reading(ask.result)
+
+    def _poll_temperature(self, in_stream: bool = False):
+        """0xD1 at ``temperature_hz`` (``in_stream``: while the dispatch thread decodes the stream, else
+        between stream reads); a unit that does not answer is asked less often."""
         if self.temperature_hz <= 0:
             return
         now = time.monotonic()
@@ -332,7 +368,7 @@ class ImuStream(_Worker):
             return
         self._next_temperature = now + 1.0 / self.temperature_hz
         try:
-            r = self.driver.read_temperature()
+            r = self._temperature_in_stream() if in_stream else self.driver.read_temperature()
         except DeviceTimeout:
             self._temperature_failures += 1
             if self._temperature_failures == 3:
