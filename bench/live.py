@@ -6,7 +6,10 @@ lost (target 0), device-byte-to-browser-message latency p50/p95 (target p95 <=
 
 * the simulators run in a child process (like separate hardware), each on its
   own pty, logging the monotonic time at which each record's bytes were
-  written to the pty;
+  written to the pty; in a tree with ``simulators.SimHost`` one thread serves
+  them all (it wakes on a 1 ms grid and writes every due record, each alone),
+  else a thread each. They run at the bench's own priority (``nice`` as
+  started), not lower: the host is made cheap instead;
 * this process is the "server": a DeviceManager with one real GX3Driver
   reader thread per unit, and a subscriber per unit that timestamps every
   delivered block (where the app would hand it to the WebSocket fan-out);
@@ -36,6 +39,10 @@ ran late), to the WebSocket client's receipt of the message carrying it. The
 newest record of each message is followed stamp by stamp (``STAGES``): read by
 the port pump, decoded block, in the connection's event loop (after the hub's
 fan-out), message sent, client's receipt.
+
+Before the units are connected the bench waits (up to 90 s) for the idle
+server's start-up work, the numba warm-up thread, to settle, so both trees of
+an A/B are measured warm.
 
 Issue 14 asks for 32 units at 200 Hz: 0 records lost, p95 <= 50 ms, server
 CPU reported: ``.venv/bin/python bench/live.py --server --units 32 --seconds 60``.
@@ -350,10 +357,11 @@ def server_main(args):
           f"{sum(s['stalls'] for s in stats)}")
     cpu = (cpu1 - cpu0) / dur * 100
     rate = args.units * args.rate
+    sim_threads = "one thread for all units" if "one" in sim_mode else "a thread per unit"
     me = (me1.ru_utime + me1.ru_stime - me0.ru_utime - me0.ru_stime) / dur * 100
     print(f"  CPU: server {cpu:.1f} % of one core ({cpu / len(ids):.2f} % per unit: reader, recorder, WebSocket; "
           f"{(cpu1 - cpu0) / (rate * dur) * 1e6:.1f} us per record at {rate:g} records/s), simulators "
-          f"{sim_cpu / dur * 100:.1f} % (whole life; {'one thread for all units' if 'one' in sim_mode else 'a thread per unit'}), "
+          f"{sim_cpu / dur * 100:.1f} % (whole life; {sim_threads}), "
           f"this client {me:.1f} % (receipt only)")
 
 
