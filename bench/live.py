@@ -433,12 +433,16 @@ def main():
         sent_n += len(sent_w)
         got_n += len(gt)
     lat = np.concatenate(lat_all) * 1e3 if lat_all else np.zeros(1)
+    from imulab.devices import serialio
+
+    selector = getattr(serialio, "_Selector", None)  # the port selector's tick, in a tree that has one
+    block_s = selector.TICK_S if selector else dm.block_s
     cpu = (r1.ru_utime + r1.ru_stime - r0.ru_utime - r0.ru_stime) / (w1 - w0) * 100
     print(f"  records delivered {got_n}, sent in the window {sent_n}, lost {lost_n} (target 0), "
           f"missing flagged by the timer {gaps}, discarded bytes {sum(s['discarded_bytes'] for s in stats)}, "
           f"reconnects {sum(s['reconnects'] for s in stats)}, stalls {sum(s['stalls'] for s in stats)}")
     print(f"  latency pty write -> subscriber: p50 {np.percentile(lat, 50):.1f} ms, "
-          f"p95 {np.percentile(lat, 95):.1f} ms, max {lat.max():.1f} ms (block_s {dm.block_s * 1e3:.0f} ms)")
+          f"p95 {np.percentile(lat, 95):.1f} ms, max {lat.max():.1f} ms (block {block_s * 1e3:.0f} ms)")
     print(f"  CPU: manager process {cpu:.1f} % of one core ({cpu / args.units:.2f} % per unit); "
           f"simulators {sim_cpu / (w1 - w0) * 100:.1f} % (their whole life, start-up included)")
 
