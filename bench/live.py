@@ -6,7 +6,10 @@ lost (target 0), device-byte-to-browser-message latency p50/p95 (target p95 <=
 
 * the simulators run in a child process (like separate hardware), each on its
   own pty, logging the monotonic time at which each record's bytes were
-  written to the pty;
+  written to the pty; in a tree with ``simulators.SimHost`` one thread serves
+  them all (it wakes on a 1 ms grid and writes every due record, each alone),
+  else a thread each. They run at the bench's own priority (``nice`` as
+  started), not lower: the host is made cheap instead;
 * this process is the "server": a DeviceManager with one real GX3Driver
   reader thread per unit, and a subscriber per unit that timestamps every
   delivered block (where the app would hand it to the WebSocket fan-out);
@@ -37,6 +40,10 @@ newest record of each message is followed stamp by stamp (``STAGES``): read by
 the port pump, decoded block, in the connection's event loop (after the hub's
 fan-out), message sent, client's receipt.
 
+Before the units are connected the bench waits (up to 90 s) for the idle
+server's start-up work, the numba warm-up thread, to settle, so both trees of
+an A/B are measured warm.
+
 Issue 14 asks for 32 units at 200 Hz: 0 records lost, p95 <= 50 ms, server
 CPU reported: ``.venv/bin/python bench/live.py --server --units 32 --seconds 60``.
 For a before/after in one window, run another checkout's tree the same way right
@@ -61,13 +68,19 @@ import orjson
 
 
 def _sim_host(links, conn):
-    from imulab.devices.simulators import SimulatedGX3
+    from imulab.devices import simulators
 
-    sims = [SimulatedGX3(seed=100 + i, link=link).start() for i, link in enumerate(links)]
-    conn.send("ready")
+    # One thread writes every unit's due records (a SimHost), if this tree has it: the units stand in for
+    # separate hardware, so their host should cost this machine as little as it can.
+    host = simulators.SimHost() if hasattr(simulators, "SimHost") else None
+    sims = [simulators.SimulatedGX3(seed=100 + i, link=link) for i, link in enumerate(links)]
+    sims = [s.start(host) if host is not None else s.start() for s in sims]
+    conn.send("ready" if host is None else "ready (one thread)")
     conn.recv()
     for s in sims:
         s.stop()  # stop writing before reading the logs
+    if host is not None:
+        host.close()
     cpu = resource.getrusage(resource.RUSAGE_SELF)
     logs = [(np.array(s.sent_timers, dtype=np.int64), np.array(s.sent_times), dict(s.stats)) for s in sims]
     for s in sims:
@@ -133,6 +146,19 @@ def _start_server(tmp: str):
     raise RuntimeError(f"the server did not start; see {tmp}/server.log")
 
 
+def _settle(pid: int, below: float = 0.2, longest: float = 90.0) -> float:
+    """Wait until the idle server's start-up work (the kernel warm-up thread: numba loading and compiling)
+    uses less than ``below`` of a core over a second, at most ``longest`` s; returns the seconds waited.
+    A server is measured as it runs for hours, not in its first minute, whichever tree it is."""
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < longest:
+        c0 = _cpu_s(pid)
+        time.sleep(1.0)
+        if _cpu_s(pid) - c0 < below:
+            break
+    return time.monotonic() - t0
+
+
 class _SchedProbe(threading.Thread):
     """How late this machine wakes a sleeping thread of this (niced) process: sleeps of 1 ms, the overshoot
     of each (ms). What every thread of the path (reader, event loop, client) pays per wake-up under load,
@@ -176,6 +202,7 @@ async def _ws_clients(base: str, token: str, ids: list[str], seconds: float, out
 
 def server_main(args):
     import asyncio
+    import subprocess
 
     import httpx
 
@@ -185,8 +212,9 @@ def server_main(args):
     parent, child = ctx.Pipe()
     sim_proc = ctx.Process(target=_sim_host, args=(links, child), daemon=True)
     sim_proc.start()
-    assert parent.recv() == "ready"
+    sim_mode = parent.recv()
     proc, base, token = _start_server(tmp)
+    settled = _settle(proc.pid)
     h = {"Authorization": f"Bearer {token}"}
     try:
         with httpx.Client(base_url=base, headers=h, timeout=30) as c:
@@ -212,7 +240,8 @@ def server_main(args):
                 recs.append(r.json()["id"])
             print(f"{args.units} simulated 3DM-GX3-25 at {args.rate:g} Hz -> imulab serve (SQLite), connected over "
                   f"REST, each recorded into the database and watched over a WebSocket, {args.seconds:g} s "
-                  f"(load average at start {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)")
+                  f"(load average at start {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores; the idle server's "
+                  f"start-up work settled after {settled:.0f} s)")
             got = [[] for _ in ids]
             probe = _SchedProbe()
             probe.start()
@@ -234,7 +263,11 @@ def server_main(args):
         parent.send("stop")
         logs, sim_cpu = parent.recv()
         proc.terminate()
-        proc.wait(15)
+        try:
+            proc.wait(60)  # a job still compiling its kernels on a loaded machine holds the shutdown up to 20 s
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(15)
         sim_proc.join(5)
         shutil.rmtree(tmp, ignore_errors=True)
 
@@ -302,7 +335,11 @@ def server_main(args):
     from imulab.app.devices.live import MAX_MESSAGES_HZ
     from imulab.devices.manager import DeviceManager
 
-    dm_block_s, MAX_HZ = DeviceManager().block_s, MAX_MESSAGES_HZ
+    from imulab.devices import serialio
+
+    # The block: the port selector's tick in a tree that has one, else the reader's block_s.
+    selector = getattr(serialio, "_Selector", None)
+    dm_block_s, MAX_HZ = (selector.TICK_S if selector else DeviceManager().block_s), MAX_MESSAGES_HZ
     print(f"    newest record's stages (block {dm_block_s * 1e3:.0f} ms, messages at most {MAX_HZ:g}/s):")
     for k, x in stages.items():
         x = np.concatenate(x) * 1e3 if x else np.zeros(1)
@@ -320,10 +357,12 @@ def server_main(args):
           f"{sum(s['stalls'] for s in stats)}")
     cpu = (cpu1 - cpu0) / dur * 100
     rate = args.units * args.rate
+    sim_threads = "one thread for all units" if "one" in sim_mode else "a thread per unit"
     me = (me1.ru_utime + me1.ru_stime - me0.ru_utime - me0.ru_stime) / dur * 100
     print(f"  CPU: server {cpu:.1f} % of one core ({cpu / len(ids):.2f} % per unit: reader, recorder, WebSocket; "
           f"{(cpu1 - cpu0) / (rate * dur) * 1e6:.1f} us per record at {rate:g} records/s), simulators "
-          f"{sim_cpu / dur * 100:.1f} % (whole life), this client {me:.1f} % (receipt only)")
+          f"{sim_cpu / dur * 100:.1f} % (whole life; {sim_threads}), "
+          f"this client {me:.1f} % (receipt only)")
 
 
 def main():
@@ -344,7 +383,7 @@ def main():
     parent, child = ctx.Pipe()
     proc = ctx.Process(target=_sim_host, args=(links, child), daemon=True)
     proc.start()
-    assert parent.recv() == "ready"
+    parent.recv()
 
     dm = DeviceManager()
     got = [[] for _ in links]
@@ -394,12 +433,16 @@ def main():
         sent_n += len(sent_w)
         got_n += len(gt)
     lat = np.concatenate(lat_all) * 1e3 if lat_all else np.zeros(1)
+    from imulab.devices import serialio
+
+    selector = getattr(serialio, "_Selector", None)  # the port selector's tick, in a tree that has one
+    block_s = selector.TICK_S if selector else dm.block_s
     cpu = (r1.ru_utime + r1.ru_stime - r0.ru_utime - r0.ru_stime) / (w1 - w0) * 100
     print(f"  records delivered {got_n}, sent in the window {sent_n}, lost {lost_n} (target 0), "
           f"missing flagged by the timer {gaps}, discarded bytes {sum(s['discarded_bytes'] for s in stats)}, "
           f"reconnects {sum(s['reconnects'] for s in stats)}, stalls {sum(s['stalls'] for s in stats)}")
     print(f"  latency pty write -> subscriber: p50 {np.percentile(lat, 50):.1f} ms, "
-          f"p95 {np.percentile(lat, 95):.1f} ms, max {lat.max():.1f} ms (block_s {dm.block_s * 1e3:.0f} ms)")
+          f"p95 {np.percentile(lat, 95):.1f} ms, max {lat.max():.1f} ms (block {block_s * 1e3:.0f} ms)")
     print(f"  CPU: manager process {cpu:.1f} % of one core ({cpu / args.units:.2f} % per unit); "
           f"simulators {sim_cpu / (w1 - w0) * 100:.1f} % (their whole life, start-up included)")
 

@@ -371,6 +371,14 @@ def temperature_c(codes) -> np.ndarray:
     return (v - SENSOR_OFFSET_V) / SENSOR_V_PER_C
 
 
+def temperature_reading(r) -> dict:
+    """A 0xD1 reply record as ``{"codes": [4], "sensors_c": [4], "imu_c", "timer"}`` (see
+    :meth:`GX3Driver.read_temperature`)."""
+    codes = np.asarray(r["temperature"], dtype=int)
+    return {"codes": codes.tolist(), "sensors_c": temperature_c(codes).tolist(),
+            "imu_c": float(imu_temperature_c(codes)), "timer": int(r["timer"])}
+
+
 def temperature_codes(celsius) -> np.ndarray:
     """Inverse of :func:`temperature_c`, rounded to whole codes (the simulator's encoder)."""
     v = np.asarray(celsius, dtype=float) * SENSOR_V_PER_C + SENSOR_OFFSET_V
@@ -1097,6 +1105,7 @@ class GX3Driver:
         self.decoder = SampleDecoder()
         self._pending: list[np.ndarray] = []   # stream records that arrived during a command
         self._pending_discard = 0
+        self._replies: dict[int, np.ndarray] = {}  # replies picked out of the stream (ask_in_stream)
         self._last_valid = time.monotonic()
         self._last_bytes = time.monotonic()
         self._garbage_since_valid = 0
@@ -1408,10 +1417,7 @@ class GX3Driver:
         (sensors in :data:`TEMPERATURE_SENSORS` order; ``imu_c`` the mean of
         the three inertial boards).
         """
-        r = self._transact(cmd_temperatures(), 0xD1, "the temperature poll")
-        codes = np.asarray(r["temperature"], dtype=int)
-        return {"codes": codes.tolist(), "sensors_c": temperature_c(codes).tolist(),
-                "imu_c": float(imu_temperature_c(codes)), "timer": int(r["timer"])}
+        return temperature_reading(self._transact(cmd_temperatures(), 0xD1, "the temperature poll"))
 
     def start_streaming(self, record: int = 0xC2, *, decoder: SampleDecoder | None = None):
         """0xC4: continuous mode for ``record``; checks the throughput limit of the baud.
@@ -1456,10 +1462,7 @@ class GX3Driver:
         """
         if self.streaming is None:
             raise DeviceError(self.port, "not streaming; call start_streaming() first")
-        parts = list(self._pending)
-        discarded = self._pending_discard
-        self._pending.clear()
-        self._pending_discard = 0
+        discarded = 0
         end = time.monotonic() + duration
         chunks = []
         while True:
@@ -1475,6 +1478,17 @@ class GX3Driver:
                 # a real UART's 4 KiB kernel buffer holds ~0.35 s at 115200 baud, 44 ms at 921600,
                 # and it drops, not blocks.
                 time.sleep(min(end - now, GATHER_S))
+        rec, more = self._stream_records(chunks)
+        if rec is None:
+            self.check_stall()
+        return rec, discarded + more
+
+    def _stream_records(self, chunks) -> tuple[np.ndarray | None, int]:
+        """The stream records in ``chunks`` (bytes) after those kept from a command: (records or None, discarded)."""
+        parts = list(self._pending)
+        discarded = self._pending_discard
+        self._pending.clear()
+        self._pending_discard = 0
         if chunks:
             p = self.parser.feed(b"".join(chunks))
             discarded += p.discarded
@@ -1484,20 +1498,60 @@ class GX3Driver:
                 parts.append(r)
                 self._last_valid = time.monotonic()
                 self._garbage_since_valid = 0
+            for k, v in p.records.items():  # a reply asked for in the stream (ask_in_stream)
+                if k != self.streaming:
+                    self._replies[k] = v[-1]
         if not parts:
-            stalled = time.monotonic() - self._last_valid
-            if stalled > self.stall_s:
-                self._last_valid = time.monotonic()  # one error per stall period
-                if self._garbage_since_valid > 2 * SPECS[self.streaming].length:
-                    raise BaudMismatch(self.port, (
-                        f"{self.port}: {self._garbage_since_valid} bytes in {stalled:.1f} s at {self.baud} baud "
-                        "but no valid record; the baud rate is probably wrong (try "
-                        + ", ".join(str(b) for b in BAUDS) + ")"))
-                raise DeviceTimeout(self.port, f"{self.port}: no data for {stalled:.1f} s while streaming; "
-                                    "check the cable and the unit's power")
             return None, discarded
-        rec = parts[0] if len(parts) == 1 else np.concatenate(parts)
-        return rec, discarded
+        return (parts[0] if len(parts) == 1 else np.concatenate(parts)), discarded
+
+    def check_stall(self) -> None:
+        """Raise after ``stall_s`` without a valid stream record: :class:`BaudMismatch` when only garbage came,
+        else :class:`DeviceTimeout` (once per stall period)."""
+        stalled = time.monotonic() - self._last_valid
+        if self.streaming is None or stalled <= self.stall_s:
+            return
+        self._last_valid = time.monotonic()  # one error per stall period
+        if self._garbage_since_valid > 2 * SPECS[self.streaming].length:
+            raise BaudMismatch(self.port, (
+                f"{self.port}: {self._garbage_since_valid} bytes in {stalled:.1f} s at {self.baud} baud "
+                "but no valid record; the baud rate is probably wrong (try "
+                + ", ".join(str(b) for b in BAUDS) + ")"))
+        raise DeviceTimeout(self.port, f"{self.port}: no data for {stalled:.1f} s while streaming; "
+                            "check the cable and the unit's power")
+
+    @property
+    def port_pump(self) -> "serialio.PortPump | None":
+        """The port's :class:`serialio.PortPump` while open (None without one: a pyserial URL)."""
+        return self._pump
+
+    def feed_stream(self, data: bytes) -> SampleBlock | None:
+        """Decode stream bytes that the port pump handed over (its consumer, instead of :meth:`read_samples`).
+
+        The caller owns the driver meanwhile (no command runs); records kept from a command come first.
+        """
+        if self.streaming is None:
+            return None
+        if data:
+            self._last_bytes = time.monotonic()
+        rec, discarded = self._stream_records([data] if data else [])
+        if rec is None:
+            return None
+        return self.decoder.decode(rec, discarded_bytes=discarded)
+
+    def ask_in_stream(self, command: bytes, reply: int) -> None:
+        """Send ``command`` while streaming without leaving the stream: its reply is picked out of the bytes
+        :meth:`feed_stream` decodes (:meth:`take_reply`). Call it from the thread that feeds the stream."""
+        self._replies.pop(reply, None)
+        self.parser.kinds = {self.streaming, reply}
+        self._write(command)
+
+    def take_reply(self, reply: int):
+        """The reply record of an :meth:`ask_in_stream` once it came (None before); the stream alone after."""
+        r = self._replies.pop(reply, None)
+        if r is not None:
+            self.parser.kinds = {self.streaming}
+        return r
 
     def read_samples(self, duration: float = 0.05) -> SampleBlock | None:
         """0xC2 samples in SI received during about ``duration`` s (None if none)."""
