@@ -134,6 +134,12 @@ def _gravity(sin2, h):
 @numba.njit(cache=True)
 def _rotvec_mat(x, y, z, m):
     """Rodrigues: m = exp([r x]) for r = (x, y, z)."""
+    m[0, 0], m[0, 1], m[0, 2], m[1, 0], m[1, 1], m[1, 2], m[2, 0], m[2, 1], m[2, 2] = _rotvec(x, y, z)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _rotvec(x, y, z):
+    """Rodrigues: the elements (row by row) of exp([r x]) for r = (x, y, z)."""
     n2 = x * x + y * y + z * z
     # Below |r| = 0.01 rad the series' first omitted terms are n2^3 / 720 < 2e-15.
     if n2 > 1e-4:
@@ -145,15 +151,9 @@ def _rotvec_mat(x, y, z, m):
         c = 1.0 - n2 / 2.0 + n2 * n2 / 24.0
         k1 = 1.0 - n2 / 6.0 + n2 * n2 / 120.0
         k2 = 0.5 - n2 / 24.0 + n2 * n2 / 720.0
-    m[0, 0] = k2 * x * x + c
-    m[0, 1] = k2 * x * y - k1 * z
-    m[0, 2] = k2 * x * z + k1 * y
-    m[1, 0] = k2 * y * x + k1 * z
-    m[1, 1] = k2 * y * y + c
-    m[1, 2] = k2 * y * z - k1 * x
-    m[2, 0] = k2 * z * x - k1 * y
-    m[2, 1] = k2 * z * y + k1 * x
-    m[2, 2] = k2 * z * z + c
+    return (k2 * x * x + c, k2 * x * y - k1 * z, k2 * x * z + k1 * y,
+            k2 * y * x + k1 * z, k2 * y * y + c, k2 * y * z - k1 * x,
+            k2 * z * x - k1 * y, k2 * z * y + k1 * x, k2 * z * z + c)
 
 
 # Coning weights (j - i) / ((i+1)(j+1)(i+j+2)) of P_i x P_j, row i, columns j = 1, 2, 3.
@@ -450,16 +450,40 @@ def _mechanize(pos, vel, c, thx, thy, thz, dvx, dvy, dvz, dt, sc, tmp_a, tmp_b, 
     (thx, thy, thz) the rotation vector and (dvx, dvy, dvz) the velocity
     increment of the step in the body frame at its start. ``sc`` holds
     (sin lat, cos lat) of pos on entry and is advanced with it (no sin/cos
-    per step). tmp_a/b/c: (3, 3) scratch arrays.
+    per step). tmp_a/b/c: unused (kept for the callers' signature). The
+    arithmetic is :func:`_nav_update`'s.
+    """
+    r = _nav_update(pos[0], pos[1], pos[2], sc[0], sc[1], vel[0], vel[1], vel[2],
+                    c[0, 0], c[0, 1], c[0, 2], c[1, 0], c[1, 1], c[1, 2], c[2, 0], c[2, 1], c[2, 2],
+                    thx, thy, thz, dvx, dvy, dvz, dt)
+    pos[0], pos[1], pos[2], sc[0], sc[1], vel[0], vel[1], vel[2] = r[0], r[1], r[2], r[3], r[4], r[5], r[6], r[7]
+    c[0, 0], c[0, 1], c[0, 2], c[1, 0], c[1, 1], c[1, 2], c[2, 0], c[2, 1], c[2, 2] = r[8:17]
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _mat3(a00, a01, a02, a10, a11, a12, a20, a21, a22, b00, b01, b02, b10, b11, b12, b20, b21, b22):
+    """The elements (row by row) of the product A B of two 3 x 3 matrices given row by row."""
+    return (a00 * b00 + a01 * b10 + a02 * b20, a00 * b01 + a01 * b11 + a02 * b21, a00 * b02 + a01 * b12 + a02 * b22,
+            a10 * b00 + a11 * b10 + a12 * b20, a10 * b01 + a11 * b11 + a12 * b21, a10 * b02 + a11 * b12 + a12 * b22,
+            a20 * b00 + a21 * b10 + a22 * b20, a20 * b01 + a21 * b11 + a22 * b21, a20 * b02 + a21 * b12 + a22 * b22)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _nav_update(lat, lon, h, sl, cl, vn, ve, vd, c00, c01, c02, c10, c11, c12, c20, c21, c22,
+                thx, thy, thz, dvx, dvy, dvz, dt):
+    """Navigation update from the body increments of one step, on scalars.
+
+    (lat rad, lon rad, h m), (sin lat, cos lat), NED velocity (m/s) and
+    mat_nb (row by row) in; the same 17 values of the state after the step
+    out. (thx, thy, thz) is the rotation vector and (dvx, dvy, dvz) the
+    velocity increment of the step in the body frame at its start. The state
+    travels in registers: written to arrays, every store had to be reloaded
+    (the arrays might alias).
 
     Velocity: predictor-corrector, the Coriolis, transport and gravity terms
     taken at the mid-step state (second order in dt, where a start-of-step
     evaluation is first order).
     """
-    lat, lon, h = pos[0], pos[1], pos[2]
-    vn, ve, vd = vel[0], vel[1], vel[2]
-    sl = sc[0]
-    cl = sc[1]
     s2 = sl * sl
     # One square root and a few reciprocals per evaluation point: divisions
     # dominate the cost of this update otherwise.
@@ -472,9 +496,9 @@ def _mechanize(pos, vel, c, thx, thy, thz, dvx, dvy, dvz, dt, sc, tmp_a, tmp_b, 
     om1 = _RATE * cl
     om3 = -_RATE * sl
 
-    dn0 = c[0, 0] * dvx + c[0, 1] * dvy + c[0, 2] * dvz
-    dn1 = c[1, 0] * dvx + c[1, 1] * dvy + c[1, 2] * dvz
-    dn2 = c[2, 0] * dvx + c[2, 1] * dvy + c[2, 2] * dvz
+    dn0 = c00 * dvx + c01 * dvy + c02 * dvz
+    dn1 = c10 * dvx + c11 * dvy + c12 * dvz
+    dn2 = c20 * dvx + c21 * dvy + c22 * dvz
     # normal gravity (Somigliana + free air, as _gravity) at the mid-step height
     hg = h - 0.5 * vd * dt
     g = _GE * (1.0 + _K * s2) * isx * (1.0 - (_FREE_AIR - _FREE_AIR_LAT * s2) * hg + _H2 * hg * hg)
@@ -516,12 +540,6 @@ def _mechanize(pos, vel, c, thx, thy, thz, dvx, dvy, dvz, dt, sc, tmp_a, tmp_b, 
     # path (see _mid_earth: what the series leave out is below 1e-20).
     i_rem, i_rnm, iclm = _mid_earth(sl, cl, s2, isx, i_re, i_rn, tl, icl, d, h_m - h)
     dlat = vnm * i_rnm * dt
-    pos[0] = lat + dlat
-    pos[1] = lon + vem * i_rem * iclm * dt
-    pos[2] = h - vdm * dt
-    vel[0] = vn1
-    vel[1] = ve1
-    vel[2] = vd1
     # sin/cos of the new latitude by the same rotation (|dlat| < 1e-5 rad), then
     # pulled back onto the unit circle to first order so round-off cannot build up.
     # The factor is taken from the step's input (the rotation keeps the norm to
@@ -529,23 +547,17 @@ def _mechanize(pos, vel, c, thx, thy, thz, dvx, dvy, dvz, dt, sc, tmp_a, tmp_b, 
     hd2 = 0.5 * dlat * dlat
     s_new = sl * (1.0 - hd2) + cl * dlat
     c_new = cl * (1.0 - hd2) - sl * dlat
-    sc[0] = s_new * knorm
-    sc[1] = c_new * knorm
 
     # Attitude: body rotation then navigation-frame rotation at the mid-step.
     c1 = _RATE * clm + vem * i_rem
     c2 = -vnm * i_rnm
     c3 = -_RATE * slm - vem * slm * iclm * i_rem
-    _rotvec_mat(thx, thy, thz, tmp_a)
-    _rotvec_mat(-c1 * dt, -c2 * dt, -c3 * dt, tmp_b)
-    for i in range(3):
-        for j in range(3):
-            tmp_c[i, j] = c[i, 0] * tmp_a[0, j] + c[i, 1] * tmp_a[1, j] + c[i, 2] * tmp_a[2, j]
-    for i in range(3):
-        for j in range(3):
-            c[i, j] = tmp_b[i, 0] * tmp_c[0, j] + tmp_b[i, 1] * tmp_c[1, j] + tmp_b[i, 2] * tmp_c[2, j]
-
-
+    a00, a01, a02, a10, a11, a12, a20, a21, a22 = _rotvec(thx, thy, thz)
+    b00, b01, b02, b10, b11, b12, b20, b21, b22 = _rotvec(-c1 * dt, -c2 * dt, -c3 * dt)
+    t00, t01, t02, t10, t11, t12, t20, t21, t22 = _mat3(c00, c01, c02, c10, c11, c12, c20, c21, c22,
+                                                        a00, a01, a02, a10, a11, a12, a20, a21, a22)
+    return ((lat + dlat, lon + vem * i_rem * iclm * dt, h - vdm * dt, s_new * knorm, c_new * knorm, vn1, ve1, vd1)
+            + _mat3(b00, b01, b02, b10, b11, b12, b20, b21, b22, t00, t01, t02, t10, t11, t12, t20, t21, t22))
 @numba.njit(cache=True, nogil=True)
 def _step(pos, vel, c, w0, w1, f0, f1, dt, tmp_a, tmp_b, tmp_c):
     """One strapdown step from sample k to k+1, in place (the two-sample form).
@@ -713,18 +725,44 @@ def _integrate_kernel(dt, gyro, accel, pos, vel, c, out_lla, out_v, out_rph):
             continue
         k1 = min(k + _BLOCK, n - 2)
         _increments_block(gyro, accel, dt, k, uniform, w)
-        for j in range(k1 - k):
-            o = _W_OUT + j
-            _mechanize(pos, vel, c, w[o], w[o + _ROW], w[o + 2 * _ROW], w[o + 3 * _ROW], w[o + 4 * _ROW],
-                       w[o + 5 * _ROW], dt[k + j], sc, tmp_a, tmp_b, tmp_c)
-            _store_nav(k + j + 1, pos, vel, out_lla, out_v)
-            w[_W_C + j] = c[0, 0]
-            w[_W_C + _ROW + j] = c[1, 0]
-            w[_W_C + 2 * _ROW + j] = c[2, 0]
-            w[_W_C + 3 * _ROW + j] = c[2, 1]
-            w[_W_C + 4 * _ROW + j] = c[2, 2]
+        _nav_block(w, dt, k, k1 - k, pos, vel, c, sc, out_lla, out_v)
         _rph_block(w, k + 1, k1 - k, out_rph)
         k = k1
+
+
+@numba.njit(cache=True, nogil=True)
+def _nav_block(w, dt, k0, m, pos, vel, c, sc, out_lla, out_v):
+    """The navigation updates of steps k0 ... k0 + m - 1 from the increments in w's rows 7-12.
+
+    The state (pos, vel, c, sc as :func:`_mechanize`) is read into scalars
+    once and written back at the end: in between it stays in registers
+    (:func:`_nav_update`), the same arithmetic as :func:`_mechanize`, bit for
+    bit. Rows k0 + 1 ... of the position and velocity outputs are written,
+    and the attitude elements that :func:`_rph_block` needs go to w's rows 13-17.
+    """
+    lat, lon, h, sl, cl, vn, ve, vd = pos[0], pos[1], pos[2], sc[0], sc[1], vel[0], vel[1], vel[2]
+    c00, c01, c02, c10, c11, c12, c20, c21, c22 = (c[0, 0], c[0, 1], c[0, 2], c[1, 0], c[1, 1], c[1, 2],
+                                                   c[2, 0], c[2, 1], c[2, 2])
+    for j in range(m):
+        o = _W_OUT + j
+        (lat, lon, h, sl, cl, vn, ve, vd, c00, c01, c02, c10, c11, c12, c20, c21, c22) = _nav_update(
+            lat, lon, h, sl, cl, vn, ve, vd, c00, c01, c02, c10, c11, c12, c20, c21, c22,
+            w[o], w[o + _ROW], w[o + 2 * _ROW], w[o + 3 * _ROW], w[o + 4 * _ROW], w[o + 5 * _ROW], dt[k0 + j])
+        k = k0 + j + 1
+        out_lla[k, 0] = lat * 57.29577951308232
+        out_lla[k, 1] = lon * 57.29577951308232
+        out_lla[k, 2] = h
+        out_v[k, 0] = vn
+        out_v[k, 1] = ve
+        out_v[k, 2] = vd
+        w[_W_C + j] = c00
+        w[_W_C + _ROW + j] = c10
+        w[_W_C + 2 * _ROW + j] = c20
+        w[_W_C + 3 * _ROW + j] = c21
+        w[_W_C + 4 * _ROW + j] = c22
+    pos[0], pos[1], pos[2], sc[0], sc[1], vel[0], vel[1], vel[2] = lat, lon, h, sl, cl, vn, ve, vd
+    c[0, 0], c[0, 1], c[0, 2], c[1, 0], c[1, 1], c[1, 2], c[2, 0], c[2, 1], c[2, 2] = (
+        c00, c01, c02, c10, c11, c12, c20, c21, c22)
 
 
 # ---------------------------------------------------------------------------
