@@ -148,9 +148,13 @@ def _rotvec(x, y, z):
         k1 = np.sin(n) / n
         k2 = (1.0 - c) / n2
     else:
-        c = 1.0 - n2 / 2.0 + n2 * n2 / 24.0
-        k1 = 1.0 - n2 / 6.0 + n2 * n2 / 120.0
-        k2 = 0.5 - n2 / 24.0 + n2 * n2 / 720.0
+        # Products by the reciprocals, not divisions: without fastmath LLVM keeps
+        # each division (~15x a product; the two rotations of a step had eight).
+        # They differ from the quotients by at most an ulp of a term below 1e-4.
+        n4 = n2 * n2
+        c = 1.0 - 0.5 * n2 + (1.0 / 24.0) * n4
+        k1 = 1.0 - (1.0 / 6.0) * n2 + (1.0 / 120.0) * n4
+        k2 = 0.5 - (1.0 / 24.0) * n2 + (1.0 / 720.0) * n4
     return (k2 * x * x + c, k2 * x * y - k1 * z, k2 * x * z + k1 * y,
             k2 * y * x + k1 * z, k2 * y * y + c, k2 * y * z - k1 * x,
             k2 * z * x - k1 * y, k2 * z * y + k1 * x, k2 * z * z + c)
