@@ -27,10 +27,17 @@ Multisensor Integrated Navigation Systems", 2nd ed., ch. 5):
 The loop is compiled with numba (``cache=True``) and sits behind plain Python
 functions. Per batch of 256 steps (:func:`_integrate_kernel`): the increments
 of every step (independent of the state) vectorized over steps
-(:func:`_increments_block`), then the serial navigation update, then the
-attitude angles vectorized (:func:`_rph_block`); no fastmath anywhere (it
-would let LLVM reassociate the increments' sums); position and velocity are
-bit for bit those of the step-by-step loop, the angles within a few ulp. The
+(:func:`_increments_block`), then the serial navigation update on scalars
+(:func:`_nav_block`, the state in registers), then the attitude angles
+vectorized (:func:`_rph_block`). The increments use no fastmath (it would let
+LLVM reassociate their sums); the navigation update (:func:`_nav_block`,
+:func:`_mechanize`) only ``fastmath={"contract"}``: a product and a sum may be
+fused into one multiply-add, rounded once (each such result within an ulp of
+the two rounded operations; no reassociation, no other flag); against the
+separate operations it moved the 300 s drive of ``bench/nav.py`` by 1e-7 m in
+height (the vertical channel amplifies any rounding), 1e-9 m/s and 2e-12 deg,
+the horizontal error unchanged to 1e-6 mm, for ~4 % fewer CPU seconds. Position
+and velocity are bit for bit those of the step-by-step loop, the angles within a few ulp. The
 mid-step radii come from Taylor series off the step's chain of dependent
 operations (:func:`_mid_earth`, exact to the closed forms' rounding). Output convention: row k of every array is the state at
 ``t = k / fs`` for k = 0..n-1; row 0 is the initial state and row k+1 is
@@ -446,7 +453,8 @@ def _mid_earth(sl, cl, s2, isx, i_re, i_rn, tl, icl, d, dh):
     return i_re - i_re * (ze * (1.0 - ze)), i_rn - i_rn * (zn * (1.0 - zn)), icl + icl * sec
 
 
-@numba.njit(cache=True, nogil=True)
+# contract only: see the module docstring (the same flag as _nav_block, so the two agree bit for bit)
+@numba.njit(cache=True, nogil=True, fastmath={"contract"})
 def _mechanize(pos, vel, c, thx, thy, thz, dvx, dvy, dvz, dt, sc, tmp_a, tmp_b, tmp_c):
     """Navigation update from the body increments of one step, in place.
 
@@ -734,7 +742,8 @@ def _integrate_kernel(dt, gyro, accel, pos, vel, c, out_lla, out_v, out_rph):
         k = k1
 
 
-@numba.njit(cache=True, nogil=True)
+# contract only (fused multiply-adds, no reassociation): see the module docstring
+@numba.njit(cache=True, nogil=True, fastmath={"contract"})
 def _nav_block(w, dt, k0, m, pos, vel, c, sc, out_lla, out_v):
     """The navigation updates of steps k0 ... k0 + m - 1 from the increments in w's rows 7-12.
 
