@@ -36,9 +36,12 @@ Appending
     last one a transaction takes and is held only for its commit. Writers are
     serialised so the chain never forks: SQLite's write lock already does
     (``BEGIN IMMEDIATE``); on PostgreSQL a transaction-level advisory lock
-    (:data:`PG_LOCK_KEY`), taken in its own statement before the head is read,
+    (:data:`PG_LOCK_KEY`), taken in its own statement before the head is read
+    (the two sent as one simple query: one round trip, :func:`locked_head`),
     so under READ COMMITTED (the default the app uses) the read sees the head
-    the previous holder committed. The database itself refuses an event that
+    the previous holder committed. Every writer waits for the holder's round
+    trips, so the lock covers three: the lock and head, the event's insert,
+    the commit. The database itself refuses an event that
     does not extend the chain (``seq`` = last + 1 and ``prev_hash`` = the last
     hash: trigger of migration 0006), so a writer that skipped the lock fails
     instead of forking the chain.
@@ -172,6 +175,30 @@ def lock(session_or_conn) -> None:
         session_or_conn.execute(sa.text("SELECT pg_advisory_xact_lock(:k)"), {"k": PG_LOCK_KEY})
 
 
+#: The chain's lock, then its head: two statements sent as one simple query (one round trip). Each statement
+#: of a simple query takes its own snapshot under READ COMMITTED, so the head is read after the lock is
+#: granted and is the one the previous holder committed.
+_PG_LOCKED_HEAD = (f"SELECT pg_advisory_xact_lock({PG_LOCK_KEY}); "
+                   "SELECT seq, hash FROM audit_events WHERE seq = (SELECT MAX(seq) FROM audit_events)")
+
+
+def locked_head(session: Session) -> tuple[int, str]:
+    """:func:`lock` then :func:`head`: the head as no other writer can move it until this transaction ends.
+
+    On PostgreSQL in one round trip (the lock is held from there to the commit, so each round trip in it
+    is every other writer's wait: the commit's own, the event's insert and this one are all there are)."""
+    if session.get_bind().dialect.name != "postgresql":
+        return head(session)  # SQLite: the transaction holds the write lock since its BEGIN IMMEDIATE
+    cursor = session.connection().connection.cursor()  # the session's connection, in its transaction
+    try:
+        cursor.execute(_PG_LOCKED_HEAD)  # no parameters: psycopg sends it as one simple query
+        cursor.nextset()
+        row = cursor.fetchone()
+    finally:
+        cursor.close()
+    return (int(row[0]), row[1]) if row is not None else (0, GENESIS)
+
+
 def link(events, seq: int, prev: str) -> tuple[int, str]:
     """Number and hash ``events`` (in order) after (seq, prev); returns the new head."""
     for ev in events:
@@ -186,8 +213,7 @@ def append_pending(session: Session) -> None:
     pending = session.info.pop(PENDING, None)
     if not pending:
         return
-    lock(session)
-    seq, prev = head(session)
+    seq, prev = locked_head(session)
     link(pending, seq, prev)
     session.add_all(pending)
     session.flush()
