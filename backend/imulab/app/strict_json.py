@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import contextvars
 import gc
 import json
 import threading
@@ -172,20 +173,54 @@ class StrictJSONRequest(Request):
 _gates: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
-def compute_gate(request: Request) -> asyncio.Semaphore | contextlib.nullcontext:
-    """The app's turn-taking for large bodies (``compute_slots``, per event loop): a body of 10^5 numbers
-    costs 30-100 ms of CPU under the GIL, and 40 of them at once on the thread pool each take 40 times as
-    long (processor sharing: the slowest kind sets the p99) and contend for the GIL. Taking turns keeps
-    the latency near the mean (first come, first served) and the waiters hold no thread."""
+def compute_gate(request: Request) -> asyncio.Semaphore | None:
+    """The app's turn-taking for large bodies (``compute_slots``, per event loop; None: no limit): a body of
+    10^5 numbers costs 30-100 ms of CPU under the GIL, and 40 of them at once on the thread pool each take
+    40 times as long (processor sharing: the slowest kind sets the p99) and contend for the GIL. Taking
+    turns keeps the latency near the mean (first come, first served) and the waiters hold no thread."""
     settings = getattr(request.app.state, "settings", None)
     slots = getattr(settings, "compute_slots", 0)
     if not slots:
-        return contextlib.nullcontext()
+        return None
     per_app = _gates.setdefault(asyncio.get_running_loop(), {})
     gate = per_app.get(id(request.app))
     if gate is None:
         gate = per_app[id(request.app)] = asyncio.Semaphore(slots)
     return gate
+
+
+class _Turn:
+    """A request's turn at the compute gate, given back once: by the handler when its computation is done
+    (:func:`computed`, from its worker thread), else when the request ends."""
+
+    def __init__(self, gate: asyncio.Semaphore):
+        self.gate, self.loop, self._held, self._lock = gate, asyncio.get_running_loop(), True, threading.Lock()
+
+    def _take_back(self) -> bool:
+        with self._lock:
+            held, self._held = self._held, False
+        return held
+
+    def release_from_thread(self) -> None:
+        if self._take_back():
+            self.loop.call_soon_threadsafe(self.gate.release)
+
+    def release(self) -> None:
+        if self._take_back():
+            self.gate.release()
+
+
+#: The compute turn of the request being handled (a worker thread runs in a copy of the request's context).
+_TURN: contextvars.ContextVar[_Turn | None] = contextvars.ContextVar("imulab_compute_turn", default=None)
+
+
+def computed() -> None:
+    """The request's computation is done: its turn goes to the next large body now, not after its database
+    write (whose waits, a lock or a commit's fsync, use no CPU: holding the turn through them idled the
+    process while the other requests queued). Called on the handler's worker thread; no-op without a turn."""
+    turn = _TURN.get()
+    if turn is not None:
+        turn.release_from_thread()
 
 
 class StrictJSONRoute(APIRoute):
@@ -205,11 +240,21 @@ class StrictJSONRoute(APIRoute):
             if len(body) < BIG_BODY:
                 parsed = self.body_parser(body)
                 return await self._answer(handler, request, parsed, parsed.duplicate_key())
-            async with compute_gate(request):
+            gate = compute_gate(request)
+            turn = None
+            if gate is not None:
+                await gate.acquire()
+                turn = _Turn(gate)
+            token = _TURN.set(turn)
+            try:
                 with _paused_gc():
                     # 10-30 ms of CPU for a 3 MB body, off the event loop (its accepts and I/O go on); the
                     # matrix kernel releases the GIL, so it overlaps other requests' Python work
                     return await self._answer(handler, request, *await run_in_threadpool(self._read, body))
+            finally:
+                _TURN.reset(token)
+                if turn is not None:
+                    turn.release()
 
         return route
 

@@ -31,6 +31,7 @@ from ..captures import repository as captures
 from ..captures.blob import pack_all
 from ..idempotency import Idempotency
 from ..jsonarrays import rows_to_array
+from ..strict_json import computed
 from ..errors import NotFound
 from ..units import repository as units_repo
 from ..units.models import Unit
@@ -221,7 +222,9 @@ def create(session: Session, serial: str, prepare, body, principal, idem: Idempo
     # 404 for an unknown unit before any work, read with the key's lookup (the write checks again)
     if not idem.lookup(session, also=lambda s: units_repo.get_by_serial(s, serial) is not None):
         raise NotFound(f"unit {serial!r}")
-    return write(session, serial, prepare(body), principal, idem, render=render)
+    prep = prepare(body)
+    computed()  # the next large body may compute while this one waits for its write
+    return write(session, serial, prep, principal, idem, render=render)
 
 
 def create_accel(session: Session, serial: str, body: AccelCalibrationCreate, principal, idem=None, *,
