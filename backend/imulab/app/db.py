@@ -172,7 +172,34 @@ def make_engine(url: str, *, busy_timeout_s: float | None = None, **kw) -> sa.En
     if u.get_backend_name() == "postgresql" and "options" not in connect_args:
         connect_args["options"] = f"-c lock_timeout={int(bound * 1000)}"
     kw.setdefault("pool_timeout", bound)
-    return sa.create_engine(url, pool_pre_ping=True, connect_args=connect_args, **kw)
+    engine = sa.create_engine(url, connect_args=connect_args, **kw)
+    _ping_idle_connections(engine)
+    return engine
+
+
+#: A pooled connection idle for longer than this is pinged before it is handed out (seconds).
+PING_IDLE_S = 2.0
+
+
+def _ping_idle_connections(engine: sa.Engine) -> None:
+    """SQLAlchemy's pre-ping, for connections that sat in the pool: one that fails its ping (the server
+    restarted, a proxy dropped it) is replaced before a request sees it. A connection back in the pool
+    for less than :data:`PING_IDLE_S` is handed out as it is: under load a connection is reused within
+    milliseconds, and the ping was a round trip in each of a request's three transactions."""
+
+    @event.listens_for(engine.pool, "checkin")
+    def _checked_in(dbapi_conn, record):
+        record.info["imulab_idle_since"] = time.monotonic()
+
+    @event.listens_for(engine.pool, "checkout")
+    def _checkout(dbapi_conn, record, proxy):
+        since = record.info.pop("imulab_idle_since", None)
+        if since is None or time.monotonic() - since < PING_IDLE_S:
+            return
+        try:
+            engine.dialect.do_ping(dbapi_conn)
+        except Exception as exc:  # noqa: BLE001 - any failure: the pool drops it and connects anew
+            raise sa.exc.DisconnectionError(f"pooled connection failed its ping: {exc}") from exc
 
 
 def make_sessionmaker(engine: sa.Engine) -> sessionmaker[Session]:
