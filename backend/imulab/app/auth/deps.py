@@ -10,6 +10,7 @@ from typing import Annotated
 
 from fastapi import Depends, Header, Request
 from sqlalchemy.orm import Session
+from starlette.concurrency import run_in_threadpool
 
 from ..db import read_only
 from ..errors import FieldError, Forbidden, Unauthorized
@@ -20,12 +21,17 @@ from .service import Principal, authenticate
 ALL_ROLES = ("fixture", "technician", "supervisor", "admin")
 
 
-def get_session(request: Request):
+async def get_session(request: Request):
+    """The request's session, made and closed on the event loop (no thread hop each way: neither does I/O,
+    except a close that must roll back a transaction still open, which goes to a worker thread)."""
     session = request.app.state.sessionmaker()
     try:
         yield session
     finally:
-        session.close()
+        if session.in_transaction():
+            await run_in_threadpool(session.close)
+        else:
+            session.close()
 
 
 SessionDep = Annotated[Session, Depends(get_session)]
@@ -84,7 +90,7 @@ CurrentPrincipal = Annotated[Principal, Depends(get_principal)]
 def require(*roles: str):
     """A dependency that lets only ``roles`` through (403 for the others)."""
 
-    def check(principal: CurrentPrincipal) -> Principal:
+    async def check(principal: CurrentPrincipal) -> Principal:  # on the event loop: no thread hop for a compare
         if principal.role not in roles:
             raise Forbidden(f"role {principal.role!r} may not do this; it needs one of: {', '.join(roles)}")
         return principal
