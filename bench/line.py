@@ -3,6 +3,7 @@
     .venv/bin/python bench/line.py [--fixtures 50] [--postgres URL [--workers 1,2,4]] [--retries 6] [--profile]
     .venv/bin/python bench/line.py --database URL          # one pass on that database
     .venv/bin/python bench/line.py --short --postgres URL  # 10 fixtures; PostgreSQL with 1 and 2 processes
+    .venv/bin/python bench/line.py --postgres URL --workers 2 --postgres-only --waits  # what the backends wait for
 
 Starts a real ``imulab serve`` (uvicorn, bench/restclient.py) on a fresh
 SQLite file, then, with ``--postgres URL``, on PostgreSQL with 1, 2 and 4
@@ -344,6 +345,50 @@ class CpuShares:
         return {"server": server, "database": database, "client": client}
 
 
+class Waits:
+    """``--waits``: what the database's active backends wait for, sampled every 20 ms during a pass
+    (pg_stat_activity's wait_event_type/wait_event, with the statement for a lock): a serialisation point
+    (one lock every writer takes) shows as most samples waiting on it. Its own connection and thread; its
+    CPU is the load generator's."""
+
+    def __init__(self, url: str):
+        self.counts: Counter = Counter()
+        self.samples = 0
+        self._stop = threading.Event()
+        self._thread = None
+        if url.startswith("postgresql"):
+            self.url = url
+            self._thread = threading.Thread(target=self._sample, daemon=True)
+            self._thread.start()
+
+    def _sample(self) -> None:
+        import sqlalchemy as sa
+
+        from imulab.app.db import make_engine
+
+        eng = make_engine(self.url)
+        q = sa.text("SELECT wait_event_type, wait_event, left(query, 50) FROM pg_stat_activity "
+                    "WHERE datname = current_database() AND state = 'active' AND pid <> pg_backend_pid()")
+        with eng.connect() as conn:
+            while not self._stop.wait(0.02):
+                for kind, event, query in conn.execute(q):
+                    self.counts[(kind or "CPU", event or "-", query if kind == "Lock" else "")] += 1
+                self.samples += 1
+                conn.rollback()
+        eng.dispose()
+
+    def report(self) -> None:
+        if self._thread is None:
+            return
+        self._stop.set()
+        self._thread.join()
+        total = sum(self.counts.values())
+        print(f"database backends' waits ({self.samples} samples, {total / max(self.samples, 1):.1f} active "
+              "backends per sample):")
+        for (kind, event, query), n in self.counts.most_common(6):
+            print(f"  {n / max(self.samples, 1):5.2f} backends  {kind}/{event} {query}")
+
+
 def run_line(args, bodies=None, digests=None, *, database=None, workers: int = 1) -> dict:
     """One pass of the line against one server (``workers`` processes); prints and returns its figures."""
     if bodies is None:
@@ -364,12 +409,14 @@ def run_line(args, bodies=None, digests=None, *, database=None, workers: int = 1
             f.start()
         cpu = CpuShares(pid)
         cpu.begin(url)
+        waits = Waits(url) if args.waits else Waits("")
         t0 = time.perf_counter()
         go.set()
         for f in fixtures:
             f.join()
         wall = time.perf_counter() - t0
         shares = cpu.end(url)
+        waits.report()
         db, n_units = stored(url, prefix)
         jobs = _stuck_jobs(url)
     reqs = [r for f in fixtures for r in f.requests]
@@ -593,6 +640,8 @@ def main():
     ap.add_argument("--retries", type=int, default=6, help="retries per request on 5xx / connection errors")
     ap.add_argument("--demos", action="store_true", help="let the server queue its two demo replays at start")
     ap.add_argument("--profile", action="store_true", help="only profile one six-face request in process")
+    ap.add_argument("--waits", action="store_true", help="sample the PostgreSQL backends' wait events during "
+                                                         "each pass (every 20 ms; the load generator's CPU)")
     ap.add_argument("--short", action="store_true", help="a short run: 10 fixtures, PostgreSQL with 1 and 2 "
                                                          "processes (unless --fixtures / --workers say otherwise)")
     args = ap.parse_args()
