@@ -536,6 +536,14 @@ def _jit(fn):
 _COMPILED_MIN_BYTES = 16384
 
 
+def _compiled(name: str, nbytes: int) -> bool:
+    """Whether ``nbytes`` go through the compiled kernel ``name``: long buffers always, short ones once
+    the kernel is loaded in this process (a server's warm-up loads them). numpy's per-call overhead
+    (np.unique, a sort, field casts) on a live stream's 10 ms reads was a quarter of the server's
+    CPU at 32 units; a loaded kernel costs no reply timeout."""
+    return nbytes >= _COMPILED_MIN_BYTES or name in _JITTED
+
+
 def _valid_offsets_numpy(buf, cand, lens):
     """:func:`_valid_offsets` with numpy: every candidate's L bytes gathered
     through a sliding-window view, one kind (length) at a time."""
@@ -637,8 +645,8 @@ def _c2_decode(rec: np.ndarray):
         little = True
     else:
         return None
-    if rec.size * spec.length < _COMPILED_MIN_BYTES:
-        return None  # numpy's field casts: no numba load for a live stream's small blocks
+    if not _compiled("_c2_fields", rec.size * spec.length):
+        return None  # numpy's field casts: no numba load for a command's small blocks
     rows = np.ascontiguousarray(rec).view(np.uint8).reshape(-1, spec.length)
     n = rows.shape[0]
     accel = np.empty((n, 3))
@@ -712,7 +720,7 @@ def _scan(buf: np.ndarray, kinds) -> tuple[np.ndarray, np.ndarray]:
         cand = np.flatnonzero(buf == kinds[0])
     else:
         cand = np.flatnonzero((lens > 0)[buf])
-    if n >= _COMPILED_MIN_BYTES:
+    if _compiled("_valid_offsets", n):
         pos, overlap = _jit(_valid_offsets)(buf, cand, lens)
     else:
         pos = _valid_offsets_numpy(buf, cand, lens)
