@@ -25,6 +25,9 @@ MSG_CHAIN = ("imulab - an audit event must extend the hash chain: seq = the last
              "last hash (use the application, imulab.app.audit)")
 
 
+# The trigger function restated whole, as 0006 wrote it but for its head query: PL/pgSQL has no
+# partial CREATE OR REPLACE, and a migration is a frozen snapshot that must not import another
+# migration's module (0006 must keep creating what it created then), so the repeat is deliberate.
 def _function(head_query: str) -> str:
     return f"""
         CREATE OR REPLACE FUNCTION imulab_audit_chain() RETURNS trigger LANGUAGE plpgsql AS $$
