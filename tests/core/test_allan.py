@@ -300,3 +300,37 @@ def test_threaded_and_serial_kernels_equal_the_direct_sums(n, taus):
     np.testing.assert_allclose(serial[0], direct, rtol=1e-13, atol=0)
     # Tau ranges own their taus' sums: the same terms in the same order as on one thread.
     np.testing.assert_array_equal(split, serial[0])
+
+
+@pytest.mark.parametrize("m, s, e", [(1, 0, 4096), (37, 100, 2100), (500, 3, 3), (1000, 4000, 4011), (11, 7, 27)])
+def test_vector_run_kernel_equals_the_plain_run_kernel(m, s, e):
+    # The hand-written vector kernel (a sliding window of the far stream) against the loop LLVM
+    # vectorises itself, for 12 consecutive taus from m over samples s .. e (0, 1, 5 and 1024
+    # steps of 4; e - s not a multiple of 4: the rest goes through the plain kernel). Same terms
+    # in a different order and with a different rounding of each difference: a few ulps of the
+    # sum, 1e-13 is 100x that.
+    n = 30_000
+    phase = np.empty(n + 1)
+    allan._phase_into(np.random.default_rng(m).standard_normal(n) + 0.3, phase, allan._BLOCK)
+    acc = np.zeros(allan._RUN + 2)
+    allan._run_into(phase, m, s, e, acc, 1)
+    plain = allan._sum_d2_run(phase[s:e], phase[s + m:e + m + allan._RUN - 1],
+                              phase[s + 2 * m:e + 2 * m + 2 * allan._RUN - 2])
+    direct = [np.sum((phase[s + 2 * (m + q):e + 2 * (m + q)] - 2.0 * phase[s + m + q:e + m + q] + phase[s:e]) ** 2)
+              for q in range(allan._RUN)]
+    assert acc[0] == 0.0 and acc[-1] == 0.0  # the taus' own entries only
+    np.testing.assert_allclose(acc[1:-1], plain, rtol=1e-13, atol=0)
+    np.testing.assert_allclose(acc[1:-1], direct, rtol=1e-13, atol=0)
+
+
+def test_interval_in_chunks_equals_one_chunk(monkeypatch):
+    # The EDF and the interval are evaluated in chunks of taus (memory); element-wise, with the
+    # EDF's running minimum carried across chunks, so the bits do not depend on the chunk size.
+    x = np.random.default_rng(12).standard_normal((6000, 2)).cumsum(axis=0) * 1e-3 + np.random.default_rng(13).standard_normal((6000, 2))
+    whole = allan_deviation(x, 10.0, "all")
+    ref = (whole.edf, whole.adev_lo, whole.adev_hi)
+    monkeypatch.setattr(allan, "_CI_CHUNK", 7)
+    chunked = allan_deviation(x, 10.0, "all")
+    for a, b in zip(ref, (chunked.edf, chunked.adev_lo, chunked.adev_hi)):
+        np.testing.assert_array_equal(a, b)
+    assert np.any(np.diff(whole.edf[:, 0]) == 0)  # the running minimum acted (a carry across chunks was tested)

@@ -28,9 +28,11 @@ block (4096 samples): each block is read from memory once for every tau and
 the coinciding streams of an octave list hit the cache, and a run of doubling
 taus (m, 2m, 4m: octave lists, 1-2-4 of decade lists) is summed in one loop
 over its shared streams phase[i + k m] (the kernel is bound by loads: 5 for 3
-terms instead of 9), and a run of twelve consecutive taus (an "all" list) in one loop that
-loads phase[i] once for its twelve terms (25 loads for 12 terms, not 36; that list is
-bound by loads (3 in 8 of its unaligned 4-double loads straddle two cache lines) and FMAs, its streams stay in L1);
+terms instead of 9), and a run of twelve consecutive taus (an "all" list) by a hand-written
+vector kernel (llvmlite, numba's own dependency) in two loops of six taus that load phase[i]
+once per step and slide a window over the far stream phase[i + 2 (m + q)] (9 loads for 24 terms,
+where LLVM's own vectorisation of the same loop needs 25 for 48 and was bound by loads and FMAs
+alike: 22 % less CPU for an "all" list's sums);
 when the problem is large (n x taus >= 4e7) and the machine has a core free the work is shared out over
 the threads (``prange``): blocks for a short tau list (octave, decade: a row of sums per chunk), tau ranges
 of equal work for a long one (>= 256 taus, an "all" list: each range owns its taus' sums, so threads add
@@ -71,6 +73,10 @@ from functools import cached_property
 
 import numba
 import numpy as np
+from llvmlite import ir
+from numba import types
+from numba.core import cgutils
+from numba.extending import intrinsic
 
 from .errors import InputError
 from .lazy import lazy
@@ -272,7 +278,9 @@ _RUN = 12
 @numba.njit(cache=True, fastmath=True, nogil=True)
 def _sum_d2_run(p0, p1, p2):
     """The sums of the consecutive taus m .. m + 11 from p0 = phase[i], p1 = phase[i + m + q],
-    p2 = phase[i + 2 (m + q)]: phase[i] is loaded once for the 12 terms (25 loads, not 36),
+    p2 = phase[i + 2 (m + q)]: phase[i] is loaded once for the 12 terms (25 loads, not 36).
+    The plain form of :func:`_sum_d2_run6` (which :func:`_run_into` uses for whole steps): it sums
+    the last < 4 samples of a block, and the tests hold the vector kernel to it;
     and the accumulators keep the vector units busy (an "all" list is bound by loads and FMAs;
     12 measured 6 % faster than 8, 16 spills registers)."""
     a0 = a1 = a2 = a3 = a4 = a5 = a6 = a7 = a8 = a9 = a10 = a11 = 0.0
@@ -303,6 +311,101 @@ def _sum_d2_run(p0, p1, p2):
         d = p2[i + 22] - 2.0 * p1[i + 11] + c
         a11 += d * d
     return a0, a1, a2, a3, a4, a5, a6, a7, a8, a9, a10, a11
+
+
+# The run kernel written as vector code (llvmlite, numba's own dependency): LLVM vectorises
+# _sum_d2_run along i with one unaligned load of phase[i + 2 (m + q)] per term, and with its
+# multiply-adds that loop is bound by loads and FMAs alike (25 loads and 24 FMAs per 48 terms).
+# The far stream's offsets 2 (m + q) step by two, so a window of its vectors slides across
+# steps (i += 4: the vector of tau q + 2 is tau q's next one): 2 new loads per 6 taus
+# instead of 6 (9 loads per 24 terms). Each difference is (p2 + p0) - 2 p1, the add first:
+# the FMA then overwrites that temporary, not the window vector or the -2 (LLVM's order,
+# (p2 - 2 p1) + p0, cost a register copy per term and a spill). Measured against the
+# alternatives (same run, load 6 on 2 cores): 6 taus, 236-245 ms for the 2.5e9 terms of an
+# "all" list at 1e5 samples; LLVM's loop 307-315; 4 taus 279-292; 8 taus 263-282 (spills);
+# two of six taus as (p2 + p0) - (p1 + p1) on the add pipes 259-263 (balancing the pipes
+# did not pay: the loop is bound by issuing instructions, not by the FMA pipes).
+_VEC_TAUS = 6
+
+
+def _vec_step(builder, ops, i, win, acc):
+    """One step of :func:`_sum_d2_run6` (i .. i + 3 for its six taus); returns the slid window."""
+    vload, const, fma, minus2 = ops["load"], ops["const"], ops["fma"], ops["minus2"]
+    c = vload(ops["p0"], i)
+    win = win + [vload(ops["p2"], builder.add(i, const(2 * q))) for q in (_VEC_TAUS - 2, _VEC_TAUS - 1)]
+    for q in range(_VEC_TAUS):
+        d = builder.call(fma, [vload(ops["p1"], builder.add(i, const(q))), minus2, builder.fadd(win[q], c)])
+        acc[q] = builder.call(fma, [d, d, acc[q]])
+    return win[2:]
+
+
+def _vec_loop(builder, ops, count, wins, accs):
+    """Steps 0 .. count - 1 (4 samples each), the window and the sums carried in allocas."""
+    const = ops["const"]
+    with cgutils.for_range(builder, count) as loop:
+        win = [builder.load(w) for w in wins]
+        acc = [builder.load(a) for a in accs]
+        win = _vec_step(builder, ops, builder.mul(loop.index, const(4)), win, acc)
+        for w, v in zip(wins, win):
+            builder.store(v, w)
+        for a, v in zip(accs, acc):
+            builder.store(v, a)
+
+
+def _sum_d2_run6_codegen(context, builder, sig, args):
+    """LLVM IR of :func:`_sum_d2_run6`."""
+    i64 = ir.IntType(64)
+    v4 = ir.VectorType(ir.DoubleType(), 4)
+    data = context.make_array(sig.args[0])(context, builder, args[0]).data
+    s, m, count = (context.cast(builder, v, t, types.int64) for v, t in zip(args[1:], sig.args[1:]))
+
+    def const(v):
+        return ir.Constant(i64, v)
+
+    def vload(ptr, off):
+        return builder.load(builder.bitcast(builder.gep(ptr, [off]), v4.as_pointer()), align=8)
+
+    ops = {"load": vload, "const": const, "minus2": ir.Constant(v4, [-2.0] * 4),
+           "fma": cgutils.get_or_insert_function(builder.module, ir.FunctionType(v4, [v4] * 3), "llvm.fma.v4f64"),
+           "p0": builder.gep(data, [s]), "p1": builder.gep(data, [builder.add(s, m)]),
+           "p2": builder.gep(data, [builder.add(s, builder.add(m, m))])}
+    accs = [cgutils.alloca_once_value(builder, ir.Constant(v4, [0.0] * 4)) for _ in range(_VEC_TAUS)]
+    wins = [cgutils.alloca_once(builder, v4) for _ in range(_VEC_TAUS - 2)]
+    for q, w in enumerate(wins):
+        builder.store(vload(ops["p2"], const(2 * q)), w)
+    _vec_loop(builder, ops, count, wins, accs)
+    out = []
+    for a in accs:
+        v = builder.load(a)
+        e = [builder.extract_element(v, const(j)) for j in range(4)]
+        out.append(builder.fadd(builder.fadd(e[0], e[1]), builder.fadd(e[2], e[3])))
+    return context.make_tuple(builder, sig.return_type, out)
+
+
+@intrinsic
+def _sum_d2_run6(typingctx, phase, s, m, count):
+    """The sums over i in [s, s + 4 count) of (phase[i + 2 (m + q)] - 2 phase[i + m + q] + phase[i])^2,
+    q = 0 .. 5, as vector code (see the comment above :data:`_VEC_TAUS`); phase C-contiguous.
+
+    Reads phase[s + 2 m .. s + 2 m + 9] even when count is 0 (the caller's terms reach that far).
+    """
+    if not (isinstance(phase, types.Array) and phase.ndim == 1 and phase.layout == "C"
+            and phase.dtype == types.float64):
+        return None
+    return types.UniTuple(types.float64, _VEC_TAUS)(phase, s, m, count), _sum_d2_run6_codegen
+
+@numba.njit(cache=True, nogil=True)
+def _run_into(phase, m, s, e, acc, j):
+    """acc[j + q] += the terms i in [s, e) of tau m + q, q < :data:`_RUN`: the vector kernel
+    (:func:`_sum_d2_run6`, two calls of six taus) on whole steps of 4 samples, :func:`_sum_d2_run` on the rest."""
+    count = (e - s) // 4
+    lo = _sum_d2_run6(phase, s, m, count)
+    hi = _sum_d2_run6(phase, s, m + _VEC_TAUS, count)
+    t = s + 4 * count
+    rest = _sum_d2_run(phase[t:e], phase[t + m:e + m + _RUN - 1], phase[t + 2 * m:e + 2 * m + 2 * _RUN - 2])
+    for q in range(_VEC_TAUS):
+        acc[j + q] += lo[q] + rest[q]
+        acc[j + _VEC_TAUS + q] += hi[q] + rest[_VEC_TAUS + q]
 
 
 @numba.njit(cache=True, nogil=True)
@@ -353,10 +456,7 @@ def _block_into(phase, ms, gstart, gsize, s, block, acc):
         lo = s
         if e > s:
             if size == _RUN:
-                rr = _sum_d2_run(phase[s:e], phase[s + m:e + m + _RUN - 1],
-                                 phase[s + 2 * m:e + 2 * m + 2 * _RUN - 2])
-                for q in range(_RUN):
-                    acc[j + q] += rr[q]
+                _run_into(phase, m, s, e, acc, j)
             elif size == 3:
                 r3 = _sum_d2_triple(phase[s:e], phase[s + m:e + m], phase[s + 2 * m:e + 2 * m],
                                     phase[s + 4 * m:e + 4 * m], phase[s + 8 * m:e + 8 * m])
@@ -937,12 +1037,19 @@ class AllanResult:
     def edf(self) -> np.ndarray:
         """Equivalent degrees of freedom, like adev (Greenhall & Riley 2003)."""
         alph = np.asarray(self.alpha).reshape(len(self.m), -1)
-        edf = _edf_array(alph, np.broadcast_to(self.m[:, None], alph.shape), self.n_samples + 1)
-        if self.alpha_from_curve:
-            # With the noise type read from the curve, never let the EDF rise with
-            # tau (it falls with m for any fixed type): a conservative guard
-            # against a misread slope.
-            edf = np.minimum.accumulate(edf, axis=0)
+        edf = np.empty(alph.shape)
+        # In chunks of taus: the EDF's float temporaries (m, M, J, r, masks) are O(chunk), not
+        # O(taus) (an "all" list's interval peaked at 5.6x the input with them whole).
+        for a in range(0, len(self.m), _CI_CHUNK):
+            b = a + _CI_CHUNK
+            edf[a:b] = _edf_array(alph[a:b], np.broadcast_to(self.m[a:b, None], alph[a:b].shape), self.n_samples + 1)
+            if self.alpha_from_curve:
+                # With the noise type read from the curve, never let the EDF rise with
+                # tau (it falls with m for any fixed type): a conservative guard
+                # against a misread slope. The running minimum carries across chunks.
+                np.minimum.accumulate(edf[a:b], axis=0, out=edf[a:b])
+                if a:
+                    np.minimum(edf[a:b], edf[a - 1], out=edf[a:b])
         return edf.reshape(np.shape(self.alpha))
 
     @cached_property
@@ -986,13 +1093,25 @@ class AllanResult:
         }
 
 
+#: Taus per chunk of the EDF and the interval: their temporaries (and scipy's) stay O(chunk).
+_CI_CHUNK = 2048
+
+
 def _interval(adev, edf, confidence):
+    """(lo, hi) of NIST SP 1065 eq. (45), adev sqrt(edf / chi2(1 - p/2, edf)) and adev sqrt(edf / chi2(p/2, edf)).
+
+    Element-wise, so evaluated in chunks of :data:`_CI_CHUNK` taus into the two results:
+    scipy's chi-squared quantiles make several temporaries of their argument's size.
+    """
     lo_p = (1.0 - confidence) / 2.0
+    lo = np.empty(np.shape(edf))
+    hi = np.empty(np.shape(edf))
     with np.errstate(divide="ignore", invalid="ignore"):
-        c_hi = stats.chi2.ppf(1.0 - lo_p, edf)
-        c_lo = stats.chi2.ppf(lo_p, edf)
-        lo = adev * np.sqrt(edf / c_hi)
-        hi = adev * np.sqrt(edf / c_lo)
+        for a in range(0, lo.shape[0] if lo.ndim else 1, _CI_CHUNK):
+            sl = slice(a, a + _CI_CHUNK) if lo.ndim else ()
+            e = edf[sl]
+            lo[sl] = adev[sl] * np.sqrt(e / stats.chi2.ppf(1.0 - lo_p, e))
+            hi[sl] = adev[sl] * np.sqrt(e / stats.chi2.ppf(lo_p, e))
     return lo, hi
 
 
