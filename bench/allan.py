@@ -148,7 +148,9 @@ def main():
     # ~2.5e13 second-difference terms, hours for both (allantools' 2.1 ns a term: ~15 h), so the
     # all-tau spacing is compared at 1e5 samples. The deviation alone peaks at the phase buffer
     # (1x) + its sums (0.5x) + m (int32, 0.25x); with the interval, edf, adev_lo and adev_hi
-    # (3 more arrays of n/2 float64, 1.5x) and scipy's chi-squared temporaries come on top.
+    # (3 more arrays of n/2 float64, 1.5x) come on top of the result's taus, adev, m and alpha
+    # (1.3x): ~2.8x is the floor; the EDF's and scipy's chi-squared temporaries are per chunk
+    # of 2048 taus (allan._CI_CHUNK), ~0.2x.
     compare(10**5, "all", repeats_ours=2)
     # The all-tau spacing at 1e7 samples: the start of the "all" list (m = 1 .. 64).
     compare(10**7, np.arange(1, 65) / FS, repeats_ours=2, label="1..64")
