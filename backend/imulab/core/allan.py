@@ -323,8 +323,9 @@ def _sum_d2_run(p0, p1, p2):
 # (p2 - 2 p1) + p0, cost a register copy per term and a spill). Measured against the
 # alternatives (same run, load 6 on 2 cores): 6 taus, 236-245 ms for the 2.5e9 terms of an
 # "all" list at 1e5 samples; LLVM's loop 307-315; 4 taus 279-292; 8 taus 263-282 (spills);
-# two of six taus as (p2 + p0) - (p1 + p1) on the add pipes 259-263 (balancing the pipes
-# did not pay: the loop is bound by issuing instructions, not by the FMA pipes).
+# two of six taus as (p2 + p0) - (p1 + p1) on the add pipes 259-263, and with 2 p1 carried to
+# the next step 242-252 (moving work from the FMA pipes to the add pipes, which on paper bound
+# this loop at 2 FMAs per 4 terms, measured slower in every mix tried on this AMD family 25 CPU).
 _VEC_TAUS = 6
 
 
