@@ -395,6 +395,7 @@ def _sum_d2_run6(typingctx, phase, s, m, count):
         return None
     return types.UniTuple(types.float64, _VEC_TAUS)(phase, s, m, count), _sum_d2_run6_codegen
 
+
 @numba.njit(cache=True, nogil=True)
 def _run_into(phase, m, s, e, acc, j):
     """acc[j + q] += the terms i in [s, e) of tau m + q, q < :data:`_RUN`: the vector kernel
