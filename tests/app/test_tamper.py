@@ -184,6 +184,75 @@ def test_queued_events_go_with_their_transaction(session_factory, connection):
     assert count() == n + 2 and rows[1][1] == rows[0][1] + 1 and rows[1][3] == rows[0][4]
 
 
+AWKWARD = {"ratio": 0.1, "tiny": 5e-324, "big": 2 ** 60, "text": "\u00e9\u2028\U0001f600 \"q\"\\", "seq": 7,
+           "prev_hash": "x", "nested": {"\u00e9": [1.5, -0.0, 1e21], "seq": {"prev_hash": None}}}
+
+
+@pytest.mark.parametrize("collide", [False, True], ids=["in-database", "stand-in-collides"])
+def test_events_hashed_where_they_are_inserted_follow_the_rule(session_factory, connection, monkeypatch, collide):
+    """On PostgreSQL the insert computes each hash from the canonical bytes with the head spliced in
+    (chain._pg_append); the stored hash must be the rule's (chain.event_hash of the row read back) for
+    details with non-ASCII keys, fractional floats and keys named like the chain's own fields. When a
+    stand-in of the split occurs in the detail too, the event is hashed in Python instead: same rule."""
+    from imulab.app.audit import chain
+    from imulab.app.audit.models import AuditEvent
+    from imulab.app.audit.repository import record
+    from imulab.app.auth.service import Principal
+    from imulab.app.tools.audit_verify import verify
+
+    detail = dict(AWKWARD)
+    if collide:
+        monkeypatch.setattr(chain.secrets, "randbelow", lambda n: 123)
+        detail["copy"] = {"seq": 123 + 10 ** 15}  # the seq stand-in, printed twice
+        assert chain._split(AuditEvent(at=None, detail=detail)) is None
+    with session_factory() as s:
+        for k in range(3):
+            record(s, Principal(None, "t\u00e9ster", "admin"), "unit.annotate", "unit", f"AW-{k}", detail=detail)
+        s.commit()
+    t = AuditEvent.__table__  # read through the column types, as imulab audit verify reads them
+    rows = connection.execute(sa.select(t).order_by(t.c.seq.desc()).limit(3)).mappings().all()
+    assert [r["hash"] for r in rows] == [chain.event_hash(dict(r)) for r in rows]
+    assert rows[0]["prev_hash"] == rows[1]["hash"] and rows[1]["prev_hash"] == rows[2]["hash"]
+    assert verify(connection)["intact"]
+
+
+def test_a_session_owning_its_transaction_commits_change_and_events_together(fresh_database):
+    """An engine-bound session (the app's): on PostgreSQL the append's query ends with the COMMIT (the
+    chain's lock held for no round trip); the change and its events are in the database together, the
+    events as rows of the session afterwards, the session usable for the next transaction, and a rolled
+    back transaction leaves neither."""
+    from imulab.app.audit import chain
+    from imulab.app.audit.models import AuditEvent
+    from imulab.app.audit.repository import record
+    from imulab.app.auth.service import Principal
+    from imulab.app.db import make_engine, make_sessionmaker, upgrade
+    from imulab.app.tools.audit_verify import verify
+    from imulab.app.units.models import Unit
+
+    upgrade(fresh_database)
+    eng = make_engine(fresh_database)
+    who = Principal(None, "owner", "admin")
+    try:
+        with make_sessionmaker(eng)() as s:
+            for k in range(2):
+                s.add(Unit(serial=f"OWN-{k}", model="3DM-GX3-25"))
+                evs = [record(s, who, "unit.create", "unit", f"OWN-{k}", detail={"k": k / 3}) for _ in range(2)]
+                assert chain._owns_transaction(s)  # on PostgreSQL the append commits
+                s.commit()
+                assert [e.seq for e in evs] == [2 * k + 1, 2 * k + 2] and s.get(AuditEvent, evs[1].id) is evs[1]
+            s.add(Unit(serial="OWN-GONE", model="3DM-GX3-25"))
+            record(s, who, "unit.create", "unit", "OWN-GONE")
+            s.flush()
+            s.rollback()
+        with eng.connect() as c:
+            units = sorted(c.execute(sa.text("SELECT serial FROM units WHERE serial LIKE 'OWN-%'")).scalars())
+            seqs = list(c.execute(sa.text("SELECT seq FROM audit_events ORDER BY seq")).scalars())
+            v = verify(c)
+    finally:
+        eng.dispose()
+    assert units == ["OWN-0", "OWN-1"] and seqs == [1, 2, 3, 4] and v["intact"], v["first_broken"]
+
+
 def test_concurrent_writers_do_not_fork_the_chain(fresh_database):
     """4 threads x 15 audited commits on their own connections: one chain, no gap, intact."""
     import threading

@@ -36,12 +36,20 @@ Appending
     last one a transaction takes and is held only for its commit. Writers are
     serialised so the chain never forks: SQLite's write lock already does
     (``BEGIN IMMEDIATE``); on PostgreSQL a transaction-level advisory lock
-    (:data:`PG_LOCK_KEY`), taken in its own statement before the head is read
-    (the two sent as one simple query: one round trip, :func:`locked_head`),
+    (:data:`PG_LOCK_KEY`), taken in its own statement before the head is read,
     so under READ COMMITTED (the default the app uses) the read sees the head
     the previous holder committed. Every writer waits for the holder's round
-    trips, so the lock covers three: the lock and head, the event's insert,
-    the commit. The database itself refuses an event that
+    trips (and, in a busy server, for the holder's thread to get the GIL back
+    after each), so on PostgreSQL (psycopg) the append is one simple query
+    (:func:`_pg_append`): the lock, then each event's insert, which reads the
+    head and computes the hash itself, SHA-256 of the canonical bytes above
+    with the head's hash and seq spliced in (:func:`_split`; the same rule,
+    so old and new events verify alike), then, when the session owns its
+    transaction (the app's sessions), the COMMIT: the lock is held only while
+    PostgreSQL runs that query and flushes the commit, for no round trip.
+    (Else over two, this one and the commit; the three of :func:`locked_head`,
+    the event's insert and the commit when a stand-in of the split occurs in
+    the content, and on SQLite.) The database itself refuses an event that
     does not extend the chain (``seq`` = last + 1 and ``prev_hash`` = the last
     hash: trigger of migration 0006), so a writer that skipped the lock fails
     instead of forking the chain.
@@ -60,11 +68,12 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import secrets
 from datetime import datetime, timezone
 
 import sqlalchemy as sa
 from sqlalchemy import event
-from sqlalchemy.orm import Session
+from sqlalchemy.orm import Session, make_transient_to_detached
 
 from ..signing.service import canonical_json
 
@@ -213,10 +222,89 @@ def append_pending(session: Session) -> None:
     pending = session.info.pop(PENDING, None)
     if not pending:
         return
+    parts = _pg_parts(session, pending)
+    if parts is not None:
+        return _pg_append(session, pending, parts)
     seq, prev = locked_head(session)
     link(pending, seq, prev)
     session.add_all(pending)
     session.flush()
+
+
+#: The head as one row, (0, GENESIS) for an empty log: the largest seq by one backward index step.
+_PG_HEAD_ROW = (f"(SELECT COALESCE(m.seq, 0) AS seq, COALESCE(e.hash, '{GENESIS}') AS hash "
+                "FROM (SELECT MAX(seq) AS seq FROM audit_events) m LEFT JOIN audit_events e ON e.seq = m.seq) h")
+_PG_COLUMNS = ("at", "actor", "role", "token_id", "user_id", "action", "entity", "entity_id", "unit_serial",
+               "inputs_sha256", "detail")
+#: One event's insert, chained to the head PostgreSQL reads in the same statement: the hash is SHA-256 of
+#: the canonical bytes with the head's hash and seq + 1 spliced in (``C(content) = a || prev_hash || b ||
+#: seq || c``, the rule above unchanged), so no round trip back to Python is needed while the lock is held.
+_PG_INSERT = (f"INSERT INTO audit_events ({', '.join(_PG_COLUMNS)}, seq, prev_hash, hash) "
+              f"SELECT {', '.join(['%s'] * (len(_PG_COLUMNS) - 1))}, %s::jsonb, h.seq + 1, h.hash, "
+              "encode(sha256(%s || convert_to(h.hash, 'UTF8') || %s || convert_to((h.seq + 1)::text, 'UTF8') "
+              f"|| %s), 'hex') FROM {_PG_HEAD_ROW} RETURNING id, seq, prev_hash, hash")
+
+
+def _split(ev) -> tuple[bytes, bytes, bytes] | None:
+    """(a, b, c) with ``C(content(ev)) = a + prev_hash + b + str(seq) + c`` for every prev_hash and seq,
+    or None when the stand-ins are not found exactly once each (then the event is hashed in Python)."""
+    token, number = secrets.token_hex(16), secrets.randbelow(10 ** 15) + 10 ** 15
+    ev.prev_hash, ev.seq = token, number
+    try:
+        doc = canonical(content(ev))
+    finally:
+        ev.prev_hash = ev.seq = None
+    at_prev, at_seq = f'"prev_hash":"{token}"'.encode(), f'"seq":{number}'.encode()
+    if doc.count(at_prev) != 1 or doc.count(at_seq) != 1 or doc.index(at_prev) > doc.index(at_seq):
+        return None
+    a, rest = doc.split(token.encode())
+    b, c = rest.split(str(number).encode())
+    return a, b, c
+
+
+def _pg_parts(session: Session, pending) -> list | None:
+    """The split canonical bytes of each event when they can be chained in PostgreSQL (psycopg), else None."""
+    if session.get_bind().dialect.name != "postgresql" or session.get_bind().dialect.driver != "psycopg":
+        return None
+    parts = [_split(ev) for ev in pending]
+    return None if any(p is None for p in parts) else parts
+
+
+def _owns_transaction(session: Session) -> bool:
+    """Whether the commit ending this session's transaction ends the database's: the session is bound to
+    an engine (its own connection and transaction, as the app's sessions are) and not in a savepoint (a
+    ``before_commit`` also fires when one is released). Not so for a session joined to a connection's
+    transaction (the tests' sessions: their commits release savepoints of a transaction never committed)."""
+    return isinstance(session.bind, sa.Engine) and not session.in_nested_transaction()
+
+
+def _pg_append(session: Session, pending, parts) -> None:
+    """Lock, chain and insert every event in one simple query, and commit in it when the session owns its
+    transaction: the lock is then held for no round trip at all, only while PostgreSQL runs the query
+    (else over two: this one and the commit's). Each statement of a simple query takes its own snapshot
+    under READ COMMITTED, so each insert reads the head after the lock is granted (and after the previous
+    insert of this transaction). The session's own COMMIT that follows is a no-op (psycopg sends none on
+    an idle connection); nothing is left to flush by then (everything was flushed before the lock)."""
+    import psycopg  # the driver of this dialect, already loaded
+
+    serialize = session.get_bind().dialect._json_serializer or json.dumps
+    params: list = []
+    for ev, (a, b, c) in zip(pending, parts):
+        params += [getattr(ev, k) for k in _PG_COLUMNS[:-1]] + [serialize(ev.detail), a, b, c]
+    session.flush()  # the change the events describe first, as the ORM path orders it
+    commit = _owns_transaction(session) and session._is_clean()
+    query = "; ".join([f"SELECT pg_advisory_xact_lock({PG_LOCK_KEY})"] + [_PG_INSERT] * len(pending)
+                      + (["COMMIT"] if commit else []))
+    with psycopg.ClientCursor(session.connection().connection.dbapi_connection) as cursor:
+        cursor.execute(query, params)
+        for ev, (a, b, c) in zip(pending, parts):
+            cursor.nextset()
+            ev.id, ev.seq, ev.prev_hash, ev.hash = cursor.fetchone()
+            if hashlib.sha256(a + ev.prev_hash.encode() + b + str(ev.seq).encode() + c).hexdigest() != ev.hash:
+                raise RuntimeError("the audit chain's hash computed in PostgreSQL differs from the rule")
+    for ev in pending:
+        make_transient_to_detached(ev)
+        session.add(ev)
 
 
 @event.listens_for(Session, "before_commit")
