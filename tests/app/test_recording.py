@@ -356,3 +356,102 @@ def test_sigkill_mid_recording_keeps_committed_chunks_and_marks_interrupted(rec_
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait(5)
+
+
+# ------------------------------------------------------------------ the group commit
+class _Block:
+    """What the recorder reads of a SampleBlock: n samples from t0 at FS, no gaps."""
+
+    def __init__(self, t0: float, n: int):
+        self._s = np.column_stack([t0 + np.arange(n) / FS, np.full((n, 6), 0.5)])
+        self.gaps, self.restarts, self.discarded_bytes = [], [], 0
+
+    def __len__(self):
+        return len(self._s)
+
+    def samples(self):
+        return self._s
+
+
+class _Devices:
+    """A DeviceManager as the recorder uses it: a queue subscription per device, no status."""
+
+    def stream(self, device_id):
+        return None
+
+    def subscribe_queue(self, device_id):
+        import queue
+        from types import SimpleNamespace
+
+        return SimpleNamespace(queue=queue.Queue(), close=lambda: None)
+
+    def add_status_listener(self, fn):
+        from types import SimpleNamespace
+
+        return SimpleNamespace(close=lambda: None)
+
+
+def _group_workers(rec_engine, n: int, blocks: int):
+    """``n`` recording rows and their (unstarted) workers, each holding ``blocks`` blocks of 20 samples."""
+    from imulab.app.recordings import recorder, repository
+    from imulab.app.units.models import Unit
+
+    factory = make_sessionmaker(rec_engine)
+    with factory() as s:
+        unit = Unit(serial=f"GRP-{uuid.uuid4().hex[:8]}", model="3DM-GX3-25")
+        s.add(unit)
+        s.flush()
+        rids = [repository.add(s, unit_id=unit.id, device_id=f"imu-{i}", device_model="3DM-GX3-25", label="g",
+                               rate_hz=FS, seconds=10.0, target_samples=2000, status="recording", n_samples=0,
+                               n_chunks=0, gaps=0, missing=0, discarded_bytes=0, created_by="test").id
+                for i in range(n)]
+        s.commit()
+    rec = recorder.Recorder(factory, _Devices(), chunk_s=1.0)
+    workers = [recorder.RecordingWorker(rec, rid, f"imu-{i}", 2000) for i, rid in enumerate(rids)]
+    for w in workers:
+        for b in range(blocks):
+            w.sub.queue.put(_Block(100.0 + 0.1 * b, 20))
+        w._drain(w.sub.queue)
+    return rec, workers
+
+
+def _commit_group(rec, workers) -> list[bool]:
+    import threading
+
+    batch = [[w, None, False, threading.Event()] for w in workers]
+    rec.group._write(batch)
+    return [req[2] for req in batch]
+
+
+def test_group_commit_writes_every_recording_in_one_transaction(rec_engine):
+    rec, workers = _group_workers(rec_engine, 3, blocks=5)
+    assert _commit_group(rec, workers) == [True, True, True]
+    with rec_engine.connect() as conn:
+        rows = list(conn.execute(sa.text(
+            "SELECT recording_id, seq, n_samples, t_first, t_last, created_at FROM recording_chunks "
+            "WHERE recording_id IN :ids ORDER BY recording_id").bindparams(sa.bindparam("ids", expanding=True)),
+            {"ids": [w.recording_id for w in workers]}))
+        recs = list(conn.execute(sa.text(
+            "SELECT n_chunks, n_samples, t0 FROM recordings WHERE id IN :ids ORDER BY id")
+            .bindparams(sa.bindparam("ids", expanding=True)), {"ids": [w.recording_id for w in workers]}))
+    # Each recording's 5 blocks are one chunk of 100 samples from its t0, all stamped by one transaction.
+    assert [(r.seq, r.n_samples, r.t_first) for r in rows] == [(0, 100, 0.0)] * 3
+    assert all(r.t_last == pytest.approx(0.4 + 19 / FS, abs=1e-9) for r in rows)
+    assert len({r.created_at for r in rows}) == 1
+    assert [(r.n_chunks, r.n_samples, r.t0) for r in recs] == [(1, 100, 100.0)] * 3
+    assert [(w.n_chunks, w.buffered) for w in workers] == [(1, 0)] * 3
+
+
+def test_group_commit_a_failing_recording_does_not_hold_back_the_others(rec_engine):
+    rec, workers = _group_workers(rec_engine, 3, blocks=5)
+    with rec_engine.begin() as conn:  # its row is gone: its chunk's INSERT breaks the foreign key
+        conn.execute(sa.text("DELETE FROM recordings WHERE id = :i"), {"i": workers[1].recording_id})
+    assert _commit_group(rec, workers) == [True, False, True]
+    assert [(w.n_chunks, w.buffered) for w in workers] == [(1, 0), (0, 100), (1, 0)]  # the failing one keeps its
+    assert [len(_chunk_rows(rec_engine, w.recording_id)) for w in workers] == [1, 0, 1]
+    for w in workers:  # the next flush: the healthy ones take more, the failing one retries what it holds
+        w.sub.queue.put(_Block(100.5, 20))
+        w._drain(w.sub.queue)
+    assert _commit_group(rec, workers) == [True, False, True]
+    assert [(w.n_chunks, w.buffered) for w in workers] == [(2, 0), (0, 120), (2, 0)]
+    assert [sum(c.n_samples for c in _chunk_rows(rec_engine, w.recording_id)) for w in workers] == [120, 0, 120]

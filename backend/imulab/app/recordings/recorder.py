@@ -3,8 +3,10 @@
 One :class:`RecordingWorker` per active recording, owned by the app's
 :class:`Recorder`. A worker takes its IMU's :class:`~imulab.devices.gx3.SampleBlock` s
 from an unbounded queue subscription (the device's reader thread never waits
-for the database) and every ``chunk_s`` seconds writes what it holds as one
-chunk, in one transaction with the recording's counters. A commit that fails
+for the database) and every ``chunk_s`` seconds (on a grid shared by all
+workers) writes what it holds as one chunk with the recording's counters, in
+one transaction with the other recordings' chunks due at the same tick
+(:class:`_GroupCommit`; alone if that transaction fails). A commit that fails
 (database briefly unavailable) keeps the samples in memory and is retried at
 the next flush.
 
@@ -137,34 +139,50 @@ class RecordingWorker:
             except queue.Empty:
                 return
 
-    def _flush(self, session: Session, final: tuple[str, str] | None) -> None:
-        if self._pending:
-            samples = np.concatenate(self._pending)
-            repository.add_chunk(session, self.recording_id, self.n_chunks, samples, missing=self._pending_missing,
-                                 gaps=self._pending_gaps, discarded_bytes=self._pending_discarded, t0=self.t0)
+    def _chunk(self) -> dict | None:
+        """The pending samples as one chunk for :func:`repository.add_chunks` (None: nothing pending)."""
+        if not self._pending:
+            return None
+        return dict(recording_id=self.recording_id, seq=self.n_chunks, samples=np.concatenate(self._pending),
+                    missing=self._pending_missing, gaps=self._pending_gaps, discarded_bytes=self._pending_discarded,
+                    t0=self.t0)
+
+    def _write(self, session: Session, final: tuple[str, str] | None) -> None:
+        """The pending chunk (and the ending) into the caller's transaction; nothing is kept as done yet."""
+        chunk = self._chunk()
+        repository.add_chunks(session, [chunk] if chunk else [])
         if final is not None:
             repository.finish(session, self.recording_id, final[0], final[1])
-        session.commit()
+
+    def _committed(self) -> None:
+        """The transaction holding :meth:`_write` committed: the pending samples are the database's now."""
         if self._pending:
             self.n_chunks += 1
         self.committed = self.taken
         self._pending.clear()
         self._pending_missing = self._pending_gaps = self._pending_discarded = 0
 
-    def _try_flush(self, final=None) -> bool:
+    def _commit_alone(self, final=None) -> bool:
+        """This recording's pending chunk in a transaction of its own; False (samples kept) if it failed."""
         try:
             with self.owner.factory() as s:
-                self._flush(s, final)
+                self._write(s, final)
+                s.commit()
+            self._committed()
             return True
         except Exception:
             log.exception("recording %s: committing a chunk failed; keeping %d samples to retry",
                           self.recording_id, self.buffered)
             return False
 
+    def _try_flush(self, final=None) -> bool:
+        # With the other recordings' chunks due at the same tick, in one transaction (_GroupCommit).
+        return self.owner.group.commit(self, final)
+
     def _run(self) -> None:
         q = self.sub.queue
         chunk_s = self.owner.chunk_s
-        next_flush = time.monotonic() + chunk_s
+        next_flush = self.owner.next_tick(time.monotonic())
         failing_since: float | None = None
         final = None
         try:
@@ -200,7 +218,7 @@ class RecordingWorker:
                 now = time.monotonic()
                 if now < next_flush and final is None:
                     continue
-                next_flush = now + chunk_s
+                next_flush = self.owner.next_tick(now)
                 if self._try_flush(final):
                     failing_since = None
                     if final is not None:
@@ -223,6 +241,72 @@ class RecordingWorker:
             self.done.set()
 
 
+class _GroupCommit:
+    """The recordings' chunks due at one tick, written in one transaction.
+
+    32 recordings committing a chunk each second were 32 transactions a second
+    (a fifth of the server's CPU at 32 units, and 32 SQLite fsyncs). The workers
+    flush on a shared grid (:meth:`Recorder.next_tick`); the first to ask becomes
+    the leader, waits up to ``window`` s for the others due at the same tick,
+    and writes them all in one transaction. If that transaction fails (one
+    recording's row gone, the database down), each recording is committed alone,
+    so one recording's fault does not hold back the others' samples, and a
+    failing one keeps its samples to retry as before.
+    """
+
+    def __init__(self, recorder: "Recorder", window: float):
+        self.recorder = recorder
+        self.window = window
+        self._cv = threading.Condition()
+        self._batch: list[list] = []  # [worker, final, ok, done event]
+
+    def commit(self, worker: RecordingWorker, final) -> bool:
+        """Commit ``worker``'s pending chunk (and ending) with the others due; True once committed."""
+        req = [worker, final, False, threading.Event()]
+        with self._cv:
+            self._batch.append(req)
+            leader = len(self._batch) == 1
+            self._cv.notify_all()
+            if leader:
+                batch = self._gather()
+        if leader:
+            self._write(batch)
+        req[3].wait()
+        return req[2]
+
+    def _gather(self) -> list[list]:
+        # Called with the condition held: wait for every active recording, at most the window.
+        end = time.monotonic() + self.window
+        while len(self._batch) < self.recorder.active() and (left := end - time.monotonic()) > 0:
+            self._cv.wait(left)
+        batch, self._batch = self._batch, []
+        return batch
+
+    def _write(self, batch: list[list]) -> None:
+        together = False
+        try:
+            if len(batch) > 1:
+                with self.recorder.factory() as s:
+                    repository.add_chunks(s, [c for w, _, _, _ in batch if (c := w._chunk()) is not None])
+                    for w, final, _, _ in batch:
+                        if final is not None:
+                            repository.finish(s, w.recording_id, final[0], final[1])
+                    s.commit()
+                together = True
+        except Exception:
+            log.warning("committing %d recordings' chunks together failed; committing each alone", len(batch),
+                        exc_info=True)
+        for req in batch:
+            try:
+                if together:
+                    req[0]._committed()
+                    req[2] = True
+                else:
+                    req[2] = req[0]._commit_alone(req[1])
+            finally:
+                req[3].set()
+
+
 class Recorder:
     """The app's active recordings (``app.state.recorder``).
 
@@ -241,6 +325,16 @@ class Recorder:
         self.chunk_s = float(chunk_s)
         self._lock = threading.Lock()
         self._workers: dict[int, RecordingWorker] = {}
+        # The leader waits for the others a small part of a chunk (their drains take a few ms).
+        self.group = _GroupCommit(self, window=min(0.05, self.chunk_s / 4))
+
+    def next_tick(self, now: float) -> float:
+        """The next flush time on the shared grid of ``chunk_s`` (monotonic s), after ``now``."""
+        return (now // self.chunk_s + 1.0) * self.chunk_s
+
+    def active(self) -> int:
+        with self._lock:
+            return len(self._workers)
 
     def start(self, recording_id: int, device_id: str, target_samples: int) -> RecordingWorker:
         w = RecordingWorker(self, recording_id, device_id, target_samples)

@@ -35,25 +35,41 @@ def for_unit(session: Session, unit_id: int, limit: int = 200) -> list[Recording
                                 .order_by(Recording.id.desc()).limit(limit)))
 
 
-def add_chunk(session: Session, recording_id: int, seq: int, samples: np.ndarray, *, missing: int, gaps: int,
-              discarded_bytes: int, t0: float | None = None) -> None:
-    """Append chunk ``seq`` (n, 7) and advance the recording's counters, in the caller's transaction.
+_CHUNKS = RecordingChunk.__table__
+_RECS = Recording.__table__
+#: One recording's counters advanced by one chunk (Core, executemany: one statement for every recording of a
+#: group commit; the ORM's per-statement bulk path was most of the commit's CPU). coalesce(t0, NULL) keeps t0.
+_ADVANCE = (sa.update(_RECS).where(_RECS.c.id == sa.bindparam("b_id"))
+            .values(n_chunks=_RECS.c.n_chunks + 1, n_samples=_RECS.c.n_samples + sa.bindparam("b_n"),
+                    missing=_RECS.c.missing + sa.bindparam("b_missing"), gaps=_RECS.c.gaps + sa.bindparam("b_gaps"),
+                    discarded_bytes=_RECS.c.discarded_bytes + sa.bindparam("b_discarded"),
+                    t0=sa.func.coalesce(_RECS.c.t0, sa.bindparam("b_t0", type_=sa.Float)),
+                    updated_at=sa.bindparam("b_now")))
 
-    Writes only (an INSERT, then an UPDATE with increments): on SQLite a
-    transaction that reads before it writes fails if another connection
-    committed in between, and the recorder commits while requests run.
+
+def add_chunks(session: Session, chunks: list[dict]) -> None:
+    """Append several recordings' chunks and advance their counters, in the caller's transaction.
+
+    ``chunks``: dicts with ``recording_id, seq, samples`` (n, 7), ``missing, gaps, discarded_bytes, t0``
+    (``t0`` None: leave it). Two statements whatever their number (an INSERT and an UPDATE, each executed
+    for many rows), and writes only (the UPDATE increments): on SQLite a transaction that reads before it
+    writes fails if another connection committed in between, and the recorder commits while requests run.
     """
-    data, sha, (n, k) = pack(samples)
-    assert k == len(COLUMNS)
-    session.execute(sa.insert(RecordingChunk).values(
-        recording_id=recording_id, seq=seq, n_samples=n, t_first=float(samples[0, 0]), t_last=float(samples[-1, 0]),
-        missing=int(missing), data=data, sha256=sha, created_at=utcnow()))
-    values = dict(n_chunks=Recording.n_chunks + 1, n_samples=Recording.n_samples + n,
-                  missing=Recording.missing + int(missing), gaps=Recording.gaps + int(gaps),
-                  discarded_bytes=Recording.discarded_bytes + int(discarded_bytes), updated_at=utcnow())
-    if t0 is not None:
-        values["t0"] = sa.func.coalesce(Recording.t0, t0)
-    session.execute(sa.update(Recording).where(Recording.id == recording_id).values(**values))
+    if not chunks:
+        return
+    now = utcnow()
+    rows, advances = [], []
+    for c in chunks:
+        samples = c["samples"]
+        data, sha, (n, k) = pack(samples)
+        assert k == len(COLUMNS)
+        rows.append(dict(recording_id=c["recording_id"], seq=c["seq"], n_samples=n, t_first=float(samples[0, 0]),
+                         t_last=float(samples[-1, 0]), missing=int(c["missing"]), data=data, sha256=sha,
+                         created_at=now))
+        advances.append(dict(b_id=c["recording_id"], b_n=n, b_missing=int(c["missing"]), b_gaps=int(c["gaps"]),
+                             b_discarded=int(c["discarded_bytes"]), b_t0=c["t0"], b_now=now))
+    session.execute(sa.insert(_CHUNKS), rows)
+    session.execute(_ADVANCE, advances)
 
 
 def finish(session: Session, recording_id: int, status: str, reason: str) -> int:
