@@ -58,3 +58,47 @@ def test_blocks_queued_while_the_loop_is_busy_cost_one_wake_up_and_wake_the_send
         assert len(posted) == 3
 
     asyncio.run(run())
+
+
+def _points(t, a, g, k):
+    """The display points as the feed defined them: np.mean of each k, np.linalg.norm, np.round."""
+    n = (len(t) // k) * k
+    return {"t": np.round(t[:n].reshape(-1, k).mean(1), 4),
+            "accel": np.round(a[:n].reshape(-1, k, 3).mean(1).T, 6),
+            "gyro": np.round(g[:n].reshape(-1, k, 3).mean(1).T, 7),
+            "norm": np.round(np.linalg.norm(a[:n], axis=1).reshape(-1, k).mean(1), 6)}
+
+
+def test_display_points_are_the_rounded_means_of_each_k_across_blocks_and_carries():
+    import orjson
+
+    from imulab.app.devices.live import LiveFeed
+    from imulab.devices.gx3 import SampleBlock
+
+    rng = np.random.default_rng(7)
+    for rate, hz in ((200.0, 50.0), (200.0, 70.0), (100.0, 100.0)):  # k = 4, 3, 1
+        feed = LiveFeed(None, _Devices(rate), {"id": "imu-1", "kind": "imu"}, hz=hz)
+        k, sizes = feed.decimation(), rng.integers(1, 7, 40)
+        seqs = np.concatenate([[0], np.cumsum(sizes)])
+        n_all = int(seqs[-1])
+        t = np.arange(n_all) / rate + 12.345
+        a = rng.normal(0, 9.8, (n_all, 3))
+        g = rng.normal(0, 0.3, (n_all, 3))
+        got = {"t": [], "accel": [[], [], []], "gyro": [[], [], []], "norm": []}
+        for j in range(0, len(sizes), 3):  # three blocks a message; what is left of a k waits for the next
+            for s0, s1 in zip(seqs[j:j + 3], seqs[j + 1:j + 4]):
+                feed.blocks.append(SampleBlock(seq=int(s0), t=t[s0:s1], accel=a[s0:s1], gyro=g[s0:s1],
+                                               timer=np.arange(s0, s1) * 312, ticks=np.arange(s0, s1) * 312,
+                                               host_time=1.0))
+            msg = feed.take_data()
+            if msg is None:
+                continue
+            m = orjson.loads(orjson.dumps(msg, option=orjson.OPT_SERIALIZE_NUMPY))
+            got["t"] += m["t"]
+            got["norm"] += m["norm"]
+            for c in range(3):
+                got["accel"][c] += m["accel"][c]
+                got["gyro"][c] += m["gyro"][c]
+        want = _points(t, a, g, k)
+        # Bit for bit what np.mean / np.round gave (the same sums in the same order, k < 8).
+        assert got == {key: v.tolist() for key, v in want.items()}, (rate, hz)

@@ -707,7 +707,14 @@ class DeviceManager:
 
     def subscribe_queue(self, device_id: str, maxsize: int = 0) -> Subscription:
         """Blocks into a ``queue.Queue`` (``sub.queue``); when full the oldest block is dropped
-        (counted in ``sub.dropped``). Use maxsize=0 (unbounded) for recording."""
+        (counted in ``sub.dropped``). Use maxsize=0 (unbounded) for recording: then a
+        ``queue.SimpleQueue`` (put, get, get_nowait, qsize, empty), whose put in the reader thread
+        costs a tenth of a Queue's (no Condition to notify: 32 recordings put 6400 blocks a second)."""
+        if maxsize <= 0:
+            sq: queue.SimpleQueue = queue.SimpleQueue()
+            sub = Subscription(None, sq)
+            sub._unsubscribe = self.stream(device_id).blocks.add(sq.put)
+            return sub
         q: queue.Queue = queue.Queue(maxsize)
         sub = Subscription(None, q)
 

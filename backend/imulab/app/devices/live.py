@@ -67,6 +67,8 @@ MAX_MESSAGES_HZ = 50.0
 STATS_S = 0.5
 #: Seconds of samples held for a slow browser before the oldest are skipped.
 BUFFER_S = 2.0
+#: 10**decimals of each display column (t, accel x3, gyro x3, norm): 0.1 ms, 1 um/s^2, 0.1 urad/s.
+_SCALE = 10.0 ** np.array([4, 6, 6, 6, 7, 7, 7, 6])
 
 
 SUBPROTOCOL = "imulab"
@@ -223,32 +225,43 @@ class LiveFeed:
         if self.kind == "gps":
             return {"type": "fixes", "fixes": [f.to_dict() for batch in blocks for f in batch],
                     "sent_at": time.time()}
+        return self._imu_data(blocks)
+
+    def _imu_data(self, blocks: list) -> dict | None:
+        """The display points of ``blocks`` (and the carried samples): means of each k, rounded.
+
+        One (samples, 8) array (t, accel, gyro, |accel|) is averaged and rounded at once, so a message costs
+        a dozen numpy calls, not forty (a quarter of the server's CPU at 32 units was numpy's per-call cost).
+        Rounding is ``rint(x * 10**d) / 10**d`` per column, what ``np.round(x, d)`` computes.
+        """
         k = self.decimation()
-        t = np.concatenate([b.t for b in blocks])
-        a = np.concatenate([b.accel for b in blocks])
-        g = np.concatenate([b.gyro for b in blocks])
+        x = np.empty((sum(len(b) for b in blocks), 8))
+        i = 0
+        for b in blocks:
+            x[i:i + len(b), 0] = b.t
+            x[i:i + len(b), 1:4] = b.accel
+            x[i:i + len(b), 4:7] = b.gyro
+            i += len(b)
         timer = np.concatenate([b.timer for b in blocks])
         seq = blocks[0].seq
-        if self._carry is not None and self._carry[4] + len(self._carry[0]) == seq:
-            ct, ca, cg, ctimer, cseq = self._carry
-            t, a, g, timer = (np.concatenate(p) for p in ((ct, t), (ca, a), (cg, g), (ctimer, timer)))
-            seq = cseq
-        n = (len(t) // k) * k
+        if self._carry is not None and self._carry[2] + len(self._carry[0]) == seq:
+            cx, ctimer, seq = self._carry
+            x, timer = np.concatenate((cx, x)), np.concatenate((ctimer, timer))
+        n = (len(x) // k) * k
         end_seq = blocks[-1].seq + len(blocks[-1])
-        self._carry = (t[n:], a[n:], g[n:], timer[n:], end_seq - (len(t) - n)) if n < len(t) else None
+        self._carry = (x[n:], timer[n:], end_seq - (len(x) - n)) if n < len(x) else None
         if n == 0:
             return None
-        norm = np.linalg.norm(a[:n], axis=1)
-        tm = t[:n].reshape(-1, k).mean(1)
-        am = a[:n].reshape(-1, k, 3).mean(1)
-        gm = g[:n].reshape(-1, k, 3).mean(1)
-        nm = norm.reshape(-1, k).mean(1)
+        a = x[:n, 1:4]
+        x[:n, 7] = np.sqrt(np.add.reduce(a * a, axis=1))  # np.linalg.norm(a, axis=1)
+        m = np.rint(x[:n].reshape(-1, k, 8).sum(1) / k * _SCALE) / _SCALE
+        cols = np.ascontiguousarray(m.T)  # rows t, ax, ay, az, gx, gy, gz, norm: each a C-contiguous view
+        missing = restarts = discarded = 0
+        for b in blocks:
+            missing, restarts, discarded = missing + b.missing, restarts + len(b.restarts), discarded + b.discarded_bytes
         return {"type": "data", "seq": int(seq), "n": int(n), "decimation": k,
-                "t": np.round(tm, 4), "accel": np.ascontiguousarray(np.round(am.T, 6)),
-                "gyro": np.ascontiguousarray(np.round(gm.T, 7)),
-                "norm": np.round(nm, 6),
-                "missing": int(sum(b.missing for b in blocks)), "restarts": int(sum(len(b.restarts) for b in blocks)),
-                "discarded_bytes": int(sum(b.discarded_bytes for b in blocks)),
+                "t": cols[0], "accel": cols[1:4], "gyro": cols[4:7], "norm": cols[7],
+                "missing": int(missing), "restarts": int(restarts), "discarded_bytes": int(discarded),
                 "timer_first": int(timer[0]), "timer_last": int(timer[n - 1]),
                 "host_time": float(max(b.host_time for b in blocks)), "rx_time": self._rx_time,
                 "fanout_time": self._fanout_time, "sent_at": time.time()}
@@ -335,11 +348,10 @@ async def _send_loop(websocket: WebSocket, feed: LiveFeed):
     last_stats = loop.time()
     await websocket.send_text(_dumps(feed.stats(0.0)))
     while True:
-        wait = max(0.0, last_stats + STATS_S - loop.time())
-        try:
-            await asyncio.wait_for(feed.event.wait(), timeout=wait)
-        except asyncio.TimeoutError:
-            pass
+        # The stats deadline sets the event, so the wait needs no task of its own (wait_for makes one each time).
+        timer = loop.call_at(last_stats + STATS_S, feed.event.set)
+        await feed.event.wait()
+        timer.cancel()
         feed.event.clear()
         while feed.statuses:
             status, message = feed.statuses.popleft()
