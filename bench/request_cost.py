@@ -155,17 +155,21 @@ class InThread:
 
 def whole_request(body: bytes, server: InThread, repeat: int, path: str, url: str) -> tuple[float, float]:
     """(median CPU ms of the request in this process, mean CPU ms of the database's backends per request)."""
-    from line import _db_backends, _proc_cpu
+    from line import _Backends, _proc_cpu
 
     times, db = [], 0.0
-    for i in range(repeat + 1):
-        pids = _db_backends(url)
-        before = {p: _proc_cpu(p) for p in pids}
-        t = time.process_time()
-        assert server.post(path, body) == 201
-        if i:
-            times.append((time.process_time() - t) * 1e3)
-            db += sum(_proc_cpu(p) - before[p] for p in pids)
+    backends = _Backends(url)  # one connection kept (line.py's sampler): none opened between the requests
+    try:
+        for i in range(repeat + 1):
+            pids = backends.pids()
+            before = {p: _proc_cpu(p) for p in pids}
+            t = time.process_time()
+            assert server.post(path, body) == 201
+            if i:
+                times.append((time.process_time() - t) * 1e3)
+                db += sum(_proc_cpu(p) - before[p] for p in pids)
+    finally:
+        backends.close()
     return statistics.median(times), db / repeat * 1e3
 
 

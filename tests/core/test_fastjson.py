@@ -57,3 +57,28 @@ def test_whitespace_and_forms_it_reads():
                                   b"[[true]]", b"[[1],]", b"[[1 2]]"])
 def test_refuses_anything_but_a_matrix_of_json_numbers(span):
     assert fastjson.parse_matrix(span) is None
+
+
+def test_random_bit_patterns_repr_d_read_back_to_the_bit():
+    """Every finite double is equally likely (uniform bits: every exponent, subnormals included)."""
+    bits = np.random.default_rng(13).integers(0, 2**64, 60_000, dtype=np.uint64, endpoint=False)
+    vals = bits.view(np.float64)
+    vals = vals[np.isfinite(vals)][: 57_000]
+    got = fastjson.parse_matrix(("[" + ",".join(f"[{v!r}]" for v in vals.tolist()) + "]").encode())
+    assert np.array_equal(_bits(got), _bits(vals))
+
+
+@pytest.mark.parametrize("digits", range(1, 20))
+def test_a_number_ending_anywhere_in_an_eight_byte_word_and_at_the_body_s_end(digits):
+    """The eight-digit word reads past the number (into its separator, or stops at the body's end); up to
+    19 significant digits, the fast paths' (more are ``float()``'s, a few a matrix)."""
+    rnd = random.Random(digits)
+    texts = [f"0.{rnd.randint(0, 10 ** digits - 1):0{digits}d}" for _ in range(200)]
+    d = min(digits, 18)
+    texts += [f"-{rnd.randint(1, 9)}.{rnd.randint(0, 10 ** d - 1):0{d}d}e-{rnd.randint(0, 30)}" for _ in range(200)]
+    for sep, close in ((",", "]"), (" ,", " ] "), ("\n,\t", "\r\n]")):
+        span = ("[[" + f"]{sep}[".join(texts) + close + "]").encode()
+        assert np.array_equal(_bits(fastjson.parse_matrix(span)), _bits([float(t) for t in texts]))
+    for t in texts[:20]:  # the body ends right after the digits: refused, never read past
+        assert fastjson.parse_matrix(f"[[{t}".encode()) is None
+        assert fastjson.parse_matrix(f"[[{t}]]".encode())[0, 0] == float(t)

@@ -5,7 +5,11 @@ of 3, 144 000 numbers in 3.2 MB). Read by a JSON parser, each number becomes a
 Python float in a list before numpy copies it out: ~95 ns a number, most of
 what the request's parse costs. This kernel checks the matrix's grammar
 (RFC 8259 numbers, brackets, commas, whitespace; equally long rows) and writes
-the doubles straight into the array.
+the doubles straight into the array: ~38 ns a number on the rate-table body
+(bench/fastjson_kernel.py; orjson ~115 ns a number for the whole body), the
+bytes read with single loads (:func:`_byte`, :func:`_load8`: no negative-index
+fix-up, eight digits in one word) and the 128-bit product and the leading
+zeros as single instructions (:func:`_mul128`, :func:`_leading_zeros`).
 
 Exactness: each number is read as a decimal significand w (up to 19 digits)
 and a power of ten q. When w <= 2^53 and |q| <= 22, ``w * 10^q`` is one
@@ -23,8 +27,13 @@ decimal: the same bits as ``float()``, ``json`` and orjson give.
 
 from __future__ import annotations
 
+import sys
+
 import numba
 import numpy as np
+from llvmlite import ir
+from numba import types
+from numba.extending import intrinsic
 
 from .decimal_scan import exponent
 
@@ -57,15 +66,63 @@ _POW10 = np.array([10.0 ** k for k in range(23)])
 _U = np.uint64
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
-def _mul128(a, b):  # pragma: no cover - compiled
-    """(high, low) words of the 128-bit product of two uint64."""
-    m32 = _U(0xFFFFFFFF)
-    s32 = _U(32)
-    a_lo, a_hi, b_lo, b_hi = a & m32, a >> s32, b & m32, b >> s32
-    p0, p1, p2, p3 = a_lo * b_lo, a_lo * b_hi, a_hi * b_lo, a_hi * b_hi
-    mid = (p0 >> s32) + (p1 & m32) + (p2 & m32)
-    return p3 + (p1 >> s32) + (p2 >> s32) + (mid >> s32), (mid << s32) | (p0 & m32)
+@intrinsic
+def _mul128(typingctx, a, b):  # pragma: no cover - compiled
+    """(high, low) words of the 128-bit product of two uint64: one widening multiplication (LLVM's i128;
+    ``mul`` on x86-64), not four 32-bit products and their carries."""
+    sig = types.UniTuple(types.uint64, 2)(types.uint64, types.uint64)
+
+    def codegen(context, builder, signature, args):
+        i128 = ir.IntType(128)
+        p = builder.mul(builder.zext(args[0], i128), builder.zext(args[1], i128))
+        hi = builder.trunc(builder.lshr(p, ir.Constant(i128, 64)), ir.IntType(64))
+        return context.make_tuple(builder, signature.return_type, [hi, builder.trunc(p, ir.IntType(64))])
+
+    return sig, codegen
+
+
+@intrinsic
+def _leading_zeros(typingctx, x):  # pragma: no cover - compiled
+    """The leading zero bits of a nonzero uint64: one instruction (LLVM's ctlz; ``lzcnt``/``bsr``), not a
+    loop of one shift a bit."""
+    def codegen(context, builder, signature, args):
+        return builder.ctlz(args[0], ir.Constant(ir.IntType(1), 1))
+
+    return types.int64(types.uint64), codegen
+
+
+def _contiguous_bytes(t) -> bool:
+    """Whether numba type ``t`` is a C-contiguous uint8 array (element i at byte offset i)."""
+    return isinstance(t, types.Array) and t.dtype == types.uint8 and t.layout == "C"
+
+
+@intrinsic
+def _load8(typingctx, buf, i):  # pragma: no cover - compiled
+    """The 8 bytes at ``buf[i]`` (a C-contiguous uint8 array; the caller checks ``i + 8 <= buf.size``) as
+    one little-endian uint64: one unaligned load, not eight loads, each with numba's negative-index check."""
+    if not _contiguous_bytes(buf):
+        return None
+
+    def codegen(context, builder, signature, args):
+        arr = context.make_array(signature.args[0])(context, builder, args[0])
+        ptr = builder.gep(arr.data, [args[1]])
+        word = builder.load(builder.bitcast(ptr, ir.IntType(64).as_pointer()), align=1)
+        return word if sys.byteorder == "little" else builder.bswap(word)
+
+    return types.uint64(buf, types.intp), codegen
+
+
+@intrinsic
+def _byte(typingctx, buf, i):  # pragma: no cover - compiled
+    """``buf[i]`` for 0 <= i < buf.size (the caller checks): a load without numba's negative-index fix-up."""
+    if not _contiguous_bytes(buf):
+        return None
+
+    def codegen(context, builder, signature, args):
+        arr = context.make_array(signature.args[0])(context, builder, args[0])
+        return builder.load(builder.gep(arr.data, [args[1]]))
+
+    return types.uint8(buf, types.intp), codegen
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
@@ -74,9 +131,7 @@ def _eisel_lemire(w, q, p5):  # pragma: no cover - compiled
     subnormal or infinite (the caller reads those with ``float()``)."""
     if q < _SMALLEST_Q or q > _LARGEST_Q:
         return _U(0)
-    lz = 0
-    while (w >> _U(63 - lz)) == _U(0):
-        lz += 1
+    lz = _leading_zeros(w)
     w = w << _U(lz)
     idx = q - _SMALLEST_Q
     hi, lo = _mul128(w, p5[idx, 0])
@@ -105,8 +160,14 @@ def _eisel_lemire(w, q, p5):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
+def _blank(c):  # pragma: no cover - compiled
+    """Whether byte ``c`` is JSON whitespace (space, LF, CR, tab)."""
+    return c == 32 or c == 10 or c == 13 or c == 9
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
 def _ws(buf, i, n):  # pragma: no cover - compiled
-    while i < n and (buf[i] == 32 or buf[i] == 10 or buf[i] == 13 or buf[i] == 9):
+    while i < n and _blank(_byte(buf, i)):
         i += 1
     return i
 
@@ -115,9 +176,9 @@ def _ws(buf, i, n):  # pragma: no cover - compiled
 def _next(buf, i, n):  # pragma: no cover - compiled
     """After an element (whitespace skipped): (offset past a ``,``, 1), (offset past a ``]``, 0), or (i, -1)."""
     i = _ws(buf, i, n)
-    if i < n and buf[i] == 44:
+    if i < n and _byte(buf, i) == 44:
         return i + 1, 1
-    if i < n and buf[i] == 93:
+    if i < n and _byte(buf, i) == 93:
         return i + 1, 0
     return i, -1
 
@@ -128,9 +189,7 @@ def _eight_digits(buf, i, n):  # pragma: no cover - compiled
     multiplications instead of eight dependent multiply-adds; Lemire 2021, §7)."""
     if i + 8 > n:
         return -1
-    v = _U(0)
-    for j in range(8):
-        v |= _U(buf[i + j]) << _U(8 * j)
+    v = _load8(buf, i)
     if ((v & _U(0xF0F0F0F0F0F0F0F0)) | (((v + _U(0x0606060606060606)) & _U(0xF0F0F0F0F0F0F0F0)) >> _U(4))) \
             != _U(0x3333333333333333):
         return -1
@@ -145,32 +204,32 @@ def _number(buf, i, n, out, bits, k, p5):  # pragma: no cover - compiled
     """Read the JSON number at ``buf[i]`` into ``out[k]`` (``bits`` is the same memory as uint64); the
     offset after it, -1 if it is not a number, or -2 - offset when ``float()`` must read it."""
     start = i
-    neg = i < n and buf[i] == 45
+    neg = i < n and _byte(buf, i) == 45
     if neg:
         i += 1
-    if i >= n or not 48 <= buf[i] <= 57:
+    if i >= n or not 48 <= _byte(buf, i) <= 57:
         return -1
     w = _U(0)
     sig = 0
     q = 0
-    if buf[i] == 48:  # a leading 0 stands alone
+    if _byte(buf, i) == 48:  # a leading 0 stands alone
         i += 1
-        if i < n and 48 <= buf[i] <= 57:
+        if i < n and 48 <= _byte(buf, i) <= 57:
             return -1
     else:
-        while i < n and 48 <= buf[i] <= 57:
+        while i < n and 48 <= _byte(buf, i) <= 57:
             if sig < 19:
-                w = w * _U(10) + _U(buf[i] - 48)
+                w = w * _U(10) + _U(_byte(buf, i) - 48)
                 sig += 1
             else:
                 sig += 1
                 q += 1
             i += 1
-    if i < n and buf[i] == 46:  # .
+    if i < n and _byte(buf, i) == 46:  # .
         i += 1
-        if i >= n or not 48 <= buf[i] <= 57:
+        if i >= n or not 48 <= _byte(buf, i) <= 57:
             return -1
-        while w == _U(0) and i < n and buf[i] == 48:
+        while w == _U(0) and i < n and _byte(buf, i) == 48:
             q -= 1  # leading zeros of the fraction: no significant digit yet
             i += 1
         while sig <= 11:  # eight digits at a time while w * 10^8 stays within 19 digits
@@ -181,9 +240,9 @@ def _number(buf, i, n, out, bits, k, p5):  # pragma: no cover - compiled
             sig += 8
             q -= 8
             i += 8
-        while i < n and 48 <= buf[i] <= 57:
+        while i < n and 48 <= _byte(buf, i) <= 57:
             if sig < 19:
-                w = w * _U(10) + _U(buf[i] - 48)
+                w = w * _U(10) + _U(_byte(buf, i) - 48)
                 sig += 1
                 q -= 1
             else:
@@ -209,13 +268,19 @@ def _number(buf, i, n, out, bits, k, p5):  # pragma: no cover - compiled
     return i
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _in_number(c):  # pragma: no cover - compiled
+    """Whether byte ``c`` may be part of a number (digits, signs, point, exponent mark)."""
+    return 48 <= c <= 57 or c == 45 or c == 43 or c == 46 or c == 101 or c == 69
+
+
 @numba.njit(cache=True, nogil=True)
 def _parse(buf, start, out, bits, slow, p5):  # pragma: no cover - compiled
     """Fill ``out`` from the matrix at ``buf[start]``; (rows, width, slow count, offset after it), rows = -1
     if it is not a matrix of equally long rows of numbers (or has more slow values than ``slow`` holds)."""
     n = buf.size
     i = _ws(buf, start, n)
-    if i >= n or buf[i] != 91:
+    if i >= n or _byte(buf, i) != 91:
         return -1, 0, 0, i
     i += 1
     rows = 0
@@ -224,7 +289,7 @@ def _parse(buf, start, out, bits, slow, p5):  # pragma: no cover - compiled
     ns = 0
     while True:
         i = _ws(buf, i, n)
-        if i >= n or buf[i] != 91:
+        if i >= n or _byte(buf, i) != 91:
             return -1, 0, 0, i
         i += 1
         col = 0
@@ -241,8 +306,7 @@ def _parse(buf, start, out, bits, slow, p5):  # pragma: no cover - compiled
                 slow[ns, 0] = k
                 slow[ns, 1] = -2 - j
                 i = -2 - j
-                while i < n and (48 <= buf[i] <= 57 or buf[i] == 45 or buf[i] == 43 or buf[i] == 46
-                                 or buf[i] == 101 or buf[i] == 69):
+                while i < n and _in_number(_byte(buf, i)):
                     i += 1
                 slow[ns, 2] = i
                 ns += 1
