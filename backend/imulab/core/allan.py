@@ -252,6 +252,14 @@ def _sum_d2_pair(p0, p1, p2, p4):
     return a0, a1
 
 
+# Left to LLVM on purpose: a hand-written vector form (as _sum_d2_run6: five <4 x double> loads
+# per 4 samples, each term an FMA over (p_far + p0), two steps into six sums) ran 0.19 ns a
+# sample in L1/L2 against this loop's 0.32 (4096 samples, m = 1), but only 15-25 % faster for a
+# whole decade list at 3e4 samples and equal from 1e5 up (1-3 % of the sums at 1e7, within the
+# spread: load 3-8 on 2 cores, interleaved): at 1e7 the sums are bound by memory (the m = 1
+# triple alone streams the phase at 11.6 GB/s, 6.9 ms; the seven triples fused take 37 ms,
+# about 5.4 such passes of the far streams that miss the L3). Splitting them into sweeps per
+# group, or blocks of 8192-32768, measured no better.
 @numba.njit(cache=True, fastmath=True, nogil=True)
 def _sum_d2_triple(p0, p1, p2, p4, p8):
     """The sums of taus m, 2m and 4m from the views p_k = phase[i + k m]: 5 loads for 3 terms, not 9."""
