@@ -7,6 +7,7 @@ import threading
 import types
 
 import numpy as np
+import pytest
 
 
 class _Devices:
@@ -69,24 +70,25 @@ def _points(t, a, g, k):
             "norm": np.round(np.linalg.norm(a[:n], axis=1).reshape(-1, k).mean(1), 6)}
 
 
-def test_display_points_are_the_rounded_means_of_each_k_across_blocks_and_carries():
+@pytest.mark.parametrize("longest, per", [(7, 3), (120, 3), (4, 25)])  # a tick's few samples; long blocks; a backlog
+def test_display_points_are_the_rounded_means_of_each_k_across_blocks_and_carries(longest, per):
     import orjson
 
     from imulab.app.devices.live import LiveFeed
     from imulab.devices.gx3 import SampleBlock
 
     rng = np.random.default_rng(7)
-    for rate, hz in ((200.0, 50.0), (200.0, 70.0), (100.0, 100.0)):  # k = 4, 3, 1
+    for rate, hz in ((200.0, 50.0), (200.0, 70.0), (100.0, 100.0), (200.0, 30.0), (200.0, 4.0)):  # k = 4, 3, 1, 7, 50
         feed = LiveFeed(None, _Devices(rate), {"id": "imu-1", "kind": "imu"}, hz=hz)
-        k, sizes = feed.decimation(), rng.integers(1, 7, 40)
+        k, sizes = feed.decimation(), rng.integers(1, longest, 40)
         seqs = np.concatenate([[0], np.cumsum(sizes)])
         n_all = int(seqs[-1])
         t = np.arange(n_all) / rate + 12.345
         a = rng.normal(0, 9.8, (n_all, 3))
         g = rng.normal(0, 0.3, (n_all, 3))
         got = {"t": [], "accel": [[], [], []], "gyro": [[], [], []], "norm": []}
-        for j in range(0, len(sizes), 3):  # three blocks a message; what is left of a k waits for the next
-            for s0, s1 in zip(seqs[j:j + 3], seqs[j + 1:j + 4]):
+        for j in range(0, len(sizes), per):  # `per` blocks a message; what is left of a k waits for the next
+            for s0, s1 in zip(seqs[j:j + per], seqs[j + 1:j + per + 1]):
                 feed.blocks.append(SampleBlock(seq=int(s0), t=t[s0:s1], accel=a[s0:s1], gyro=g[s0:s1],
                                                timer=np.arange(s0, s1) * 312, ticks=np.arange(s0, s1) * 312,
                                                host_time=1.0))
@@ -100,5 +102,47 @@ def test_display_points_are_the_rounded_means_of_each_k_across_blocks_and_carrie
                 got["accel"][c] += m["accel"][c]
                 got["gyro"][c] += m["gyro"][c]
         want = _points(t, a, g, k)
-        # Bit for bit what np.mean / np.round gave (the same sums in the same order, k < 8).
+        # Bit for bit what np.mean / np.round gave (the same sums in the same order).
         assert got == {key: v.tolist() for key, v in want.items()}, (rate, hz)
+
+
+def test_a_non_finite_sample_reaches_the_display_as_numpy_rounds_it():
+    """A NaN or an infinity from the unit (its checksum held) gives the point NaN / inf, as np.round did, and
+    stops nothing; the next point is finite again."""
+    import math
+
+    from imulab.app.devices.live import LiveFeed
+    from imulab.devices.gx3 import SampleBlock
+
+    feed = LiveFeed(None, _Devices(200.0), {"id": "imu-1", "kind": "imu"}, hz=100.0)  # k = 2
+    a = np.zeros((4, 3))
+    a[0, 0], a[1, 1] = np.nan, np.inf
+    feed.blocks.append(SampleBlock(seq=0, t=np.arange(4) * 0.005, accel=a, gyro=np.full((4, 3), 1e300),
+                                   timer=np.arange(4) * 312, ticks=np.arange(4) * 312, host_time=1.0))
+    msg = feed.take_data()
+    assert msg["n"] == 4 and math.isnan(msg["accel"][0][0]) and msg["accel"][1][0] == math.inf
+    assert msg["accel"][0][1] == 0.0 and msg["gyro"][0] == [1e300, 1e300]
+    ref = np.round(np.full(2, 1e300), 7)
+    assert msg["gyro"][0] == ref.tolist()
+
+
+def test_a_backlog_with_a_hole_restarts_the_group_at_the_hole():
+    """Blocks joined for numpy stop at a hole in seq: the samples before it that made no whole group are
+    dropped, and the next group starts at the hole's far side (as one block at a time does)."""
+    from imulab.app.devices.live import LiveFeed
+    from imulab.devices.gx3 import SampleBlock
+
+    rng = np.random.default_rng(3)
+    a, g = rng.normal(0, 9.8, (44, 3)), rng.normal(0, 0.3, (44, 3))
+    t = np.arange(44) * 0.005
+    seq = np.r_[np.arange(22), np.arange(22) + 100]  # a hole of 78 samples after the 22nd
+    feed = LiveFeed(None, _Devices(200.0), {"id": "imu-1", "kind": "imu"}, hz=50.0)  # k = 4
+    for i in range(0, 44, 2):
+        feed.blocks.append(SampleBlock(seq=int(seq[i]), t=t[i:i + 2], accel=a[i:i + 2], gyro=g[i:i + 2],
+                                       timer=seq[i:i + 2] * 312, ticks=seq[i:i + 2] * 312, host_time=1.0))
+    msg = feed.take_data()
+    keep = np.r_[np.arange(20), np.arange(22, 42)]
+    want = _points(t[keep], a[keep], g[keep], 4)
+    assert (msg["seq"], msg["n"], msg["timer_last"]) == (0, 40, 119 * 312)
+    assert msg["t"] == want["t"].tolist() and msg["accel"] == want["accel"].tolist()
+    assert msg["norm"] == want["norm"].tolist()

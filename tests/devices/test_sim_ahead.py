@@ -13,9 +13,11 @@ from imulab.devices import gx3, simulators
 #: What changes at 1.052 s: the fixture turns the unit +x up, or the host writes an accelerometer bias of -1 g on x.
 EVENTS = {"turn": lambda sim: sim.fixture.set_face("+x"),
           "bias command": lambda sim: sim._execute(gx3.cmd_accel_bias([-1.0, 0.0, 0.0]))}
+#: Commands that read and change nothing the stream holds (each at the given device ms).
+READS = {"temperature poll": gx3.cmd_temperatures(), "firmware": gx3.cmd_firmware(), "id string": gx3.cmd_id_string(1)}
 
 
-def _stream(monkeypatch, ahead_s: float, *, event: str | None = None, seconds: float = 2.0):
+def _stream(monkeypatch, ahead_s: float, *, event: str | None = None, seconds: float = 2.0, reads=()):
     """(bytes on the wire, device ms of each write) of a 200 Hz 0xC2 stream ticked every 3 ms."""
     monkeypatch.setattr(simulators, "AHEAD_S", ahead_s)
     now = [0.0]
@@ -35,8 +37,11 @@ def _stream(monkeypatch, ahead_s: float, *, event: str | None = None, seconds: f
         writes.clear()
         for ms in range(1, int(seconds * 1000) + 1):
             now[0] = ms / 1000.0
-            if event is not None and ms == 1052:  # inside a block computed ahead (they start every 100 ms)
+            if event is not None and ms == 1052:  # inside a block computed ahead
                 EVENTS[event](sim)
+            if ms % 250 == 0:
+                for cmd in reads:
+                    sim._execute(cmd)
             if ms % 3 == 0:
                 sim._tick()
     finally:
@@ -48,11 +53,27 @@ def _records(wire: bytes) -> np.ndarray:
     return gx3.StreamParser((0xC2,)).feed(wire).records[0xC2]
 
 
-def test_the_stream_computed_ahead_is_the_record_by_record_stream_byte_for_byte(monkeypatch):
+@pytest.mark.parametrize("ahead_s", [0.1, 1.0])
+def test_the_stream_computed_ahead_is_the_record_by_record_stream_byte_for_byte(monkeypatch, ahead_s):
     lazy, lazy_writes = _stream(monkeypatch, 0.0)
-    ahead, ahead_writes = _stream(monkeypatch, 0.1)
+    ahead, ahead_writes = _stream(monkeypatch, ahead_s)
     assert ahead == lazy and len(_records(ahead)) == 399
     assert ahead_writes == lazy_writes  # the same records written at the same ticks: nothing sent early
+
+
+@pytest.mark.parametrize("read", sorted(READS))
+def test_a_command_that_only_reads_leaves_the_records_computed_ahead_as_they_are(monkeypatch, read):
+    """The 1 Hz temperature poll (and the identity reads) keep the block computed ahead: the stream is the
+    record-by-record one with the replies between its records, and no record is drawn twice."""
+    plain = _records(_stream(monkeypatch, 0.0)[0])
+    drawn = []
+    fill = simulators.SimulatedGX3._fill
+    monkeypatch.setattr(simulators.SimulatedGX3, "_fill", lambda self, k: drawn.append(k) or fill(self, k))
+    wire, _ = _stream(monkeypatch, 1.0, reads=[READS[read]])
+    assert len(drawn) == 2  # one block a second of the 2 s, none drawn again after a read
+    got = gx3.StreamParser((0xC2, READS[read][0])).feed(wire).records
+    assert len(got[READS[read][0]]) == 8  # a reply every 250 ms
+    assert got[0xC2].tobytes() == plain.tobytes()  # every record, byte for byte
 
 
 @pytest.mark.parametrize("event", sorted(EVENTS))

@@ -55,8 +55,14 @@ _HIST = 1100  # internal samples kept: the longest window (1000 ms decimation) +
 _SKIP_AFTER = 20000  # idle internal samples advanced analytically instead of drawn
 #: Stream records computed ahead of the wire (s): one block of numpy work per AHEAD_S instead of a signal
 #: chain run per record; each record still goes out alone at its due time. A command or a new pose sends
-#: the chain back to where the block began and the records not sent yet are drawn again (_rewind).
-AHEAD_S = 0.1
+#: the chain back to where the block began and the records not sent yet are drawn again (_rewind). At 0.1 s
+#: the blocks' numpy calls were 44 % of a 32-unit host's CPU; at 1 s (the 1 Hz temperature poll rewinds
+#: each unit about once a block) ~6 %.
+AHEAD_S = 1.0
+#: Commands that change nothing a streamed record holds and read no drawn sample (temperature, firmware,
+#: device strings): they leave the records computed ahead as they are (the 1 Hz temperature poll used to
+#: throw away and draw again half a block of every unit each second).
+_READS_ONLY = frozenset((0xD1, 0xE9, 0xEA))
 _MAG_NED_GAUSS = np.array([0.22, 0.0, 0.42])  # a mid-latitude field (simulator's choice)
 
 
@@ -913,7 +919,8 @@ class SimulatedGX3:
         self._send(self._encode(cmd, values, 1))
 
     def _execute(self, cmd: bytes):
-        self._rewind()  # what the command changes applies from the records not sent yet
+        if cmd[0] not in _READS_ONLY:
+            self._rewind()  # what the command changes applies from the records not sent yet
         c = cmd[0]
         m = self._m_now()
         if c in gx3.DATA_RECORDS:
@@ -1184,20 +1191,45 @@ class SimHost:
             except OSError:
                 pass
 
+    #: Every unit's next due time is asked again at least this often (s), woken or not: what another thread
+    #: changes without waking the host (a fault, a pose) is seen within it, as within the old 50 ms timeout.
+    REFRESH_S = 0.02
+
     def _run(self):
-        last = 0.0
+        """Wake on the grid (or for a command's bytes, or :meth:`wake`), step the units that are due.
+
+        The units' due times are kept between turns and asked again only of the units stepped (or given an
+        action) and, for all, after a wake-up and every :data:`REFRESH_S`; select() is handed one
+        list that changes only when a unit is plugged or unplugged. Asking all 32 units on each of 1000 turns
+        a second was a sixth of this thread's CPU.
+        """
+        rl: list[int] = [self._wake_r]  # the descriptors select() watches, rebuilt when a unit (un)plugs
+        fds: dict[int, SimulatedGX3] = {}
+        due: dict[SimulatedGX3, float] = {}
+        last = refreshed = 0.0
         while not self._stop.is_set():
             with self._lock:
                 sims = list(self._sims)
+            now_fds = {}
             for sim in sims:
-                sim._run_actions()
-            fds = {sim: sim.link.master for sim in sims}
+                if sim._actions:
+                    sim._run_actions()
+                    due.pop(sim, None)
+                fd = sim.link.master
+                if fd is not None:
+                    now_fds[fd] = sim
+            if now_fds != fds:
+                fds, rl = now_fds, [self._wake_r, *now_fds]
             now = time.monotonic()
-            dues = {sim: now + sim._next_timeout() for sim in sims}
-            due = min(dues.values(), default=now + 0.05)
-            timeout = max(due - now, last + self.grid_s - now, 0.0)  # the next due record, on the grid
-            rl = [self._wake_r] + [fd for fd in fds.values() if fd is not None]
-            wl = [fd for sim, fd in fds.items() if fd is not None and sim._out]
+            if now - refreshed >= self.REFRESH_S or len(due) > len(sims):
+                due.clear()
+                refreshed = now
+            for sim in sims:
+                if sim not in due:
+                    due[sim] = now + sim._next_timeout()
+            nxt = min(due.values(), default=now + 0.05)
+            timeout = max(nxt - now, last + self.grid_s - now, 0.0)  # the next due record, on the grid
+            wl = [fd for fd, sim in fds.items() if sim._out]  # bytes the host's buffer did not take yet
             try:
                 r, _, _ = select.select(rl, wl, [], timeout)
             except (OSError, ValueError):  # a unit unplugged meanwhile
@@ -1207,11 +1239,14 @@ class SimHost:
                     os.read(self._wake_r, 4096)
                 except OSError:
                     pass
+                due.clear()  # woken: something changed (a unit added, an action, a stop)
             last = time.monotonic()
             r = set(r)
-            for sim, fd in fds.items():
+            for sim in sims:
+                fd = sim.link.master
                 readable = fd is not None and fd in r
-                if readable or dues[sim] <= last or sim._out:  # the others have nothing to do yet
+                if readable or due.get(sim, 0.0) <= last or sim._out:  # the others have nothing to do yet
+                    due.pop(sim, None)
                     try:
                         sim._step(fd, readable)
                     except Exception:  # one unit's failure must not stop the others

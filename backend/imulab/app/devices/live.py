@@ -114,6 +114,123 @@ def _dumps(msg: dict) -> str:
     return orjson.dumps(msg, option=orjson.OPT_SERIALIZE_NUMPY).decode()
 
 
+_SCALES = tuple(float(x) for x in _SCALE)
+#: Beyond 2**52 every double is an integer (rint is the identity); NaN and inf fail the test too and are divided
+#: back as they are (a NaN from the device reaches the browser as null, as numpy's did).
+_INTEGRAL = 2.0 ** 52
+
+
+class _Points:
+    """The running group of one feed's display points: the sums of the < k samples seen of the next point,
+    the seq it expects next (a block that does not continue it restarts the group: a hole) and the seq and
+    timer of the group's first sample.
+
+    A few samples (a message's usual one or two points) are summed in plain Python; the whole groups of a
+    long block (a slow browser's backlog, up to :data:`BUFFER_S`, its blocks joined first: :func:`_runs`)
+    with numpy: 2 s of 200 Hz in one block ~0.4 ms, in its 200 ticks' blocks ~2 ms (all in Python ~3 ms).
+    Both sum each group's samples in order from the first (numpy sums over the groups' axis row by row,
+    the 8 columns being the contiguous one), so a point is the same bits whichever path made it.
+    """
+
+    __slots__ = ("k", "sums", "count", "next_seq", "first")
+
+    #: Blocks at least this long go through numpy for their whole groups.
+    VECTOR_MIN = 32
+
+    def __init__(self, k: int):
+        self.k = k
+        self.sums = [0.0] * 8
+        self.count = 0
+        self.next_seq = -1
+        self.first = (0, 0)
+
+    def add(self, b, cols: list) -> tuple | None:
+        """Add block ``b``'s samples; each point it completes is appended to ``cols`` (8 lists: t, accel x3,
+        gyro x3, norm). Returns ((seq, timer) of the first point's first sample, timer of the last point's
+        last sample), or None if it completed none."""
+        if b.seq != self.next_seq:
+            self.sums, self.count = [0.0] * 8, 0
+        n, k = len(b), self.k
+        self.next_seq = b.seq + n
+        if n < self.VECTOR_MIN:
+            return self._python(b, 0, n, cols)
+        head = (k - self.count) % k  # the samples that complete the group under way
+        whole = (n - head) // k * k
+        made = [self._python(b, 0, head, cols), self._numpy(b, head, head + whole, cols),
+                self._python(b, head + whole, n, cols)]
+        made = [m for m in made if m is not None]
+        return (made[0][0], made[-1][1]) if made else None
+
+    def _python(self, b, lo: int, hi: int, cols: list) -> tuple | None:
+        if lo >= hi:
+            return None
+        k, sums, count = self.k, self.sums, self.count
+        first = last = None
+        timers = b.timer[lo:hi].tolist()
+        rows = zip(b.t[lo:hi].tolist(), b.accel[lo:hi].tolist(), b.gyro[lo:hi].tolist())
+        for i, (t, (ax, ay, az), (gx, gy, gz)) in enumerate(rows):
+            if count == 0:
+                self.first = (b.seq + lo + i, timers[i])
+            s0, s1, s2, s3, s4, s5, s6, s7 = sums
+            sums = [s0 + t, s1 + ax, s2 + ay, s3 + az, s4 + gx, s5 + gy, s6 + gz,
+                    s7 + math.sqrt(ax * ax + ay * ay + az * az)]
+            count += 1
+            if count == k:
+                for c, (s, sc) in enumerate(zip(sums, _SCALES)):
+                    y = s / k * sc
+                    cols[c].append(round(y) / sc if -_INTEGRAL < y < _INTEGRAL else y / sc)
+                if first is None:
+                    first = self.first
+                last = timers[i]
+                sums, count = [0.0] * 8, 0
+        self.sums, self.count = sums, count
+        return (first, last) if first is not None else None
+
+    def _numpy(self, b, lo: int, hi: int, cols: list) -> tuple | None:
+        """The whole groups of samples lo..hi (a multiple of k, none under way)."""
+        if lo >= hi:
+            return None
+        k = self.k
+        x = np.empty((hi - lo, 8))
+        x[:, 0] = b.t[lo:hi]
+        x[:, 1:4] = a = b.accel[lo:hi]
+        x[:, 4:7] = b.gyro[lo:hi]
+        x[:, 7] = np.sqrt(np.add.reduce(a * a, axis=1))  # np.linalg.norm(a, axis=1)
+        m = np.rint(x.reshape(-1, k, 8).sum(1) / k * _SCALE) / _SCALE
+        for c, col in enumerate(m.T.tolist()):
+            cols[c].extend(col)
+        return (b.seq + lo, int(b.timer[lo])), int(b.timer[hi - 1])
+
+
+class _Run:
+    """Consecutive blocks joined into one (what :class:`_Points` reads of a block)."""
+
+    __slots__ = ("seq", "t", "accel", "gyro", "timer")
+
+    def __init__(self, blocks: list):
+        self.seq = blocks[0].seq
+        self.t = np.concatenate([b.t for b in blocks])
+        self.accel = np.concatenate([b.accel for b in blocks])
+        self.gyro = np.concatenate([b.gyro for b in blocks])
+        self.timer = np.concatenate([b.timer for b in blocks])
+
+    def __len__(self) -> int:
+        return len(self.timer)
+
+
+def _runs(blocks: list) -> list:
+    """``blocks`` with each stretch of consecutive ones (each seq where the last ended) joined into one."""
+    out, run = [], [blocks[0]]
+    for b in blocks[1:]:
+        if b.seq == run[-1].seq + len(run[-1]):
+            run.append(b)
+        else:
+            out.append(run)
+            run = [b]
+    out.append(run)
+    return [r[0] if len(r) == 1 else _Run(r) for r in out]
+
+
 class LiveFeed:
     """Blocks and statuses of one device, handed from the reader thread to this connection's event loop."""
 
@@ -129,7 +246,7 @@ class LiveFeed:
         self.statuses: collections.deque = collections.deque()
         self.event = asyncio.Event()
         self.dropped = 0
-        self._carry = None  # < k samples not yet averaged
+        self._points: _Points | None = None  # the display points' running group (< k samples)
         #: time.time() of the newest block's bytes at the port pump and of its arrival in this loop.
         self._rx_time = self._fanout_time = 0.0
         self._inbox: collections.deque = collections.deque()  # (block, pump time) from the reader thread
@@ -167,7 +284,7 @@ class LiveFeed:
             old = self.blocks.popleft()
             self.buffered -= len(old)
             self.dropped += len(old)
-            self._carry = None  # the averaging restarts after a hole
+            self._points = None  # the averaging restarts after a hole
 
     def _on_status(self, device_id, status, message):
         if device_id == self.id:
@@ -213,7 +330,8 @@ class LiveFeed:
             return False
         if self.kind != "imu":
             return True
-        carried = len(self._carry[0]) if self._carry is not None else 0
+        pts = self._points
+        carried = pts.count if pts is not None and pts.k == self.decimation() else 0
         return self.buffered + carried >= self.decimation()
 
     def take_data(self) -> dict | None:
@@ -228,42 +346,44 @@ class LiveFeed:
         return self._imu_data(blocks)
 
     def _imu_data(self, blocks: list) -> dict | None:
-        """The display points of ``blocks`` (and the carried samples): means of each k, rounded.
+        """The display points of ``blocks`` (after the samples carried from the last message): the means of
+        each k consecutive samples, rounded; None while no group of k is complete (its samples wait).
 
-        One (samples, 8) array (t, accel, gyro, |accel|) is averaged and rounded at once, so a message costs
-        a dozen numpy calls, not forty (a quarter of the server's CPU at 32 units was numpy's per-call cost).
-        Rounding is ``rint(x * 10**d) / 10**d`` per column, what ``np.round(x, d)`` computes.
+        In plain Python, sample by sample, from each block's ``tolist()``: a message holds one or two points
+        of a few samples, where numpy's per-call cost was the price (two dozen calls): a message with its
+        hand-over and JSON costs about half what it did (bench/live_message.py: 25-52 against 54-93 us of
+        CPU in interleaved runs). The arithmetic is numpy's: the k samples summed in order, divided by k,
+        then ``rint(x * 10**d) / 10**d`` per column (what ``np.round(x, d)`` computes; Python's ``round`` of a
+        float is the same half-to-even); |accel| is ``sqrt((x*x + y*y) + z*z)`` per sample.
         """
         k = self.decimation()
-        x = np.empty((sum(len(b) for b in blocks), 8))
-        i = 0
-        for b in blocks:
-            x[i:i + len(b), 0] = b.t
-            x[i:i + len(b), 1:4] = b.accel
-            x[i:i + len(b), 4:7] = b.gyro
-            i += len(b)
-        timer = np.concatenate([b.timer for b in blocks])
-        seq = blocks[0].seq
-        if self._carry is not None and self._carry[2] + len(self._carry[0]) == seq:
-            cx, ctimer, seq = self._carry
-            x, timer = np.concatenate((cx, x)), np.concatenate((ctimer, timer))
-        n = (len(x) // k) * k
-        end_seq = blocks[-1].seq + len(blocks[-1])
-        self._carry = (x[n:], timer[n:], end_seq - (len(x) - n)) if n < len(x) else None
-        if n == 0:
-            return None
-        a = x[:n, 1:4]
-        x[:n, 7] = np.sqrt(np.add.reduce(a * a, axis=1))  # np.linalg.norm(a, axis=1)
-        m = np.rint(x[:n].reshape(-1, k, 8).sum(1) / k * _SCALE) / _SCALE
-        cols = np.ascontiguousarray(m.T)  # rows t, ax, ay, az, gx, gy, gz, norm: each a C-contiguous view
+        pts = self._points
+        if pts is None or pts.k != k:
+            pts = self._points = _Points(k)
+        cols: list[list[float]] = [[] for _ in range(8)]
+        first = None  # (seq, timer) of the first sample of the first point made here
+        last_timer = 0
         missing = restarts = discarded = 0
+        host_time = 0.0
         for b in blocks:
             missing, restarts, discarded = missing + b.missing, restarts + len(b.restarts), discarded + b.discarded_bytes
-        return {"type": "data", "seq": int(seq), "n": int(n), "decimation": k,
+            host_time = max(host_time, b.host_time)
+        if len(blocks) > 1 and sum(len(b) for b in blocks) >= _Points.VECTOR_MIN:  # a backlog: its blocks as one
+            blocks = _runs(blocks)
+        for b in blocks:
+            made = pts.add(b, cols)
+            if made is not None:
+                if first is None:
+                    first = made[0]
+                last_timer = made[1]
+        if first is None:
+            return None
+        n = len(cols[0]) * k
+        return {"type": "data", "seq": int(first[0]), "n": n, "decimation": k,
                 "t": cols[0], "accel": cols[1:4], "gyro": cols[4:7], "norm": cols[7],
                 "missing": int(missing), "restarts": int(restarts), "discarded_bytes": int(discarded),
-                "timer_first": int(timer[0]), "timer_last": int(timer[n - 1]),
-                "host_time": float(max(b.host_time for b in blocks)), "rx_time": self._rx_time,
+                "timer_first": int(first[1]), "timer_last": int(last_timer),
+                "host_time": float(host_time), "rx_time": self._rx_time,
                 "fanout_time": self._fanout_time, "sent_at": time.time()}
 
     def measured_rate(self, count: int, now: float) -> float | None:
