@@ -55,10 +55,11 @@ _HIST = 1100  # internal samples kept: the longest window (1000 ms decimation) +
 _SKIP_AFTER = 20000  # idle internal samples advanced analytically instead of drawn
 #: Stream records computed ahead of the wire (s): one block of numpy work per AHEAD_S instead of a signal
 #: chain run per record; each record still goes out alone at its due time. A command or a new pose sends
-#: the chain back to where the block began and the records not sent yet are drawn again (_rewind). At 0.1 s
-#: the blocks' numpy calls were 44 % of a 32-unit host's CPU; at 1 s (the 1 Hz temperature poll rewinds
-#: each unit about once a block) ~6 %.
-AHEAD_S = 1.0
+#: the chain back to where the block began and the records not sent yet are drawn again (_rewind). 1 s
+#: blocks cost a 32-unit host a third less CPU, but each unit's block then took the host's thread for
+#: milliseconds at a time and the records reached bench/live.py's server in bursts: its latency p50 rose
+#: from 29-36 to 43-62 ms (interleaved runs, 2026-12-18); 0.1 s keeps the writes even.
+AHEAD_S = 0.1
 #: Commands that change nothing a streamed record holds and read no drawn sample (temperature, firmware,
 #: device strings): they leave the records computed ahead as they are (the 1 Hz temperature poll used to
 #: throw away and draw again half a block of every unit each second).
