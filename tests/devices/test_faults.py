@@ -174,6 +174,10 @@ def test_driver_reconnect_after_the_cable_is_pulled(sim, streaming):
     info = streaming.reconnect(timeout=5.0)
     assert info.serial == sim.serial and sim.decimation == 5  # settings restored after the reboot
     after = stream(streaming, 0.3)
+    for _ in range(10):  # a loaded host (both make-test passes at once) can stall 0.3 s: read on till data came
+        if sum(len(b) for b in after) >= 20:
+            break
+        after += stream(streaming, 0.3)
     t = np.concatenate([b.t for b in before + after])
     assert np.all(np.diff(t) > 0)  # the rebooted unit's timer restarted: flagged, t still increases
     assert sum(len(b.restarts) for b in after) == 1
