@@ -146,3 +146,31 @@ def test_a_backlog_with_a_hole_restarts_the_group_at_the_hole():
     assert (msg["seq"], msg["n"], msg["timer_last"]) == (0, 40, 119 * 312)
     assert msg["t"] == want["t"].tolist() and msg["accel"] == want["accel"].tolist()
     assert msg["norm"] == want["norm"].tolist()
+
+
+def test_the_pacer_keeps_the_mean_rate_and_lets_a_point_after_a_late_message_go_at_once():
+    """Points every 20 ms at 50 messages a second: one message 15 ms late must not make the next wait (the
+    fixed gap after the last send did, and the delay piled up); over any stretch the rate stays bounded."""
+    from imulab.app.devices import live
+
+    p = live._Pacer(50.0, 3, now=0.0)
+    sent = []
+    for i in range(200):
+        due = 0.02 * i + (0.015 if i == 10 else 0.0)  # the 11th goes late
+        t = due + p.wait(due)
+        p.take(t)
+        sent.append(t)
+    sent = np.array(sent)
+    assert sent[11] == pytest.approx(0.22)  # on time again right after the late one
+    assert np.all(sent >= 0.02 * np.arange(200) - 1e-12)
+    # A flood: ready all the time. The burst goes at once, then 50 a second: n messages in t s <= 3 + 50 t.
+    p, t, times = live._Pacer(50.0, 3, now=0.0), 0.0, []
+    for _ in range(500):
+        t += p.wait(t)
+        p.take(t)
+        times.append(t)
+    times = np.array(times)
+    assert times[2] == 0.0 and times[3] == pytest.approx(0.02)
+    for w in (0.02, 0.1, 1.0, 5.0):
+        counts = np.searchsorted(times, times + w, side="left") - np.arange(len(times))
+        assert counts.max() <= 3 + 50 * w + 1e-9

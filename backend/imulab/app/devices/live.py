@@ -19,7 +19,8 @@ Messages (JSON text):
   ``display_hz`` (rate / k);
 * ``data`` (IMU) as soon as a block completes a display point (the port
   selector delivers a block every 10 ms, all units of a tick in one wake-up
-  of the loop), at most ``MAX_MESSAGES_HZ`` a second: the means
+  of the loop), at most ``MAX_MESSAGES_HZ`` a second on average (up to ``BURST``
+  back to back after a late one): the means
   of each k consecutive samples, ``t`` (s, device clock), ``accel`` [[x...],
   [y...], [z...]] m/s^2, ``gyro`` rad/s, ``norm`` |accel| (mean of the
   per-sample norms), with ``seq``/``n`` (raw samples covered), ``missing``,
@@ -64,6 +65,8 @@ RATE_MIN_SPAN_S = 2.0
 log = logging.getLogger("imulab.devices.live")
 
 MAX_MESSAGES_HZ = 50.0
+#: Messages that may go back to back after a late one (the pacer's bucket), still MAX_MESSAGES_HZ on average.
+BURST = 3
 STATS_S = 0.5
 #: Seconds of samples held for a slow browser before the oldest are skipped.
 BUFFER_S = 2.0
@@ -461,10 +464,33 @@ async def _receive_until_closed(websocket: WebSocket):
             return
 
 
+class _Pacer:
+    """A token bucket: at most ``rate`` messages a second on average, up to ``burst`` back to back.
+
+    A fixed gap after the last message (as before) let one late message push every later one late, until two
+    display points shared a message: the delay piled up (bench/live.py, per-record p95). With the bucket a
+    point that completes on time goes at once when the last one was late, and the mean rate keeps its bound.
+    """
+
+    __slots__ = ("rate", "burst", "tokens", "t")
+
+    def __init__(self, rate: float, burst: int, now: float):
+        self.rate, self.burst, self.tokens, self.t = rate, float(burst), float(burst), now
+
+    def wait(self, now: float) -> float:
+        """Seconds until a message may go (0: now)."""
+        self.tokens = min(self.burst, self.tokens + (now - self.t) * self.rate)
+        self.t = now
+        return 0.0 if self.tokens >= 1.0 else (1.0 - self.tokens) / self.rate
+
+    def take(self, now: float) -> None:
+        self.wait(now)
+        self.tokens -= 1.0
+
+
 async def _send_loop(websocket: WebSocket, feed: LiveFeed):
     loop = asyncio.get_running_loop()
-    min_gap = 1.0 / MAX_MESSAGES_HZ
-    last_send = 0.0
+    pacer = _Pacer(MAX_MESSAGES_HZ, BURST, loop.time())
     last_stats = loop.time()
     await websocket.send_text(_dumps(feed.stats(0.0)))
     while True:
@@ -482,15 +508,15 @@ async def _send_loop(websocket: WebSocket, feed: LiveFeed):
                 await websocket.close(code=4410, reason="the device was disconnected from the workbench")
                 return
         if feed.ready():
-            # Woken by the block that completed a display point; wait only if the last message was less than
-            # 1 / MAX_MESSAGES_HZ ago (more blocks join this message meanwhile).
-            gap = last_send + min_gap - loop.time()
+            # Woken by the block that completed a display point; wait only if the bucket is empty (more blocks
+            # join this message meanwhile).
+            gap = pacer.wait(loop.time())
             if gap > 0:
                 await asyncio.sleep(gap)
             msg = feed.take_data()
             if msg is not None:
                 await websocket.send_text(_dumps(msg))
-                last_send = loop.time()
+                pacer.take(loop.time())
         now = loop.time()
         if now - last_stats >= STATS_S:
             await websocket.send_text(_dumps(feed.stats(now - last_stats)))
