@@ -3,6 +3,7 @@
     .venv/bin/python bench/line.py [--fixtures 50] [--postgres URL [--workers 1,2,4]] [--retries 6] [--profile]
     .venv/bin/python bench/line.py --database URL          # one pass on that database
     .venv/bin/python bench/line.py --short --postgres URL  # 10 fixtures; PostgreSQL with 1 and 2 processes
+    .venv/bin/python bench/line.py --postgres URL --postgres-only --workers 1,2 --rounds 5  # the ratio, interleaved
     .venv/bin/python bench/line.py --postgres URL --workers 2 --postgres-only --waits  # what the backends wait for
 
 Starts a real ``imulab serve`` (uvicorn, bench/restclient.py) on a fresh
@@ -497,9 +498,13 @@ def run_all(args) -> None:
         rows.append(run_line(args, bodies, digests, database=None))
     pg = args.postgres or os.environ.get("IMULAB_BENCH_POSTGRES")
     if pg:
-        for n in args.workers:
-            print(f"\n== PostgreSQL, {n} server process{'es' if n > 1 else ''}", flush=True)
-            rows.append(run_line(args, bodies, digests, database=pg, workers=n))
+        # Rounds interleave the process counts (1, 2, 4, 1, 2, 4, ...): this machine's speed drifts (a plain
+        # loop took 0.10 to 0.21 s in one second here), so only passes run side by side compare.
+        for rnd in range(args.rounds):
+            for n in args.workers:
+                print(f"\n== PostgreSQL, {n} server process{'es' if n > 1 else ''}"
+                      + (f", round {rnd + 1} of {args.rounds}" if args.rounds > 1 else ""), flush=True)
+                rows.append({**run_line(args, bodies, digests, database=pg, workers=n), "round": rnd})
     print(f"\nsummary ({args.fixtures} fixtures; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores "
           "at the end)")
     print(f"  {'backend':<12s} {'procs':>5s} {'cal/s':>7s} {'p50 s':>7s} {'p95 s':>7s} {'p99 s':>7s} "
@@ -510,21 +515,29 @@ def run_all(args) -> None:
               f"{r['p99']:>7.2f} {r['failed']:>6d} {r['bad_attempts']:>9d} {r['phantom']:>7d} {r['duplicate']:>4d} "
               f"{r['lost']:>4d} {r['load']:>5.1f}  {r['cpu_ms']['server']:10.0f} {r['cpu_ms']['database']:3.0f} "
               f"{r['cpu_ms']['client']:6.0f}")
-    pgrows = {r["workers"]: r for r in rows if r["backend"].startswith("postgresql")}
-    if 1 in pgrows:
-        c, u1 = pgrows[1]["cpu_ms"], pgrows[1]["cores"]
-        srv, other = c["server"], c["database"] + c["client"]
-        print(f"CPU bound of the 2-process ratio on {os.cpu_count()} cores (the database and this load generator "
-              f"take their CPU from the same cores): the 1-process pass used {u1:.2f} cores in all, so 2 processes "
-              f"can at most go {os.cpu_count()}/{u1:.2f} = {os.cpu_count() / u1:.2f} x as fast at the same CPU per "
-              f"calibration (2S/(S+O) = 2*{srv:.0f}/({srv:.0f}+{other:.0f}) = {2 * srv / (srv + other):.2f} if one "
-              "process used one core); on an idle machine; under load the measured ratio is the load's as much "
-              "as the code's")
-    if 1 in pgrows and 2 in pgrows:
-        ratio = pgrows[2]["per_s"] / pgrows[1]["per_s"]
-        print(f"bar: PostgreSQL 2 processes / 1 process throughput = {ratio:.2f} (bar >= 1.5: "
-              f"{'met' if ratio >= 1.5 else 'NOT met'}); p99 with 2 processes {pgrows[2]['p99']:.2f} s (bar <= 2.5 s: "
-              f"{'met' if pgrows[2]['p99'] <= 2.5 else 'NOT met'})")
+    ratios, bounds = [], []
+    for rnd in range(args.rounds):
+        pgrows = {r["workers"]: r for r in rows if r["backend"].startswith("postgresql") and r.get("round") == rnd}
+        label = f"round {rnd + 1}: " if args.rounds > 1 else ""
+        if 1 in pgrows:
+            c, u1 = pgrows[1]["cpu_ms"], pgrows[1]["cores"]
+            srv, other = c["server"], c["database"] + c["client"]
+            bounds.append(os.cpu_count() / u1)
+            print(f"{label}CPU bound of the 2-process ratio on {os.cpu_count()} cores (the database and this load "
+                  f"generator take their CPU from the same cores): the 1-process pass used {u1:.2f} cores in all, "
+                  f"so 2 processes can at most go {os.cpu_count()}/{u1:.2f} = {bounds[-1]:.2f} x as fast at the same "
+                  f"CPU per calibration (2S/(S+O) = 2*{srv:.0f}/({srv:.0f}+{other:.0f}) = "
+                  f"{2 * srv / (srv + other):.2f} if one process used one core); on an idle machine; under load "
+                  "the measured ratio is the load's as much as the code's")
+        if 1 in pgrows and 2 in pgrows:
+            ratios.append(pgrows[2]["per_s"] / pgrows[1]["per_s"])
+            print(f"{label}bar: PostgreSQL 2 processes / 1 process throughput = {ratios[-1]:.2f} (bar >= 1.5: "
+                  f"{'met' if ratios[-1] >= 1.5 else 'NOT met'}); p99 with 2 processes {pgrows[2]['p99']:.2f} s "
+                  f"(bar <= 2.5 s: {'met' if pgrows[2]['p99'] <= 2.5 else 'NOT met'})")
+    if len(ratios) > 1:
+        print(f"over {len(ratios)} rounds: ratio median {np.median(ratios):.2f} (range {min(ratios):.2f}-"
+              f"{max(ratios):.2f}; bar >= 1.5: {'met' if np.median(ratios) >= 1.5 else 'NOT met'}), CPU bound "
+              f"median {np.median(bounds):.2f} (range {min(bounds):.2f}-{max(bounds):.2f})")
 
 
 def _stuck_jobs(url: str) -> int:
@@ -637,6 +650,8 @@ def main():
     ap.add_argument("--workers", default="1,2,4", type=lambda v: [int(x) for x in v.split(",")],
                     help="server processes of the PostgreSQL passes (default 1,2,4)")
     ap.add_argument("--postgres-only", action="store_true", help="skip the SQLite pass")
+    ap.add_argument("--rounds", type=int, default=1, help="repeat the PostgreSQL passes, interleaved, this many "
+                                                          "times (the ratio per round and its median)")
     ap.add_argument("--retries", type=int, default=6, help="retries per request on 5xx / connection errors")
     ap.add_argument("--demos", action="store_true", help="let the server queue its two demo replays at start")
     ap.add_argument("--profile", action="store_true", help="only profile one six-face request in process")
