@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -82,13 +83,22 @@ def test_pg_bus_round_trip(db_url):
         b.close()
 
 
+def _ready_once_warm(client, limit_s: float = 120.0):
+    """GET /api/ready after the start's kernel warm-up (a loaded machine loads numba slowly)."""
+    deadline = time.monotonic() + limit_s
+    while client.app.state.kernels == "warming" and time.monotonic() < deadline:
+        time.sleep(0.05)
+    return client.get("/api/ready")
+
+
 def test_ready_and_request_ids(client, caplog):
     caplog.set_level(logging.INFO, logger="imulab.access")
-    r = client.get("/api/ready")
+    r = _ready_once_warm(client)
     assert r.status_code == 200, r.text
     body = r.json()
     assert body["status"] == "ready"
     assert body["checks"]["database"]["ok"] and body["checks"]["migrations"]["ok"]
+    assert body["checks"]["kernels"] == {"ok": True, "state": "warm"}
     assert body["checks"]["migrations"]["current"] == body["checks"]["migrations"]["head"]
     rid = r.headers["x-request-id"]
     assert len(rid) == 16
@@ -99,6 +109,19 @@ def test_ready_and_request_ids(client, caplog):
     lines = [rec.getMessage() for rec in caplog.records if rec.name == "imulab.access"]
     assert any(line.startswith(f"{rid} ") and '"GET /api/ready" 200' in line for line in lines), lines
     assert any(line.startswith("fixture-7.run_2 ") for line in lines)
+
+
+def test_not_ready_while_the_kernels_load(client):
+    """A balancer keeps requests off a process whose numba kernels are still loading (the start's warm-up);
+    a warm-up that failed leaves the process ready (its first requests compile)."""
+    assert _ready_once_warm(client).status_code == 200
+    client.app.state.kernels = "warming"
+    r = client.get("/api/ready")
+    assert r.status_code == 503 and r.headers["retry-after"]
+    assert r.json()["checks"]["kernels"] == {"ok": False, "state": "warming"}
+    client.app.state.kernels = "not warmed"
+    r = client.get("/api/ready")
+    assert r.status_code == 200 and r.json()["checks"]["kernels"] == {"ok": True, "state": "not warmed"}
 
 
 def test_not_ready_names_the_failed_check(app, client, monkeypatch):

@@ -3,9 +3,13 @@
 Health says the process answers. Readiness says it can do its work now, for a
 load balancer in front of several API processes (docs/multiprocess.md): the
 database answers within a second, its schema is at the migrations' head (a
-server started before ``imulab db upgrade`` finished is not ready), and, in
-relay mode, the pub/sub listener is connected (else live data and procedure
-progress would not reach this process's browsers). 200 ``{"status": "ready",
+server started before ``imulab db upgrade`` finished is not ready), the numba
+kernels are loaded (the start's warm-up thread, 1-2 s: a request before it
+would wait for numba's import, so the first Allan deviation of a server's
+life would take seconds instead of ~0.1; a warm-up that failed is ready, its
+first requests compiling), and, in relay mode, the pub/sub listener is
+connected (else live data and procedure progress would not reach this
+process's browsers). 200 ``{"status": "ready",
 "checks": {...}}``, or 503 ``{"status": "not ready", ...}`` with
 ``Retry-After``. Public like /api/health: a probe carries no token, and the
 answer names no data.
@@ -52,7 +56,7 @@ def _check_database(app) -> tuple[dict, dict]:
     return db, migrations
 
 
-@router.get("/api/ready", summary="Readiness: database, migrations at head, pub/sub",
+@router.get("/api/ready", summary="Readiness: database, migrations at head, kernels loaded, pub/sub",
             responses={503: {"description": "not ready (the checks say which part)"}})
 def ready(request: Request):
     app = request.app
@@ -60,6 +64,9 @@ def ready(request: Request):
     bus = getattr(app.state, "bus", None)
     pubsub = {"ok": bool(bus is not None and bus.connected), "kind": getattr(bus, "kind", None)}
     checks = {"database": db, "migrations": migrations, "pubsub": pubsub}
+    kernels = getattr(app.state, "kernels", None)  # None: no lifespan ran, so nothing is loading
+    if kernels is not None:
+        checks["kernels"] = {"ok": kernels != "warming", "state": kernels}
     if getattr(app.state.settings, "relay", False):
         try:
             devs = app.state.devices.devices()

@@ -78,7 +78,10 @@ class NoCacheStatic(StaticFiles):
         return response
 
 
-def _warm_kernels() -> None:
+def _warm_kernels(state=None) -> None:
+    """Load the numba kernels and the lazily imported libraries; ``state.kernels`` (an app's state) says how
+    far (readiness)."""
+    outcome = "not warmed"
     try:
         # imported here, in the warm-up thread: loading numba and its kernels is what it takes off the start
         from ..core import allan, fastcsv, fastjson, fusion, lazy, nav
@@ -94,8 +97,12 @@ def _warm_kernels() -> None:
         # scipy and pywt, which the core loads at first use (core/lazy.py): after the start, not in it,
         # so the first calibration or analysis seldom pays for them either
         lazy.load_all()
+        outcome = "warm"
     except Exception:  # a cold cache only costs the first request its compilation
         logging.getLogger(__name__).warning("numba kernels not warmed", exc_info=True)
+    finally:
+        if state is not None:
+            state.kernels = outcome
 
 
 def create_app(settings: Settings | None = None, *, session_factory: sessionmaker | None = None) -> FastAPI:
@@ -107,7 +114,9 @@ def create_app(settings: Settings | None = None, *, session_factory: sessionmake
         # Load the numba kernels (compiled into their cache by `make setup`) in a
         # daemon thread, so the first analysis of a server's life waits for neither
         # numba's import nor a compilation, and the start waits for neither either.
-        threading.Thread(target=_warm_kernels, name="kernel-warm-up", daemon=True).start()
+        # Readiness waits for it (health.py): behind a balancer no request meets a process still loading them.
+        app.state.kernels = "warming"
+        threading.Thread(target=_warm_kernels, args=(app.state,), name="kernel-warm-up", daemon=True).start()
         app.state.jobs.resume()  # jobs a killed server left queued or running
         if settings.seed_demos:
             demo.seed(app.state.sessionmaker, app.state.jobs)  # the study's two drives, once
