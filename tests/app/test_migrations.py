@@ -57,3 +57,28 @@ def test_constraint_names_follow_convention(fresh_database):
         assert "fk_calibrations_unit_id_units" in fks
     finally:
         eng.dispose()
+
+
+def test_sample_blobs_are_stored_out_of_line_uncompressed_on_postgresql(fresh_database):
+    """The application compresses the sample blobs itself (0019): PostgreSQL must not run pglz over them again."""
+    import pytest
+
+    if not fresh_database.startswith("postgresql"):
+        pytest.skip("column storage is PostgreSQL's")
+    columns = ("captures", "recording_chunks", "procedure_captures")
+
+    def storage():
+        eng = make_engine(fresh_database)
+        try:
+            with eng.connect() as c:
+                rows = c.execute(sa.text(
+                    "SELECT c.relname, a.attstorage FROM pg_attribute a JOIN pg_class c ON c.oid = a.attrelid "
+                    "WHERE a.attname = 'data' AND c.relname = ANY(:t)"), {"t": list(columns)}).all()
+                return dict(rows)
+        finally:
+            eng.dispose()
+
+    upgrade(fresh_database)
+    assert storage() == {t: "e" for t in columns}  # EXTERNAL
+    downgrade(fresh_database, "0018_audit_head")
+    assert storage() == {t: "x" for t in columns}  # EXTENDED, the default
