@@ -340,7 +340,7 @@ def server_main(args):
     # The block: the port selector's tick in a tree that has one, else the reader's block_s.
     selector = getattr(serialio, "_Selector", None)
     dm_block_s, MAX_HZ = (selector.TICK_S if selector else DeviceManager().block_s), MAX_MESSAGES_HZ
-    print(f"    newest record's stages (block {dm_block_s * 1e3:.0f} ms, messages at most {MAX_HZ:g}/s):")
+    print(f"    newest record's stages (block {dm_block_s * 1e3:.0f} ms, messages at most {MAX_HZ:g}/s on average):")
     for k, x in stages.items():
         x = np.concatenate(x) * 1e3 if x else np.zeros(1)
         x = x[np.isfinite(x)]
