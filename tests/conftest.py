@@ -34,6 +34,16 @@ def is_postgres() -> bool:
     return _test_database().startswith("postgresql")
 
 
+def wait_until_warm(app, limit_s: float = 120.0) -> None:
+    """Wait for the started app's kernel warm-up thread (until then ``GET /api/ready`` answers 503, as it
+    should; a loaded machine loads numba slowly)."""
+    import time
+
+    deadline = time.monotonic() + limit_s
+    while getattr(app.state, "kernels", None) == "warming" and time.monotonic() < deadline:
+        time.sleep(0.05)
+
+
 @pytest.fixture(scope="session")
 def db_url(tmp_path_factory) -> str:
     target = _test_database()

@@ -4,12 +4,11 @@ from __future__ import annotations
 
 import logging
 import threading
-import time
 
 import numpy as np
 import pytest
 
-from tests.conftest import is_postgres
+from tests.conftest import is_postgres, wait_until_warm
 
 
 def _block(n=200, seed=3):
@@ -83,11 +82,9 @@ def test_pg_bus_round_trip(db_url):
         b.close()
 
 
-def _ready_once_warm(client, limit_s: float = 120.0):
-    """GET /api/ready after the start's kernel warm-up (a loaded machine loads numba slowly)."""
-    deadline = time.monotonic() + limit_s
-    while client.app.state.kernels == "warming" and time.monotonic() < deadline:
-        time.sleep(0.05)
+def _ready_once_warm(client):
+    """GET /api/ready after the start's kernel warm-up."""
+    wait_until_warm(client.app)
     return client.get("/api/ready")
 
 

@@ -20,12 +20,13 @@ from __future__ import annotations
 
 import collections
 import os
-import time
 
 import pytest
 import schemathesis
 from hypothesis import HealthCheck, settings
 from schemathesis.config import SchemathesisConfig
+
+from tests.conftest import wait_until_warm
 
 #: Examples per operation and generation mode; measured: see the module docstring of the report.
 MAX_EXAMPLES = int(os.environ.get("IMULAB_SCHEMATHESIS_EXAMPLES", "10"))
@@ -96,6 +97,7 @@ def st_app(engine, db_url):
                      session_factory=factory)
     try:
         with TestClient(app):  # the lifespan (jobs, devices) around the whole run
+            wait_until_warm(app)  # before it, readiness is 503 by design (health.py)
             yield app, factory
     finally:
         trans.rollback()
