@@ -121,6 +121,17 @@ def test_not_ready_while_the_kernels_load(client):
     assert r.status_code == 200 and r.json()["checks"]["kernels"] == {"ok": True, "state": "not warmed"}
 
 
+def test_an_app_started_again_in_a_warm_process_is_ready_at_once(client):
+    """The kernels are the process's: a lifespan entered again (schemathesis' transport does, per call) does
+    not go back to "warming" for a thread with nothing left to load."""
+    from fastapi.testclient import TestClient
+
+    assert _ready_once_warm(client).status_code == 200
+    with TestClient(client.app) as again:
+        assert again.app.state.kernels == "warm"
+        assert again.get("/api/ready").status_code == 200
+
+
 def test_not_ready_names_the_failed_check(app, client, monkeypatch):
     from imulab.app import health
 

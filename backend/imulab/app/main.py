@@ -78,6 +78,11 @@ class NoCacheStatic(StaticFiles):
         return response
 
 
+#: Set once this process has loaded the kernels: a later start of an app in it (tests, a lifespan entered
+#: again) is ready at once, instead of "warming" for a thread that has nothing left to load.
+_WARM = threading.Event()
+
+
 def _warm_kernels(state=None) -> None:
     """Load the numba kernels and the lazily imported libraries; ``state.kernels`` (an app's state) says how
     far (readiness)."""
@@ -98,6 +103,7 @@ def _warm_kernels(state=None) -> None:
         # so the first calibration or analysis seldom pays for them either
         lazy.load_all()
         outcome = "warm"
+        _WARM.set()
     except Exception:  # a cold cache only costs the first request its compilation
         logging.getLogger(__name__).warning("numba kernels not warmed", exc_info=True)
     finally:
@@ -115,8 +121,11 @@ def create_app(settings: Settings | None = None, *, session_factory: sessionmake
         # daemon thread, so the first analysis of a server's life waits for neither
         # numba's import nor a compilation, and the start waits for neither either.
         # Readiness waits for it (health.py): behind a balancer no request meets a process still loading them.
-        app.state.kernels = "warming"
-        threading.Thread(target=_warm_kernels, args=(app.state,), name="kernel-warm-up", daemon=True).start()
+        if _WARM.is_set():
+            app.state.kernels = "warm"
+        else:
+            app.state.kernels = "warming"
+            threading.Thread(target=_warm_kernels, args=(app.state,), name="kernel-warm-up", daemon=True).start()
         app.state.jobs.resume()  # jobs a killed server left queued or running
         if settings.seed_demos:
             demo.seed(app.state.sessionmaker, app.state.jobs)  # the study's two drives, once
