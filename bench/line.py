@@ -15,7 +15,8 @@ throughput of 1, p99 <= 2.5 s). Then N
 fixtures run at once, each on its own thread and HTTP connection, as a fixture
 on the line would: register a unit, post 3 six-face and 3 rate-table
 calibrations (6 faces / 24 cases x 10 s x 200 Hz from the GX3-25 simulator,
-0.8 MB and 3 MB of JSON). Every POST carries an ``Idempotency-Key`` (kept
+0.8 MB and 3 MB of JSON; the samples the device's float32 singles in g and
+rad/s, or with ``--samples float64`` the simulator's float64 values). Every POST carries an ``Idempotency-Key`` (kept
 across its retries) and is retried on 5xx and connection errors, at most
 ``--retries`` times, after ``Retry-After`` (or a short backoff) with jitter.
 
@@ -67,17 +68,30 @@ from restclient import server as live_server  # noqa: E402
 
 from imulab.core import ratetable as rt  # noqa: E402
 from imulab.core import sim  # noqa: E402
+from imulab.core.earth import G0  # noqa: E402
 
 FS = 200.0
 SECONDS = 10.0
 LAT = 45.0
 
 
+#: "device": the samples as a GX3-25 fixture posts them, the device's float32 singles in its own units (g,
+#: rad/s); "float64": the simulator's float64 values in m/s^2 and rad/s (the bench's workload before
+#: 2026-12-18). The server stores singles in half the bytes (app/captures/blob.py).
+SAMPLES = "device"
+
+
+def _as_sent(a, scale: float = 1.0) -> list:
+    a = np.asarray(a) * scale
+    return (a.astype(np.float32).astype(np.float64) if SAMPLES == "device" else a).tolist()
+
+
 def sixface_body(seed: int) -> bytes:
     model = sim.ImuModel.gx3_25(seed=seed)
     faces = sim.six_face_captures(model, FS, SECONDS, np.random.default_rng(seed), tilt_error_deg=0.05)
-    return json.dumps({"rate_hz": FS, "units": "m/s^2",
-                       "faces": {k: np.asarray(v).tolist() for k, v in faces.items()}}).encode()
+    units, scale = ("g", 1.0 / G0) if SAMPLES == "device" else ("m/s^2", 1.0)
+    return json.dumps({"rate_hz": FS, "units": units,
+                       "faces": {k: _as_sent(v, scale) for k, v in faces.items()}}).encode()
 
 
 def ratetable_body(seed: int) -> bytes:
@@ -88,7 +102,7 @@ def ratetable_body(seed: int) -> bytes:
         _, g = sim.rate_table_capture(model, c.roll_deg, c.pitch_deg, c.rpm, c.direction, fs=FS, seconds=SECONDS,
                                       rng=rng, lat_deg=LAT, yaw0_deg=rng.uniform(0, 360), rate_jitter=1e-3)
         cases.append({"roll_deg": c.roll_deg, "pitch_deg": c.pitch_deg, "rpm": c.rpm, "direction": c.direction,
-                      "samples": np.asarray(g).tolist()})
+                      "samples": _as_sent(g)})
     return json.dumps({"rate_hz": FS, "units": "rad/s", "latitude_deg": LAT, "cases": cases}).encode()
 
 
@@ -229,7 +243,8 @@ def digest_of(payload: bytes, kind: str) -> str:
 
 
 def make_bodies() -> tuple[dict, dict]:
-    print(f"making bodies: 3 six-face + 3 rate-table ({SECONDS:g} s x {FS:g} Hz each) ...", flush=True)
+    print(f"making bodies: 3 six-face + 3 rate-table ({SECONDS:g} s x {FS:g} Hz each; samples: {SAMPLES}) ...",
+          flush=True)
     bodies = {"accel": [sixface_body(100 + i) for i in range(3)], "gyro": [ratetable_body(200 + i) for i in range(3)]}
     digests = {(k, i): digest_of(b, k) for k in bodies for i, b in enumerate(bodies[k])}
     return bodies, digests
@@ -488,11 +503,35 @@ def _requests_per_process(log: str) -> tuple[list[int], Counter]:
     return sorted(per.values(), reverse=True), busy
 
 
+def _spin(n: int) -> None:
+    s = 0
+    for i in range(n):
+        s += i
+
+
+def machine_scaling(n: int = 4_000_000, repeat: int = 3) -> float:
+    """How much faster this machine runs 2 processes of a plain loop than 1 (median of ``repeat``
+    alternations): the ceiling of any 2-process ratio here before the database and the client take their
+    share. On a 2-core virtual machine it is not 2: 1.08-2.63 in one minute on 2026-12-18."""
+    import multiprocessing as mp
+
+    def wall(k: int) -> float:
+        ps = [mp.Process(target=_spin, args=(n,)) for _ in range(k)]
+        t = time.perf_counter()
+        for p in ps:
+            p.start()
+        for p in ps:
+            p.join()
+        return time.perf_counter() - t
+
+    return float(np.median([2 * wall(1) / wall(2) for _ in range(repeat)]))
+
+
 def run_all(args) -> None:
     """SQLite (one process), then PostgreSQL with each of ``--workers`` (default 1, 2, 4) server processes."""
 
     bodies, digests = make_bodies()
-    rows = []
+    rows, scaling = [], []
     if not args.postgres_only:
         print("\n== SQLite, 1 process", flush=True)
         rows.append(run_line(args, bodies, digests, database=None))
@@ -501,6 +540,9 @@ def run_all(args) -> None:
         # Rounds interleave the process counts (1, 2, 4, 1, 2, 4, ...): this machine's speed drifts (a plain
         # loop took 0.10 to 0.21 s in one second here), so only passes run side by side compare.
         for rnd in range(args.rounds):
+            scaling.append(machine_scaling())
+            print(f"\nmachine: 2 processes of a plain loop run {scaling[-1]:.2f} x as fast as 1 (median of 3)",
+                  flush=True)
             for n in args.workers:
                 print(f"\n== PostgreSQL, {n} server process{'es' if n > 1 else ''}"
                       + (f", round {rnd + 1} of {args.rounds}" if args.rounds > 1 else ""), flush=True)
@@ -533,11 +575,13 @@ def run_all(args) -> None:
             ratios.append(pgrows[2]["per_s"] / pgrows[1]["per_s"])
             print(f"{label}bar: PostgreSQL 2 processes / 1 process throughput = {ratios[-1]:.2f} (bar >= 1.5: "
                   f"{'met' if ratios[-1] >= 1.5 else 'NOT met'}); p99 with 2 processes {pgrows[2]['p99']:.2f} s "
-                  f"(bar <= 2.5 s: {'met' if pgrows[2]['p99'] <= 2.5 else 'NOT met'})")
+                  f"(bar <= 2.5 s: {'met' if pgrows[2]['p99'] <= 2.5 else 'NOT met'}); the machine's own "
+                  f"2-process scaling before the round {scaling[rnd]:.2f}")
     if len(ratios) > 1:
         print(f"over {len(ratios)} rounds: ratio median {np.median(ratios):.2f} (range {min(ratios):.2f}-"
               f"{max(ratios):.2f}; bar >= 1.5: {'met' if np.median(ratios) >= 1.5 else 'NOT met'}), CPU bound "
-              f"median {np.median(bounds):.2f} (range {min(bounds):.2f}-{max(bounds):.2f})")
+              f"median {np.median(bounds):.2f} (range {min(bounds):.2f}-{max(bounds):.2f}), the machine's "
+              f"2-process scaling median {np.median(scaling):.2f} (range {min(scaling):.2f}-{max(scaling):.2f})")
 
 
 def _stuck_jobs(url: str) -> int:
@@ -659,7 +703,12 @@ def main():
                                                          "each pass (every 20 ms; the load generator's CPU)")
     ap.add_argument("--short", action="store_true", help="a short run: 10 fixtures, PostgreSQL with 1 and 2 "
                                                          "processes (unless --fixtures / --workers say otherwise)")
+    ap.add_argument("--samples", choices=("device", "float64"), default="device",
+                    help="device: the GX3-25's float32 singles in g and rad/s, as a fixture posts them (default); "
+                         "float64: the simulator's float64 values in m/s^2")
     args = ap.parse_args()
+    global SAMPLES
+    SAMPLES = args.samples
     if args.short:
         args.fixtures = 10 if args.fixtures == 50 else args.fixtures
         args.workers = [1, 2] if args.workers == [1, 2, 4] else args.workers

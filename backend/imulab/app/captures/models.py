@@ -11,8 +11,9 @@ from ..db import Base, UTCDateTime, utcnow
 class Capture(Base):
     """Raw samples as received (before unit conversion), zlib-compressed.
 
-    ``data`` holds little-endian float64 of shape (n_samples, n_channels);
-    ``sha256`` is over those uncompressed bytes, so every stored number can be
+    ``data`` holds the samples of shape (n_samples, n_channels) as little-endian
+    float32 where every one is a float32 exactly, else float64 (``blob``);
+    ``sha256`` is over their float64 bytes, so every stored number can be
     re-derived and checked.
     """
 

@@ -28,7 +28,6 @@ can read an unencrypted signing key (see :mod:`imulab.app.records.signature`).
 
 from __future__ import annotations
 
-import hashlib
 import json
 import zlib
 
@@ -37,6 +36,7 @@ import sqlalchemy as sa
 from ..audit import chain
 from ..audit.models import AuditEvent
 from ..calibrations.models import Calibration
+from ..captures import blob
 from ..captures.models import Capture
 from ..db import current_revision, make_engine
 from ..records import signature
@@ -110,8 +110,8 @@ def _check_records(conn, seen: dict, out: list) -> dict:
             r = dict(r)
             data = r.pop("data")
             try:
-                actual = hashlib.sha256(zlib.decompress(data)).hexdigest()
-            except (zlib.error, TypeError):
+                actual = blob.sha256(data, r["n_samples"], r["n_channels"])
+            except (zlib.error, TypeError, ValueError):
                 actual = "undecodable"
             caps.setdefault(r["calibration_id"], []).append(r)
             blobs.setdefault(r["calibration_id"], []).append((r["id"], r["sha256"], actual))
