@@ -37,11 +37,6 @@ def _level(stored, min_saving: float = MIN_SAVING) -> int:
     return 1
 
 
-def deflate(raw: bytes) -> bytes:
-    """``raw`` as a zlib stream: level 1, or stored (level 0) where compression would save little."""
-    return zlib.compress(raw, _level(raw))
-
-
 def _raw(samples) -> np.ndarray:
     a = np.ascontiguousarray(np.asarray(samples, dtype="<f8"))
     return a[:, None] if a.ndim == 1 else a
